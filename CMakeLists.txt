@@ -1,0 +1,53 @@
+cmake_minimum_required(VERSION 3.20)
+project(silodyn VERSION 0.1.0 LANGUAGES C CXX)
+
+# ---- options -----------------------------------------------------------------------------
+option(SILODYN_NATIVE "Optimise for this machine's CPU (-march=native); OFF gives a portable build" ON)
+option(SILODYN_WERROR "Treat warnings as errors (CI)" OFF)
+set(SILODYN_SANITIZE "" CACHE STRING "Sanitizers: '' | address | undefined | address,undefined | thread")
+option(SILODYN_BUILD_TESTS "Build the GoogleTest suites" ON)
+
+set(CMAKE_CXX_STANDARD 20)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+set(CMAKE_CXX_EXTENSIONS OFF)
+set(CMAKE_EXPORT_COMPILE_COMMANDS ON)
+if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
+  set(CMAKE_BUILD_TYPE Release CACHE STRING "" FORCE)
+endif()
+set(CMAKE_RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/bin)
+
+add_library(silodyn_options INTERFACE)
+target_compile_options(silodyn_options INTERFACE -Wall -Wextra -Wpedantic -Wshadow=local)
+if(SILODYN_WERROR)
+  target_compile_options(silodyn_options INTERFACE -Werror)
+endif()
+if(SILODYN_NATIVE)
+  target_compile_options(silodyn_options INTERFACE -march=native)
+endif()
+# Determinism: no FMA contraction across statements, so a build gives the same bits
+# whatever the vectoriser decides; -ffp-contract=off is cheap here.
+target_compile_options(silodyn_options INTERFACE -ffp-contract=off)
+if(SILODYN_SANITIZE)
+  target_compile_options(silodyn_options INTERFACE -fsanitize=${SILODYN_SANITIZE} -fno-omit-frame-pointer -g)
+  target_link_options(silodyn_options INTERFACE -fsanitize=${SILODYN_SANITIZE})
+endif()
+
+# ---- dependencies (all Debian packages; see deploy/dev.sh setup) ---------------------------
+find_package(Eigen3 3.3 REQUIRED NO_MODULE)
+find_package(TBB REQUIRED)
+find_package(HDF5 REQUIRED COMPONENTS C)
+find_package(nlohmann_json 3 REQUIRED)
+find_package(CLI11 REQUIRED)
+find_package(spdlog REQUIRED)
+find_package(SQLite3 REQUIRED)
+find_package(PkgConfig REQUIRED)
+pkg_check_modules(HTTPLIB IMPORTED_TARGET cpp-httplib)
+
+add_subdirectory(engine)
+add_subdirectory(service)
+
+if(SILODYN_BUILD_TESTS)
+  enable_testing()
+  find_package(GTest REQUIRED)
+  add_subdirectory(tests)
+endif()

@@ -1,0 +1,1 @@
+namespace silodyn::io { void io_placeholder() {} }

@@ -1,0 +1,24 @@
+# One GoogleTest executable per *_test.cpp file; each links the whole engine.
+include(GoogleTest)
+file(GLOB SILODYN_TEST_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/*_test.cpp)
+set(SILODYN_ENGINE_LIBS silodyn_dem silodyn_io silodyn_core)
+if(TARGET silodyn_vehicle)
+  list(APPEND SILODYN_ENGINE_LIBS silodyn_vehicle)
+endif()
+foreach(src ${SILODYN_TEST_SOURCES})
+  get_filename_component(name ${src} NAME_WE)
+  add_executable(${name} ${src})
+  target_link_libraries(${name} PRIVATE ${SILODYN_ENGINE_LIBS} GTest::gtest_main)
+  target_compile_definitions(${name} PRIVATE SILODYN_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
+                                             SILODYN_BINARY_DIR="${PROJECT_BINARY_DIR}")
+  gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 600)
+endforeach()
+
+# Python tests (Debian's interpreter, which has h5py and jsonschema).
+file(GLOB SILODYN_PY_TESTS CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/test_*.py)
+foreach(py ${SILODYN_PY_TESTS})
+  get_filename_component(name ${py} NAME_WE)
+  add_test(NAME py_${name} COMMAND /usr/bin/python3 ${py})
+  set_tests_properties(py_${name} PROPERTIES ENVIRONMENT
+    "SILODYN_BIN=${CMAKE_BINARY_DIR}/bin/silodyn;SILODYN_SOURCE_DIR=${PROJECT_SOURCE_DIR}" TIMEOUT 600)
+endforeach()
