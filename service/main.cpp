@@ -1,11 +1,27 @@
-// The silodyn executable: CLI subcommands.
+// The silodyn executable: CLI subcommands. Exit codes: 0 ok, 1 some cases failed or a run
+// stopped, 2 invalid input.
 #include <CLI/CLI.hpp>
+#include <exception>
 #include <iostream>
+
+#include "commands.hpp"
 
 int main(int argc, char** argv) {
   CLI::App app{"silodyn: silo and tank trucks with granular cargo"};
   app.require_subcommand(1);
   app.set_version_flag("--version", SILODYN_VERSION);
-  CLI11_PARSE(app, argc, argv);
-  return 0;
+  auto* bench = app.add_subcommand("bench", "Benchmarks (throughput figures as JSON lines)");
+  bench->require_subcommand(1);
+  silodyn::cli::register_bench_dem(*bench);
+  silodyn::cli::register_bench_truck(*bench);
+  silodyn::cli::register_run(app);
+  try {
+    app.parse(argc, argv);
+  } catch (const CLI::ParseError& e) {
+    return app.exit(e) == 0 ? 0 : 2;
+  } catch (const std::exception& e) {
+    std::cerr << "silodyn: error: " << e.what() << "\n";
+    return 2;
+  }
+  return silodyn::cli::exit_code;
 }

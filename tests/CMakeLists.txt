@@ -1,17 +1,24 @@
-# One GoogleTest executable per *_test.cpp file; each links the whole engine.
+# One GoogleTest executable per *_test.cpp file. A file's prefix says which engine library it
+# tests and links (core_, dem_, io_, vehicle_); any other prefix links the whole engine.
 include(GoogleTest)
 file(GLOB SILODYN_TEST_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/*_test.cpp)
-set(SILODYN_ENGINE_LIBS silodyn_dem silodyn_io silodyn_core)
+set(SILODYN_ALL_LIBS silodyn_io silodyn_dem silodyn_core)
 if(TARGET silodyn_vehicle)
-  list(APPEND SILODYN_ENGINE_LIBS silodyn_vehicle)
+  list(PREPEND SILODYN_ALL_LIBS silodyn_vehicle)
 endif()
 foreach(src ${SILODYN_TEST_SOURCES})
   get_filename_component(name ${src} NAME_WE)
+  string(REGEX MATCH "^[a-z]+" prefix ${name})
+  if(TARGET silodyn_${prefix})
+    set(libs silodyn_${prefix})
+  else()
+    set(libs ${SILODYN_ALL_LIBS})
+  endif()
   add_executable(${name} ${src})
-  target_link_libraries(${name} PRIVATE ${SILODYN_ENGINE_LIBS} GTest::gtest_main)
+  target_link_libraries(${name} PRIVATE ${libs} GTest::gtest_main)
   target_compile_definitions(${name} PRIVATE SILODYN_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
                                              SILODYN_BINARY_DIR="${PROJECT_BINARY_DIR}")
-  gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 600)
+  gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 900)
 endforeach()
 
 # Python tests (Debian's interpreter, which has h5py and jsonschema).
@@ -20,5 +27,5 @@ foreach(py ${SILODYN_PY_TESTS})
   get_filename_component(name ${py} NAME_WE)
   add_test(NAME py_${name} COMMAND /usr/bin/python3 ${py})
   set_tests_properties(py_${name} PROPERTIES ENVIRONMENT
-    "SILODYN_BIN=${CMAKE_BINARY_DIR}/bin/silodyn;SILODYN_SOURCE_DIR=${PROJECT_SOURCE_DIR}" TIMEOUT 600)
+    "SILODYN_BIN=${CMAKE_BINARY_DIR}/bin/silodyn;SILODYN_SOURCE_DIR=${PROJECT_SOURCE_DIR}" TIMEOUT 900)
 endforeach()

@@ -105,4 +105,20 @@ class StateHasher {
 
 std::string hex64(uint64_t v);
 
+// The motion of a body frame B (the tank's) as seen by what it carries. All vectors are in B.
+// This is what the truck hands to the cargo each step.
+struct FrameKinematics {
+  Vec3 accel_origin = Vec3::Zero();  // acceleration of B's origin O, m/s^2 (braking: -a x)
+  Vec3 omega = Vec3::Zero();         // angular velocity of B, rad/s
+  Vec3 alpha = Vec3::Zero();         // angular acceleration of B, rad/s^2
+  Vec3 gravity{0.0, 0.0, -kStandardGravity};  // gravity vector in B, m/s^2
+};
+
+// A force and a torque about a stated reference point (the cargo's wrench on the tank is
+// about the tank frame origin O, components in B). N and N m.
+struct Wrench {
+  Vec3 force = Vec3::Zero();
+  Vec3 torque = Vec3::Zero();
+};
+
 }  // namespace silodyn

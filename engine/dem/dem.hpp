@@ -1,0 +1,190 @@
+// silodyn DEM: granular cargo as spheres, integrated in the tank's body frame.
+//
+// Data flow: a Tank (walls.hpp) and a Bed (bed.hpp: particles, from fill_tank + settle or a
+// saved file) plus a ContactLaw and DemSettings build a DemSystem. Each step() takes the tank
+// frame's kinematics (FrameKinematics: acceleration of the frame origin, angular velocity and
+// acceleration, gravity, all in the tank frame) and returns a StepOutput: the wrench the cargo
+// exerts on the tank about the tank frame origin, the cargo's centre of mass, its kinetic and
+// elastic energy, the largest overlap and the contact counts.
+//
+// Equations (physics-notes.md): for a particle at r with velocity v (both relative to B)
+//   m dv/dt = F_contact + m (g_B - a_O - alpha x r - omega x (omega x r) - 2 omega x v)
+//   I dw/dt = T_contact - I (alpha + omega x w)      (w = spin relative to B, I = 2/5 m r^2)
+// integrated with velocity Verlet (kick-drift-kick, second order, symplectic for conservative
+// forces). Velocity-dependent terms (dashpots, Coriolis) use the half-step velocity, the
+// Coriolis term a predicted full-step velocity.
+//
+// Parallelism and determinism: particles are processed in fixed blocks of kBlockSize; pair
+// forces are computed once per pair (half Verlet list) by the lower-index particle, which
+// stores the reaction for the other; a second pass gathers reactions in a fixed order. No
+// atomics, no order-dependent float sums: results are bit-identical for any thread count.
+#pragma once
+
+#include <cstdint>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "core/core.hpp"
+#include "dem/bed.hpp"
+#include "dem/walls.hpp"
+
+namespace silodyn::dem {
+
+enum class NormalModel : uint8_t { Linear, Hertz };
+
+// The contact law, the same for particle-particle and particle-wall contacts (walls act as a
+// particle of infinite mass and radius).
+struct ContactLaw {
+  NormalModel model = NormalModel::Linear;
+  // Linear spring-dashpot (the paper's Table 2): F_n = max(0, k_n delta - c_n v_n).
+  double k_n = 1.12e5;  // N/m
+  double c_n = 0.7;     // N s/m
+  double k_t = 1.12e5;  // N/m, tangential spring (LIGGGHTS' hooke/stiffness convention k_t = k_n)
+  double c_t = 0.7;     // N s/m
+  // Hertz-Mindlin (used when model == Hertz), with LIGGGHTS' damping from restitution.
+  double youngs_modulus = 5.0e6;  // Pa
+  double poisson_ratio = 0.3;
+  double restitution = 0.9;
+  // Coulomb friction (0 turns off the tangential force and its history entirely).
+  double mu = 0.5;
+  double mu_wall = 0.5;
+  // Rolling resistance (elastic-plastic spring, LIGGGHTS epsd2): 0 = off.
+  double rolling_mu = 0.0;
+
+  bool tangential() const { return mu > 0.0 || mu_wall > 0.0; }
+  bool rolling() const { return rolling_mu > 0.0; }
+};
+
+// Runtime guards: a run that trips one stops with silodyn::SimulationStopped.
+struct Guards {
+  bool check_dt = true;                // refuse dt above the stability limit at construction
+  double max_overlap_fraction = 0.25;  // of the smaller radius of a contact
+  bool check_energy = true;            // stop when energy grows without work put in
+  double energy_tolerance = 0.1;       // allowed growth, fraction of the energy scale
+  int energy_check_interval = 50;      // steps
+};
+
+struct DemSettings {
+  double dt = 1e-4;             // s
+  double skin_fraction = 0.25;  // Verlet skin as a fraction of the largest radius
+  Guards guards;
+};
+
+// A guard stopped the run. The message names the time, the particle (by id) or wall, and
+// the quantity.
+class SimulationStopped : public Error {
+ public:
+  using Error::Error;
+};
+
+// The stability criterion for explicit integration of the contact law, stated in the docs:
+//   omega_n = sqrt(k_n / m*), omega_t = sqrt(3.5 k_t / m*) (a sphere pair's tangential mode,
+//   translation plus rotation), with m* = m_min / 2 for the lightest pair; Verlet is stable
+//   for omega dt < 2; silodyn requires dt <= 0.1 * pi / max(omega_n, omega_t), i.e. at least
+//   10 steps per (tangential or normal) half period, and c dt / m* <= 1 for the dashpots.
+//   Hertz: t_c = 2.87 (m*^2 / (R* E*^2 v_ref))^(1/5) at v_ref = 2 m/s, dt <= t_c / 10.
+struct StabilityLimit {
+  double dt_max;        // s
+  std::string reason;   // which term set the limit, with its numbers
+};
+StabilityLimit stability_limit(const ContactLaw& law, double min_mass_kg, double min_radius_m);
+// The step `dt: auto` picks: half the limit.
+inline double auto_dt(const StabilityLimit& limit) { return 0.5 * limit.dt_max; }
+
+// What one step reports (about the state at the start of the step, time `time`).
+struct StepOutput {
+  double time = 0.0;         // s
+  Wrench wall_wrench;        // cargo on the tank, about the tank frame origin, in B (N, N m)
+  Vec3 cog = Vec3::Zero();   // cargo centre of mass in B, m
+  double kinetic_energy = 0.0;  // J, relative to B (translation + spin)
+  double elastic_energy = 0.0;  // J, stored in contact springs
+  double body_work = 0.0;       // J, work of gravity and frame forces on the cargo since start
+  double max_overlap = 0.0;           // m
+  double max_overlap_fraction = 0.0;  // of the smaller radius
+  uint32_t pair_contacts = 0;
+  uint32_t wall_contacts = 0;
+};
+
+struct MassProperties {
+  double mass = 0.0;                    // kg
+  Vec3 cog = Vec3::Zero();              // m, in B
+  Mat3 inertia_cog = Mat3::Zero();      // kg m^2, about the cog, axes of B
+};
+
+class DemSystem {
+ public:
+  // Validates everything (dt against the stability limit unless guards.check_dt is off, the
+  // bed's arrays, the law's values) and throws silodyn::Error with what/limit/fix.
+  DemSystem(const Tank& tank, const ContactLaw& law, const DemSettings& settings, const Bed& bed);
+  ~DemSystem();
+  DemSystem(DemSystem&&) noexcept;
+  DemSystem& operator=(DemSystem&&) noexcept;
+
+  // Advances one step dt under the given frame kinematics. Throws SimulationStopped.
+  StepOutput step(const FrameKinematics& frame);
+
+  // Temporary extra damping for settling: contact damping ratio `zeta` (replaces c_n, c_t)
+  // and a global viscous drag `drag_rate` (1/s) on translation and spin. Off by default.
+  void set_settle_damping(double zeta, double drag_rate);
+  void clear_settle_damping();
+
+  double time() const;
+  double dt() const;
+  size_t size() const;
+  uint64_t steps() const;
+  uint64_t neighbor_rebuilds() const;
+  // Hash of positions, velocities and spins in id order (and the time): equal hashes mean
+  // bit-identical states.
+  uint64_t state_hash() const;
+  // The current particles as a Bed (id order), e.g. to save a settled bed.
+  Bed bed() const;
+  MassProperties mass_properties() const;
+  double total_mass() const;
+  Vec3 position(uint32_t id) const;
+  Vec3 velocity(uint32_t id) const;
+  Vec3 spin(uint32_t id) const;
+  void set_velocity(uint32_t id, const Vec3& v);  // for tests and initial conditions
+  void set_spin(uint32_t id, const Vec3& w);
+  const StabilityLimit& limit() const;
+
+ private:
+  struct Impl;
+  std::unique_ptr<Impl> impl_;
+};
+
+// ---- fill and settle --------------------------------------------------------------------
+
+struct FillSpec {
+  // Exactly one of count / target_mass_kg is used: count when > 0.
+  uint32_t count = 0;
+  double target_mass_kg = 0.0;
+  double radius_m = 0.0448;     // mean radius
+  double radius_spread = 0.0;   // relative half width of a uniform size distribution (0.05 = +-5 %)
+  double density = 2500.0;      // kg/m^3
+  uint64_t seed = 1;
+  double max_fill_height_fraction = 1.0;  // insert only below lo.z + fraction * height
+};
+
+// Seeded random sequential insertion without overlap anywhere in the tank's interior (below
+// the fill height). Throws Error naming how many particles fitted when the tank is too full.
+Bed fill_tank(const Tank& tank, const FillSpec& spec);
+
+struct SettleSpec {
+  double zeta = 0.5;              // contact damping ratio while settling
+  double drag_rate = 5.0;         // 1/s global viscous drag while settling (terminal speed g/5)
+  double min_time_s = 0.3;        // settle at least this long
+  double max_time_s = 10.0;       // give up (Error) after this long
+  double ke_per_weight = 1e-5;    // at rest when KE / (m g r_mean) below this, per particle
+  FrameKinematics frame;          // gravity only by default
+};
+struct SettleReport {
+  double time_s;        // simulated settling time
+  double kinetic_energy;
+  uint64_t steps;
+};
+// Runs the system under spec.frame with extra damping until the bed is at rest, then removes
+// the extra damping. Throws Error if not at rest by max_time_s.
+SettleReport settle(DemSystem& system, const SettleSpec& spec);
+
+}  // namespace silodyn::dem

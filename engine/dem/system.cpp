@@ -1,0 +1,937 @@
+// DemSystem: particle state (structure of arrays, sorted by cell), the Verlet neighbour lists
+// for pairs and walls with contact history that survives rebuilds, the two-pass
+// deterministic force loop, the integrator and the runtime guards.
+#include <tbb/blocked_range.h>
+#include <tbb/parallel_for.h>
+
+#include <algorithm>
+#include <cmath>
+#include <limits>
+#include <numeric>
+#include <sstream>
+
+#include "dem/contact.hpp"
+#include "dem/dem.hpp"
+
+namespace silodyn::dem {
+
+namespace {
+
+constexpr uint32_t kBlockSize = 256;  // particles per task; fixed so reductions are deterministic
+constexpr uint32_t kNone = std::numeric_limits<uint32_t>::max();
+
+std::string fmt(double v) {
+  std::ostringstream s;
+  s.precision(4);
+  s << v;
+  return s.str();
+}
+
+template <class F>
+void for_blocks(uint32_t n_blocks, F&& f) {
+  tbb::parallel_for(tbb::blocked_range<uint32_t>(0, n_blocks, 1),
+                    [&](const tbb::blocked_range<uint32_t>& r) {
+                      for (uint32_t b = r.begin(); b != r.end(); ++b) f(b);
+                    },
+                    tbb::simple_partitioner());
+}
+
+// Per-block partial results of the force pass.
+struct ForceSums {
+  double wf[3] = {0, 0, 0};  // wall force on tank
+  double wt[3] = {0, 0, 0};  // wall torque on tank about O
+  double elastic = 0.0;
+  double max_ov = 0.0, max_ov_frac = 0.0;
+  uint32_t max_ov_id = kNone;
+  uint32_t pair_contacts = 0, wall_contacts = 0;
+};
+
+// Per-block partial results of the integration pass.
+struct MoveSums {
+  double ke = 0.0;
+  double work = 0.0;
+  double work_abs = 0.0;
+  double mx[3] = {0, 0, 0};
+  double max_disp2 = 0.0;
+  uint32_t bad_index = kNone;  // first particle with a non-finite value
+};
+
+}  // namespace
+
+StabilityLimit stability_limit(const ContactLaw& law, double min_mass, double min_radius) {
+  const double m_star = 0.5 * min_mass;
+  StabilityLimit out{std::numeric_limits<double>::infinity(), ""};
+  auto consider = [&](double dt_max, const std::string& why) {
+    if (dt_max < out.dt_max) out = {dt_max, why};
+  };
+  if (law.model == NormalModel::Linear) {
+    const double w_n = std::sqrt(law.k_n / m_star);
+    consider(0.1 * kPi / w_n, "normal spring: dt <= 0.1 pi / omega_n, omega_n = sqrt(k_n / m*) = " +
+                                  fmt(w_n) + " rad/s (k_n = " + fmt(law.k_n) +
+                                  " N/m, m* = " + fmt(m_star) + " kg, lightest pair)");
+    if (law.tangential()) {
+      const double w_t = std::sqrt(3.5 * law.k_t / m_star);
+      consider(0.1 * kPi / w_t,
+               "tangential spring: dt <= 0.1 pi / omega_t, omega_t = sqrt(3.5 k_t / m*) = " +
+                   fmt(w_t) + " rad/s (k_t = " + fmt(law.k_t) + " N/m, m* = " + fmt(m_star) +
+                   " kg)");
+      if (law.c_t > 0.0)
+        consider(m_star / (3.5 * law.c_t),
+                 "tangential dashpot: dt <= m* / (3.5 c_t) (c_t = " + fmt(law.c_t) + " N s/m)");
+    }
+    if (law.c_n > 0.0)
+      consider(m_star / law.c_n, "normal dashpot: dt <= m* / c_n (c_n = " + fmt(law.c_n) + " N s/m)");
+  } else {
+    const double nu = law.poisson_ratio;
+    const double e_star = law.youngs_modulus / (2.0 * (1.0 - nu * nu));
+    const double r_star = 0.5 * min_radius;
+    const double v_ref = 2.0;
+    const double t_c = 2.87 * std::pow(m_star * m_star / (r_star * e_star * e_star * v_ref), 0.2);
+    consider(0.1 * t_c, "Hertz contact time t_c = 2.87 (m*^2/(R* E*^2 v))^(1/5) = " + fmt(t_c) +
+                            " s at v = 2 m/s (E = " + fmt(law.youngs_modulus) +
+                            " Pa, m* = " + fmt(m_star) + " kg): dt <= t_c / 10");
+  }
+  return out;
+}
+
+struct DemSystem::Impl {
+  // ---- description (immutable after construction) ----
+  Tank tank;
+  ContactLaw law;
+  DemSettings settings;
+  StabilityLimit limit;
+  std::vector<double> densities;
+  bool has_tangential = false, has_rolling = false;
+  double skin = 0.0, r_max = 0.0, r_mean = 0.0, total_mass = 0.0;
+
+  // ---- particle state, SoA, in cell order ----
+  uint32_t n = 0;
+  std::vector<double> px, py, pz, vx, vy, vz, wx, wy, wz;
+  std::vector<double> fx, fy, fz, tx, ty, tz;
+  std::vector<double> rad, mass, inv_mass, inv_inertia;
+  std::vector<uint32_t> id, material, index_of_id;
+  std::vector<double> bx, by, bz;  // positions at the last neighbour build
+
+  // ---- neighbour lists (CSR) and histories ----
+  std::vector<uint32_t> pair_begin, pair_j;
+  std::vector<double> pair_hist, pair_roll;  // 3 per pair each
+  std::vector<double> pair_out;              // 6 per pair: force and torque on j
+  std::vector<uint32_t> rev_begin, rev_pair;
+  std::vector<uint32_t> wall_begin, wall_elem;
+  std::vector<double> wall_hist, wall_roll;  // 3 per wall candidate each
+
+  // ---- grid fixed to the tank ----
+  double cell = 0.0;
+  Vec3 grid_lo = Vec3::Zero();
+  int nc[3] = {1, 1, 1};
+  double inv_edge[3] = {1, 1, 1};
+  std::vector<uint32_t> cell_start;               // particles sorted by cell
+  std::vector<uint32_t> global_elems;             // Plane elements: checked for everyone
+  std::vector<uint32_t> elem_cell_begin, elem_cell_list;  // finite elements binned in cells
+
+  // ---- time, guards, energy ----
+  double t = 0.0;
+  uint64_t step_count = 0, rebuilds = 0;
+  bool need_rebuild = true;
+  bool primed = false;  // v holds v_{n-1/2} (true) or v_0 (false)
+  double body_work = 0.0, body_work_abs = 0.0;
+  double energy0 = -1.0;
+  double settle_zeta = -1.0, drag_rate = 0.0;
+
+  std::vector<ForceSums> fsums;
+  std::vector<MoveSums> msums;
+
+  uint32_t n_blocks() const { return (n + kBlockSize - 1) / kBlockSize; }
+
+  // ---------------------------------------------------------------------------------------
+  void init_grid() {
+    cell = 2.0 * r_max + skin;
+    const Vec3 lo = tank.lo - Vec3::Constant(cell);
+    const Vec3 hi = tank.hi + Vec3::Constant(cell);
+    grid_lo = lo;
+    for (int d = 0; d < 3; ++d) {
+      const double extent = hi[d] - lo[d];
+      nc[d] = std::max(1, static_cast<int>(std::floor(extent / cell)));
+      // Cap the grid size; beyond this cells just get larger than needed.
+      while (static_cast<double>(nc[0]) * nc[1] * nc[2] > 4.0e7 && nc[d] > 1) nc[d] /= 2;
+    }
+    for (int d = 0; d < 3; ++d) inv_edge[d] = nc[d] / (hi[d] - lo[d]);  // edge >= cell
+    // Bin finite wall elements into every cell their box (grown by r_max + skin) touches.
+    const size_t ncells = static_cast<size_t>(nc[0]) * nc[1] * nc[2];
+    std::vector<std::vector<uint32_t>> bins(ncells);
+    for (uint32_t e = 0; e < tank.elements.size(); ++e) {
+      const WallElement& w = tank.elements[e];
+      if (w.kind == WallKind::Plane) {
+        global_elems.push_back(e);
+        continue;
+      }
+      Vec3 blo, bhi;
+      wall_bounds(w, blo, bhi);
+      int c0[3], c1[3];
+      for (int d = 0; d < 3; ++d) {
+        c0[d] = cell_coord(blo[d] - r_max - skin, d);
+        c1[d] = cell_coord(bhi[d] + r_max + skin, d);
+      }
+      for (int k = c0[2]; k <= c1[2]; ++k)
+        for (int j = c0[1]; j <= c1[1]; ++j)
+          for (int i = c0[0]; i <= c1[0]; ++i) bins[cell_index(i, j, k)].push_back(e);
+    }
+    elem_cell_begin.assign(ncells + 1, 0);
+    for (size_t c = 0; c < ncells; ++c)
+      elem_cell_begin[c + 1] = elem_cell_begin[c] + static_cast<uint32_t>(bins[c].size());
+    elem_cell_list.resize(elem_cell_begin[ncells]);
+    for (size_t c = 0; c < ncells; ++c)
+      std::copy(bins[c].begin(), bins[c].end(), elem_cell_list.begin() + elem_cell_begin[c]);
+  }
+
+  int cell_coord(double x, int d) const {
+    const double f = (x - grid_lo[d]) * inv_edge[d];
+    if (!(f >= 0.0)) return 0;  // also NaN
+    if (f >= nc[d]) return nc[d] - 1;
+    return static_cast<int>(f);
+  }
+  size_t cell_index(int i, int j, int k) const {
+    return (static_cast<size_t>(k) * nc[1] + j) * nc[0] + i;
+  }
+  size_t cell_of(uint32_t p) const {
+    return cell_index(cell_coord(px[p], 0), cell_coord(py[p], 1), cell_coord(pz[p], 2));
+  }
+
+  // ---------------------------------------------------------------------------------------
+  // Sort particles by cell, rebuild pair and wall lists, carry contact history over.
+  void rebuild() {
+    const size_t ncells = static_cast<size_t>(nc[0]) * nc[1] * nc[2];
+    // 1. counting sort by cell (stable, so the order is a pure function of the state)
+    std::vector<uint32_t> cell_of_old(n);
+    for (uint32_t p = 0; p < n; ++p) cell_of_old[p] = static_cast<uint32_t>(cell_of(p));
+    cell_start.assign(ncells + 1, 0);
+    for (uint32_t p = 0; p < n; ++p) ++cell_start[cell_of_old[p] + 1];
+    for (size_t c = 0; c < ncells; ++c) cell_start[c + 1] += cell_start[c];
+    std::vector<uint32_t> old_of_new(n), fill(cell_start.begin(), cell_start.end() - 1);
+    for (uint32_t p = 0; p < n; ++p) old_of_new[fill[cell_of_old[p]]++] = p;
+    std::vector<uint32_t> new_of_old(n);
+    for (uint32_t i = 0; i < n; ++i) new_of_old[old_of_new[i]] = i;
+    permute_particles(old_of_new);
+
+    // 2. pair list: for each i, neighbours j > i within r_i + r_j + skin
+    std::vector<uint32_t> count(n + 1, 0);
+    std::vector<uint32_t> new_begin(n + 1, 0);
+    auto scan = [&](uint32_t i, auto&& visit) {
+      const int ci = cell_coord(px[i], 0), cj = cell_coord(py[i], 1), ck = cell_coord(pz[i], 2);
+      for (int k = std::max(0, ck - 1); k <= std::min(nc[2] - 1, ck + 1); ++k)
+        for (int j = std::max(0, cj - 1); j <= std::min(nc[1] - 1, cj + 1); ++j)
+          for (int ii = std::max(0, ci - 1); ii <= std::min(nc[0] - 1, ci + 1); ++ii) {
+            const size_t c = cell_index(ii, j, k);
+            for (uint32_t q = std::max(cell_start[c], i + 1); q < cell_start[c + 1]; ++q) {
+              const double dx = px[i] - px[q], dy = py[i] - py[q], dz = pz[i] - pz[q];
+              const double cut = rad[i] + rad[q] + skin;
+              if (dx * dx + dy * dy + dz * dz < cut * cut) visit(q);
+            }
+          }
+    };
+    const uint32_t nb = n_blocks();
+    for_blocks(nb, [&](uint32_t b) {
+      const uint32_t end = std::min(n, (b + 1) * kBlockSize);
+      for (uint32_t i = b * kBlockSize; i < end; ++i) {
+        uint32_t c = 0;
+        scan(i, [&](uint32_t) { ++c; });
+        count[i] = c;
+      }
+    });
+    for (uint32_t i = 0; i < n; ++i) new_begin[i + 1] = new_begin[i] + count[i];
+    const uint32_t npairs = new_begin[n];
+    std::vector<uint32_t> new_j(npairs);
+    std::vector<double> new_hist(has_tangential ? 3 * size_t(npairs) : 0, 0.0);
+    std::vector<double> new_roll(has_rolling ? 3 * size_t(npairs) : 0, 0.0);
+    for_blocks(nb, [&](uint32_t b) {
+      const uint32_t end = std::min(n, (b + 1) * kBlockSize);
+      for (uint32_t i = b * kBlockSize; i < end; ++i) {
+        uint32_t w = new_begin[i];
+        scan(i, [&](uint32_t q) { new_j[w++] = q; });
+        std::sort(new_j.begin() + new_begin[i], new_j.begin() + new_begin[i + 1]);
+        if (!has_tangential && !has_rolling) continue;
+        // carry history over from the old list (old indices)
+        for (uint32_t p = new_begin[i]; p < new_begin[i + 1]; ++p) {
+          const uint32_t oi = old_of_new[i], oj = old_of_new[new_j[p]];
+          const uint32_t owner = std::min(oi, oj), other = std::max(oi, oj);
+          const double sign = oi < oj ? 1.0 : -1.0;
+          if (pair_begin.size() != size_t(n) + 1) continue;
+          for (uint32_t op = pair_begin[owner]; op < pair_begin[owner + 1]; ++op) {
+            if (pair_j[op] != other) continue;
+            for (int d = 0; d < 3; ++d) {
+              if (has_tangential) new_hist[3 * size_t(p) + d] = sign * pair_hist[3 * size_t(op) + d];
+              if (has_rolling) new_roll[3 * size_t(p) + d] = sign * pair_roll[3 * size_t(op) + d];
+            }
+            break;
+          }
+        }
+      }
+    });
+    // 3. wall candidates
+    std::vector<uint32_t> wcount(n, 0), new_wbegin(n + 1, 0);
+    auto scan_walls = [&](uint32_t i, auto&& visit) {
+      const Vec3 c(px[i], py[i], pz[i]);
+      const double lim = rad[i] + skin;
+      for (uint32_t e : global_elems)
+        if (wall_distance(tank.elements[e], c) < lim) visit(e);
+      const size_t cc = cell_of(i);
+      for (uint32_t k = elem_cell_begin[cc]; k < elem_cell_begin[cc + 1]; ++k) {
+        const uint32_t e = elem_cell_list[k];
+        if (wall_distance(tank.elements[e], c) < lim) visit(e);
+      }
+    };
+    for_blocks(nb, [&](uint32_t b) {
+      const uint32_t end = std::min(n, (b + 1) * kBlockSize);
+      for (uint32_t i = b * kBlockSize; i < end; ++i) {
+        uint32_t c = 0;
+        scan_walls(i, [&](uint32_t) { ++c; });
+        wcount[i] = c;
+      }
+    });
+    for (uint32_t i = 0; i < n; ++i) new_wbegin[i + 1] = new_wbegin[i] + wcount[i];
+    const uint32_t nw = new_wbegin[n];
+    std::vector<uint32_t> new_welem(nw);
+    std::vector<double> new_whist(has_tangential ? 3 * size_t(nw) : 0, 0.0);
+    std::vector<double> new_wroll(has_rolling ? 3 * size_t(nw) : 0, 0.0);
+    for_blocks(nb, [&](uint32_t b) {
+      const uint32_t end = std::min(n, (b + 1) * kBlockSize);
+      for (uint32_t i = b * kBlockSize; i < end; ++i) {
+        uint32_t w = new_wbegin[i];
+        scan_walls(i, [&](uint32_t e) { new_welem[w++] = e; });
+        std::sort(new_welem.begin() + new_wbegin[i], new_welem.begin() + new_wbegin[i + 1]);
+        if ((!has_tangential && !has_rolling) || wall_begin.size() != size_t(n) + 1) continue;
+        const uint32_t oi = old_of_new[i];
+        for (uint32_t p = new_wbegin[i]; p < new_wbegin[i + 1]; ++p) {
+          for (uint32_t op = wall_begin[oi]; op < wall_begin[oi + 1]; ++op) {
+            if (wall_elem[op] != new_welem[p]) continue;
+            for (int d = 0; d < 3; ++d) {
+              if (has_tangential) new_whist[3 * size_t(p) + d] = wall_hist[3 * size_t(op) + d];
+              if (has_rolling) new_wroll[3 * size_t(p) + d] = wall_roll[3 * size_t(op) + d];
+            }
+            break;
+          }
+        }
+      }
+    });
+    pair_begin.swap(new_begin);
+    pair_j.swap(new_j);
+    pair_hist.swap(new_hist);
+    pair_roll.swap(new_roll);
+    pair_out.assign(6 * size_t(npairs), 0.0);
+    wall_begin.swap(new_wbegin);
+    wall_elem.swap(new_welem);
+    wall_hist.swap(new_whist);
+    wall_roll.swap(new_wroll);
+    // 4. reverse list: for each j, the pairs where it is the second particle, in pair order
+    rev_begin.assign(n + 1, 0);
+    for (uint32_t p = 0; p < npairs; ++p) ++rev_begin[pair_j[p] + 1];
+    for (uint32_t i = 0; i < n; ++i) rev_begin[i + 1] += rev_begin[i];
+    rev_pair.resize(npairs);
+    std::vector<uint32_t> rfill(rev_begin.begin(), rev_begin.end() - 1);
+    for (uint32_t i = 0; i < n; ++i)
+      for (uint32_t p = pair_begin[i]; p < pair_begin[i + 1]; ++p) rev_pair[rfill[pair_j[p]]++] = p;
+    // 5. remember where particles were
+    bx = px;
+    by = py;
+    bz = pz;
+    ++rebuilds;
+    need_rebuild = false;
+  }
+
+  void permute_particles(const std::vector<uint32_t>& old_of_new) {
+    auto apply = [&](auto& v) {
+      using T = typename std::decay_t<decltype(v)>::value_type;
+      std::vector<T> out(v.size());
+      for (uint32_t i = 0; i < n; ++i) out[i] = v[old_of_new[i]];
+      v.swap(out);
+    };
+    apply(px), apply(py), apply(pz), apply(vx), apply(vy), apply(vz);
+    apply(wx), apply(wy), apply(wz), apply(rad), apply(mass), apply(inv_mass);
+    apply(inv_inertia), apply(id), apply(material);
+    for (uint32_t i = 0; i < n; ++i) index_of_id[id[i]] = i;
+  }
+
+  detail::LawParams params() const {
+    detail::LawParams p{};
+    p.k_n = law.k_n;
+    p.c_n = law.c_n;
+    p.k_t = law.k_t;
+    p.c_t = law.c_t;
+    const double nu = law.poisson_ratio, e = law.youngs_modulus;
+    p.e_star_pair = e / (2.0 * (1.0 - nu * nu));
+    p.g_star_pair = e / (4.0 * (2.0 - nu) * (1.0 + nu));
+    p.e_star_wall = p.e_star_pair;
+    p.g_star_wall = p.g_star_pair;
+    const double ln_e = std::log(std::max(law.restitution, 1e-12));
+    const double beta = ln_e / std::sqrt(ln_e * ln_e + kPi * kPi);
+    p.beta_damp = -2.0 * std::sqrt(5.0 / 6.0) * beta;
+    p.mu = law.mu;
+    p.mu_wall = law.mu_wall;
+    p.rolling_mu = law.rolling_mu;
+    p.dt = settings.dt;
+    p.settle_zeta = settle_zeta;
+    return p;
+  }
+
+  // ---------------------------------------------------------------------------------------
+  // Pass A: contact forces at x_n (velocities v_{n-1/2}). Each pair once, by its owner.
+  template <NormalModel kModel, bool kTangential, bool kRolling>
+  void force_pass(const detail::LawParams& lp) {
+    const uint32_t nb = n_blocks();
+    for_blocks(nb, [&](uint32_t b) {
+      ForceSums s;
+      const uint32_t end = std::min(n, (b + 1) * kBlockSize);
+      for (uint32_t i = b * kBlockSize; i < end; ++i) {
+        double fxi = 0, fyi = 0, fzi = 0, txi = 0, tyi = 0, tzi = 0;
+        const double xi = px[i], yi = py[i], zi = pz[i], ri = rad[i];
+        double max_frac = 0.0, max_ov = 0.0;
+        for (uint32_t p = pair_begin[i]; p < pair_begin[i + 1]; ++p) {
+          const uint32_t j = pair_j[p];
+          double* out = &pair_out[6 * size_t(p)];
+          const double dx = xi - px[j], dy = yi - py[j], dz = zi - pz[j];
+          const double rs = ri + rad[j];
+          const double d2 = dx * dx + dy * dy + dz * dz;
+          if (d2 >= rs * rs) {
+            out[0] = out[1] = out[2] = out[3] = out[4] = out[5] = 0.0;
+            if constexpr (kTangential) {
+              double* h = &pair_hist[3 * size_t(p)];
+              h[0] = h[1] = h[2] = 0.0;
+            }
+            if constexpr (kRolling) {
+              double* h = &pair_roll[3 * size_t(p)];
+              h[0] = h[1] = h[2] = 0.0;
+            }
+            continue;
+          }
+          const double d = std::sqrt(d2);
+          const double inv_d = d > 0.0 ? 1.0 / d : 0.0;
+          const double nrm[3] = {d > 0.0 ? dx * inv_d : 0.0, d > 0.0 ? dy * inv_d : 0.0,
+                                 d > 0.0 ? dz * inv_d : 1.0};
+          const double overlap = rs - d;
+          const double mi = mass[i], mj = mass[j];
+          const detail::ContactGeometry g{overlap, ri * rad[j] / rs, mi * mj / (mi + mj)};
+          const double vrx = vx[i] - vx[j], vry = vy[i] - vy[j], vrz = vz[i] - vz[j];
+          const double v_n = vrx * nrm[0] + vry * nrm[1] + vrz * nrm[2];
+          const detail::NormalResult nr = detail::normal_force<kModel>(lp, g, v_n, false);
+          s.elastic += nr.energy;
+          ++s.pair_contacts;
+          const double frac = overlap / std::min(ri, rad[j]);
+          if (frac > max_frac) max_frac = frac, max_ov = overlap;
+          double ffx = nr.fn * nrm[0], ffy = nr.fn * nrm[1], ffz = nr.fn * nrm[2];
+          double tjx = 0, tjy = 0, tjz = 0;  // torque on j
+          if constexpr (kTangential) {
+            const double ai = ri - 0.5 * overlap, aj = rad[j] - 0.5 * overlap;
+            // relative surface velocity: v_r - (a_i w_i + a_j w_j) x n
+            const double sx = ai * wx[i] + aj * wx[j], sy = ai * wy[i] + aj * wy[j],
+                         sz = ai * wz[i] + aj * wz[j];
+            const double cx = sy * nrm[2] - sz * nrm[1], cy = sz * nrm[0] - sx * nrm[2],
+                         cz = sx * nrm[1] - sy * nrm[0];
+            const double vt[3] = {vrx - v_n * nrm[0] - cx, vry - v_n * nrm[1] - cy,
+                                  vrz - v_n * nrm[2] - cz};
+            double ft[3];
+            detail::tangential_force(&pair_hist[3 * size_t(p)], nrm, vt, nr.k_t, nr.c_t, lp.mu,
+                                     nr.fn, lp.dt, ft, s.elastic);
+            ffx += ft[0], ffy += ft[1], ffz += ft[2];
+            // torque on i: -a_i n x F_t ; on j: -a_j n x F_t
+            const double nx_ft[3] = {nrm[1] * ft[2] - nrm[2] * ft[1], nrm[2] * ft[0] - nrm[0] * ft[2],
+                                     nrm[0] * ft[1] - nrm[1] * ft[0]};
+            txi -= ai * nx_ft[0], tyi -= ai * nx_ft[1], tzi -= ai * nx_ft[2];
+            tjx = -aj * nx_ft[0], tjy = -aj * nx_ft[1], tjz = -aj * nx_ft[2];
+          }
+          if constexpr (kRolling) {
+            const double w_r[3] = {wx[i] - wx[j], wy[i] - wy[j], wz[i] - wz[j]};
+            double tr[3];
+            detail::rolling_torque(&pair_roll[3 * size_t(p)], w_r, nr.k_n_now, g.r_eff,
+                                   lp.rolling_mu, nr.fn, lp.dt, tr);
+            txi += tr[0], tyi += tr[1], tzi += tr[2];
+            tjx -= tr[0], tjy -= tr[1], tjz -= tr[2];
+          }
+          fxi += ffx, fyi += ffy, fzi += ffz;
+          out[0] = -ffx, out[1] = -ffy, out[2] = -ffz;
+          out[3] = tjx, out[4] = tjy, out[5] = tjz;
+        }
+        // walls
+        const uint32_t wb = wall_begin[i], we = wall_begin[i + 1];
+        if (wb != we) {
+          const Vec3 c(xi, yi, zi);
+          constexpr int kMaxHits = 32;
+          WallHit hits[kMaxHits];
+          uint32_t slot[kMaxHits];
+          int nh = 0;
+          for (uint32_t k = wb; k < we && nh < kMaxHits; ++k) {
+            const WallElement& w = tank.elements[wall_elem[k]];
+            if (wall_hit(w, c, ri, hits[nh])) {
+              slot[nh++] = k;
+            } else {
+              if constexpr (kTangential) {
+                double* h = &wall_hist[3 * size_t(k)];
+                h[0] = h[1] = h[2] = 0.0;
+              }
+              if constexpr (kRolling) {
+                double* h = &wall_roll[3 * size_t(k)];
+                h[0] = h[1] = h[2] = 0.0;
+              }
+            }
+          }
+          // Triangle meshes: an edge or vertex hit duplicates a face hit of the same wall (or
+          // another edge hit at the same point); keep the face hit only.
+          for (int h = 0; h < nh; ++h) {
+            const WallElement& w = tank.elements[wall_elem[slot[h]]];
+            bool skip = false;
+            if (w.kind == WallKind::Triangle && !hits[h].face) {
+              for (int o = 0; o < nh && !skip; ++o) {
+                if (o == h) continue;
+                const WallElement& wo = tank.elements[wall_elem[slot[o]]];
+                if (wo.wall != w.wall || wo.kind != WallKind::Triangle) continue;
+                if (hits[o].face) skip = true;
+                else if (o < h && (hits[o].point - hits[h].point).squaredNorm() < 1e-18 * ri * ri)
+                  skip = true;
+              }
+            }
+            const uint32_t k = slot[h];
+            if (skip) {
+              if constexpr (kTangential) {
+                double* hh = &wall_hist[3 * size_t(k)];
+                hh[0] = hh[1] = hh[2] = 0.0;
+              }
+              continue;
+            }
+            const WallHit& hit = hits[h];
+            const double nrm[3] = {hit.normal[0], hit.normal[1], hit.normal[2]};
+            const double overlap = hit.overlap;
+            const detail::ContactGeometry g{overlap, ri, mass[i]};
+            const double v_n = vx[i] * nrm[0] + vy[i] * nrm[1] + vz[i] * nrm[2];
+            const detail::NormalResult nr = detail::normal_force<kModel>(lp, g, v_n, true);
+            s.elastic += nr.energy;
+            ++s.wall_contacts;
+            const double frac = overlap / ri;
+            if (frac > max_frac) max_frac = frac, max_ov = overlap;
+            double ffx = nr.fn * nrm[0], ffy = nr.fn * nrm[1], ffz = nr.fn * nrm[2];
+            if constexpr (kTangential) {
+              const double a = ri - overlap;
+              const double cx = a * (wy[i] * nrm[2] - wz[i] * nrm[1]);
+              const double cy = a * (wz[i] * nrm[0] - wx[i] * nrm[2]);
+              const double cz = a * (wx[i] * nrm[1] - wy[i] * nrm[0]);
+              const double vt[3] = {vx[i] - v_n * nrm[0] - cx, vy[i] - v_n * nrm[1] - cy,
+                                    vz[i] - v_n * nrm[2] - cz};
+              double ft[3];
+              detail::tangential_force(&wall_hist[3 * size_t(k)], nrm, vt, nr.k_t, nr.c_t,
+                                       lp.mu_wall, nr.fn, lp.dt, ft, s.elastic);
+              ffx += ft[0], ffy += ft[1], ffz += ft[2];
+              txi -= a * (nrm[1] * ft[2] - nrm[2] * ft[1]);
+              tyi -= a * (nrm[2] * ft[0] - nrm[0] * ft[2]);
+              tzi -= a * (nrm[0] * ft[1] - nrm[1] * ft[0]);
+            }
+            if constexpr (kRolling) {
+              const double w_r[3] = {wx[i], wy[i], wz[i]};
+              double tr[3];
+              detail::rolling_torque(&wall_roll[3 * size_t(k)], w_r, nr.k_n_now, ri,
+                                     lp.rolling_mu, nr.fn, lp.dt, tr);
+              txi += tr[0], tyi += tr[1], tzi += tr[2];
+              // the wall takes the opposite torque
+              s.wt[0] -= tr[0], s.wt[1] -= tr[1], s.wt[2] -= tr[2];
+            }
+            fxi += ffx, fyi += ffy, fzi += ffz;
+            // reaction on the tank: -F at the contact point, torque about O
+            const Vec3& cp = hit.point;
+            s.wf[0] -= ffx, s.wf[1] -= ffy, s.wf[2] -= ffz;
+            s.wt[0] -= cp[1] * ffz - cp[2] * ffy;
+            s.wt[1] -= cp[2] * ffx - cp[0] * ffz;
+            s.wt[2] -= cp[0] * ffy - cp[1] * ffx;
+          }
+        }
+        fx[i] = fxi, fy[i] = fyi, fz[i] = fzi;
+        tx[i] = txi, ty[i] = tyi, tz[i] = tzi;
+        if (max_frac > s.max_ov_frac) s.max_ov_frac = max_frac, s.max_ov = max_ov, s.max_ov_id = id[i];
+      }
+      fsums[b] = s;
+    });
+  }
+
+  // Pass B: gather reactions, add body forces, finish v_n, kick to v_{n+1/2}, drift to x_{n+1}.
+  void move_pass(const FrameKinematics& fk) {
+    const double dt = settings.dt, h = 0.5 * dt;
+    const Vec3 g_eff = fk.gravity - fk.accel_origin;
+    const Vec3 om = fk.omega, al = fk.alpha;
+    const bool rotating = om.squaredNorm() > 0.0 || al.squaredNorm() > 0.0;
+    const double drag = drag_rate;
+    const bool primed_now = primed;
+    const uint32_t nb = n_blocks();
+    for_blocks(nb, [&](uint32_t b) {
+      MoveSums s;
+      const uint32_t end = std::min(n, (b + 1) * kBlockSize);
+      for (uint32_t j = b * kBlockSize; j < end; ++j) {
+        double Fx = fx[j], Fy = fy[j], Fz = fz[j], Tx = tx[j], Ty = ty[j], Tz = tz[j];
+        for (uint32_t k = rev_begin[j]; k < rev_begin[j + 1]; ++k) {
+          const double* o = &pair_out[6 * size_t(rev_pair[k])];
+          Fx += o[0], Fy += o[1], Fz += o[2], Tx += o[3], Ty += o[4], Tz += o[5];
+        }
+        const double im = inv_mass[j], m = mass[j], iI = inv_inertia[j];
+        // acceleration without velocity-dependent frame terms
+        double ax = Fx * im + g_eff[0], ay = Fy * im + g_eff[1], az = Fz * im + g_eff[2];
+        double ux = vx[j], uy = vy[j], uz = vz[j];  // v_{n-1/2} (or v_0)
+        double aWx = Tx * iI, aWy = Ty * iI, aWz = Tz * iI;
+        if (rotating) {
+          const double r[3] = {px[j], py[j], pz[j]};
+          // -alpha x r - omega x (omega x r)
+          const double axr[3] = {al[1] * r[2] - al[2] * r[1], al[2] * r[0] - al[0] * r[2],
+                                 al[0] * r[1] - al[1] * r[0]};
+          const double oxr[3] = {om[1] * r[2] - om[2] * r[1], om[2] * r[0] - om[0] * r[2],
+                                 om[0] * r[1] - om[1] * r[0]};
+          const double ooxr[3] = {om[1] * oxr[2] - om[2] * oxr[1], om[2] * oxr[0] - om[0] * oxr[2],
+                                  om[0] * oxr[1] - om[1] * oxr[0]};
+          ax -= axr[0] + ooxr[0], ay -= axr[1] + ooxr[1], az -= axr[2] + ooxr[2];
+          // Coriolis with v_n from the implicit half kick v_n + h 2 omega x v_n = b, solved
+          // exactly: v = (b + (c.b) c - c x b) / (1 + c.c), c = 2 h omega. A plain predictor
+          // would make the scheme first order in the Coriolis term.
+          double pvx = ux, pvy = uy, pvz = uz;
+          if (primed_now) {
+            const double b0 = ux + h * ax, b1 = uy + h * ay, b2 = uz + h * az;
+            const double c0 = 2 * h * om[0], c1 = 2 * h * om[1], c2 = 2 * h * om[2];
+            const double cb = c0 * b0 + c1 * b1 + c2 * b2;
+            const double inv = 1.0 / (1.0 + c0 * c0 + c1 * c1 + c2 * c2);
+            pvx = (b0 + cb * c0 - (c1 * b2 - c2 * b1)) * inv;
+            pvy = (b1 + cb * c1 - (c2 * b0 - c0 * b2)) * inv;
+            pvz = (b2 + cb * c2 - (c0 * b1 - c1 * b0)) * inv;
+          }
+          ax -= 2.0 * (om[1] * pvz - om[2] * pvy);
+          ay -= 2.0 * (om[2] * pvx - om[0] * pvz);
+          az -= 2.0 * (om[0] * pvy - om[1] * pvx);
+          // spin: -alpha - omega x w
+          const double ww[3] = {wx[j], wy[j], wz[j]};
+          aWx -= al[0] + (om[1] * ww[2] - om[2] * ww[1]);
+          aWy -= al[1] + (om[2] * ww[0] - om[0] * ww[2]);
+          aWz -= al[2] + (om[0] * ww[1] - om[1] * ww[0]);
+        }
+        if (drag > 0.0) {
+          ax -= drag * ux, ay -= drag * uy, az -= drag * uz;
+          aWx -= drag * wx[j], aWy -= drag * wy[j], aWz -= drag * wz[j];
+        }
+        // v_n
+        double vnx = ux, vny = uy, vnz = uz, wnx = wx[j], wny = wy[j], wnz = wz[j];
+        if (primed_now) {
+          vnx += h * ax, vny += h * ay, vnz += h * az;
+          wnx += h * aWx, wny += h * aWy, wnz += h * aWz;
+        }
+        const double I = 1.0 / iI;
+        s.ke += 0.5 * m * (vnx * vnx + vny * vny + vnz * vnz) +
+                0.5 * I * (wnx * wnx + wny * wny + wnz * wnz);
+        // power of body forces = m (a - F/m) . v_n  (+ spin drag)
+        const double bfx = ax - Fx * im, bfy = ay - Fy * im, bfz = az - Fz * im;
+        double pw = m * (bfx * vnx + bfy * vny + bfz * vnz);
+        pw += I * ((aWx - Tx * iI) * wnx + (aWy - Ty * iI) * wny + (aWz - Tz * iI) * wnz);
+        s.work += pw * dt;
+        s.work_abs += std::abs(pw) * dt;
+        s.mx[0] += m * px[j], s.mx[1] += m * py[j], s.mx[2] += m * pz[j];
+        // v_{n+1/2}, x_{n+1}
+        vnx += h * ax, vny += h * ay, vnz += h * az;
+        wnx += h * aWx, wny += h * aWy, wnz += h * aWz;
+        vx[j] = vnx, vy[j] = vny, vz[j] = vnz;
+        wx[j] = wnx, wy[j] = wny, wz[j] = wnz;
+        px[j] += dt * vnx, py[j] += dt * vny, pz[j] += dt * vnz;
+        const double ddx = px[j] - bx[j], ddy = py[j] - by[j], ddz = pz[j] - bz[j];
+        const double d2 = ddx * ddx + ddy * ddy + ddz * ddz;
+        if (d2 > s.max_disp2) s.max_disp2 = d2;
+        if (!std::isfinite(d2 + vnx + vny + vnz + wnx + wny + wnz) && s.bad_index == kNone)
+          s.bad_index = j;
+      }
+      msums[b] = s;
+    });
+  }
+
+  StepOutput step(const FrameKinematics& fk) {
+    if (need_rebuild) rebuild();
+    const detail::LawParams lp = params();
+    if (law.model == NormalModel::Linear) {
+      dispatch<NormalModel::Linear>(lp);
+    } else {
+      dispatch<NormalModel::Hertz>(lp);
+    }
+    move_pass(fk);
+    // fixed-order reductions
+    StepOutput out;
+    out.time = t;
+    double wf[3] = {0, 0, 0}, wt[3] = {0, 0, 0};
+    uint32_t ov_id = kNone;
+    for (const ForceSums& s : fsums) {
+      for (int d = 0; d < 3; ++d) wf[d] += s.wf[d], wt[d] += s.wt[d];
+      out.elastic_energy += s.elastic;
+      out.pair_contacts += s.pair_contacts;
+      out.wall_contacts += s.wall_contacts;
+      if (s.max_ov_frac > out.max_overlap_fraction)
+        out.max_overlap_fraction = s.max_ov_frac, out.max_overlap = s.max_ov, ov_id = s.max_ov_id;
+    }
+    out.wall_wrench.force = Vec3(wf[0], wf[1], wf[2]);
+    out.wall_wrench.torque = Vec3(wt[0], wt[1], wt[2]);
+    double mx[3] = {0, 0, 0}, max_disp2 = 0.0;
+    uint32_t bad = kNone;
+    for (const MoveSums& s : msums) {
+      out.kinetic_energy += s.ke;
+      body_work += s.work;
+      body_work_abs += s.work_abs;
+      for (int d = 0; d < 3; ++d) mx[d] += s.mx[d];
+      max_disp2 = std::max(max_disp2, s.max_disp2);
+      if (bad == kNone && s.bad_index != kNone) bad = s.bad_index;
+    }
+    out.body_work = body_work;
+    if (total_mass > 0.0) out.cog = Vec3(mx[0], mx[1], mx[2]) / total_mass;
+    primed = true;
+    const double t_now = t;
+    t += settings.dt;
+    ++step_count;
+    if (skin <= 0.0 || max_disp2 > 0.25 * skin * skin) need_rebuild = true;
+    check_guards(out, bad, ov_id, t_now);
+    return out;
+  }
+
+  template <NormalModel kModel>
+  void dispatch(const detail::LawParams& lp) {
+    if (has_tangential) {
+      if (has_rolling) force_pass<kModel, true, true>(lp);
+      else force_pass<kModel, true, false>(lp);
+    } else {
+      if (has_rolling) force_pass<kModel, false, true>(lp);
+      else force_pass<kModel, false, false>(lp);
+    }
+  }
+
+  void check_guards(const StepOutput& out, uint32_t bad, uint32_t ov_id, double t_now) {
+    const Guards& g = settings.guards;
+    if (bad != kNone) {
+      const uint32_t i = bad;
+      std::string what = !std::isfinite(px[i] + py[i] + pz[i]) ? "position"
+                         : !std::isfinite(vx[i] + vy[i] + vz[i]) ? "velocity"
+                                                                 : "angular velocity";
+      throw SimulationStopped("t = " + fmt(t_now) + " s, particle " + std::to_string(id[i]),
+                              "non-finite " + what + " (NaN or infinity) after the step",
+                              "finite values; check the input state, dt and the contact law");
+    }
+    if (out.max_overlap_fraction > g.max_overlap_fraction) {
+      throw SimulationStopped(
+          "t = " + fmt(t_now) + " s, particle " + std::to_string(ov_id),
+          "overlap " + fmt(out.max_overlap) + " m = " + fmt(out.max_overlap_fraction) +
+              " of the radius exceeds the limit " + fmt(g.max_overlap_fraction),
+          "overlap below the limit; the contact is too soft for the load or dt too large: raise "
+          "k_n, lower dt, or raise guards.max_overlap_fraction");
+    }
+    if (g.check_energy && step_count % static_cast<uint64_t>(g.energy_check_interval) == 0) {
+      const double e_sys = out.kinetic_energy + out.elastic_energy;
+      if (energy0 < 0.0) {
+        energy0 = e_sys;
+      } else {
+        const double scale = energy0 + body_work_abs + total_mass * kStandardGravity * r_mean;
+        const double growth = e_sys - energy0 - body_work;
+        if (growth > g.energy_tolerance * scale) {
+          throw SimulationStopped(
+              "t = " + fmt(t_now) + " s, whole bed",
+              "energy grew by " + fmt(growth) + " J more than the work put in (kinetic " +
+                  fmt(out.kinetic_energy) + " J, elastic " + fmt(out.elastic_energy) +
+                  " J, body work " + fmt(body_work) + " J): the integration is unstable",
+              "growth below " + fmt(g.energy_tolerance) + " x " + fmt(scale) +
+                  " J; lower dt (stability limit " + fmt(limit.dt_max) + " s)");
+        }
+      }
+    }
+  }
+};
+
+// -------------------------------------------------------------------------------------------
+
+DemSystem::DemSystem(const Tank& tank, const ContactLaw& law, const DemSettings& settings,
+                     const Bed& bed)
+    : impl_(std::make_unique<Impl>()) {
+  Impl& s = *impl_;
+  s.tank = tank;
+  s.law = law;
+  s.settings = settings;
+  auto positive = [](double v) { return std::isfinite(v) && v > 0.0; };
+  auto nonneg = [](double v) { return std::isfinite(v) && v >= 0.0; };
+  if (!positive(settings.dt)) throw Error("dem.dt", "found " + fmt(settings.dt) + " s", "a positive time step");
+  if (!nonneg(settings.skin_fraction))
+    throw Error("dem.skin_fraction", "found " + fmt(settings.skin_fraction), ">= 0");
+  if (law.model == NormalModel::Linear) {
+    if (!positive(law.k_n)) throw Error("contact.k_n", "found " + fmt(law.k_n) + " N/m", "> 0");
+    if (!nonneg(law.c_n)) throw Error("contact.c_n", "found " + fmt(law.c_n) + " N s/m", ">= 0");
+    if (law.tangential() && !positive(law.k_t))
+      throw Error("contact.k_t", "found " + fmt(law.k_t) + " N/m", "> 0 when friction is on");
+    if (!nonneg(law.c_t)) throw Error("contact.c_t", "found " + fmt(law.c_t) + " N s/m", ">= 0");
+  } else {
+    if (!positive(law.youngs_modulus))
+      throw Error("contact.youngs_modulus", "found " + fmt(law.youngs_modulus) + " Pa", "> 0");
+    if (!(law.poisson_ratio > -1.0 && law.poisson_ratio < 0.5))
+      throw Error("contact.poisson_ratio", "found " + fmt(law.poisson_ratio), "-1 < nu < 0.5");
+    if (!(law.restitution > 0.0 && law.restitution <= 1.0))
+      throw Error("contact.restitution", "found " + fmt(law.restitution), "0 < e <= 1");
+  }
+  if (!nonneg(law.mu) || !nonneg(law.mu_wall) || !nonneg(law.rolling_mu))
+    throw Error("contact.mu", "found mu = " + fmt(law.mu) + ", mu_wall = " + fmt(law.mu_wall) +
+                                  ", rolling_mu = " + fmt(law.rolling_mu),
+                "friction coefficients >= 0");
+  s.has_tangential = law.tangential();
+  s.has_rolling = law.rolling();
+  // particles
+  const size_t n = bed.size();
+  auto check_len = [&](size_t len, const char* name) {
+    if (len != n)
+      throw Error(std::string("bed.") + name,
+                  "has " + std::to_string(len) + " entries, positions have " + std::to_string(n),
+                  "the same length for every particle array");
+  };
+  check_len(bed.y.size(), "y"), check_len(bed.z.size(), "z"), check_len(bed.radius.size(), "radius");
+  check_len(bed.material.size(), "material");
+  const bool has_v = !bed.vx.empty();
+  if (has_v) check_len(bed.vx.size(), "vx"), check_len(bed.vy.size(), "vy"), check_len(bed.vz.size(), "vz");
+  const bool has_w = !bed.wx.empty();
+  if (has_w) check_len(bed.wx.size(), "wx"), check_len(bed.wy.size(), "wy"), check_len(bed.wz.size(), "wz");
+  if (n >= std::numeric_limits<uint32_t>::max() / 8) throw Error("bed", "too many particles", "< 5e8");
+  s.n = static_cast<uint32_t>(n);
+  s.densities = bed.densities;
+  auto zeros = [&](std::vector<double>& v) { v.assign(n, 0.0); };
+  s.px = bed.x, s.py = bed.y, s.pz = bed.z;
+  if (has_v) s.vx = bed.vx, s.vy = bed.vy, s.vz = bed.vz;
+  else zeros(s.vx), zeros(s.vy), zeros(s.vz);
+  if (has_w) s.wx = bed.wx, s.wy = bed.wy, s.wz = bed.wz;
+  else zeros(s.wx), zeros(s.wy), zeros(s.wz);
+  zeros(s.fx), zeros(s.fy), zeros(s.fz), zeros(s.tx), zeros(s.ty), zeros(s.tz);
+  s.rad = bed.radius;
+  s.material = bed.material;
+  s.mass.resize(n), s.inv_mass.resize(n), s.inv_inertia.resize(n);
+  s.id.resize(n), s.index_of_id.resize(n);
+  double min_mass = std::numeric_limits<double>::infinity(), min_r = min_mass, sum_r = 0.0;
+  for (size_t i = 0; i < n; ++i) {
+    const std::string where = "bed particle " + std::to_string(i);
+    if (!(std::isfinite(s.px[i]) && std::isfinite(s.py[i]) && std::isfinite(s.pz[i]) &&
+          std::isfinite(s.vx[i]) && std::isfinite(s.vy[i]) && std::isfinite(s.vz[i]) &&
+          std::isfinite(s.wx[i]) && std::isfinite(s.wy[i]) && std::isfinite(s.wz[i])))
+      throw Error(where, "non-finite position or velocity", "finite values");
+    if (!positive(s.rad[i])) throw Error(where, "radius " + fmt(s.rad[i]) + " m", "> 0");
+    if (s.material[i] >= s.densities.size())
+      throw Error(where, "material " + std::to_string(s.material[i]),
+                  "an index below the number of materials (" + std::to_string(s.densities.size()) + ")");
+    const double rho = s.densities[s.material[i]];
+    if (!positive(rho)) throw Error(where, "density " + fmt(rho) + " kg/m^3", "> 0");
+    const double r = s.rad[i];
+    s.mass[i] = rho * 4.0 / 3.0 * kPi * r * r * r;
+    s.inv_mass[i] = 1.0 / s.mass[i];
+    s.inv_inertia[i] = 1.0 / (0.4 * s.mass[i] * r * r);
+    s.id[i] = static_cast<uint32_t>(i);
+    s.index_of_id[i] = static_cast<uint32_t>(i);
+    min_mass = std::min(min_mass, s.mass[i]);
+    min_r = std::min(min_r, r);
+    s.r_max = std::max(s.r_max, r);
+    sum_r += r;
+    s.total_mass += s.mass[i];
+  }
+  s.r_mean = n ? sum_r / n : 0.0;
+  if (n == 0) min_mass = 1.0, min_r = 1.0, s.r_max = 0.01;
+  s.limit = stability_limit(law, min_mass, min_r);
+  if (settings.guards.check_dt && settings.dt > s.limit.dt_max) {
+    throw Error("dem.dt",
+                "time step dt = " + fmt(settings.dt) + " s exceeds the contact stability limit " +
+                    fmt(s.limit.dt_max) + " s, set by the " + s.limit.reason,
+                "dt <= " + fmt(s.limit.dt_max) + " s; fix: lower dt (or use dt \"auto\", which picks " +
+                    fmt(auto_dt(s.limit)) + " s), or soften the contact");
+  }
+  s.skin = settings.skin_fraction * s.r_max;
+  s.init_grid();
+  s.fsums.resize(s.n_blocks());
+  s.msums.resize(s.n_blocks());
+}
+
+DemSystem::~DemSystem() = default;
+DemSystem::DemSystem(DemSystem&&) noexcept = default;
+DemSystem& DemSystem::operator=(DemSystem&&) noexcept = default;
+
+StepOutput DemSystem::step(const FrameKinematics& frame) { return impl_->step(frame); }
+
+void DemSystem::set_settle_damping(double zeta, double drag_rate) {
+  impl_->settle_zeta = zeta;
+  impl_->drag_rate = drag_rate;
+}
+void DemSystem::clear_settle_damping() {
+  impl_->settle_zeta = -1.0;
+  impl_->drag_rate = 0.0;
+  impl_->energy0 = -1.0;  // energy bookkeeping restarts with the scene's own damping
+  impl_->body_work = 0.0;
+  impl_->body_work_abs = 0.0;
+}
+
+double DemSystem::time() const { return impl_->t; }
+double DemSystem::dt() const { return impl_->settings.dt; }
+size_t DemSystem::size() const { return impl_->n; }
+uint64_t DemSystem::steps() const { return impl_->step_count; }
+uint64_t DemSystem::neighbor_rebuilds() const { return impl_->rebuilds; }
+const StabilityLimit& DemSystem::limit() const { return impl_->limit; }
+double DemSystem::total_mass() const { return impl_->total_mass; }
+
+uint64_t DemSystem::state_hash() const {
+  const Impl& s = *impl_;
+  StateHasher h;
+  for (uint32_t k = 0; k < s.n; ++k) {
+    const uint32_t i = s.index_of_id[k];
+    const double v[9] = {s.px[i], s.py[i], s.pz[i], s.vx[i], s.vy[i], s.vz[i], s.wx[i], s.wy[i], s.wz[i]};
+    h.add_bytes(v, sizeof v);
+  }
+  h.add(s.t);
+  return h.value();
+}
+
+Bed DemSystem::bed() const {
+  const Impl& s = *impl_;
+  Bed b;
+  b.densities = s.densities;
+  b.tank_name = s.tank.name;
+  auto out = [&](std::vector<double>& dst, const std::vector<double>& src) {
+    dst.resize(s.n);
+    for (uint32_t k = 0; k < s.n; ++k) dst[k] = src[s.index_of_id[k]];
+  };
+  out(b.x, s.px), out(b.y, s.py), out(b.z, s.pz), out(b.vx, s.vx), out(b.vy, s.vy), out(b.vz, s.vz);
+  out(b.wx, s.wx), out(b.wy, s.wy), out(b.wz, s.wz), out(b.radius, s.rad);
+  b.material.resize(s.n);
+  for (uint32_t k = 0; k < s.n; ++k) b.material[k] = s.material[s.index_of_id[k]];
+  return b;
+}
+
+MassProperties DemSystem::mass_properties() const {
+  const Impl& s = *impl_;
+  MassProperties mp;
+  Vec3 mx = Vec3::Zero();
+  for (uint32_t k = 0; k < s.n; ++k) {
+    const uint32_t i = s.index_of_id[k];
+    mp.mass += s.mass[i];
+    mx += s.mass[i] * Vec3(s.px[i], s.py[i], s.pz[i]);
+  }
+  if (mp.mass <= 0.0) return mp;
+  mp.cog = mx / mp.mass;
+  for (uint32_t k = 0; k < s.n; ++k) {
+    const uint32_t i = s.index_of_id[k];
+    const Vec3 r = Vec3(s.px[i], s.py[i], s.pz[i]) - mp.cog;
+    const double own = 0.4 * s.mass[i] * s.rad[i] * s.rad[i];
+    mp.inertia_cog += s.mass[i] * (r.squaredNorm() * Mat3::Identity() - r * r.transpose()) +
+                      own * Mat3::Identity();
+  }
+  return mp;
+}
+
+Vec3 DemSystem::position(uint32_t id) const {
+  const uint32_t i = impl_->index_of_id.at(id);
+  return {impl_->px[i], impl_->py[i], impl_->pz[i]};
+}
+Vec3 DemSystem::velocity(uint32_t id) const {
+  const uint32_t i = impl_->index_of_id.at(id);
+  return {impl_->vx[i], impl_->vy[i], impl_->vz[i]};
+}
+Vec3 DemSystem::spin(uint32_t id) const {
+  const uint32_t i = impl_->index_of_id.at(id);
+  return {impl_->wx[i], impl_->wy[i], impl_->wz[i]};
+}
+void DemSystem::set_velocity(uint32_t id, const Vec3& v) {
+  const uint32_t i = impl_->index_of_id.at(id);
+  impl_->vx[i] = v[0], impl_->vy[i] = v[1], impl_->vz[i] = v[2];
+}
+void DemSystem::set_spin(uint32_t id, const Vec3& w) {
+  const uint32_t i = impl_->index_of_id.at(id);
+  impl_->wx[i] = w[0], impl_->wy[i] = w[1], impl_->wz[i] = w[2];
+}
+
+}  // namespace silodyn::dem

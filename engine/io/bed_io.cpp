@@ -1,0 +1,568 @@
+// Settled-bed HDF5 files (layout: engine/io/README.md), through the HDF5 C API.
+//
+// Every hid_t lives in an Hid (closed on scope exit, whatever path is taken), every HDF5 call
+// is checked, and every failure becomes a silodyn::Error "<file>: <step> failed (HDF5: ...)".
+// HDF5's automatic error printing is switched off while we are inside the library.
+#include <fcntl.h>
+#include <hdf5.h>
+#include <unistd.h>
+
+#include <algorithm>
+#include <array>
+#include <cerrno>
+#include <cmath>
+#include <cstdint>
+#include <cstdio>
+#include <cstring>
+#include <filesystem>
+#include <limits>
+#include <memory>
+#include <string>
+#include <utility>
+#include <vector>
+
+#include "core/core.hpp"
+#include "io/io.hpp"
+
+namespace silodyn::io {
+namespace {
+
+constexpr const char* kFormat = "silodyn-bed";
+constexpr uint32_t kFormatVersion = 1;
+// Rows per chunk of a particle dataset: 16384 x 3 doubles = 384 KiB, inside HDF5's default
+// 1 MiB chunk cache.
+constexpr hsize_t kChunkRows = 16384;
+constexpr unsigned kDeflateLevel = 4;
+
+// Owns one HDF5 identifier and closes it with the matching H5?close.
+class Hid {
+ public:
+  using Closer = herr_t (*)(hid_t);
+
+  Hid() = default;
+  Hid(hid_t id, Closer closer) : id_(id), closer_(closer) {}
+  Hid(Hid&& other) noexcept
+      : id_(std::exchange(other.id_, H5I_INVALID_HID)), closer_(other.closer_) {}
+  Hid& operator=(Hid&& other) noexcept {
+    if (this != &other) {
+      reset();
+      id_ = std::exchange(other.id_, H5I_INVALID_HID);
+      closer_ = other.closer_;
+    }
+    return *this;
+  }
+  Hid(const Hid&) = delete;
+  Hid& operator=(const Hid&) = delete;
+  ~Hid() { reset(); }
+
+  hid_t get() const { return id_; }
+  // Closes now and returns the close status (for a file, closing is when data is flushed).
+  herr_t close() {
+    const herr_t status = id_ >= 0 ? closer_(id_) : 0;
+    id_ = H5I_INVALID_HID;
+    return status;
+  }
+
+ private:
+  void reset() {
+    if (id_ >= 0) closer_(id_);
+    id_ = H5I_INVALID_HID;
+  }
+
+  hid_t id_ = H5I_INVALID_HID;
+  Closer closer_ = nullptr;
+};
+
+// Turns HDF5's automatic error printing off for the current thread (the error stack is per
+// thread in a thread-safe build) and restores whatever was there before on scope exit.
+class QuietHdf5 {
+ public:
+  QuietHdf5() {
+    saved_ = H5Eget_auto2(H5E_DEFAULT, &func_, &data_) >= 0;
+    H5Eset_auto2(H5E_DEFAULT, nullptr, nullptr);
+  }
+  QuietHdf5(const QuietHdf5&) = delete;
+  QuietHdf5& operator=(const QuietHdf5&) = delete;
+  ~QuietHdf5() {
+    if (saved_) H5Eset_auto2(H5E_DEFAULT, func_, data_);
+  }
+
+ private:
+  H5E_auto2_t func_ = nullptr;
+  void* data_ = nullptr;
+  bool saved_ = false;
+};
+
+herr_t collect_error(unsigned n, const H5E_error2_t* err, void* client_data) {
+  auto* descs = static_cast<std::vector<std::string>*>(client_data);
+  if (err->desc != nullptr && err->desc[0] != '\0') {
+    descs->emplace_back(err->desc);
+  } else if (n == 0 && err->func_name != nullptr) {
+    descs->emplace_back(std::string(err->func_name) + " failed");
+  }
+  return 0;
+}
+
+// " (HDF5: <outermost description>; <innermost description>)" from the current error stack,
+// or "" if the stack is empty.
+std::string hdf5_detail() {
+  std::vector<std::string> descs;
+  H5Ewalk2(H5E_DEFAULT, H5E_WALK_DOWNWARD, collect_error, &descs);
+  if (descs.empty()) return "";
+  std::string detail = " (HDF5: " + descs.front();
+  if (descs.size() > 1 && descs.back() != descs.front()) detail += "; " + descs.back();
+  return detail + ")";
+}
+
+// The file an operation is about, for error messages.
+class Site {
+ public:
+  explicit Site(const std::string& path) : path_(path) {}
+
+  [[noreturn]] void fail(const std::string& what, const std::string& allowed = "") const {
+    throw Error(path_, what, allowed);
+  }
+  [[noreturn]] void hdf5_fail(const std::string& step) const {
+    fail(step + " failed" + hdf5_detail());
+  }
+  Hid own(hid_t id, Hid::Closer closer, const std::string& step) const {
+    if (id < 0) hdf5_fail(step);
+    return Hid(id, closer);
+  }
+  void check(herr_t status, const std::string& step) const {
+    if (status < 0) hdf5_fail(step);
+  }
+
+ private:
+  const std::string& path_;
+};
+
+std::string format_double(double v) {
+  char buf[32];
+  std::snprintf(buf, sizeof buf, "%.17g", v);
+  return buf;
+}
+
+bool all_finite(double a, double b, double c) {
+  return std::isfinite(a) && std::isfinite(b) && std::isfinite(c);
+}
+
+// The checks shared by save and load: one length for every per-particle vector, material
+// indices in range, finite kinematics, positive finite radii and densities.
+void validate(const Site& site, const dem::Bed& b) {
+  const size_t n = b.x.size();
+  const std::pair<const char*, size_t> lengths[] = {
+      {"y", b.y.size()},           {"z", b.z.size()},
+      {"vx", b.vx.size()},         {"vy", b.vy.size()},
+      {"vz", b.vz.size()},         {"wx", b.wx.size()},
+      {"wy", b.wy.size()},         {"wz", b.wz.size()},
+      {"radius", b.radius.size()}, {"material", b.material.size()}};
+  for (const auto& [name, len] : lengths) {
+    if (len != n) {
+      site.fail("bed has " + std::to_string(n) + " particles in x but " + std::to_string(len) +
+                    " in " + name,
+                "every per-particle vector of the same length");
+    }
+  }
+  const size_t k = b.densities.size();
+  for (size_t m = 0; m < k; ++m) {
+    if (!(std::isfinite(b.densities[m]) && b.densities[m] > 0.0)) {
+      site.fail("material " + std::to_string(m) + " has density " + format_double(b.densities[m]) +
+                    " kg/m^3",
+                "positive and finite");
+    }
+  }
+  for (size_t i = 0; i < n; ++i) {
+    const std::string p = "particle " + std::to_string(i);
+    if (!all_finite(b.x[i], b.y[i], b.z[i])) site.fail(p + " has a non-finite position");
+    if (!all_finite(b.vx[i], b.vy[i], b.vz[i])) site.fail(p + " has a non-finite velocity");
+    if (!all_finite(b.wx[i], b.wy[i], b.wz[i])) {
+      site.fail(p + " has a non-finite angular velocity");
+    }
+    if (!(std::isfinite(b.radius[i]) && b.radius[i] > 0.0)) {
+      site.fail(p + " has radius " + format_double(b.radius[i]) + " m", "positive and finite");
+    }
+    if (b.material[i] >= k) {
+      site.fail(p + " has material " + std::to_string(b.material[i]) + " but there are " +
+                    std::to_string(k) + " materials",
+                "an index below the number of densities");
+    }
+  }
+}
+
+// ---- writing -----------------------------------------------------------------------------
+
+Hid make_string_type(const Site& site, H5T_cset_t cset) {
+  Hid type = site.own(H5Tcopy(H5T_C_S1), H5Tclose, "creating a string type");
+  site.check(H5Tset_size(type.get(), H5T_VARIABLE), "creating a string type");
+  site.check(H5Tset_cset(type.get(), cset), "creating a string type");
+  return type;
+}
+
+void write_string_attr(const Site& site, hid_t loc, const std::string& where, const char* name,
+                       const std::string& value) {
+  const std::string step = "writing attribute " + where + name;
+  if (value.find('\0') != std::string::npos) site.fail(std::string(name) + " contains a NUL byte");
+  Hid type = make_string_type(site, H5T_CSET_UTF8);
+  Hid space = site.own(H5Screate(H5S_SCALAR), H5Sclose, step);
+  Hid attr = site.own(H5Acreate2(loc, name, type.get(), space.get(), H5P_DEFAULT, H5P_DEFAULT),
+                      H5Aclose, step);
+  const char* data = value.c_str();
+  site.check(H5Awrite(attr.get(), type.get(), &data), step);
+}
+
+void write_u64_attr(const Site& site, hid_t loc, const char* name, hid_t file_type,
+                    uint64_t value) {
+  const std::string step = std::string("writing attribute /") + name;
+  Hid space = site.own(H5Screate(H5S_SCALAR), H5Sclose, step);
+  Hid attr = site.own(H5Acreate2(loc, name, file_type, space.get(), H5P_DEFAULT, H5P_DEFAULT),
+                      H5Aclose, step);
+  site.check(H5Awrite(attr.get(), H5T_NATIVE_UINT64, &value), step);
+}
+
+// Creates dataset `where` (an absolute path; its group exists) and writes `data` to it.
+void write_dataset(const Site& site, hid_t file, const char* where, hid_t file_type, hid_t mem_type,
+                   const std::vector<hsize_t>& dims, const void* data, const char* units,
+                   bool compress) {
+  const std::string step = std::string("writing dataset ") + where;
+  const int rank = static_cast<int>(dims.size());
+  Hid space = site.own(H5Screate_simple(rank, dims.data(), nullptr), H5Sclose, step);
+  Hid dcpl = site.own(H5Pcreate(H5P_DATASET_CREATE), H5Pclose, step);
+  const bool empty = dims[0] == 0;
+  if (compress && !empty) {
+    std::vector<hsize_t> chunk = dims;
+    chunk[0] = std::min(chunk[0], kChunkRows);
+    site.check(H5Pset_chunk(dcpl.get(), rank, chunk.data()), step + " (chunking)");
+    site.check(H5Pset_shuffle(dcpl.get()), step + " (shuffle filter)");
+    site.check(H5Pset_deflate(dcpl.get(), kDeflateLevel), step + " (gzip filter)");
+  }
+  Hid dset = site.own(
+      H5Dcreate2(file, where, file_type, space.get(), H5P_DEFAULT, dcpl.get(), H5P_DEFAULT),
+      H5Dclose, step + " (create)");
+  if (!empty) {
+    site.check(H5Dwrite(dset.get(), mem_type, H5S_ALL, H5S_ALL, H5P_DEFAULT, data), step);
+  }
+  write_string_attr(site, dset.get(), std::string(where) + "/", "units", units);
+}
+
+std::vector<double> interleave(const std::vector<double>& a, const std::vector<double>& b,
+                               const std::vector<double>& c) {
+  std::vector<double> out(3 * a.size());
+  for (size_t i = 0; i < a.size(); ++i) {
+    out[3 * i] = a[i];
+    out[3 * i + 1] = b[i];
+    out[3 * i + 2] = c[i];
+  }
+  return out;
+}
+
+// Writes the whole file at `file_path`; every handle is closed when this returns or throws.
+void write_bed_file(const Site& site, const std::string& file_path, const dem::Bed& bed) {
+  // SEMI: closing the file fails (rather than silently staying open) if a handle is left.
+  Hid fapl = site.own(H5Pcreate(H5P_FILE_ACCESS), H5Pclose, "creating file access properties");
+  site.check(H5Pset_fclose_degree(fapl.get(), H5F_CLOSE_SEMI), "creating file access properties");
+  Hid file = site.own(H5Fcreate(file_path.c_str(), H5F_ACC_TRUNC, H5P_DEFAULT, fapl.get()),
+                      H5Fclose, "creating temporary file " + file_path);
+  const hid_t root = file.get();
+  write_string_attr(site, root, "/", "format", kFormat);
+  write_u64_attr(site, root, "format_version", H5T_STD_U32LE, kFormatVersion);
+  write_string_attr(site, root, "/", "tank_name", bed.tank_name);
+  write_u64_attr(site, root, "seed", H5T_STD_U64LE, bed.seed);
+  write_string_attr(site, root, "/", "key", bed.key);
+  write_u64_attr(site, root, "particle_count", H5T_STD_U64LE, bed.size());
+
+  const hsize_t n = bed.size();
+  const hsize_t k = bed.densities.size();
+  // The groups are created and closed at once; datasets are created by absolute path.
+  site.own(H5Gcreate2(root, "particles", H5P_DEFAULT, H5P_DEFAULT, H5P_DEFAULT), H5Gclose,
+           "creating group /particles");
+  site.own(H5Gcreate2(root, "materials", H5P_DEFAULT, H5P_DEFAULT, H5P_DEFAULT), H5Gclose,
+           "creating group /materials");
+  const hid_t f64 = H5T_IEEE_F64LE;
+  const hid_t dbl = H5T_NATIVE_DOUBLE;
+  const struct {
+    const char* where;
+    const std::vector<double>* a;
+    const std::vector<double>* b;
+    const std::vector<double>* c;
+    const char* units;
+  } vectors[] = {
+      {"/particles/position", &bed.x, &bed.y, &bed.z, "m"},
+      {"/particles/velocity", &bed.vx, &bed.vy, &bed.vz, "m/s"},
+      {"/particles/angular_velocity", &bed.wx, &bed.wy, &bed.wz, "rad/s"},
+  };
+  for (const auto& v : vectors) {
+    const std::vector<double> rows = interleave(*v.a, *v.b, *v.c);
+    write_dataset(site, root, v.where, f64, dbl, {n, 3}, rows.data(), v.units, true);
+  }
+  write_dataset(site, root, "/particles/radius", f64, dbl, {n}, bed.radius.data(), "m", true);
+  write_dataset(site, root, "/particles/material", H5T_STD_U32LE, H5T_NATIVE_UINT32, {n},
+                bed.material.data(), "1", true);
+  write_dataset(site, root, "/materials/density", f64, dbl, {k}, bed.densities.data(), "kg/m^3",
+                false);
+  site.check(file.close(), "closing (flushing) temporary file " + file_path);
+}
+
+// fsync of a file or directory; returns errno or 0.
+int sync_path(const std::string& p, bool directory) {
+  const int fd = ::open(p.c_str(), directory ? (O_RDONLY | O_DIRECTORY) : O_RDONLY);
+  if (fd < 0) return errno;
+  const int rc = ::fsync(fd);
+  const int err = rc == 0 ? 0 : errno;
+  ::close(fd);
+  return err;
+}
+
+// ---- reading -----------------------------------------------------------------------------
+
+Hid open_attr(const Site& site, hid_t loc, const std::string& where, const char* name) {
+  const htri_t exists = H5Aexists(loc, name);
+  if (exists < 0) site.hdf5_fail("looking for attribute " + where + name);
+  if (exists == 0) site.fail("missing attribute " + where + name + " (not a silodyn bed file?)");
+  Hid attr =
+      site.own(H5Aopen(loc, name, H5P_DEFAULT), H5Aclose, "opening attribute " + where + name);
+  Hid space = site.own(H5Aget_space(attr.get()), H5Sclose, "reading attribute " + where + name);
+  if (H5Sget_simple_extent_npoints(space.get()) != 1) {
+    site.fail("attribute " + where + name + " is not a single value");
+  }
+  return attr;
+}
+
+std::string read_string_attr(const Site& site, hid_t loc, const std::string& where,
+                             const char* name) {
+  const std::string step = "reading attribute " + where + name;
+  Hid attr = open_attr(site, loc, where, name);
+  Hid file_type = site.own(H5Aget_type(attr.get()), H5Tclose, step);
+  if (H5Tget_class(file_type.get()) != H5T_STRING) {
+    site.fail("attribute " + where + name + " is not a string");
+  }
+  const htri_t is_variable = H5Tis_variable_str(file_type.get());
+  if (is_variable < 0) site.hdf5_fail(step);
+  const H5T_cset_t cset = H5Tget_cset(file_type.get());
+  if (cset < 0) site.hdf5_fail(step);
+  if (is_variable > 0) {
+    Hid mem_type = make_string_type(site, cset);
+    char* raw = nullptr;
+    site.check(H5Aread(attr.get(), mem_type.get(), &raw), step);
+    const std::unique_ptr<char, herr_t (*)(void*)> owned(raw, H5free_memory);
+    return raw != nullptr ? std::string(raw) : std::string();
+  }
+  // Fixed-length (as other writers may produce): read with room for a terminator.
+  const size_t size = H5Tget_size(file_type.get());
+  if (size == 0) site.hdf5_fail(step);
+  Hid mem_type = site.own(H5Tcopy(H5T_C_S1), H5Tclose, step);
+  site.check(H5Tset_size(mem_type.get(), size + 1), step);
+  site.check(H5Tset_strpad(mem_type.get(), H5T_STR_NULLTERM), step);
+  site.check(H5Tset_cset(mem_type.get(), cset), step);
+  std::vector<char> buf(size + 1, '\0');
+  site.check(H5Aread(attr.get(), mem_type.get(), buf.data()), step);
+  return std::string(buf.data());
+}
+
+uint64_t read_u64_attr(const Site& site, hid_t loc, const char* name) {
+  Hid attr = open_attr(site, loc, "/", name);
+  Hid file_type = site.own(H5Aget_type(attr.get()), H5Tclose, std::string("reading /") + name);
+  if (H5Tget_class(file_type.get()) != H5T_INTEGER) {
+    site.fail(std::string("attribute /") + name + " is not an integer");
+  }
+  uint64_t value = 0;
+  site.check(H5Aread(attr.get(), H5T_NATIVE_UINT64, &value),
+             std::string("reading attribute /") + name);
+  return value;
+}
+
+Hid open_group(const Site& site, hid_t file, const char* name) {
+  const std::string where = std::string("/") + name;
+  const htri_t exists = H5Lexists(file, name, H5P_DEFAULT);
+  if (exists < 0) site.hdf5_fail("looking for group " + where);
+  if (exists == 0) site.fail("missing group " + where);
+  return site.own(H5Gopen2(file, name, H5P_DEFAULT), H5Gclose, "opening group " + where);
+}
+
+// An open dataset with its shape, checked against what the layout requires.
+struct OpenDataset {
+  Hid dset;
+  H5T_sign_t sign = H5T_SGN_ERROR;  // integer datasets only
+  hsize_t rows = 0;
+};
+
+OpenDataset open_dataset(const Site& site, hid_t group, const char* name, const char* where,
+                         H5T_class_t want_class, int want_columns /* 0: one-dimensional */) {
+  const std::string w = where;
+  const htri_t exists = H5Lexists(group, name, H5P_DEFAULT);
+  if (exists < 0) site.hdf5_fail("looking for dataset " + w);
+  if (exists == 0) site.fail("missing dataset " + w);
+  OpenDataset out;
+  out.dset = site.own(H5Dopen2(group, name, H5P_DEFAULT), H5Dclose, "opening dataset " + w);
+  Hid type = site.own(H5Dget_type(out.dset.get()), H5Tclose, "reading the type of " + w);
+  if (H5Tget_class(type.get()) != want_class) {
+    site.fail("dataset " + w + " has the wrong element type",
+              want_class == H5T_FLOAT ? "floating point" : "integer");
+  }
+  if (want_class == H5T_INTEGER) out.sign = H5Tget_sign(type.get());
+  Hid space = site.own(H5Dget_space(out.dset.get()), H5Sclose, "reading the shape of " + w);
+  const int rank = H5Sget_simple_extent_ndims(space.get());
+  if (rank < 0) site.hdf5_fail("reading the shape of " + w);
+  const int want_rank = want_columns == 0 ? 1 : 2;
+  hsize_t dims[2] = {0, 0};
+  if (rank == want_rank) H5Sget_simple_extent_dims(space.get(), dims, nullptr);
+  if (rank != want_rank || (want_rank == 2 && dims[1] != static_cast<hsize_t>(want_columns))) {
+    site.fail("dataset " + w + " has the wrong shape", want_rank == 1 ? "(n)" : "(n, 3)");
+  }
+  // Guard the element count against overflow before anything is allocated from it.
+  const hsize_t max_rows = std::numeric_limits<size_t>::max() / (8 * 3);
+  if (dims[0] > max_rows) site.fail("dataset " + w + " is too large");
+  out.rows = dims[0];
+  return out;
+}
+
+void read_doubles(const Site& site, const OpenDataset& ds, const char* where,
+                  std::vector<double>& out, size_t columns) {
+  out.resize(static_cast<size_t>(ds.rows) * columns);
+  if (out.empty()) return;
+  site.check(H5Dread(ds.dset.get(), H5T_NATIVE_DOUBLE, H5S_ALL, H5S_ALL, H5P_DEFAULT, out.data()),
+             std::string("reading dataset ") + where);
+}
+
+void split(const std::vector<double>& in, std::vector<double>& a, std::vector<double>& b,
+           std::vector<double>& c) {
+  const size_t n = in.size() / 3;
+  a.resize(n);
+  b.resize(n);
+  c.resize(n);
+  for (size_t i = 0; i < n; ++i) {
+    a[i] = in[3 * i];
+    b[i] = in[3 * i + 1];
+    c[i] = in[3 * i + 2];
+  }
+}
+
+dem::Bed read_bed_file(const Site& site, const std::string& path) {
+  Hid file =
+      site.own(H5Fopen(path.c_str(), H5F_ACC_RDONLY, H5P_DEFAULT), H5Fclose, "opening the file");
+  const hid_t root = file.get();
+  const std::string format = read_string_attr(site, root, "/", "format");
+  if (format != kFormat) {
+    site.fail("attribute /format is \"" + format + "\", not a silodyn bed file",
+              std::string("\"") + kFormat + "\"");
+  }
+  const uint64_t version = read_u64_attr(site, root, "format_version");
+  if (version != kFormatVersion) {
+    site.fail("unsupported format_version " + std::to_string(version),
+              std::to_string(kFormatVersion));
+  }
+  dem::Bed bed;
+  bed.tank_name = read_string_attr(site, root, "/", "tank_name");
+  bed.seed = read_u64_attr(site, root, "seed");
+  bed.key = read_string_attr(site, root, "/", "key");
+  const uint64_t n = read_u64_attr(site, root, "particle_count");
+
+  Hid particles = open_group(site, root, "particles");
+  const hid_t g = particles.get();
+  struct Vector3Dataset {
+    const char* name;
+    const char* where;
+    std::vector<double>* a;
+    std::vector<double>* b;
+    std::vector<double>* c;
+  };
+  const std::array<Vector3Dataset, 3> vector_datasets{{
+      {"position", "/particles/position", &bed.x, &bed.y, &bed.z},
+      {"velocity", "/particles/velocity", &bed.vx, &bed.vy, &bed.vz},
+      {"angular_velocity", "/particles/angular_velocity", &bed.wx, &bed.wy, &bed.wz},
+  }};
+  const auto check_rows = [&](const OpenDataset& ds, const char* where) {
+    if (ds.rows != n) {
+      site.fail("dataset " + std::string(where) + " has " + std::to_string(ds.rows) +
+                    " rows but particle_count is " + std::to_string(n),
+                "the same length for every /particles dataset");
+    }
+  };
+  std::vector<double> buf;
+  for (const auto& v : vector_datasets) {
+    const OpenDataset ds = open_dataset(site, g, v.name, v.where, H5T_FLOAT, 3);
+    check_rows(ds, v.where);
+    read_doubles(site, ds, v.where, buf, 3);
+    split(buf, *v.a, *v.b, *v.c);
+  }
+  {
+    const OpenDataset ds = open_dataset(site, g, "radius", "/particles/radius", H5T_FLOAT, 0);
+    check_rows(ds, "/particles/radius");
+    read_doubles(site, ds, "/particles/radius", bed.radius, 1);
+  }
+  {
+    const OpenDataset ds = open_dataset(site, g, "material", "/particles/material", H5T_INTEGER, 0);
+    check_rows(ds, "/particles/material");
+    // Read at 64 bits in the file's signedness so that no value is clamped by conversion.
+    const bool is_signed = ds.sign == H5T_SGN_2;
+    std::vector<uint64_t> raw(static_cast<size_t>(n));
+    if (!raw.empty()) {
+      site.check(H5Dread(ds.dset.get(), is_signed ? H5T_NATIVE_INT64 : H5T_NATIVE_UINT64, H5S_ALL,
+                         H5S_ALL, H5P_DEFAULT, raw.data()),
+                 "reading dataset /particles/material");
+    }
+    bed.material.resize(raw.size());
+    for (size_t i = 0; i < raw.size(); ++i) {
+      int64_t as_signed = 0;
+      std::memcpy(&as_signed, &raw[i], sizeof as_signed);
+      if ((is_signed && as_signed < 0) || raw[i] > std::numeric_limits<uint32_t>::max()) {
+        site.fail("particle " + std::to_string(i) + " has material " +
+                      (is_signed ? std::to_string(as_signed) : std::to_string(raw[i])),
+                  "an index below the number of densities");
+      }
+      bed.material[i] = static_cast<uint32_t>(raw[i]);
+    }
+  }
+  particles.close();
+  {
+    Hid materials = open_group(site, root, "materials");
+    const OpenDataset ds =
+        open_dataset(site, materials.get(), "density", "/materials/density", H5T_FLOAT, 0);
+    read_doubles(site, ds, "/materials/density", bed.densities, 1);
+  }
+  return bed;
+}
+
+}  // namespace
+
+void save_bed(const std::string& path, const dem::Bed& bed) {
+  const QuietHdf5 quiet;
+  const Site site(path);
+  validate(site, bed);
+  const std::string tmp = path + ".tmp." + std::to_string(::getpid());
+  try {
+    write_bed_file(site, tmp, bed);
+    if (const int err = sync_path(tmp, false); err != 0) {
+      site.fail("syncing temporary file " + tmp + " to disk failed: " + std::strerror(err));
+    }
+    std::error_code ec;
+    std::filesystem::rename(tmp, path, ec);
+    if (ec) site.fail("renaming " + tmp + " into place failed: " + ec.message());
+  } catch (...) {
+    std::error_code ignored;
+    std::filesystem::remove(tmp, ignored);
+    throw;
+  }
+  // Make the rename itself durable. Best effort: the file is complete and in place already.
+  const std::filesystem::path parent = std::filesystem::path(path).parent_path();
+  static_cast<void>(sync_path(parent.empty() ? std::string(".") : parent.string(), true));
+}
+
+dem::Bed load_bed(const std::string& path) {
+  const QuietHdf5 quiet;
+  const Site site(path);
+  std::error_code ec;
+  const std::filesystem::file_status status = std::filesystem::status(path, ec);
+  if (status.type() == std::filesystem::file_type::not_found) site.fail("file not found");
+  if (status.type() == std::filesystem::file_type::directory) {
+    site.fail("is a directory, not a bed file");
+  }
+  const htri_t is_hdf5 = H5Fis_hdf5(path.c_str());
+  if (is_hdf5 < 0) site.hdf5_fail("opening the file");
+  if (is_hdf5 == 0) site.fail("not an HDF5 file");
+  dem::Bed bed = read_bed_file(site, path);
+  validate(site, bed);
+  return bed;
+}
+
+}  // namespace silodyn::io

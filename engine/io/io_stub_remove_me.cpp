@@ -1,1 +1,0 @@
-namespace silodyn::io { void io_placeholder() {} }

@@ -1,0 +1,111 @@
+// silodyn bench dem: the paper's bed under a constant 0.45 g deceleration (issue 2's
+// benchmark scene). Only the maneuver phase is timed; filling and settling are not.
+#include <tbb/global_control.h>
+#include <tbb/task_arena.h>
+
+#include <chrono>
+#include <filesystem>
+#include <iostream>
+#include <nlohmann/json.hpp>
+
+#include "commands.hpp"
+#include "dem/dem.hpp"
+#include "io/io.hpp"
+
+namespace silodyn::cli {
+
+namespace {
+
+struct BenchOptions {
+  int threads = 1;
+  uint32_t particles = 5000;
+  double radius = 0.0448;
+  double sim_time = 2.0;
+  double decel_g = 0.45;
+  std::string tank = "box-1";
+  std::string bed_file;  // load if it exists, else settle and save
+  uint64_t seed = 1;
+};
+
+int run_bench_dem(const BenchOptions& o) {
+  tbb::global_control limit(tbb::global_control::max_allowed_parallelism, o.threads);
+  tbb::task_arena arena(o.threads);
+  nlohmann::json out;
+  arena.execute([&] {
+    const dem::Tank tank = dem::make_paper_tank(o.tank);
+    dem::ContactLaw law;  // the paper's: k = 1.12e5, c = 0.7, mu = 0.5, k_t = k_n, c_t = c_n
+    dem::DemSettings settings;
+    settings.dt = 1e-4;
+    dem::Bed bed;
+    const auto t_setup = std::chrono::steady_clock::now();
+    bool loaded = false;
+    if (!o.bed_file.empty() && std::filesystem::exists(o.bed_file)) {
+      bed = io::load_bed(o.bed_file);
+      loaded = true;
+    } else {
+      dem::FillSpec fill;
+      fill.count = o.particles;
+      fill.radius_m = o.radius;
+      fill.seed = o.seed;
+      bed = dem::fill_tank(tank, fill);
+      dem::DemSystem settling(tank, law, settings, bed);
+      dem::settle(settling, dem::SettleSpec{});
+      bed = settling.bed();
+      bed.seed = o.seed;
+      if (!o.bed_file.empty()) io::save_bed(o.bed_file, bed);
+    }
+    const double setup_s =
+        std::chrono::duration<double>(std::chrono::steady_clock::now() - t_setup).count();
+    dem::DemSystem sys(tank, law, settings, bed);
+    FrameKinematics frame;
+    frame.accel_origin = Vec3(-o.decel_g * kStandardGravity, 0.0, 0.0);
+    const uint64_t steps = static_cast<uint64_t>(std::llround(o.sim_time / settings.dt));
+    const Vec3 cog0 = sys.mass_properties().cog;
+    dem::StepOutput last;
+    double max_overlap_fraction = 0.0;
+    const auto t0 = std::chrono::steady_clock::now();
+    for (uint64_t s = 0; s < steps; ++s) {
+      last = sys.step(frame);
+      max_overlap_fraction = std::max(max_overlap_fraction, last.max_overlap_fraction);
+    }
+    const double wall = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    const Vec3 cog1 = sys.mass_properties().cog;
+    out = {{"bench", "dem"},
+           {"tank", o.tank},
+           {"particles", sys.size()},
+           {"steps", steps},
+           {"threads", o.threads},
+           {"wall_s", wall},
+           {"particle_steps_per_s", wall > 0 ? double(sys.size()) * double(steps) / wall : 0.0},
+           {"cog_x_shift_m", cog1.x() - cog0.x()},
+           {"neighbor_rebuilds", sys.neighbor_rebuilds()},
+           {"contacts", last.pair_contacts + last.wall_contacts},
+           {"max_overlap_fraction", max_overlap_fraction},
+           {"wall_force_x_N", last.wall_wrench.force.x()},
+           {"setup_s", setup_s},
+           {"bed_loaded", loaded},
+           {"state_hash", hex64(sys.state_hash())}};
+  });
+  std::cout << out.dump() << std::endl;
+  return 0;
+}
+
+}  // namespace
+
+void register_bench_dem(CLI::App& bench) {
+  auto opts = std::make_shared<BenchOptions>();
+  auto* cmd = bench.add_subcommand(
+      "dem", "DEM throughput: the paper's bed (5000 spheres, box 3 x 2 x 1.5 m) under 0.45 g "
+             "deceleration for 2 s; prints one JSON line");
+  cmd->add_option("--threads", opts->threads, "worker threads")->check(CLI::Range(1, 1024));
+  cmd->add_option("--particles", opts->particles, "particle count")->check(CLI::Range(1u, 100000000u));
+  cmd->add_option("--radius", opts->radius, "particle radius, m")->check(CLI::PositiveNumber);
+  cmd->add_option("--time", opts->sim_time, "simulated maneuver time, s")->check(CLI::PositiveNumber);
+  cmd->add_option("--decel-g", opts->decel_g, "deceleration in g");
+  cmd->add_option("--tank", opts->tank, "paper tank: box-1 | box-2 | cylinder-3");
+  cmd->add_option("--bed", opts->bed_file, "settled bed HDF5: loaded if present, else written");
+  cmd->add_option("--seed", opts->seed, "fill seed");
+  cmd->callback([opts] { exit_code = run_bench_dem(*opts); });
+}
+
+}  // namespace silodyn::cli

@@ -1,0 +1,302 @@
+#!/usr/bin/env bash
+# dem_vs_liggghts.sh -- run the paper-bed DEM scene in LIGGGHTS 3.8 and in `silodyn bench dem`,
+# both on one core, and print one JSON line comparing throughput (particle-steps/s) and the
+# cargo centre-of-mass x shift over the timed phase. See tests/bench/README.md.
+#
+# Usage: tests/bench/dem_vs_liggghts.sh [--repeat N] [--liggghts-only] [--particles N]
+#                                       [--steps N] [--seed PRIME] [--keep-tmp]
+# Environment:
+#   SILODYN   silodyn binary (default: build/bin/silodyn under the repository root)
+#   LIGGGHTS  LIGGGHTS binary (default: liggghts, else the first lmp_* on PATH)
+#
+# stdout: exactly one JSON line. Progress and warnings go to stderr.
+# Exit codes: 0 ok, 1 a run failed or its output could not be parsed, 2 bad usage or a
+# missing binary.
+set -euo pipefail
+
+here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
+root="$(cd "$here/../.." && pwd)"
+input="$here/liggghts/paper_bed.in"
+PY=/usr/bin/python3   # Debian's python3 (standard library only)
+
+repeat=1
+liggghts_only=0
+particles=5000
+steps=20000
+seed=32452843
+particles_set=0
+steps_set=0
+keep_tmp=0
+
+die() { echo "dem_vs_liggghts: $*" >&2; exit 2; }
+log() { echo "dem_vs_liggghts: $*" >&2; }
+usage() { sed -n '2,14p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; }
+is_posint() { [[ "$1" =~ ^[1-9][0-9]*$ ]]; }
+
+while [[ $# -gt 0 ]]; do
+  case "$1" in
+    --repeat)        [[ $# -ge 2 ]] || die "--repeat needs a value"; repeat="$2"; shift 2 ;;
+    --repeat=*)      repeat="${1#*=}"; shift ;;
+    --liggghts-only) liggghts_only=1; shift ;;
+    --particles)     [[ $# -ge 2 ]] || die "--particles needs a value"; particles="$2"; particles_set=1; shift 2 ;;
+    --particles=*)   particles="${1#*=}"; particles_set=1; shift ;;
+    --steps)         [[ $# -ge 2 ]] || die "--steps needs a value"; steps="$2"; steps_set=1; shift 2 ;;
+    --steps=*)       steps="${1#*=}"; steps_set=1; shift ;;
+    --seed)          [[ $# -ge 2 ]] || die "--seed needs a value"; seed="$2"; shift 2 ;;
+    --seed=*)        seed="${1#*=}"; shift ;;
+    --keep-tmp)      keep_tmp=1; shift ;;
+    -h|--help)       usage; exit 0 ;;
+    *)               die "unknown argument '$1' (try --help)" ;;
+  esac
+done
+
+is_posint "$repeat"    || die "--repeat must be a positive integer, got '$repeat'"
+is_posint "$particles" || die "--particles must be a positive integer, got '$particles'"
+is_posint "$steps"     || die "--steps must be a positive integer, got '$steps'"
+is_posint "$seed"      || die "--seed must be a positive integer, got '$seed'"
+
+[[ -x "$PY" ]] || die "$PY not found (Debian's python3 parses the logs: apt-get install python3)"
+[[ -f "$input" ]] || die "LIGGGHTS input $input not found"
+
+# LIGGGHTS's random generator accepts only primes > 10000 as seeds.
+"$PY" -c 'import sys; n = int(sys.argv[1]); sys.exit(0 if n > 10000 and all(n % d for d in range(2, int(n ** 0.5) + 1)) else 1)' "$seed" \
+  || die "--seed must be a prime > 10000 (LIGGGHTS requires it), got '$seed'; e.g. 15485863, 32452843, 49979687"
+
+# --- binaries, checked before anything runs ----------------------------------------------
+lig="${LIGGGHTS:-}"
+if [[ -z "$lig" ]]; then
+  if command -v liggghts >/dev/null 2>&1; then
+    lig=liggghts
+  else
+    lig="$(compgen -c lmp_ 2>/dev/null | head -n 1 || true)"
+  fi
+fi
+if [[ -z "$lig" ]] || ! command -v "$lig" >/dev/null 2>&1; then
+  die "LIGGGHTS not found (set LIGGGHTS=path, or apt-get install liggghts)"
+fi
+lig="$(command -v "$lig")"
+command -v stdbuf >/dev/null 2>&1 || die "stdbuf (coreutils) not found"
+
+silodyn=""
+if [[ "$liggghts_only" -eq 0 ]]; then
+  silodyn="${SILODYN:-$root/build/bin/silodyn}"
+  if [[ ! -x "$silodyn" ]]; then
+    die "silodyn binary not found or not executable at '$silodyn': build it first (deploy/dev.sh test, or cmake --build build), set SILODYN=/path/to/silodyn, or pass --liggghts-only"
+  fi
+  # Check before spending a minute on LIGGGHTS that this silodyn has `bench dem` (CLI11
+  # prints "Usage: ... bench dem [OPTIONS]" for a subcommand it knows, and the top-level
+  # help for one it does not) and the options that are going to be passed.
+  sil_help="$("$silodyn" bench dem --help 2>&1 </dev/null || true)"
+  if ! grep -qE 'bench[[:space:]]+dem' <<<"$sil_help"; then
+    die "'$silodyn' has no 'bench dem' subcommand yet (its 'bench dem --help' shows no such usage): build a silodyn that has it, set SILODYN=/path/to/silodyn, or pass --liggghts-only"
+  fi
+  opts=(--threads)
+  if [[ "$particles_set" -eq 1 ]]; then opts+=(--particles); fi
+  if [[ "$steps_set" -eq 1 ]]; then opts+=(--steps); fi
+  for opt in "${opts[@]}"; do
+    grep -q -- "$opt" <<<"$sil_help" \
+      || die "'$silodyn bench dem' has no $opt option (see '$silodyn bench dem --help'); pass --liggghts-only or drop the option"
+  done
+fi
+
+tmp="$(mktemp -d "${TMPDIR:-/tmp}/dem_vs_liggghts.XXXXXX")"
+if [[ "$keep_tmp" -eq 1 ]]; then
+  log "keeping run directories in $tmp"
+else
+  trap 'rm -rf "$tmp"' EXIT
+fi
+
+loadavg_start="$(cut -d' ' -f1-3 /proc/loadavg 2>/dev/null || true)"
+
+# --- one LIGGGHTS run: appends one JSON object (its figures) to $2 ------------------------
+run_liggghts() {
+  local i="$1" samples="$2" dir="$tmp/liggghts_$1"
+  mkdir -p "$dir"
+  log "LIGGGHTS run $i/$repeat: $particles particles, $steps timed steps (settling first) ..."
+  # stdbuf -oL: on an error LIGGGHTS calls MPI_Abort, which would drop buffered output.
+  # `time` records wall, user and sys seconds of the whole process: (user+sys)/wall well
+  # below 1 means it shared its core with other work and the sample is suspect.
+  local TIMEFORMAT="%R %U %S"
+  if ! { time (cd "$dir" && OMP_NUM_THREADS=1 stdbuf -oL -eL "$lig" -in "$input" \
+          -var np "$particles" -var nsteps "$steps" -var seed "$seed" \
+          >"$dir/out.txt" 2>&1 </dev/null); } 2>"$dir/time.txt"; then
+    log "LIGGGHTS run $i failed; last lines of $dir/out.txt:"
+    grep -v '^insertion: ' "$dir/out.txt" | tail -n 20 >&2 || true
+    return 1
+  fi
+  "$PY" - "$dir/out.txt" "$dir/time.txt" >>"$samples" <<'PYEOF'
+import json, re, sys
+path, time_path = sys.argv[1:3]
+text = open(path, errors="replace").read()
+try:
+    real, user, sys_s = (float(v) for v in open(time_path).read().split()[-3:])
+    cpu_share = (user + sys_s) / real if real > 0 else None
+except (OSError, ValueError):
+    real, cpu_share = None, None
+
+def fail(msg):
+    sys.exit(f"dem_vs_liggghts: {msg} ({path})")
+
+def tagged(tag):
+    m = re.search(rf"^{tag} (.*)$", text, re.M)
+    if not m:
+        fail(f"no {tag} line in the LIGGGHTS output")
+    tok = m.group(1).split()
+    return dict(zip(tok[0::2], tok[1::2]))
+
+begin = text.find("SILODYN_TIMED_PHASE_BEGIN")
+if begin < 0:
+    fail("no SILODYN_TIMED_PHASE_BEGIN marker in the LIGGGHTS output")
+timed = text[begin:]
+m = re.search(r"Loop time of ([0-9.eE+-]+) on (\d+) procs for (\d+) steps with (\d+) atoms", timed)
+if not m:
+    fail("no 'Loop time' line after the timed-phase marker")
+loop, procs, nsteps, natoms = float(m.group(1)), int(m.group(2)), int(m.group(3)), int(m.group(4))
+if procs != 1:
+    fail(f"LIGGGHTS ran on {procs} procs, expected 1")
+builds = re.search(r"Neighbor list builds = (\d+)", timed)
+dangerous = re.search(r"Dangerous builds = (\d+)", timed)
+ins = tagged("SILODYN_INSERTED")
+if int(ins["particles"]) != int(ins["requested"]):
+    fail(f"LIGGGHTS inserted only {ins['particles']} of {ins['requested']} particles "
+         "(fix insert/pack found no room: ask for fewer)")
+res, settle = tagged("SILODYN_RESULT"), tagged("SILODYN_SETTLE")
+print(json.dumps(dict(
+    loop_time_s=loop, particles=natoms, steps=nsteps,
+    particle_steps_per_s=natoms * nsteps / loop,
+    cog_x0_m=float(res["cog_x0_m"]), cog_x_shift_m=float(res["cog_x_shift_m"]),
+    settled=settle["settled"] == "yes", settle_steps=int(settle["settle_steps"]),
+    settle_ke_trans_J=float(settle["ke_trans_J"]), settle_ke_rot_J=float(settle["ke_rot_J"]),
+    process_wall_s=real, process_cpu_share=cpu_share,
+    neighbor_builds=int(builds.group(1)) if builds else None,
+    dangerous_builds=int(dangerous.group(1)) if dangerous else None)))
+PYEOF
+}
+
+# --- one silodyn run: appends its JSON line to $2 ------------------------------------------
+run_silodyn() {
+  local i="$1" samples="$2" dir="$tmp/silodyn_$1"
+  mkdir -p "$dir"
+  local args=(bench dem --threads 1)
+  # Pass the sizes only when asked for: the defaults of `silodyn bench dem` are the scene's.
+  if [[ "$particles_set" -eq 1 ]]; then args+=(--particles "$particles"); fi
+  if [[ "$steps_set" -eq 1 ]]; then args+=(--steps "$steps"); fi
+  log "silodyn run $i/$repeat: $silodyn ${args[*]} ..."
+  if ! (cd "$dir" && OMP_NUM_THREADS=1 "$silodyn" "${args[@]}" >"$dir/out.txt" 2>"$dir/err.txt" </dev/null); then
+    log "silodyn run $i failed; its stderr:"
+    tail -n 20 "$dir/err.txt" >&2 || true
+    return 1
+  fi
+  local line
+  line="$(grep -E '^[[:space:]]*\{' "$dir/out.txt" | tail -n 1 || true)"
+  if [[ -z "$line" ]]; then
+    log "silodyn run $i printed no JSON line; its stdout:"
+    tail -n 20 "$dir/out.txt" >&2 || true
+    return 1
+  fi
+  printf '%s\n' "$line" >>"$samples"
+}
+
+lig_samples="$tmp/liggghts_samples.jsonl"
+sil_samples="$tmp/silodyn_samples.jsonl"
+: >"$lig_samples"
+: >"$sil_samples"
+
+# One process at a time; LIGGGHTS and silodyn alternate so that a change in machine load
+# is spread over both.
+for ((i = 1; i <= repeat; i++)); do
+  run_liggghts "$i" "$lig_samples" || exit 1
+  if [[ "$liggghts_only" -eq 0 ]]; then
+    run_silodyn "$i" "$sil_samples" || exit 1
+  fi
+done
+
+lig_version="$(grep -m1 -o 'LIGGGHTS-PUBLIC [0-9.]*' "$tmp/liggghts_1/out.txt" | awk '{print $2}' || true)"
+loadavg_end="$(cut -d' ' -f1-3 /proc/loadavg 2>/dev/null || true)"
+
+"$PY" - "$lig_samples" "$sil_samples" "$liggghts_only" "$seed" "$repeat" \
+      "${lig_version:-unknown}" "$loadavg_start" "$loadavg_end" <<'PYEOF'
+import json, statistics, sys
+
+lig_path, sil_path, lig_only, seed, repeat, version, load0, load1 = sys.argv[1:]
+lig_only = lig_only == "1"
+
+def warn(msg):
+    print(f"dem_vs_liggghts: WARNING: {msg}", file=sys.stderr)
+
+def med(xs):
+    return statistics.median(xs) if xs else None
+
+lig = [json.loads(line) for line in open(lig_path) if line.strip()]
+out = {
+    "bench": "dem_vs_liggghts",
+    "scene": "paper bed: box 3x2x1.5 m, r=0.0448 m, rho=2500, kn=kt=1.12e5 N/m, "
+             "cn=ct=0.7 N s/m, mu=0.5, dt=1e-4 s, timed phase under body accel (0.45 g, 0, -g)",
+    "particles": lig[0]["particles"],
+    "steps": lig[0]["steps"],
+    "repeat": int(repeat),
+    "threads": 1,
+    "loadavg_at_start": load0,
+    "loadavg_at_end": load1,
+    "liggghts_version": version,
+    "liggghts_seed": int(seed),
+    "liggghts_neighbor_skin_m": 0.009,
+    "liggghts_particle_steps_per_s": med([s["particle_steps_per_s"] for s in lig]),
+    "liggghts_loop_time_s": med([s["loop_time_s"] for s in lig]),
+    "liggghts_cog_x_shift_m": med([s["cog_x_shift_m"] for s in lig]),
+    "liggghts_cog_x0_m": lig[0]["cog_x0_m"],
+    "liggghts_settled": all(s["settled"] for s in lig),
+    "liggghts_settle_steps": lig[0]["settle_steps"],
+    "liggghts_settle_ke_trans_J": lig[0]["settle_ke_trans_J"],
+    "liggghts_settle_ke_rot_J": lig[0]["settle_ke_rot_J"],
+    "liggghts_neighbor_builds": lig[0]["neighbor_builds"],
+    "liggghts_dangerous_builds": max(s["dangerous_builds"] or 0 for s in lig),
+    "liggghts_samples_particle_steps_per_s": [s["particle_steps_per_s"] for s in lig],
+    "liggghts_samples_loop_time_s": [s["loop_time_s"] for s in lig],
+    "liggghts_samples_cog_x_shift_m": [s["cog_x_shift_m"] for s in lig],
+    "liggghts_samples_process_cpu_share": [s["process_cpu_share"] for s in lig],
+    "liggghts_samples_process_wall_s": [s["process_wall_s"] for s in lig],
+}
+if any(c is not None and c < 0.95 for c in out["liggghts_samples_process_cpu_share"]):
+    warn("a LIGGGHTS run got less than 95 % of a core (process_cpu_share): other work was "
+         "competing for the CPU and its loop time is suspect")
+if not out["liggghts_settled"]:
+    warn("the LIGGGHTS bed did not reach the kinetic-energy tolerance within the settle "
+         "limit (settle_max in paper_bed.in); the timed phase started from a moving bed")
+if out["liggghts_dangerous_builds"]:
+    warn("LIGGGHTS reported dangerous neighbour-list builds in the timed phase")
+
+if lig_only:
+    out.update(silodyn_skipped=True, silodyn_particle_steps_per_s=None,
+               silodyn_cog_x_shift_m=None, ratio_silodyn_over_liggghts=None)
+else:
+    sil = []
+    for line in open(sil_path):
+        try:
+            sil.append(json.loads(line))
+        except json.JSONDecodeError as e:
+            sys.exit(f"dem_vs_liggghts: silodyn printed a line that is not JSON ({e}): {line!r}")
+    for k in ("particles", "steps", "threads", "wall_s", "particle_steps_per_s", "cog_x_shift_m"):
+        if any(k not in s for s in sil):
+            sys.exit(f"dem_vs_liggghts: silodyn's JSON line lacks '{k}': {sil[0]!r}")
+    if any(s["particles"] != out["particles"] or s["steps"] != out["steps"] for s in sil):
+        warn(f"silodyn ran {sil[0]['particles']} particles x {sil[0]['steps']} steps, LIGGGHTS "
+             f"{out['particles']} x {out['steps']}: the scenes differ")
+    if any(int(s["threads"]) != 1 for s in sil):
+        warn("silodyn reports threads != 1")
+    sp = med([float(s["particle_steps_per_s"]) for s in sil])
+    out.update(
+        silodyn_skipped=False,
+        silodyn_particles=sil[0]["particles"],
+        silodyn_steps=sil[0]["steps"],
+        silodyn_threads=sil[0]["threads"],
+        silodyn_particle_steps_per_s=sp,
+        silodyn_wall_s=med([float(s["wall_s"]) for s in sil]),
+        silodyn_cog_x_shift_m=med([float(s["cog_x_shift_m"]) for s in sil]),
+        silodyn_samples_particle_steps_per_s=[float(s["particle_steps_per_s"]) for s in sil],
+        silodyn_samples_wall_s=[float(s["wall_s"]) for s in sil],
+        silodyn_samples_cog_x_shift_m=[float(s["cog_x_shift_m"]) for s in sil],
+        ratio_silodyn_over_liggghts=sp / out["liggghts_particle_steps_per_s"],
+    )
+print(json.dumps(out))
+PYEOF

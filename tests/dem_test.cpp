@@ -1,0 +1,535 @@
+// DEM physics validation against analytic results and conservation laws, plus determinism and
+// guards. Each tolerance is stated with its reason.
+#include <gtest/gtest.h>
+#include <tbb/global_control.h>
+#include <tbb/task_arena.h>
+
+#include <cmath>
+
+#include "dem/dem.hpp"
+
+using namespace silodyn;
+using namespace silodyn::dem;
+
+namespace {
+
+// A tank that is only the floor z = 0 (and a grid box for the neighbour search).
+Tank floor_tank(const Vec3& down_normal_up = Vec3::UnitZ()) {
+  Tank t;
+  t.name = "floor";
+  WallElement floor;
+  floor.kind = WallKind::Plane;
+  floor.origin = Vec3::Zero();
+  floor.n = down_normal_up.normalized();
+  t.elements.push_back(floor);
+  t.wall_names = {"floor"};
+  t.lo = Vec3(-2, -2, 0);
+  t.hi = Vec3(2, 2, 2);
+  return t;
+}
+
+Tank empty_space() {
+  Tank t;
+  t.name = "space";
+  t.lo = Vec3(-3, -3, -3);
+  t.hi = Vec3(3, 3, 3);
+  return t;
+}
+
+Bed one_sphere(const Vec3& c, double r, double density) {
+  Bed b;
+  b.x = {c.x()}, b.y = {c.y()}, b.z = {c.z()};
+  b.radius = {r};
+  b.material = {0};
+  b.densities = {density};
+  return b;
+}
+
+double sphere_mass(double r, double rho) { return rho * 4.0 / 3.0 * kPi * r * r * r; }
+
+FrameKinematics no_gravity() {
+  FrameKinematics f;
+  f.gravity = Vec3::Zero();
+  return f;
+}
+
+}  // namespace
+
+// --- single contacts -------------------------------------------------------------------
+
+// Linear spring-dashpot without tension: the contact ends when k delta + c delta' = 0, i.e. at
+// tan(w_d t) = -2 z sqrt(1 - z^2) / (1 - 2 z^2); e = |delta'(t_end)| / v0. (The classic
+// e = exp(-pi z / sqrt(1 - z^2)) assumes the contact lasts until delta = 0 with tension.)
+TEST(DemContact, SphereOnPlaneRestitutionAndDurationMatchAnalytic) {
+  const double r = 0.05, rho = 2500, m = sphere_mass(r, rho), v0 = 1.0;
+  for (double zeta : {0.0015, 0.05, 0.2}) {
+    ContactLaw law;
+    law.k_n = 1.12e5;
+    law.c_n = 2.0 * zeta * std::sqrt(law.k_n * m);
+    law.mu = law.mu_wall = 0.0;
+    DemSettings st;
+    st.dt = 1e-6;
+    DemSystem sys(floor_tank(), law, st, one_sphere(Vec3(0, 0, r + 1e-3), r, rho));
+    sys.set_velocity(0, Vec3(0, 0, -v0));
+    double t_start = -1, t_end = -1;
+    for (int s = 0; s < 200000; ++s) {
+      const StepOutput out = sys.step(no_gravity());
+      const bool pushing = out.wall_wrench.force.z() < 0.0;
+      if (pushing && t_start < 0) t_start = out.time;
+      if (!pushing && t_start >= 0) {
+        t_end = out.time;
+        break;
+      }
+    }
+    ASSERT_GT(t_end, 0.0) << "sphere never left the plane";
+    for (int s = 0; s < 10; ++s) sys.step(no_gravity());  // free flight: velocity constant
+    const double e = sys.velocity(0).z() / v0;
+    const double w0 = std::sqrt(law.k_n / m), wd = w0 * std::sqrt(1 - zeta * zeta);
+    const double tc = (kPi - std::atan(2 * zeta * std::sqrt(1 - zeta * zeta) / (1 - 2 * zeta * zeta))) / wd;
+    const double e_exact = std::exp(-zeta * w0 * tc) *
+                           std::abs(std::cos(wd * tc) - zeta * w0 / wd * std::sin(wd * tc));
+    // 1 % as the issue asks; dt = t_c / 10^4 makes the discretisation error ~1e-4.
+    EXPECT_NEAR(e, e_exact, 0.01 * e_exact) << "zeta " << zeta;
+    EXPECT_NEAR(t_end - t_start, tc, 0.01 * tc) << "zeta " << zeta;
+  }
+}
+
+// Hertz: contact time t_c = 2.87 (m*^2 / (R* E*^2 v))^(1/5) for an elastic impact; with
+// LIGGGHTS' damping the restitution comes out near the requested value.
+TEST(DemContact, HertzImpactDurationMatchesHertzTheory) {
+  const double r = 0.01, rho = 2500, m = sphere_mass(r, rho), v0 = 0.5;
+  ContactLaw law;
+  law.model = NormalModel::Hertz;
+  law.youngs_modulus = 1e7;
+  law.poisson_ratio = 0.3;
+  law.restitution = 0.999;
+  law.mu = law.mu_wall = 0.0;
+  DemSettings st;
+  st.dt = 1e-7;
+  DemSystem sys(floor_tank(), law, st, one_sphere(Vec3(0, 0, r + 1e-5), r, rho));
+  sys.set_velocity(0, Vec3(0, 0, -v0));
+  double t_start = -1, t_end = -1;
+  for (int s = 0; s < 2000000; ++s) {
+    const StepOutput out = sys.step(no_gravity());
+    const bool pushing = out.wall_wrench.force.z() < 0.0;
+    if (pushing && t_start < 0) t_start = out.time;
+    if (!pushing && t_start >= 0) {
+      t_end = out.time;
+      break;
+    }
+  }
+  ASSERT_GT(t_end, 0.0);
+  const double e_star = law.youngs_modulus / (2 * (1 - 0.09));
+  const double tc = 2.87 * std::pow(m * m / (r * e_star * e_star * v0), 0.2);
+  // 2.87 is itself a rounded constant (2.868...): 1 %.
+  EXPECT_NEAR(t_end - t_start, tc, 0.01 * tc);
+  const double e = sys.velocity(0).z() / v0;
+  EXPECT_NEAR(e, 0.999, 0.005);
+}
+
+// Sphere on an incline (gravity tilted by theta in the frame): rolls without slipping with
+// a = 5/7 g sin(theta) when tan(theta) < 7/2 mu; slides with a = g (sin - mu cos) above.
+TEST(DemContact, SphereOnInclineRollsBelowAndSlidesAboveFrictionLimit) {
+  const double r = 0.05, rho = 2500, m = sphere_mass(r, rho), mu = 0.5;
+  for (double theta_deg : {20.0, 70.0}) {
+    const double th = theta_deg * kPi / 180.0;
+    ContactLaw law;
+    law.k_n = law.k_t = 1.12e5;
+    law.c_n = law.c_t = 2 * 0.3 * std::sqrt(law.k_n * m);  // damp the contact's own ringing
+    law.mu = law.mu_wall = mu;
+    DemSettings st;
+    st.dt = 2e-5;
+    const double delta_static = m * kStandardGravity * std::cos(th) / law.k_n;
+    DemSystem sys(floor_tank(), law, st, one_sphere(Vec3(-1.5, 0, r - delta_static), r, rho));
+    FrameKinematics f;
+    f.gravity = kStandardGravity * Vec3(std::sin(th), 0, -std::cos(th));
+    double v1 = 0, t1 = 0.1, t2 = 0.4;
+    for (int s = 0; s < int(t2 / st.dt); ++s) {
+      sys.step(f);
+      if (s == int(t1 / st.dt) - 1) v1 = sys.velocity(0).x();
+    }
+    const double a = (sys.velocity(0).x() - v1) / (t2 - t1);
+    const bool rolls = std::tan(th) < 3.5 * mu;
+    const double expected = rolls ? 5.0 / 7.0 * kStandardGravity * std::sin(th)
+                                  : kStandardGravity * (std::sin(th) - mu * std::cos(th));
+    // 1 %: the lever arm r - delta (delta/r ~ 2e-3) and the spring's ripple are well below.
+    EXPECT_NEAR(a, expected, 0.01 * expected) << theta_deg << " deg";
+    // slip at the contact point; the lever arm is r - delta
+    const double slip = sys.velocity(0).x() - sys.spin(0).y() * (r - delta_static);
+    if (rolls) EXPECT_LT(std::abs(slip), 1e-3 * std::abs(sys.velocity(0).x()));
+    else EXPECT_GT(slip, 0.1 * sys.velocity(0).x());
+  }
+}
+
+// Contact history (tangential spring and rolling spring) must survive neighbour-list
+// rebuilds: a sphere held on a 20 deg incline by static friction and rolling resistance stays
+// put even when the lists are rebuilt every step (skin 0).
+TEST(DemContact, HistorySurvivesNeighbourRebuilds) {
+  const double r = 0.05, rho = 2500, m = sphere_mass(r, rho), th = 20 * kPi / 180;
+  ContactLaw law;
+  law.c_n = law.c_t = 2 * 0.3 * std::sqrt(law.k_n * m);
+  law.mu = law.mu_wall = 0.5;
+  law.rolling_mu = 0.6;  // > tan(20 deg) = 0.36: no rolling
+  DemSettings st;
+  st.skin_fraction = 0.0;
+  const double delta_static = m * kStandardGravity * std::cos(th) / law.k_n;
+  DemSystem sys(floor_tank(), law, st, one_sphere(Vec3(0, 0, r - delta_static), r, rho));
+  FrameKinematics f;
+  f.gravity = kStandardGravity * Vec3(std::sin(th), 0, -std::cos(th));
+  for (int s = 0; s < 10000; ++s) sys.step(f);
+  EXPECT_GT(sys.neighbor_rebuilds(), 9000u);
+  // Static tangential spring deflection f / k_t = m g sin / k_t ~ 4e-5 m; without history the
+  // sphere slides ~ 0.5 g sin t^2 = 1.7 m in 1 s.
+  EXPECT_LT(std::abs(sys.position(0).x()), 5e-4);
+}
+
+// --- conservation ----------------------------------------------------------------------
+
+namespace {
+Tank closed_box(double half) {
+  Tank t;
+  t.name = "cube";
+  const Vec3 normals[6] = {Vec3::UnitX(), -Vec3::UnitX(), Vec3::UnitY(), -Vec3::UnitY(),
+                           Vec3::UnitZ(), -Vec3::UnitZ()};
+  for (const Vec3& n : normals) {
+    WallElement w;
+    w.kind = WallKind::Plane;
+    w.n = n;
+    w.origin = -half * n;
+    t.elements.push_back(w);
+    t.wall_names.push_back("side");
+  }
+  t.lo = Vec3::Constant(-half);
+  t.hi = Vec3::Constant(half);
+  t.interior_volume = std::pow(2 * half, 3);
+  return t;
+}
+
+// Largest |E(t) - E(0)| / E(0) with E = KE + elastic - M g . cog, over `steps` steps.
+double energy_drift(double dt, int steps) {
+  const Tank tank = closed_box(0.3);
+  Bed bed;
+  Rng rng(3);
+  for (int i = 0; i < 3; ++i)
+    for (int j = 0; j < 3; ++j)
+      for (int k = 0; k < 3; ++k) {
+        bed.x.push_back(-0.2 + 0.2 * i + 0.01 * rng.uniform());
+        bed.y.push_back(-0.2 + 0.2 * j + 0.01 * rng.uniform());
+        bed.z.push_back(-0.2 + 0.2 * k);
+        bed.radius.push_back(0.05);
+        bed.material.push_back(0);
+        bed.vx.push_back(rng.uniform(-1, 1));
+        bed.vy.push_back(rng.uniform(-1, 1));
+        bed.vz.push_back(rng.uniform(-1, 1));
+      }
+  bed.densities = {2500};
+  ContactLaw law;
+  law.k_n = 1e6;  // stiff enough that overlaps stay small at these speeds
+  law.c_n = law.c_t = 0.0;
+  law.mu = law.mu_wall = 0.0;
+  DemSettings st;
+  st.dt = dt;
+  DemSystem sys(tank, law, st, bed);
+  const FrameKinematics f;
+  const double M = sys.total_mass();
+  double e0 = 0, worst = 0;
+  for (int s = 0; s < steps; ++s) {
+    const StepOutput o = sys.step(f);
+    const double e = o.kinetic_energy + o.elastic_energy - M * f.gravity.dot(o.cog);
+    if (s == 0) e0 = e;
+    worst = std::max(worst, std::abs(e - e0));
+  }
+  return worst / std::abs(e0);
+}
+}  // namespace
+
+// Velocity Verlet is second order: without damping and friction the energy error stays
+// bounded (no drift) and shrinks 4x when dt halves.
+TEST(DemConservation, EnergyIsConservedToSecondOrderWithoutDissipation) {
+  const double drift = energy_drift(1e-4, 100000);      // 10 s
+  const double drift_half = energy_drift(5e-5, 200000);  // same 10 s, half the step
+  // Bound: (omega dt)^2 ~ (1240 * 1e-4)^2 = 1.5e-2 of the contact energy, itself a part of E.
+  EXPECT_LT(drift, 1.5e-2);
+  const double order = std::log2(drift / drift_half);
+  EXPECT_GT(order, 1.7) << "drift " << drift << " -> " << drift_half;
+  EXPECT_LT(order, 2.3);
+}
+
+namespace {
+Bed settled_box_bed(const Tank& tank, uint32_t count, double radius, const ContactLaw& law,
+                    uint64_t seed = 1) {
+  FillSpec fill;
+  fill.count = count;
+  fill.radius_m = radius;
+  fill.radius_spread = 0.05;
+  fill.seed = seed;
+  fill.max_fill_height_fraction = 0.6;
+  Bed bed = fill_tank(tank, fill);
+  DemSystem sys(tank, law, DemSettings{}, bed);
+  settle(sys, SettleSpec{});
+  return sys.bed();
+}
+}  // namespace
+
+// Momentum balance: a bed at rest pushes m g on the tank; under a constant frame deceleration
+// a the steady wrench is m (g - a_O). Tolerance 0.5 % (the issue's); residual motion of the
+// bed is far smaller.
+TEST(DemConservation, SettledBedPushesWeightAndDecelerationOnTank) {
+  const Tank tank = make_paper_tank("box-1");
+  ContactLaw law;  // the paper's
+  const Bed bed = settled_box_bed(tank, 800, 0.0448 * 1.5, law);
+  DemSystem sys(tank, law, DemSettings{}, bed);
+  const double m = sys.total_mass();
+  FrameKinematics f;
+  Vec3 mean = Vec3::Zero();
+  const int n_avg = 2000;
+  for (int s = 0; s < n_avg; ++s) mean += sys.step(f).wall_wrench.force / n_avg;
+  EXPECT_NEAR(mean.z(), -m * kStandardGravity, 0.005 * m * kStandardGravity);
+  EXPECT_NEAR(mean.x(), 0.0, 0.005 * m * kStandardGravity);
+
+  // Constant deceleration 0.3 g (below the bed's friction limit), with damped contacts so the
+  // slosh dies out; average over the last 0.5 s of 2 s.
+  ContactLaw damped = law;
+  damped.c_n = damped.c_t = 2 * 0.3 * std::sqrt(law.k_n * 0.5 * m / sys.size());
+  DemSystem braking(tank, damped, DemSettings{}, bed);
+  FrameKinematics fb;
+  const double a = 0.3 * kStandardGravity;
+  fb.accel_origin = Vec3(-a, 0, 0);
+  Vec3 steady = Vec3::Zero();
+  for (int s = 0; s < 20000; ++s) {
+    const StepOutput o = braking.step(fb);
+    if (s >= 15000) steady += o.wall_wrench.force / 5000.0;
+  }
+  EXPECT_NEAR(steady.x(), m * a, 0.005 * m * kStandardGravity);
+  EXPECT_NEAR(steady.z(), -m * kStandardGravity, 0.005 * m * kStandardGravity);
+}
+
+// Fictitious forces: a free particle seen from a frame spinning up about z
+// (omega(t) = w0 + alpha t) moves on a straight line in the inertial frame:
+// r_B(t) = Rz(-theta(t)) (r0 + v_I0 t), theta = w0 t + alpha t^2 / 2, v_I0 = v_rel0 + w0 x r0.
+TEST(DemFrame, FreeParticleInRotatingFrameFollowsAnalyticPath) {
+  const Vec3 r0(0.3, 0.0, 0.1), v_rel0(0.0, 0.1, 0.05);
+  const double w0 = 2.0, alpha = 1.5;
+  DemSettings st;
+  DemSystem sys(empty_space(), ContactLaw{}, st, one_sphere(r0, 0.05, 2500));
+  sys.set_velocity(0, v_rel0);
+  const Vec3 v_i0 = v_rel0 + Vec3(0, 0, w0).cross(r0);
+  FrameKinematics f = no_gravity();
+  const int steps = 10000;  // 1 s
+  for (int s = 0; s < steps; ++s) {
+    const double t = s * st.dt;
+    f.omega = Vec3(0, 0, w0 + alpha * t);
+    f.alpha = Vec3(0, 0, alpha);
+    sys.step(f);
+  }
+  const double t = steps * st.dt;
+  const double theta = w0 * t + 0.5 * alpha * t * t;
+  const Vec3 r_i = r0 + v_i0 * t;
+  const Vec3 expected = Eigen::AngleAxisd(-theta, Vec3::UnitZ()) * r_i;
+  // Second-order scheme (Coriolis from an exact implicit half kick), dt = 1e-4 over a 0.5 m
+  // path: measured error 5e-8 m; a first-order scheme gives 5e-4 m. Allow 1e-6 m.
+  EXPECT_LT((sys.position(0) - expected).norm(), 1e-6)
+      << sys.position(0).transpose() << " vs " << expected.transpose();
+}
+
+// Baffles and cylinders hold the cargo: no particle leaves a tank or changes compartment in a
+// 2 s slosh with 0.6 g longitudinal and lateral accelerations and roll/pitch/yaw rates.
+TEST(DemTanks, NoParticleLeavesAnyPaperTankInASlosh) {
+  for (const std::string name : {"box-1", "box-2", "cylinder-3"}) {
+    const Tank tank = make_paper_tank(name);
+    FillSpec fill;
+    fill.count = 400;
+    fill.radius_m = 0.0448;  // the paper's particles and contact
+    fill.seed = 5;
+    const Bed bed = fill_tank(tank, fill);
+    ContactLaw law;
+    DemSystem sys(tank, law, DemSettings{}, bed);
+    settle(sys, SettleSpec{});
+    const int compartments = name == "box-1" ? 1 : name == "box-2" ? 2 : 3;
+    auto compartment = [&](double x) {
+      return std::clamp(int(std::floor((x - tank.lo.x()) / (tank.hi.x() - tank.lo.x()) * compartments)),
+                        0, compartments - 1);
+    };
+    std::vector<int> start(sys.size());
+    for (uint32_t i = 0; i < sys.size(); ++i) start[i] = compartment(sys.position(i).x());
+    FrameKinematics f;
+    for (int s = 0; s < 20000; ++s) {
+      const double t = s * 1e-4;
+      f.accel_origin = 0.6 * kStandardGravity * Vec3(std::sin(2 * kPi * 0.7 * t), std::cos(2 * kPi * 1.1 * t), 0);
+      f.omega = Vec3(0.3 * std::sin(3 * t), 0.2 * std::sin(2 * t), 0.25);
+      f.alpha = Vec3(0.9 * std::cos(3 * t), 0.4 * std::cos(2 * t), 0);
+      sys.step(f);
+    }
+    int outside = 0, moved = 0;
+    for (uint32_t i = 0; i < sys.size(); ++i) {
+      const Vec3 p = sys.position(i);
+      const double r = bed.radius[i];
+      bool in = (p.array() >= (tank.lo.array() + 0.5 * r)).all() &&
+                (p.array() <= (tank.hi.array() - 0.5 * r)).all();
+      if (tank.interior == InteriorKind::Cylinder)
+        in = in && std::hypot(p.y(), p.z()) < tank.cylinder_radius - 0.5 * r;
+      outside += !in;
+      moved += compartment(p.x()) != start[i];
+    }
+    EXPECT_EQ(outside, 0) << name;
+    EXPECT_EQ(moved, 0) << name;
+  }
+}
+
+// --- determinism -----------------------------------------------------------------------
+
+namespace {
+uint64_t hash_after_run(int threads) {
+  tbb::task_arena arena(threads);
+  uint64_t h = 0;
+  arena.execute([&] {
+    const Tank tank = make_paper_tank("box-2");
+    FillSpec fill;
+    fill.count = 1500;
+    fill.radius_m = 0.05;
+    fill.radius_spread = 0.1;
+    fill.seed = 11;
+    DemSystem sys(tank, ContactLaw{}, DemSettings{}, fill_tank(tank, fill));
+    FrameKinematics f;
+    for (int s = 0; s < 3000; ++s) {
+      f.accel_origin = Vec3(-4.0, 1.0 * std::sin(s * 1e-3), 0);
+      f.omega = Vec3(0.1, 0.05, 0.2);
+      sys.step(f);
+    }
+    h = sys.state_hash();
+  });
+  return h;
+}
+}  // namespace
+
+TEST(DemDeterminism, StateHashIsIdenticalOnOneAndTwoThreads) {
+  tbb::global_control gc(tbb::global_control::max_allowed_parallelism, 2);
+  const uint64_t h1 = hash_after_run(1);
+  const uint64_t h2 = hash_after_run(2);
+  EXPECT_EQ(h1, h2);
+  EXPECT_EQ(h1, hash_after_run(1));  // and run to run
+}
+
+// --- guards ----------------------------------------------------------------------------
+
+TEST(DemGuards, StiffContactAtLargeStepIsRefusedWithLimitAndFix) {
+  ContactLaw law;
+  law.k_n = law.k_t = 1e9;
+  DemSettings st;
+  st.dt = 1e-4;
+  try {
+    DemSystem sys(floor_tank(), law, st, one_sphere(Vec3(0, 0, 0.1), 0.0448, 2500));
+    FAIL() << "not refused";
+  } catch (const Error& e) {
+    const std::string msg = e.what();
+    EXPECT_NE(msg.find("dt = 0.0001 s"), std::string::npos) << msg;
+    EXPECT_NE(msg.find("stability limit"), std::string::npos) << msg;
+    EXPECT_NE(msg.find("fix:"), std::string::npos) << msg;
+  }
+  // The paper's contact at the paper's step is accepted, and the limit is what the docs say.
+  DemSystem ok(floor_tank(), ContactLaw{}, st, one_sphere(Vec3(0, 0, 0.1), 0.0448, 2500));
+  const double m_star = 0.5 * sphere_mass(0.0448, 2500);
+  EXPECT_NEAR(ok.limit().dt_max, 0.1 * kPi / std::sqrt(3.5 * 1.12e5 / m_star), 1e-12);
+}
+
+TEST(DemGuards, InjectedNaNStopsTheRunWithDiagnostic) {
+  const Tank tank = make_paper_tank("box-1");
+  FillSpec fill;
+  fill.count = 100;
+  DemSystem sys(tank, ContactLaw{}, DemSettings{}, fill_tank(tank, fill));
+  for (int s = 0; s < 10; ++s) sys.step(FrameKinematics{});
+  sys.set_velocity(42, Vec3(std::nan(""), 0, 0));
+  try {
+    sys.step(FrameKinematics{});
+    FAIL() << "NaN not caught";
+  } catch (const SimulationStopped& e) {
+    const std::string msg = e.what();
+    EXPECT_NE(msg.find("particle 42"), std::string::npos) << msg;
+    EXPECT_NE(msg.find("t = "), std::string::npos) << msg;
+    EXPECT_NE(msg.find("non-finite"), std::string::npos) << msg;
+  }
+}
+
+TEST(DemGuards, EnergyGrowthFromAnUnstableStepStopsTheRun) {
+  // dt above Verlet's limit (omega dt > 2) with the pre-run check off: the energy guard must
+  // stop it (overlap guard disabled so that the energy guard is the one tested).
+  const Tank tank = closed_box(0.3);
+  FillSpec fill;
+  fill.count = 30;
+  fill.radius_m = 0.04;
+  ContactLaw law;
+  law.c_n = law.c_t = 0;
+  law.mu = law.mu_wall = 0;
+  DemSettings st;
+  st.guards.check_dt = false;
+  st.guards.max_overlap_fraction = 1e9;
+  const double m = sphere_mass(0.04, 2500);
+  st.dt = 2.2 / std::sqrt(law.k_n / (0.5 * m));
+  DemSystem sys(tank, law, st, fill_tank(tank, fill));
+  bool stopped = false;
+  try {
+    for (int s = 0; s < 200000; ++s) sys.step(FrameKinematics{});
+  } catch (const SimulationStopped& e) {
+    stopped = true;
+    EXPECT_NE(std::string(e.what()).find("energy grew"), std::string::npos) << e.what();
+  }
+  EXPECT_TRUE(stopped);
+}
+
+TEST(DemGuards, ExcessiveOverlapStopsTheRun) {
+  // A contact far too soft for its load: the sphere sinks past 25 % of its radius.
+  ContactLaw law;
+  law.k_n = law.k_t = 50.0;
+  law.c_n = law.c_t = 5.0;
+  DemSettings st;
+  try {
+    DemSystem sys(floor_tank(), law, st, one_sphere(Vec3(0, 0, 0.0448), 0.0448, 2500));
+    for (int s = 0; s < 100000; ++s) sys.step(FrameKinematics{});
+    FAIL() << "overlap not caught";
+  } catch (const SimulationStopped& e) {
+    EXPECT_NE(std::string(e.what()).find("overlap"), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find("particle 0"), std::string::npos) << e.what();
+  }
+}
+
+// --- fill and settle -------------------------------------------------------------------
+
+TEST(DemFill, SeededFillIsReproducibleOverlapFreeAndHitsTargetMass) {
+  const Tank tank = make_paper_tank("cylinder-3");
+  FillSpec fill;
+  fill.target_mass_kg = 1000;
+  fill.radius_m = 0.06;
+  fill.radius_spread = 0.1;
+  fill.seed = 9;
+  const Bed a = fill_tank(tank, fill), b = fill_tank(tank, fill);
+  ASSERT_EQ(a.x, b.x);
+  double mass = 0;
+  for (size_t i = 0; i < a.size(); ++i) {
+    mass += sphere_mass(a.radius[i], 2500);
+    EXPECT_TRUE(tank.contains(Vec3(a.x[i], a.y[i], a.z[i]), a.radius[i]));
+    for (size_t j = 0; j < i; ++j) {
+      const double d = std::hypot(a.x[i] - a.x[j], a.y[i] - a.y[j], a.z[i] - a.z[j]);
+      ASSERT_GE(d, a.radius[i] + a.radius[j]);
+    }
+  }
+  // within half of the largest particle's mass
+  EXPECT_NEAR(mass, 1000, 0.5 * sphere_mass(0.066, 2500));
+  fill.target_mass_kg = 30000;  // 12 m^3 of solid in a 9 m^3 tank
+  EXPECT_THROW(fill_tank(tank, fill), Error);
+}
+
+TEST(DemFill, SettleBringsBedToRest) {
+  const Tank tank = make_paper_tank("box-1");
+  FillSpec fill;
+  fill.count = 1200;
+  fill.radius_m = 0.06;
+  DemSystem sys(tank, ContactLaw{}, DemSettings{}, fill_tank(tank, fill));
+  const SettleReport rep = settle(sys, SettleSpec{});
+  EXPECT_LT(rep.time_s, 5.0);
+  // At rest: everything in the lower half of the tank, tiny kinetic energy, and it stays at
+  // rest with the paper's light damping.
+  StepOutput o;
+  for (int s = 0; s < 2000; ++s) o = sys.step(FrameKinematics{});
+  EXPECT_LT(o.kinetic_energy, 1e-5 * sys.total_mass() * kStandardGravity * 0.06);
+  EXPECT_LT(o.cog.z(), tank.lo.z() + 0.5 * (tank.hi.z() - tank.lo.z()));
+}
