@@ -18,15 +18,20 @@ set(CMAKE_RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/bin)
 
 add_library(silodyn_options INTERFACE)
 target_compile_options(silodyn_options INTERFACE -Wall -Wextra -Wpedantic -Wshadow=local)
+# GCC 12 reports false maybe-uninitialized warnings inside Eigen's AVX-512 kernels (inlined
+# from system headers), which would fail -Werror builds on AVX-512 machines.
+if(CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
+  target_compile_options(silodyn_options INTERFACE -Wno-maybe-uninitialized)
+endif()
 if(SILODYN_WERROR)
   target_compile_options(silodyn_options INTERFACE -Werror)
 endif()
 if(SILODYN_NATIVE)
   target_compile_options(silodyn_options INTERFACE -march=native)
 endif()
-# Determinism: no FMA contraction across statements, so a build gives the same bits
-# whatever the vectoriser decides; -ffp-contract=off is cheap here.
-target_compile_options(silodyn_options INTERFACE -ffp-contract=off)
+# Determinism is per build: the same binary gives the same bits for any thread count (fixed
+# blocks, fixed reduction order). FMA contraction is allowed; a portable and a native build
+# may differ in the last bits.
 if(SILODYN_SANITIZE)
   target_compile_options(silodyn_options INTERFACE -fsanitize=${SILODYN_SANITIZE} -fno-omit-frame-pointer -g)
   target_link_options(silodyn_options INTERFACE -fsanitize=${SILODYN_SANITIZE})

@@ -80,6 +80,7 @@ int run_bench_dem(const BenchOptions& o) {
            {"cog_x_shift_m", cog1.x() - cog0.x()},
            {"neighbor_rebuilds", sys.neighbor_rebuilds()},
            {"contacts", last.pair_contacts + last.wall_contacts},
+           {"listed_pairs", sys.listed_pairs()},
            {"max_overlap_fraction", max_overlap_fraction},
            {"wall_force_x_N", last.wall_wrench.force.x()},
            {"setup_s", setup_s},

@@ -83,7 +83,9 @@ inline void tangential_force(double* xi, const double n[3], const double vt[3], 
   const double old2 = xi[0] * xi[0] + xi[1] * xi[1] + xi[2] * xi[2];
   double p0 = xi[0] - xn * n[0], p1 = xi[1] - xn * n[1], p2 = xi[2] - xn * n[2];
   const double new2 = p0 * p0 + p1 * p1 + p2 * p2;
-  if (new2 > 0.0 && new2 != old2) {
+  // (Always rescaled: a "skip when negligible" test mispredicts often and costs more than
+  // the sqrt and division it saves.)
+  if (new2 > 0.0) {
     const double s = std::sqrt(old2 / new2);
     p0 *= s;
     p1 *= s;
@@ -97,13 +99,11 @@ inline void tangential_force(double* xi, const double n[3], const double vt[3], 
   double f2 = -k_t * p2 - c_t * vt[2];
   const double ft2 = f0 * f0 + f1 * f1 + f2 * f2;
   const double cap = mu * fn;
-  if (ft2 > cap * cap) {
-    if (ft2 > 0.0) {
-      const double s = cap / std::sqrt(ft2);
-      f0 *= s;
-      f1 *= s;
-      f2 *= s;
-    }
+  if (ft2 > cap * cap) {  // sliding: ft2 > 0 here
+    const double s = cap / std::sqrt(ft2);
+    f0 *= s;
+    f1 *= s;
+    f2 *= s;
     // The spring holds exactly what the cap allows.
     const double inv_k = 1.0 / k_t;
     p0 = -(f0 + c_t * vt[0]) * inv_k;

@@ -100,8 +100,8 @@ struct StepOutput {
   double kinetic_energy = 0.0;  // J, relative to B (translation + spin)
   double elastic_energy = 0.0;  // J, stored in contact springs
   double body_work = 0.0;       // J, work of gravity and frame forces on the cargo since start
-  double max_overlap = 0.0;           // m
-  double max_overlap_fraction = 0.0;  // of the smaller radius
+  double max_overlap = 0.0;           // m, largest overlap of any contact
+  double max_overlap_fraction = 0.0;  // largest overlap / smaller radius (may be another contact)
   uint32_t pair_contacts = 0;
   uint32_t wall_contacts = 0;
 };
@@ -134,6 +134,7 @@ class DemSystem {
   size_t size() const;
   uint64_t steps() const;
   uint64_t neighbor_rebuilds() const;
+  uint64_t listed_pairs() const;  // pairs in the current Verlet list (touching or within the skin)
   // Hash of positions, velocities and spins in id order (and the time): equal hashes mean
   // bit-identical states.
   uint64_t state_hash() const;

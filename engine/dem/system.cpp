@@ -108,7 +108,7 @@ struct DemSystem::Impl {
   uint32_t n = 0;
   std::vector<double> px, py, pz, vx, vy, vz, wx, wy, wz;
   std::vector<double> fx, fy, fz, tx, ty, tz;
-  std::vector<double> rad, mass, inv_mass, inv_inertia;
+  std::vector<double> rad, inv_rad, mass, inv_mass, inertia, inv_inertia;
   std::vector<uint32_t> id, material, index_of_id;
   std::vector<double> bx, by, bz;  // positions at the last neighbour build
 
@@ -116,6 +116,10 @@ struct DemSystem::Impl {
   std::vector<uint32_t> pair_begin, pair_j;
   std::vector<double> pair_hist, pair_roll;  // 3 per pair each
   std::vector<double> pair_out;              // 6 per pair: force and torque on j
+  uint32_t max_listed = 0;  // longest pair list of one particle
+  // 0: apart, and pair_out and history are zero. Not uint8_t: a char store may alias anything
+  // and makes the compiler reload every array pointer in the force loop.
+  std::vector<uint32_t> pair_touch;
   std::vector<uint32_t> rev_begin, rev_pair;
   std::vector<uint32_t> wall_begin, wall_elem;
   std::vector<double> wall_hist, wall_roll;  // 3 per wall candidate each
@@ -238,7 +242,11 @@ struct DemSystem::Impl {
         count[i] = c;
       }
     });
-    for (uint32_t i = 0; i < n; ++i) new_begin[i + 1] = new_begin[i] + count[i];
+    max_listed = 0;
+    for (uint32_t i = 0; i < n; ++i) {
+      new_begin[i + 1] = new_begin[i] + count[i];
+      max_listed = std::max(max_listed, count[i]);
+    }
     const uint32_t npairs = new_begin[n];
     std::vector<uint32_t> new_j(npairs);
     std::vector<double> new_hist(has_tangential ? 3 * size_t(npairs) : 0, 0.0);
@@ -318,6 +326,7 @@ struct DemSystem::Impl {
     pair_hist.swap(new_hist);
     pair_roll.swap(new_roll);
     pair_out.assign(6 * size_t(npairs), 0.0);
+    pair_touch.assign(npairs, 1);  // "may hold history": cleared on the first step apart
     wall_begin.swap(new_wbegin);
     wall_elem.swap(new_welem);
     wall_hist.swap(new_whist);
@@ -346,8 +355,8 @@ struct DemSystem::Impl {
       v.swap(out);
     };
     apply(px), apply(py), apply(pz), apply(vx), apply(vy), apply(vz);
-    apply(wx), apply(wy), apply(wz), apply(rad), apply(mass), apply(inv_mass);
-    apply(inv_inertia), apply(id), apply(material);
+    apply(wx), apply(wy), apply(wz), apply(rad), apply(inv_rad), apply(mass), apply(inv_mass);
+    apply(inertia), apply(inv_inertia), apply(id), apply(material);
     for (uint32_t i = 0; i < n; ++i) index_of_id[id[i]] = i;
   }
 
@@ -379,44 +388,85 @@ struct DemSystem::Impl {
   void force_pass(const detail::LawParams& lp) {
     const uint32_t nb = n_blocks();
     for_blocks(nb, [&](uint32_t b) {
+      // Raw restrict pointers, shadowing the members: with the vectors the compiler reloads
+      // every array's base pointer after each store (measured: ~20 % of the loop's
+      // instructions).
+      const double* __restrict px = this->px.data();
+      const double* __restrict py = this->py.data();
+      const double* __restrict pz = this->pz.data();
+      const double* __restrict vx = this->vx.data();
+      const double* __restrict vy = this->vy.data();
+      const double* __restrict vz = this->vz.data();
+      const double* __restrict wx = this->wx.data();
+      const double* __restrict wy = this->wy.data();
+      const double* __restrict wz = this->wz.data();
+      const double* __restrict rad = this->rad.data();
+      const double* __restrict inv_rad = this->inv_rad.data();
+      const double* __restrict mass = this->mass.data();
+      const uint32_t* __restrict pair_begin = this->pair_begin.data();
+      const uint32_t* __restrict pair_j = this->pair_j.data();
+      const uint32_t* __restrict wall_begin = this->wall_begin.data();
+      const uint32_t* __restrict wall_elem = this->wall_elem.data();
+      const uint32_t* __restrict id = this->id.data();
+      uint32_t* __restrict pair_touch = this->pair_touch.data();
+      double* __restrict pair_out = this->pair_out.data();
+      double* __restrict pair_hist = this->pair_hist.data();
+      double* __restrict pair_roll = this->pair_roll.data();
+      double* __restrict wall_hist = this->wall_hist.data();
+      double* __restrict wall_roll = this->wall_roll.data();
+      double* __restrict fx = this->fx.data();
+      double* __restrict fy = this->fy.data();
+      double* __restrict fz = this->fz.data();
+      double* __restrict tx = this->tx.data();
+      double* __restrict ty = this->ty.data();
+      double* __restrict tz = this->tz.data();
+      const WallElement* __restrict elements = tank.elements.data();
       ForceSums s;
       const uint32_t end = std::min(n, (b + 1) * kBlockSize);
       for (uint32_t i = b * kBlockSize; i < end; ++i) {
         double fxi = 0, fyi = 0, fzi = 0, txi = 0, tyi = 0, tzi = 0;
-        const double xi = px[i], yi = py[i], zi = pz[i], ri = rad[i];
+        const double xi = px[i], yi = py[i], zi = pz[i], ri = rad[i], inv_ri = inv_rad[i];
         double max_frac = 0.0, max_ov = 0.0;
         for (uint32_t p = pair_begin[i]; p < pair_begin[i + 1]; ++p) {
           const uint32_t j = pair_j[p];
-          double* out = &pair_out[6 * size_t(p)];
           const double dx = xi - px[j], dy = yi - py[j], dz = zi - pz[j];
           const double rs = ri + rad[j];
           const double d2 = dx * dx + dy * dy + dz * dz;
           if (d2 >= rs * rs) {
-            out[0] = out[1] = out[2] = out[3] = out[4] = out[5] = 0.0;
-            if constexpr (kTangential) {
-              double* h = &pair_hist[3 * size_t(p)];
-              h[0] = h[1] = h[2] = 0.0;
-            }
-            if constexpr (kRolling) {
-              double* h = &pair_roll[3 * size_t(p)];
-              h[0] = h[1] = h[2] = 0.0;
+            if (pair_touch[p]) {  // just separated: no reaction, no history
+              pair_touch[p] = 0;
+              double* out = &pair_out[6 * size_t(p)];
+              out[0] = out[1] = out[2] = out[3] = out[4] = out[5] = 0.0;
+              if constexpr (kTangential) {
+                double* h = &pair_hist[3 * size_t(p)];
+                h[0] = h[1] = h[2] = 0.0;
+              }
+              if constexpr (kRolling) {
+                double* h = &pair_roll[3 * size_t(p)];
+                h[0] = h[1] = h[2] = 0.0;
+              }
             }
             continue;
           }
+          pair_touch[p] = 1;
+          double* out = &pair_out[6 * size_t(p)];
           const double d = std::sqrt(d2);
           const double inv_d = d > 0.0 ? 1.0 / d : 0.0;
           const double nrm[3] = {d > 0.0 ? dx * inv_d : 0.0, d > 0.0 ? dy * inv_d : 0.0,
                                  d > 0.0 ? dz * inv_d : 1.0};
           const double overlap = rs - d;
-          const double mi = mass[i], mj = mass[j];
-          const detail::ContactGeometry g{overlap, ri * rad[j] / rs, mi * mj / (mi + mj)};
+          // R* and m* cost a division each: only when the law needs them
+          detail::ContactGeometry g{overlap, 0.0, 0.0};
+          if constexpr (kModel == NormalModel::Hertz || kRolling) g.r_eff = ri * rad[j] / rs;
+          if (kModel == NormalModel::Hertz || lp.settle_zeta >= 0.0)
+            g.m_eff = mass[i] * mass[j] / (mass[i] + mass[j]);
           const double vrx = vx[i] - vx[j], vry = vy[i] - vy[j], vrz = vz[i] - vz[j];
           const double v_n = vrx * nrm[0] + vry * nrm[1] + vrz * nrm[2];
           const detail::NormalResult nr = detail::normal_force<kModel>(lp, g, v_n, false);
           s.elastic += nr.energy;
           ++s.pair_contacts;
-          const double frac = overlap / std::min(ri, rad[j]);
-          if (frac > max_frac) max_frac = frac, max_ov = overlap;
+          max_frac = std::max(max_frac, overlap * std::max(inv_ri, inv_rad[j]));
+          max_ov = std::max(max_ov, overlap);
           double ffx = nr.fn * nrm[0], ffy = nr.fn * nrm[1], ffz = nr.fn * nrm[2];
           double tjx = 0, tjy = 0, tjz = 0;  // torque on j
           if constexpr (kTangential) {
@@ -459,7 +509,7 @@ struct DemSystem::Impl {
           uint32_t slot[kMaxHits];
           int nh = 0;
           for (uint32_t k = wb; k < we && nh < kMaxHits; ++k) {
-            const WallElement& w = tank.elements[wall_elem[k]];
+            const WallElement& w = elements[wall_elem[k]];
             if (wall_hit(w, c, ri, hits[nh])) {
               slot[nh++] = k;
             } else {
@@ -476,12 +526,12 @@ struct DemSystem::Impl {
           // Triangle meshes: an edge or vertex hit duplicates a face hit of the same wall (or
           // another edge hit at the same point); keep the face hit only.
           for (int h = 0; h < nh; ++h) {
-            const WallElement& w = tank.elements[wall_elem[slot[h]]];
+            const WallElement& w = elements[wall_elem[slot[h]]];
             bool skip = false;
             if (w.kind == WallKind::Triangle && !hits[h].face) {
               for (int o = 0; o < nh && !skip; ++o) {
                 if (o == h) continue;
-                const WallElement& wo = tank.elements[wall_elem[slot[o]]];
+                const WallElement& wo = elements[wall_elem[slot[o]]];
                 if (wo.wall != w.wall || wo.kind != WallKind::Triangle) continue;
                 if (hits[o].face) skip = true;
                 else if (o < h && (hits[o].point - hits[h].point).squaredNorm() < 1e-18 * ri * ri)
@@ -504,8 +554,8 @@ struct DemSystem::Impl {
             const detail::NormalResult nr = detail::normal_force<kModel>(lp, g, v_n, true);
             s.elastic += nr.energy;
             ++s.wall_contacts;
-            const double frac = overlap / ri;
-            if (frac > max_frac) max_frac = frac, max_ov = overlap;
+            max_frac = std::max(max_frac, overlap * inv_ri);
+            max_ov = std::max(max_ov, overlap);
             double ffx = nr.fn * nrm[0], ffy = nr.fn * nrm[1], ffz = nr.fn * nrm[2];
             if constexpr (kTangential) {
               const double a = ri - overlap;
@@ -542,7 +592,8 @@ struct DemSystem::Impl {
         }
         fx[i] = fxi, fy[i] = fyi, fz[i] = fzi;
         tx[i] = txi, ty[i] = tyi, tz[i] = tzi;
-        if (max_frac > s.max_ov_frac) s.max_ov_frac = max_frac, s.max_ov = max_ov, s.max_ov_id = id[i];
+        if (max_frac > s.max_ov_frac) s.max_ov_frac = max_frac, s.max_ov_id = id[i];
+        s.max_ov = std::max(s.max_ov, max_ov);
       }
       fsums[b] = s;
     });
@@ -558,12 +609,38 @@ struct DemSystem::Impl {
     const bool primed_now = primed;
     const uint32_t nb = n_blocks();
     for_blocks(nb, [&](uint32_t b) {
+      double* __restrict px = this->px.data();
+      double* __restrict py = this->py.data();
+      double* __restrict pz = this->pz.data();
+      double* __restrict vx = this->vx.data();
+      double* __restrict vy = this->vy.data();
+      double* __restrict vz = this->vz.data();
+      double* __restrict wx = this->wx.data();
+      double* __restrict wy = this->wy.data();
+      double* __restrict wz = this->wz.data();
+      const double* __restrict fx = this->fx.data();
+      const double* __restrict fy = this->fy.data();
+      const double* __restrict fz = this->fz.data();
+      const double* __restrict tx = this->tx.data();
+      const double* __restrict ty = this->ty.data();
+      const double* __restrict tz = this->tz.data();
+      const double* __restrict bx = this->bx.data();
+      const double* __restrict by = this->by.data();
+      const double* __restrict bz = this->bz.data();
+      const double* __restrict mass = this->mass.data();
+      const double* __restrict inv_mass = this->inv_mass.data();
+      const double* __restrict inertia = this->inertia.data();
+      const double* __restrict inv_inertia = this->inv_inertia.data();
+      const uint32_t* __restrict rev_begin = this->rev_begin.data();
+      const uint32_t* __restrict rev_pair = this->rev_pair.data();
+      const double* __restrict pair_out = this->pair_out.data();
       MoveSums s;
       const uint32_t end = std::min(n, (b + 1) * kBlockSize);
       for (uint32_t j = b * kBlockSize; j < end; ++j) {
         double Fx = fx[j], Fy = fy[j], Fz = fz[j], Tx = tx[j], Ty = ty[j], Tz = tz[j];
         for (uint32_t k = rev_begin[j]; k < rev_begin[j + 1]; ++k) {
-          const double* o = &pair_out[6 * size_t(rev_pair[k])];
+          const uint32_t p = rev_pair[k];
+          const double* o = &pair_out[6 * size_t(p)];
           Fx += o[0], Fy += o[1], Fz += o[2], Tx += o[3], Ty += o[4], Tz += o[5];
         }
         const double im = inv_mass[j], m = mass[j], iI = inv_inertia[j];
@@ -613,7 +690,7 @@ struct DemSystem::Impl {
           vnx += h * ax, vny += h * ay, vnz += h * az;
           wnx += h * aWx, wny += h * aWy, wnz += h * aWz;
         }
-        const double I = 1.0 / iI;
+        const double I = inertia[j];
         s.ke += 0.5 * m * (vnx * vnx + vny * vny + vnz * vnz) +
                 0.5 * I * (wnx * wnx + wny * wny + wnz * wnz);
         // power of body forces = m (a - F/m) . v_n  (+ spin drag)
@@ -794,8 +871,9 @@ DemSystem::DemSystem(const Tank& tank, const ContactLaw& law, const DemSettings&
   else zeros(s.wx), zeros(s.wy), zeros(s.wz);
   zeros(s.fx), zeros(s.fy), zeros(s.fz), zeros(s.tx), zeros(s.ty), zeros(s.tz);
   s.rad = bed.radius;
+  s.inv_rad.resize(n);
   s.material = bed.material;
-  s.mass.resize(n), s.inv_mass.resize(n), s.inv_inertia.resize(n);
+  s.mass.resize(n), s.inv_mass.resize(n), s.inertia.resize(n), s.inv_inertia.resize(n);
   s.id.resize(n), s.index_of_id.resize(n);
   double min_mass = std::numeric_limits<double>::infinity(), min_r = min_mass, sum_r = 0.0;
   for (size_t i = 0; i < n; ++i) {
@@ -813,7 +891,9 @@ DemSystem::DemSystem(const Tank& tank, const ContactLaw& law, const DemSettings&
     const double r = s.rad[i];
     s.mass[i] = rho * 4.0 / 3.0 * kPi * r * r * r;
     s.inv_mass[i] = 1.0 / s.mass[i];
-    s.inv_inertia[i] = 1.0 / (0.4 * s.mass[i] * r * r);
+    s.inertia[i] = 0.4 * s.mass[i] * r * r;
+    s.inv_rad[i] = 1.0 / r;
+    s.inv_inertia[i] = 1.0 / s.inertia[i];
     s.id[i] = static_cast<uint32_t>(i);
     s.index_of_id[i] = static_cast<uint32_t>(i);
     min_mass = std::min(min_mass, s.mass[i]);
@@ -861,6 +941,7 @@ double DemSystem::dt() const { return impl_->settings.dt; }
 size_t DemSystem::size() const { return impl_->n; }
 uint64_t DemSystem::steps() const { return impl_->step_count; }
 uint64_t DemSystem::neighbor_rebuilds() const { return impl_->rebuilds; }
+uint64_t DemSystem::listed_pairs() const { return impl_->pair_j.size(); }
 const StabilityLimit& DemSystem::limit() const { return impl_->limit; }
 double DemSystem::total_mass() const { return impl_->total_mass; }
 
