@@ -205,23 +205,23 @@ Tank closed_box(double half) {
   return t;
 }
 
-// Largest |E(t) - E(0)| / E(0) with E = KE + elastic - M g . cog, over `steps` steps.
+// Largest |E(t) - E(0)| / E(0) with E = KE + elastic + M g (cog_z - floor), over `steps` steps.
+// Spheres bounce vertically on the floor (and, in one column, on each other) without lateral
+// motion: regular, not chaotic, so runs at different dt stay comparable.
 double energy_drift(double dt, int steps) {
   const Tank tank = closed_box(0.3);
   Bed bed;
-  Rng rng(3);
   for (int i = 0; i < 3; ++i)
-    for (int j = 0; j < 3; ++j)
-      for (int k = 0; k < 3; ++k) {
-        bed.x.push_back(-0.2 + 0.2 * i + 0.01 * rng.uniform());
-        bed.y.push_back(-0.2 + 0.2 * j + 0.01 * rng.uniform());
-        bed.z.push_back(-0.2 + 0.2 * k);
-        bed.radius.push_back(0.05);
-        bed.material.push_back(0);
-        bed.vx.push_back(rng.uniform(-1, 1));
-        bed.vy.push_back(rng.uniform(-1, 1));
-        bed.vz.push_back(rng.uniform(-1, 1));
-      }
+    for (int j = 0; j < 3; ++j) {
+      bed.x.push_back(-0.2 + 0.2 * i);
+      bed.y.push_back(-0.2 + 0.2 * j);
+      bed.z.push_back(-0.2 + 0.05 * (3 * i + j) / 8.0);
+      bed.radius.push_back(0.05);
+      bed.material.push_back(0);
+    }
+  // a second sphere above the centre one
+  bed.x.push_back(0.0), bed.y.push_back(0.0), bed.z.push_back(0.05);
+  bed.radius.push_back(0.05), bed.material.push_back(0);
   bed.densities = {2500};
   ContactLaw law;
   law.k_n = 1e6;  // stiff enough that overlaps stay small at these speeds
@@ -235,7 +235,8 @@ double energy_drift(double dt, int steps) {
   double e0 = 0, worst = 0;
   for (int s = 0; s < steps; ++s) {
     const StepOutput o = sys.step(f);
-    const double e = o.kinetic_energy + o.elastic_energy - M * f.gravity.dot(o.cog);
+    // potential energy measured from the floor (z = -0.3)
+    const double e = o.kinetic_energy + o.elastic_energy - M * f.gravity.dot(o.cog + Vec3(0, 0, 0.3));
     if (s == 0) e0 = e;
     worst = std::max(worst, std::abs(e - e0));
   }
@@ -244,15 +245,17 @@ double energy_drift(double dt, int steps) {
 }  // namespace
 
 // Velocity Verlet is second order: without damping and friction the energy error stays
-// bounded (no drift) and shrinks 4x when dt halves.
+// bounded (no drift) and shrinks as dt^2. The error at one dt also depends on where the steps
+// fall relative to contact onsets (measured ratios per halving: 3.2, 4.7, 4.3), so the order
+// is taken over an 8x refinement: dt = 1e-4 s vs 1.25e-5 s (measured: 2.0).
 TEST(DemConservation, EnergyIsConservedToSecondOrderWithoutDissipation) {
-  const double drift = energy_drift(1e-4, 100000);      // 10 s
-  const double drift_half = energy_drift(5e-5, 200000);  // same 10 s, half the step
+  const double drift = energy_drift(1e-4, 100000);          // 10 s
+  const double drift_fine = energy_drift(1.25e-5, 800000);  // the same 10 s
   // Bound: (omega dt)^2 ~ (1240 * 1e-4)^2 = 1.5e-2 of the contact energy, itself a part of E.
-  EXPECT_LT(drift, 1.5e-2);
-  const double order = std::log2(drift / drift_half);
-  EXPECT_GT(order, 1.7) << "drift " << drift << " -> " << drift_half;
-  EXPECT_LT(order, 2.3);
+  EXPECT_LT(drift, 5e-3);
+  const double order = std::log2(drift / drift_fine) / 3.0;
+  EXPECT_GT(order, 1.8) << "drift " << drift << " -> " << drift_fine;
+  EXPECT_LT(order, 2.2);
 }
 
 namespace {
