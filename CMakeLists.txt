@@ -29,6 +29,8 @@ endif()
 if(SILODYN_NATIVE)
   target_compile_options(silodyn_options INTERFACE -march=native)
 endif()
+# sqrt never sets errno here (we never read it): lets the compiler vectorise loops with sqrt.
+target_compile_options(silodyn_options INTERFACE -fno-math-errno)
 # Determinism is per build: the same binary gives the same bits for any thread count (fixed
 # blocks, fixed reduction order). FMA contraction is allowed; a portable and a native build
 # may differ in the last bits.

@@ -11,6 +11,7 @@
 #include <sstream>
 
 #include "dem/contact.hpp"
+#include "dem/contact_batch.hpp"
 #include "dem/dem.hpp"
 
 namespace silodyn::dem {
@@ -44,6 +45,17 @@ struct ForceSums {
   double max_ov = 0.0, max_ov_frac = 0.0;
   uint32_t max_ov_id = kNone;
   uint32_t pair_contacts = 0, wall_contacts = 0;
+};
+
+// Per-block buffers of the batched linear kernel (contact_batch.hpp).
+struct BatchScratch {
+  std::vector<uint32_t> ci, cj, cp;
+  std::vector<double> f[15];
+  void reserve(size_t n) {
+    if (ci.size() >= n) return;
+    ci.resize(n), cj.resize(n), cp.resize(n);
+    for (auto& v : f) v.resize(n);
+  }
 };
 
 // Per-block partial results of the integration pass.
@@ -143,6 +155,7 @@ struct DemSystem::Impl {
   double settle_zeta = -1.0, drag_rate = 0.0;
 
   std::vector<ForceSums> fsums;
+  std::vector<BatchScratch> batch;
   std::vector<MoveSums> msums;
 
   uint32_t n_blocks() const { return (n + kBlockSize - 1) / kBlockSize; }
@@ -422,11 +435,66 @@ struct DemSystem::Impl {
       double* __restrict tz = this->tz.data();
       const WallElement* __restrict elements = tank.elements.data();
       ForceSums s;
-      const uint32_t end = std::min(n, (b + 1) * kBlockSize);
-      for (uint32_t i = b * kBlockSize; i < end; ++i) {
+      const uint32_t begin = b * kBlockSize, end = std::min(n, (b + 1) * kBlockSize);
+      constexpr bool kBatch = kModel == NormalModel::Linear && !kRolling;
+      uint32_t n_batch = 0, kk = 0;
+      BatchScratch& sc = batch[b];
+      detail::PairBatchOut bo{};
+      if constexpr (kBatch) {
+        // 1. compact list of the block's touching pairs; separating pairs lose their history
+        sc.reserve(pair_begin[end] - pair_begin[begin] + 1);
+        for (uint32_t i = begin; i < end; ++i) {
+          const double xi = px[i], yi = py[i], zi = pz[i], ri = rad[i];
+          for (uint32_t p = pair_begin[i]; p < pair_begin[i + 1]; ++p) {
+            const uint32_t j = pair_j[p];
+            const double dx = xi - px[j], dy = yi - py[j], dz = zi - pz[j];
+            const double rs = ri + rad[j];
+            const uint32_t touching = dx * dx + dy * dy + dz * dz < rs * rs;
+            sc.ci[n_batch] = i, sc.cj[n_batch] = j, sc.cp[n_batch] = p;
+            n_batch += touching;
+            if (!touching && pair_touch[p]) {
+              double* o = &pair_out[6 * size_t(p)];
+              o[0] = o[1] = o[2] = o[3] = o[4] = o[5] = 0.0;
+              if constexpr (kTangential) {
+                double* h = &pair_hist[3 * size_t(p)];
+                h[0] = h[1] = h[2] = 0.0;
+              }
+            }
+            pair_touch[p] = touching;
+          }
+        }
+        // 2. all of them at once, branch-free (vectorised)
+        const detail::PairBatchIn bi{sc.ci.data(), sc.cj.data(), sc.cp.data(), px, py, pz, vx, vy,
+                                     vz, wx, wy, wz, rad, inv_rad, mass, pair_hist};
+        bo = {sc.f[0].data(),  sc.f[1].data(),  sc.f[2].data(),  sc.f[3].data(),  sc.f[4].data(),
+              sc.f[5].data(),  sc.f[6].data(),  sc.f[7].data(),  sc.f[8].data(),  sc.f[9].data(),
+              sc.f[10].data(), sc.f[11].data(), sc.f[12].data(), sc.f[13].data(), sc.f[14].data()};
+        detail::linear_pair_batch<kTangential>(n_batch, bi, bo, lp.k_n, lp.c_n, lp.k_t, lp.c_t,
+                                               lp.mu, lp.dt, lp.settle_zeta);
+      }
+      for (uint32_t i = begin; i < end; ++i) {
         double fxi = 0, fyi = 0, fzi = 0, txi = 0, tyi = 0, tzi = 0;
         const double xi = px[i], yi = py[i], zi = pz[i], ri = rad[i], inv_ri = inv_rad[i];
         double max_frac = 0.0, max_ov = 0.0;
+        if constexpr (kBatch) {
+          // 3. add up this particle's contacts in list order, store reactions and history
+          for (; kk < n_batch && sc.ci[kk] == i; ++kk) {
+            const uint32_t p = sc.cp[kk];
+            fxi += bo.fx[kk], fyi += bo.fy[kk], fzi += bo.fz[kk];
+            txi += bo.tix[kk], tyi += bo.tiy[kk], tzi += bo.tiz[kk];
+            double* o = &pair_out[6 * size_t(p)];
+            o[0] = -bo.fx[kk], o[1] = -bo.fy[kk], o[2] = -bo.fz[kk];
+            o[3] = bo.tjx[kk], o[4] = bo.tjy[kk], o[5] = bo.tjz[kk];
+            if constexpr (kTangential) {
+              double* h = &pair_hist[3 * size_t(p)];
+              h[0] = bo.h0[kk], h[1] = bo.h1[kk], h[2] = bo.h2[kk];
+            }
+            s.elastic += bo.energy[kk];
+            max_frac = std::max(max_frac, bo.frac[kk]);
+            max_ov = std::max(max_ov, bo.overlap[kk]);
+          }
+        }
+        if constexpr (!kBatch)
         for (uint32_t p = pair_begin[i]; p < pair_begin[i + 1]; ++p) {
           const uint32_t j = pair_j[p];
           const double dx = xi - px[j], dy = yi - py[j], dz = zi - pz[j];
@@ -593,8 +661,10 @@ struct DemSystem::Impl {
         fx[i] = fxi, fy[i] = fyi, fz[i] = fzi;
         tx[i] = txi, ty[i] = tyi, tz[i] = tzi;
         if (max_frac > s.max_ov_frac) s.max_ov_frac = max_frac, s.max_ov_id = id[i];
+        (void)inv_ri;
         s.max_ov = std::max(s.max_ov, max_ov);
       }
+      if constexpr (kBatch) s.pair_contacts += n_batch;
       fsums[b] = s;
     });
   }
@@ -915,6 +985,7 @@ DemSystem::DemSystem(const Tank& tank, const ContactLaw& law, const DemSettings&
   s.skin = settings.skin_fraction * s.r_max;
   s.init_grid();
   s.fsums.resize(s.n_blocks());
+  s.batch.resize(s.n_blocks());
   s.msums.resize(s.n_blocks());
 }
 

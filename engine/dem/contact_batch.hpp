@@ -1,0 +1,129 @@
+// Batched pair contacts for the linear spring-dashpot law (private to engine/dem).
+//
+// The scalar kernel in system.cpp walks each particle's Verlet list and branches on whether a
+// pair touches. Here the touching pairs of a block are first gathered into a compact list
+// (i, j, pair index); this loop then computes them all without a branch that depends on the
+// data, so the compiler vectorises it (AVX2 / AVX-512 gathers on a native build); the results
+// go to contiguous arrays that the caller adds up in a fixed order. Same equations as
+// contact.hpp: normal F = max(0, k d - c v_n); tangential spring with history rotated into
+// the tangent plane (length kept) and a Coulomb cap.
+#pragma once
+
+#include <cmath>
+#include <cstdint>
+
+namespace silodyn::dem::detail {
+
+struct PairBatchIn {
+  const uint32_t* __restrict ci;  // first particle
+  const uint32_t* __restrict cj;  // second particle
+  const uint32_t* __restrict cp;  // pair index (history slot)
+  const double* __restrict px;
+  const double* __restrict py;
+  const double* __restrict pz;
+  const double* __restrict vx;
+  const double* __restrict vy;
+  const double* __restrict vz;
+  const double* __restrict wx;
+  const double* __restrict wy;
+  const double* __restrict wz;
+  const double* __restrict rad;
+  const double* __restrict inv_rad;
+  const double* __restrict mass;
+  const double* __restrict hist;  // 3 per pair, read
+};
+
+struct PairBatchOut {
+  // per contact k, contiguous
+  double* __restrict fx;  // force on i
+  double* __restrict fy;
+  double* __restrict fz;
+  double* __restrict tix;  // torque on i
+  double* __restrict tiy;
+  double* __restrict tiz;
+  double* __restrict tjx;  // torque on j
+  double* __restrict tjy;
+  double* __restrict tjz;
+  double* __restrict h0;  // new history
+  double* __restrict h1;
+  double* __restrict h2;
+  double* __restrict energy;
+  double* __restrict frac;  // overlap / smaller radius
+  double* __restrict overlap;
+};
+
+// k_n, c_n, k_t, c_t, mu: the law; settle_zeta >= 0 replaces c_n, c_t by 2 zeta sqrt(k m*).
+template <bool kTangential>
+void linear_pair_batch(uint32_t count, const PairBatchIn& in, const PairBatchOut& out, double k_n,
+                       double c_n_law, double k_t, double c_t_law, double mu, double dt,
+                       double settle_zeta) {
+  const bool settling = settle_zeta >= 0.0;
+  const double zeta2 = 2.0 * (settling ? settle_zeta : 0.0);
+  const double inv_kt = kTangential ? 1.0 / k_t : 0.0;
+#pragma GCC ivdep
+  for (uint32_t k = 0; k < count; ++k) {
+    const uint32_t i = in.ci[k], j = in.cj[k];
+    const double dx = in.px[i] - in.px[j], dy = in.py[i] - in.py[j], dz = in.pz[i] - in.pz[j];
+    const double ri = in.rad[i], rj = in.rad[j];
+    const double d2 = dx * dx + dy * dy + dz * dz;
+    const double d = std::sqrt(d2);
+    const bool apart = d > 0.0;
+    const double inv_d = 1.0 / (apart ? d : 1.0);
+    const double n0 = apart ? dx * inv_d : 0.0, n1 = apart ? dy * inv_d : 0.0,
+                 n2 = apart ? dz * inv_d : 1.0;
+    const double ov = ri + rj - d;
+    const double vrx = in.vx[i] - in.vx[j], vry = in.vy[i] - in.vy[j], vrz = in.vz[i] - in.vz[j];
+    const double v_n = vrx * n0 + vry * n1 + vrz * n2;
+    const double mi = in.mass[i], mj = in.mass[j];
+    const double m_eff = mi * mj / (mi + mj);
+    const double c_n = settling ? zeta2 * std::sqrt(k_n * m_eff) : c_n_law;
+    double fn = k_n * ov - c_n * v_n;
+    fn = fn > 0.0 ? fn : 0.0;
+    double energy = 0.5 * k_n * ov * ov;
+    const double inv_ri = in.inv_rad[i], inv_rj = in.inv_rad[j];
+    out.frac[k] = ov * (inv_ri > inv_rj ? inv_ri : inv_rj);
+    out.overlap[k] = ov;
+    double f0 = fn * n0, f1 = fn * n1, f2 = fn * n2;
+    double tix = 0, tiy = 0, tiz = 0, tjx = 0, tjy = 0, tjz = 0;
+    if constexpr (kTangential) {
+      const double c_t = settling ? zeta2 * std::sqrt(k_t * m_eff) : c_t_law;
+      const double ai = ri - 0.5 * ov, aj = rj - 0.5 * ov;
+      const double sx = ai * in.wx[i] + aj * in.wx[j], sy = ai * in.wy[i] + aj * in.wy[j],
+                   sz = ai * in.wz[i] + aj * in.wz[j];
+      const double vt0 = vrx - v_n * n0 - (sy * n2 - sz * n1);
+      const double vt1 = vry - v_n * n1 - (sz * n0 - sx * n2);
+      const double vt2 = vrz - v_n * n2 - (sx * n1 - sy * n0);
+      const uint32_t p = in.cp[k];
+      const double x0 = in.hist[3 * p], x1 = in.hist[3 * p + 1], x2 = in.hist[3 * p + 2];
+      const double xn = x0 * n0 + x1 * n1 + x2 * n2;
+      const double old2 = x0 * x0 + x1 * x1 + x2 * x2;
+      double p0 = x0 - xn * n0, p1 = x1 - xn * n1, p2 = x2 - xn * n2;
+      const double new2 = p0 * p0 + p1 * p1 + p2 * p2;
+      const double scale = new2 > 0.0 ? std::sqrt(old2 / (new2 > 0.0 ? new2 : 1.0)) : 1.0;
+      p0 = p0 * scale + vt0 * dt;
+      p1 = p1 * scale + vt1 * dt;
+      p2 = p2 * scale + vt2 * dt;
+      double g0 = -k_t * p0 - c_t * vt0, g1 = -k_t * p1 - c_t * vt1, g2 = -k_t * p2 - c_t * vt2;
+      const double ft2 = g0 * g0 + g1 * g1 + g2 * g2;
+      const double cap = mu * fn;
+      const bool slide = ft2 > cap * cap;
+      const double s = slide ? cap / std::sqrt(slide ? ft2 : 1.0) : 1.0;
+      g0 *= s, g1 *= s, g2 *= s;
+      p0 = slide ? -(g0 + c_t * vt0) * inv_kt : p0;
+      p1 = slide ? -(g1 + c_t * vt1) * inv_kt : p1;
+      p2 = slide ? -(g2 + c_t * vt2) * inv_kt : p2;
+      out.h0[k] = p0, out.h1[k] = p1, out.h2[k] = p2;
+      energy += 0.5 * k_t * (p0 * p0 + p1 * p1 + p2 * p2);
+      f0 += g0, f1 += g1, f2 += g2;
+      const double c0 = n1 * g2 - n2 * g1, c1 = n2 * g0 - n0 * g2, c2 = n0 * g1 - n1 * g0;
+      tix = -ai * c0, tiy = -ai * c1, tiz = -ai * c2;
+      tjx = -aj * c0, tjy = -aj * c1, tjz = -aj * c2;
+    }
+    out.fx[k] = f0, out.fy[k] = f1, out.fz[k] = f2;
+    out.tix[k] = tix, out.tiy[k] = tiy, out.tiz[k] = tiz;
+    out.tjx[k] = tjx, out.tjy[k] = tjy, out.tjz[k] = tjz;
+    out.energy[k] = energy;
+  }
+}
+
+}  // namespace silodyn::dem::detail
