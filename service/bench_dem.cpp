@@ -39,19 +39,22 @@ int run_bench_dem(const BenchOptions& o) {
     dem::Bed bed;
     const auto t_setup = std::chrono::steady_clock::now();
     bool loaded = false;
+    dem::FillSpec fill;
+    fill.count = o.particles;
+    fill.radius_m = o.radius;
+    fill.seed = o.seed;
+    const std::string key = dem::bed_key(tank, fill, law, dem::SettleSpec{}, settings.dt);
     if (!o.bed_file.empty() && std::filesystem::exists(o.bed_file)) {
       bed = io::load_bed(o.bed_file);
-      loaded = true;
-    } else {
-      dem::FillSpec fill;
-      fill.count = o.particles;
-      fill.radius_m = o.radius;
-      fill.seed = o.seed;
+      loaded = bed.key == key;  // a bed file of another scene is settled anew and replaced
+    }
+    if (!loaded) {
       bed = dem::fill_tank(tank, fill);
       dem::DemSystem settling(tank, law, settings, bed);
       dem::settle(settling, dem::SettleSpec{});
       bed = settling.bed();
       bed.seed = o.seed;
+      bed.key = key;
       if (!o.bed_file.empty()) io::save_bed(o.bed_file, bed);
     }
     const double setup_s =

@@ -188,4 +188,10 @@ struct SettleReport {
 // the extra damping. Throws Error if not at rest by max_time_s.
 SettleReport settle(DemSystem& system, const SettleSpec& spec);
 
+// Content key of a settled bed: a hash of everything that determines it (the tank's walls,
+// the fill, the contact law, the settle settings, dt). Beds with equal keys are the same bed,
+// so a study settles each distinct bed once and caches it under this key.
+std::string bed_key(const Tank& tank, const FillSpec& fill, const ContactLaw& law,
+                    const SettleSpec& settle, double dt);
+
 }  // namespace silodyn::dem

@@ -140,4 +140,28 @@ SettleReport settle(DemSystem& system, const SettleSpec& spec) {
   return rep;
 }
 
+std::string bed_key(const Tank& tank, const FillSpec& fill, const ContactLaw& law,
+                    const SettleSpec& settle, double dt) {
+  StateHasher h;
+  h.add_bytes(tank.name.data(), tank.name.size());
+  for (const WallElement& w : tank.elements) {
+    const double v[14] = {double(w.kind), double(w.wall), w.origin.x(), w.origin.y(), w.origin.z(),
+                          w.n.x(), w.n.y(), w.n.z(), w.u.x(), w.u.y(), w.u.z(), w.v.x(), w.a, w.b};
+    h.add_bytes(v, sizeof v);
+    h.add(w.v.y()), h.add(w.v.z());
+  }
+  const double f[7] = {double(fill.count), fill.target_mass_kg, fill.radius_m, fill.radius_spread,
+                       fill.density, double(fill.seed), fill.max_fill_height_fraction};
+  h.add_bytes(f, sizeof f);
+  const double c[13] = {double(law.model), law.k_n, law.c_n, law.k_t, law.c_t, law.youngs_modulus,
+                        law.poisson_ratio, law.restitution, law.mu, law.mu_wall, law.rolling_mu,
+                        settle.zeta, settle.drag_rate};
+  h.add_bytes(c, sizeof c);
+  const double st[8] = {settle.min_time_s, settle.max_time_s, settle.ke_per_weight,
+                        settle.frame.gravity.x(), settle.frame.gravity.y(), settle.frame.gravity.z(),
+                        settle.frame.accel_origin.norm(), dt};
+  h.add_bytes(st, sizeof st);
+  return "bed-" + hex64(h.value());
+}
+
 }  // namespace silodyn::dem
