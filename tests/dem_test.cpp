@@ -5,6 +5,7 @@
 #include <tbb/task_arena.h>
 
 #include <cmath>
+#include <filesystem>
 
 #include "dem/dem.hpp"
 
@@ -535,4 +536,35 @@ TEST(DemFill, SettleBringsBedToRest) {
   for (int s = 0; s < 2000; ++s) o = sys.step(FrameKinematics{});
   EXPECT_LT(o.kinetic_energy, 1e-5 * sys.total_mass() * kStandardGravity * 0.06);
   EXPECT_LT(o.cog.z(), tank.lo.z() + 0.5 * (tank.hi.z() - tank.lo.z()));
+}
+
+// A freeform (STL) tank holds and carries the cargo like the analytic one: a 12-triangle box
+// mesh, settled bed, momentum balance to 0.5 % and nobody escapes.
+TEST(DemTanks, MeshTankFromStlHoldsBedAndCarriesItsWeight) {
+  const double L = 1.5, W = 1.0, H = 1.0;
+  const Vec3 c[8] = {{0, 0, 0}, {L, 0, 0}, {L, W, 0}, {0, W, 0},
+                     {0, 0, H}, {L, 0, H}, {L, W, H}, {0, W, H}};
+  // outward-facing triangles (counter-clockwise seen from outside)
+  const int f[12][3] = {{0, 2, 1}, {0, 3, 2}, {4, 5, 6}, {4, 6, 7}, {0, 1, 5}, {0, 5, 4},
+                        {1, 2, 6}, {1, 6, 5}, {2, 3, 7}, {2, 7, 6}, {3, 0, 4}, {3, 4, 7}};
+  std::vector<StlTriangle> tris;
+  for (const auto& t : f) tris.push_back({c[t[0]], c[t[1]], c[t[2]]});
+  const std::string path = (std::filesystem::temp_directory_path() / "silodyn-mesh-box.stl").string();
+  write_stl_binary(path, tris);
+  const Tank tank = make_mesh_tank(path);
+  std::filesystem::remove(path);
+  FillSpec fill;
+  fill.count = 300;
+  fill.radius_m = 0.05;
+  fill.seed = 8;
+  DemSystem sys(tank, ContactLaw{}, DemSettings{}, fill_tank(tank, fill));
+  settle(sys, SettleSpec{});
+  const double m = sys.total_mass();
+  Vec3 mean = Vec3::Zero();
+  for (int s = 0; s < 1000; ++s) mean += sys.step(FrameKinematics{}).wall_wrench.force / 1000.0;
+  EXPECT_NEAR(mean.z(), -m * kStandardGravity, 0.005 * m * kStandardGravity);
+  for (uint32_t i = 0; i < sys.size(); ++i) {
+    const Vec3 p = sys.position(i);
+    EXPECT_TRUE((p.array() > tank.lo.array()).all() && (p.array() < tank.hi.array()).all()) << i;
+  }
 }
