@@ -2,6 +2,7 @@
 add_subdirectory(core)
 add_subdirectory(dem)
 add_subdirectory(io)
+add_subdirectory(cargo)
 if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/vehicle/CMakeLists.txt)
   add_subdirectory(vehicle)
 endif()

@@ -1,0 +1,78 @@
+// silodyn cargo: what a truck carries in its tank, behind one small interface.
+//
+// The truck hands the cargo the tank frame's kinematics every step (FrameKinematics, all
+// vectors in the tank frame T) and receives the wrench the cargo puts on the tank (force and
+// torque about T's origin O, components in T). Three models:
+//   - NoCargo:     empty tank, zero wrench.
+//   - RigidCargo:  a rigid mass (mass, centre of mass, inertia tensor) fixed to the tank. Its
+//                  mass properties are *lumped into the truck's tank body* (lumped()), so its
+//                  effect enters the truck's equations of motion exactly, not as a lagged
+//                  wrench; step() then returns zero and only records, for output, the inertial
+//                  wrench the load exerts on the tank under the given kinematics.
+//   - granular:    the DEM model (engine/dem, next issue) implements CargoModel: lumped() is
+//                  empty and step() integrates the particles over dt and returns the wall
+//                  reaction wrench.
+#pragma once
+
+#include <memory>
+#include <string>
+
+#include "core/core.hpp"
+
+namespace silodyn::cargo {
+
+// Mass properties of a rigid body in the tank frame T. kg, m, kg m^2.
+struct MassProperties {
+  double mass_kg = 0.0;
+  Vec3 com_m = Vec3::Zero();              // centre of mass in T
+  Mat3 inertia_com_kg_m2 = Mat3::Zero();  // inertia tensor about the centre of mass, axes of T
+};
+
+class CargoModel {
+ public:
+  virtual ~CargoModel() = default;
+  virtual std::string name() const = 0;
+  // Mass properties the truck adds to its tank body exactly (zero mass: nothing lumped).
+  virtual MassProperties lumped() const { return {}; }
+  // Mass and centre of mass of the load at rest, so the truck can start in static equilibrium.
+  virtual MassProperties at_rest() const { return lumped(); }
+  // Advance the cargo by dt (s) under the tank kinematics `kin`. Returns the wrench on the tank
+  // that is NOT already part of lumped() (N, N m about O, in T): the truck applies it.
+  virtual Wrench step(const FrameKinematics& kin, double dt) = 0;
+  // The whole wrench the cargo exerted on the tank in the last step, lumped part included
+  // (output only).
+  virtual Wrench last_total_wrench() const = 0;
+};
+
+class NoCargo final : public CargoModel {
+ public:
+  std::string name() const override { return "none"; }
+  Wrench step(const FrameKinematics&, double) override { return {}; }
+  Wrench last_total_wrench() const override { return {}; }
+};
+
+class RigidCargo final : public CargoModel {
+ public:
+  // Throws silodyn::Error if the mass is negative or the inertia is not symmetric positive
+  // semi-definite.
+  explicit RigidCargo(const MassProperties& props);
+  std::string name() const override { return "rigid"; }
+  MassProperties lumped() const override { return props_; }
+  Wrench step(const FrameKinematics& kin, double dt) override;
+  Wrench last_total_wrench() const override { return last_; }
+  // The wrench on the tank (about O, in T) of a rigid load under kinematics kin: the reaction
+  // of m (a_com - g) and of the rate of change of its angular momentum.
+  static Wrench inertial_wrench(const MassProperties& p, const FrameKinematics& kin);
+
+ private:
+  MassProperties props_;
+  Wrench last_;
+};
+
+// A uniform solid box of bulk material resting on the tank floor: mass m, floor footprint
+// length x width, fill height m / (bulk density * length * width); the centre of mass is at
+// half the fill height above `floor_centre`. A convenient rigid stand-in for a bed at rest.
+MassProperties settled_box_load(double mass_kg, double bulk_density_kg_m3, double length_m,
+                                double width_m, const Vec3& floor_centre_m);
+
+}  // namespace silodyn::cargo

@@ -1,0 +1,178 @@
+// Handling: steady-state circle (v^2/R, sign of the understeer gradient against the axle loads
+// and tyre data), ISO 3888-1 double lane change (clean at low speed; lift-off / rollover reported
+// at an extreme speed), course geometry, step steer, and the DEM-only prescribed tank motion.
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <fstream>
+#include <nlohmann/json.hpp>
+
+#include "vehicle/vehicle.hpp"
+
+using namespace silodyn;
+using namespace silodyn::vehicle;
+
+namespace {
+Scenario paper_scenario() {
+  std::ifstream f(std::string(SILODYN_SOURCE_DIR) + "/studies/vehicles/paper_truck.json");
+  const auto j = nlohmann::json::parse(f);
+  Scenario s;
+  s.truck = truck_from_json(j);
+  s.rigid_cargo = rigid_payload_from_json(j);
+  s.record = false;
+  return s;
+}
+// Linear bicycle model: K = m_f / C_f - m_r / C_r (rad per m/s^2), C of an axle at its static
+// load per tyre, m the static axle loads in kg.
+double predicted_understeer(const Truck& tr) {
+  const auto& Fz = tr.static_wheel_loads();
+  const TyreParams& tf = tr.params().front.tyre;
+  const TyreParams& trr = tr.params().rear.tyre;
+  const double Cf = 2 * tf.tyres_per_wheel * cornering_stiffness(tf, Fz[0] / tf.tyres_per_wheel);
+  const double Cr = 2 * trr.tyres_per_wheel * cornering_stiffness(trr, Fz[2] / trr.tyres_per_wheel);
+  return (2 * Fz[0] / kStandardGravity) / Cf - (2 * Fz[2] / kStandardGravity) / Cr;
+}
+double measured_understeer(const Scenario& s, double R) {
+  CircleManeuver lo, hi;
+  lo.radius_m = hi.radius_m = R;
+  lo.speed_m_s = std::sqrt(0.5 * R);  // a_y ~ 0.5 m/s^2
+  hi.speed_m_s = std::sqrt(1.5 * R);  // a_y ~ 1.5 m/s^2
+  const RunResult a = run(s, lo), b = run(s, hi);
+  EXPECT_EQ(a.status, "ok");
+  EXPECT_EQ(b.status, "ok");
+  return ((b.circle.steer_rad - b.circle.ackermann_rad) -
+          (a.circle.steer_rad - a.circle.ackermann_rad)) /
+         (b.circle.lateral_accel_m_s2 - a.circle.lateral_accel_m_s2);
+}
+}  // namespace
+
+// On a 50 m circle at 10 m/s the driver holds the circle: lateral acceleration v r equals
+// v^2 / R of the path (3 %) and the one from the accelerations (time series, 2 %).
+TEST(Circle, LateralAccelerationIsVSquaredOverR) {
+  Scenario s = paper_scenario();
+  s.record = true;
+  CircleManeuver c;
+  c.radius_m = 50;
+  c.speed_m_s = 10;
+  const RunResult r = run(s, c);
+  ASSERT_EQ(r.status, "ok");
+  EXPECT_NEAR(r.circle.speed_m_s, 10.0, 0.05);
+  EXPECT_NEAR(r.circle.lateral_accel_m_s2, 100.0 / 50.0, 0.03 * 2.0);
+  const auto& ay = r.series.column("ay_m_s2");
+  double mean = 0;
+  int n = 0;
+  for (size_t k = ay.size() - 200; k < ay.size(); ++k) mean += ay[k], ++n;
+  EXPECT_NEAR(mean / n, r.circle.lateral_accel_m_s2, 0.02 * r.circle.lateral_accel_m_s2);
+}
+
+// The understeer gradient's sign follows the axle-load split and the tyres' degressive cornering
+// stiffness: the paper truck (rear-heavy, 6.7 / 8.3 t) is slightly oversteering; moving the cargo
+// forward (tank origin 1.0 m behind the front axle) makes it understeer, moving it over the rear
+// overhang (3.4 m) oversteers more. Measured between a_y = 0.5 and 1.5 m/s^2 on a 50 m circle.
+TEST(Circle, UndersteerGradientSignMatchesAxleLoadsAndTyreData) {
+  double prev = 1e9;
+  for (double x_tank : {-1.0, -2.15, -3.4}) {
+    Scenario s = paper_scenario();
+    s.truck.tank_origin_m.x() = x_tank;
+    const Truck tr(s.truck, s.rigid_cargo, 0.0);
+    const double K_pred = predicted_understeer(tr);
+    const double K = measured_understeer(s, 50.0);
+    EXPECT_GT(std::abs(K_pred), 1e-4) << "test case too close to neutral to judge the sign";
+    EXPECT_EQ(K > 0, K_pred > 0) << "tank at " << x_tank << ": K = " << K << ", predicted "
+                                 << K_pred;
+    EXPECT_LT(K, prev);
+    prev = K;
+  }
+}
+
+// ISO 3888-1 at 8 m/s (29 km/h) with the rigid cargo: the driver keeps the truck inside the
+// cones, no wheel lifts, the run completes, path deviation below 0.4 m.
+TEST(LaneChange, LowSpeedStaysWithinTheCones) {
+  const Scenario s = paper_scenario();
+  LaneChangeManeuver m;
+  m.speed_m_s = 8.0;
+  const RunResult r = run(s, m);
+  EXPECT_EQ(r.status, "ok");
+  EXPECT_TRUE(r.lane_change.completed);
+  EXPECT_EQ(r.lane_change.cones_hit, 0);
+  EXPECT_FALSE(r.lane_change.wheel_lift_off);
+  EXPECT_FALSE(r.lane_change.rollover);
+  EXPECT_LT(r.lane_change.max_path_deviation_m, 0.4);
+  EXPECT_GT(r.lane_change.peak_lateral_accel_m_s2, 1.0);
+  for (double fz : r.lane_change.min_Fz_N) EXPECT_GT(fz, 0.0);
+}
+
+// The obstacle-avoidance course (ISO 3888-2, 12 m lanes, 13.5 m gap) at the paper's 20 m/s is
+// extreme for a loaded 6.5 m truck: the result says so (wheel lift-off and rollover with its
+// time), with finite metrics, instead of failing silently or producing NaN. (On ISO 3888-1 the
+// truck runs wide and hits cones above ~10 m/s, peaking at load-transfer ratios ~0.98.)
+TEST(LaneChange, ExtremeSpeedReportsLiftOffOrRollover) {
+  const Scenario s = paper_scenario();
+  LaneChangeManeuver m;
+  m.standard = LaneChangeStandard::Iso3888_2;
+  m.speed_m_s = 20.0;
+  const RunResult r = run(s, m);
+  EXPECT_TRUE(r.lane_change.wheel_lift_off || r.lane_change.rollover);
+  if (r.lane_change.rollover) {
+    EXPECT_EQ(r.status, "rollover");
+    EXPECT_GT(r.lane_change.rollover_time_s, 0.0);
+  }
+  EXPECT_EQ(r.status.find("diverged"), std::string::npos);
+  const std::string dump = r.metrics_json().dump();
+  EXPECT_EQ(dump.find("nan"), std::string::npos);
+  EXPECT_EQ(dump.find("null"), std::string::npos);
+  EXPECT_DOUBLE_EQ(r.lane_change.peak_ltr_front, 1.0);  // a front wheel left the ground
+}
+
+// Cone lanes from the vehicle width (ISO 3888-1: 1.1 w + 0.25, 1.2 w + 0.25, 1.3 w + 0.25; lane 3's
+// right edge in line with lane 1's; ISO 3888-2: lane 2 is w + 1 wide, 1 m left of lane 1).
+TEST(LaneChange, CourseGeometryFollowsTheStandardsTables) {
+  const double w = 2.5;
+  const Course c1 = iso3888_course(LaneChangeStandard::Iso3888_1, w, 3.5);
+  ASSERT_EQ(c1.lanes.size(), 3u);
+  EXPECT_NEAR(c1.lanes[0].y_left - c1.lanes[0].y_right, 1.1 * w + 0.25, 1e-12);
+  EXPECT_NEAR(c1.lanes[1].y_left - c1.lanes[1].y_right, 1.2 * w + 0.25, 1e-12);
+  EXPECT_NEAR(c1.lanes[2].y_left - c1.lanes[2].y_right, 1.3 * w + 0.25, 1e-12);
+  EXPECT_NEAR(c1.lanes[2].y_right, c1.lanes[0].y_right, 1e-12);
+  EXPECT_NEAR(c1.lanes[1].x_start - c1.lanes[0].x_end, 30.0, 1e-12);
+  EXPECT_NEAR(c1.lanes[2].x_end, 110.0, 1e-12);
+  const Course c2 = iso3888_course(LaneChangeStandard::Iso3888_2, w);
+  EXPECT_NEAR(c2.lanes[1].y_left - c2.lanes[1].y_right, w + 1.0, 1e-12);
+  EXPECT_NEAR(c2.lanes[1].y_right - c2.lanes[0].y_left, 1.0, 1e-12);
+  EXPECT_NEAR(c2.lanes[2].y_left - c2.lanes[2].y_right, 3.0, 1e-12);
+  EXPECT_NEAR(c2.x_end, 61.0, 1e-12);
+}
+
+// Step steer at 15 m/s: the yaw rate settles at the value the measured path curvature implies
+// (r = v / R with R from the steer, wheelbase and understeer: within 10 %), with a finite rise
+// time below 1.5 s.
+TEST(StepSteer, SettlesAtTheSteadyYawRate) {
+  const Scenario s = paper_scenario();
+  StepSteerManeuver m;
+  const RunResult r = run(s, m);
+  ASSERT_EQ(r.status, "ok");
+  const Truck tr(s.truck, s.rigid_cargo, 0.0);
+  const double K = predicted_understeer(tr);
+  const double v = m.speed_m_s;
+  const double r_pred = v * m.steer_rad / (s.truck.wheelbase_m + K * v * v);
+  EXPECT_NEAR(r.step_steer.steady_yaw_rate_rad_s, r_pred, 0.1 * r_pred);
+  EXPECT_GT(r.step_steer.yaw_rate_rise_time_s, 0.0);
+  EXPECT_LT(r.step_steer.yaw_rate_rise_time_s, 1.5);
+}
+
+// The DEM-only scene: the tank follows a prescribed braking pulse; a rigid load's wrench follows
+// m (g - a(t)) exactly at every sample.
+TEST(PrescribedTankMotion, RigidLoadWrenchFollowsTheAccelerationHistory) {
+  const auto motion = PrescribedTankMotion::braking(4.4, 0.4, 3.0);
+  cargo::RigidCargo load(cargo::settled_box_load(4700, 1500, 3, 2, Vec3::Zero()));
+  const PrescribedRunResult r = run_prescribed_tank_motion(motion, load, 1e-4, 2.0, 100);
+  ASSERT_EQ(r.series.rows(), 200u);
+  const auto& t = r.series.column("t_s");
+  const auto& fx = r.series.column("cargo_Fx_N");
+  const auto& fz = r.series.column("cargo_Fz_N");
+  for (size_t k = 0; k < t.size(); ++k) {
+    const double a = 4.4 * std::min(1.0, (t[k] - 1e-4) / 0.4);
+    EXPECT_NEAR(fx[k], 4700 * a, 1e-6 * 4700 * 4.4 + 4700 * 4.4 * 1e-4 / 0.4);
+    EXPECT_NEAR(fz[k], -4700 * kStandardGravity, 1e-6);
+  }
+}
