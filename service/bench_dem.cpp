@@ -25,6 +25,7 @@ struct BenchOptions {
   std::string tank = "box-1";
   std::string bed_file;  // load if it exists, else settle and save
   uint64_t seed = 1;
+  double skin_fraction = dem::DemSettings{}.skin_fraction;
 };
 
 int run_bench_dem(const BenchOptions& o) {
@@ -37,6 +38,7 @@ int run_bench_dem(const BenchOptions& o) {
     dem::DemSettings settings;
     settings.dt = 1e-4;
     dem::Bed bed;
+    const double skin = o.skin_fraction;
     const auto t_setup = std::chrono::steady_clock::now();
     bool loaded = false;
     dem::FillSpec fill;
@@ -59,6 +61,7 @@ int run_bench_dem(const BenchOptions& o) {
     }
     const double setup_s =
         std::chrono::duration<double>(std::chrono::steady_clock::now() - t_setup).count();
+    settings.skin_fraction = skin;  // (settling above used the default skin: same bed key)
     dem::DemSystem sys(tank, law, settings, bed);
     FrameKinematics frame;
     frame.accel_origin = Vec3(-o.decel_g * kStandardGravity, 0.0, 0.0);
@@ -109,6 +112,8 @@ void register_bench_dem(CLI::App& bench) {
   cmd->add_option("--tank", opts->tank, "paper tank: box-1 | box-2 | cylinder-3");
   cmd->add_option("--bed", opts->bed_file, "settled bed HDF5: loaded if present, else written");
   cmd->add_option("--seed", opts->seed, "fill seed");
+  cmd->add_option("--skin", opts->skin_fraction, "Verlet skin as a fraction of the largest radius")
+      ->check(CLI::Range(0.0, 10.0));
   cmd->callback([opts] { exit_code = run_bench_dem(*opts); });
 }
 
