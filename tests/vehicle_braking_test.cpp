@@ -4,7 +4,9 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <cstdio>
 #include <fstream>
+#include <functional>
 #include <nlohmann/json.hpp>
 
 #include "vehicle/vehicle.hpp"
@@ -87,8 +89,9 @@ TEST(Braking, SteadyDecelerationIsBrakeForceOverMassAndLoadTransferIsMahOverL) {
 
 // Front brakes at 10000 N m; the rear torque then rises slowly (2500 N m/s, quasi-static for the
 // 1.3 Hz pitch mode). The rear torque at which the rear tyre force peaks (the wheel starts to
-// lock) matches mu_x(Fz) Fz R of one rear wheel, with Fz = (rear static load - m a h / L) / 2 at
-// the deceleration of that moment and R its loaded radius: within 5 %.
+// lock) matches mu_x(Fz / n) Fz R of one rear wheel station with n tyres (twins: n = 2, the
+// friction at the per-tyre load), Fz = (rear static load - m a h / L) / 2 at the deceleration of
+// that moment and R its loaded radius: within 5 %.
 TEST(Braking, RearLockThresholdMatchesQuasiStaticPrediction) {
   const Scenario s = paper_scenario();
   Truck tr(s.truck, s.rigid_cargo, 30.0);
@@ -115,7 +118,9 @@ TEST(Braking, RearLockThresholdMatchesQuasiStaticPrediction) {
   }
   ASSERT_TRUE(locked) << "rear wheels never locked";
   const double Fz = 0.5 * (rear_static - m * a_at_peak * h / L);
-  const double T_pred = peak_friction_x(p.rear.tyre, Fz) * Fz * R_at_peak;
+  // twin rear tyres: each carries Fz / n, the station's peak force is n mu(Fz / n) Fz / n
+  const int n_tyres = p.rear.tyre.tyres_per_wheel;
+  const double T_pred = peak_friction_x(p.rear.tyre, Fz / n_tyres) * Fz * R_at_peak;
   EXPECT_NEAR(T_at_peak, T_pred, 0.05 * T_pred) << "a = " << a_at_peak << " Fz = " << Fz;
 }
 
@@ -253,10 +258,28 @@ TEST(Braking, LoadedTruckAtRestStaysInStaticEquilibrium) {
   EXPECT_LT(std::abs(tr.attitude().y()), 1e-5);
 }
 
-// Braking metrics of a run: MFDD follows its ECE R13 definition from the recorded speeds, and
-// the paper's load cases order as expected (more torque: shorter stop, larger deceleration).
+// ECE R13 distance at speed v_target from a recorded (speed, distance) series: linear
+// interpolation between the two samples that bracket the first crossing.
+double distance_at_speed(const std::vector<double>& v, const std::vector<double>& x,
+                         double v_target) {
+  for (size_t k = 1; k < v.size(); ++k)
+    if (v[k] <= v_target) {
+      const double u = v[k - 1] > v[k] ? (v[k - 1] - v_target) / (v[k - 1] - v[k]) : 1.0;
+      return x[k - 1] + u * (x[k] - x[k - 1]);
+    }
+  return -1;
+}
+
+// Braking metrics of a run. MFDD per ECE R13, d_m = (v_b^2 - v_e^2) / (2 (s_e - s_b)) with
+// v_b = 0.8 v0, v_e = 0.1 v0 and s_b, s_e the distances travelled to them, computed here from the
+// recorded speed and distance series at every step, equals the reported metric (1e-6 relative;
+// both interpolate between the same steps). The paper's load cases 1 and 2 order as expected
+// (more torque: shorter stop, larger deceleration); a stopped run reports its stopping time and
+// distance as the run's end.
 TEST(Braking, MetricsOfThePaperLoadCasesAreConsistent) {
-  const Scenario s = paper_scenario();
+  Scenario s = paper_scenario();
+  s.record = true;
+  s.sample_every = 1;
   double prev_dist = 1e9, prev_mfdd = 0;
   for (auto [Tf, Tr] : {std::pair{10000.0, 5000.0}, {13000.0, 6500.0}}) {
     BrakingManeuver m;
@@ -264,6 +287,20 @@ TEST(Braking, MetricsOfThePaperLoadCasesAreConsistent) {
     m.rear_brake_torque_Nm = Tr;
     const RunResult r = run(s, m);
     ASSERT_TRUE(r.braking.stopped);
+    const auto& v = r.series.column("speed_m_s");
+    std::vector<double> x = r.series.column("x_m");
+    const double x0 = x.front();
+    for (double& q : x) q -= x0;
+    ASSERT_NEAR(v.front(), m.v0_m_s, 1e-9);
+    const double vb = 0.8 * m.v0_m_s, ve = 0.1 * m.v0_m_s;
+    const double sb = distance_at_speed(v, x, vb), se = distance_at_speed(v, x, ve);
+    ASSERT_GT(sb, 0.0);
+    ASSERT_GT(se, sb);
+    const double mfdd = (vb * vb - ve * ve) / (2 * (se - sb));
+    EXPECT_NEAR(r.braking.mfdd_m_s2, mfdd, 1e-6 * mfdd);
+    EXPECT_NEAR(r.braking.stopping_time_s, r.braking.time_s, 1e-12);
+    EXPECT_NEAR(r.braking.stopping_distance_m, x.back(), 1e-9);
+    EXPECT_NEAR(r.braking.stopping_distance_m, r.braking.distance_m, 1e-12);
     EXPECT_LT(r.braking.stopping_distance_m, prev_dist);
     EXPECT_GT(r.braking.mfdd_m_s2, prev_mfdd);
     EXPECT_GT(r.braking.peak_decel_m_s2, r.braking.mfdd_m_s2);
@@ -273,6 +310,157 @@ TEST(Braking, MetricsOfThePaperLoadCasesAreConsistent) {
     prev_dist = r.braking.stopping_distance_m;
     prev_mfdd = r.braking.mfdd_m_s2;
   }
+}
+
+// A run that ends at t_max_s before the truck has stopped does not report a stop: stopped is
+// false, stopping_time_s and stopping_distance_m are -1 (no NaN), and time_s / distance_m give
+// where the run ended.
+TEST(Braking, RunThatDoesNotStopReportsNoStoppingTimeOrDistance) {
+  const Scenario s = paper_scenario();
+  BrakingManeuver m;
+  m.t_max_s = 2.0;
+  const RunResult r = run(s, m);
+  ASSERT_EQ(r.status, "ok");
+  EXPECT_FALSE(r.braking.stopped);
+  EXPECT_EQ(r.braking.stopping_time_s, -1.0);
+  EXPECT_EQ(r.braking.stopping_distance_m, -1.0);
+  EXPECT_NEAR(r.braking.time_s, 2.0, 1.5 * s.dt_s);
+  EXPECT_GT(r.braking.distance_m, 30.0);  // ~20 m/s for 2 s, less the deceleration
+  const auto j = r.metrics_json();
+  EXPECT_FALSE(j["stopped"].get<bool>());
+  EXPECT_EQ(j["stopping_time_s"].get<double>(), -1.0);
+  EXPECT_EQ(j.dump().find("nan"), std::string::npos);
+}
+
+// The lock metrics of the 1e6 N m run (brake build-up 0.4 s, so the torque passes any tyre's
+// capacity within a few ms): every wheel's lock starts within 0.1 s of the brake command and lasts
+// in one interval until the metric stops judging, at 0.5 m/s (the lock criterion needs v > 0.5
+// m/s), i.e. until standstill; the truck stops.
+TEST(Braking, HugeBrakeTorqueLockOnsetAndDurationMetrics) {
+  Scenario s = paper_scenario();
+  s.record = true;
+  s.sample_every = 1;
+  BrakingManeuver m;
+  m.front_brake_torque_Nm = m.rear_brake_torque_Nm = 1e6;
+  const RunResult r = run(s, m);
+  ASSERT_EQ(r.status, "ok");
+  ASSERT_TRUE(r.braking.stopped);
+  const auto& t = r.series.column("t_s");
+  const auto& v = r.series.column("speed_m_s");
+  double t_half = -1;  // first sample at or below 0.5 m/s
+  for (size_t k = 0; k < v.size() && t_half < 0; ++k)
+    if (v[k] <= 0.5) t_half = t[k];
+  ASSERT_GT(t_half, 0.0);
+  for (int i = 0; i < kWheels; ++i) {
+    const WheelLock& L = r.braking.lock[i];
+    EXPECT_TRUE(L.locked) << "wheel " << i;
+    EXPECT_GE(L.onset_s, 0.0) << "wheel " << i;
+    EXPECT_LT(L.onset_s, 0.1) << "wheel " << i;
+    // one interval from the onset to the 0.5 m/s sample (two steps of bookkeeping slack)
+    EXPECT_NEAR(L.onset_s + L.locked_s, t_half, 2 * s.dt_s) << "wheel " << i;
+    EXPECT_LT(r.braking.stopping_time_s - (L.onset_s + L.locked_s), 0.2) << "wheel " << i;
+  }
+}
+
+// Road friction (similarity method): halving `road_friction_scale` halves the locked-wheel
+// sliding deceleration. 1e6 N m on every wheel; mean deceleration while sliding between 16 and
+// 2 m/s. With load-independent friction (mu_x_load = mu_y_load = 0) the ratio is 0.5 within 1 %
+// (drag is ~0.4 % of the sliding deceleration at scale 1 and ~0.8 % at 0.5). With the file's
+// load-dependent friction the ratio is not exactly 0.5 (the smaller load transfer at the lower
+// deceleration leaves more load on the twin rear tyres, whose friction at half the per-tyre load is
+// higher: ~0.53), so there the check is that the deceleration is the scale times the
+// load-weighted sliding friction at the actual wheel loads, times g (1 %), at both scales.
+TEST(Braking, HalvingRoadFrictionHalvesTheSlidingDeceleration) {
+  struct Out {
+    double a, a_pred;
+  };
+  auto sliding_decel = [](double scale, bool load_independent) {
+    Scenario s = paper_scenario();
+    s.truck.road_friction_scale = scale;
+    if (load_independent)
+      for (TyreParams* t : {&s.truck.front.tyre, &s.truck.rear.tyre})
+        t->mu_x_load = t->mu_y_load = 0.0;
+    const TruckParams& p = s.truck;
+    Truck tr(p, s.rigid_cargo, 20.0);
+    double n = 0, sum = 0, sum_pred = 0;
+    while (tr.time() < 12.0 && tr.forward_speed() > 1.0) {
+      set_brakes(tr, 1e6, 1e6);
+      tr.step(s.dt_s);
+      EXPECT_TRUE(tr.finite());
+      const double v = tr.forward_speed();
+      if (v < 16.0 && v > 2.0) {
+        double mu_fz = 0, fz = 0;
+        for (int i = 0; i < kWheels; ++i) {
+          const auto& w = tr.wheels()[i];
+          EXPECT_EQ(w.omega, 0.0);
+          const TyreParams& ty = i < 2 ? p.front.tyre : p.rear.tyre;
+          mu_fz += sliding_friction_x(ty, w.Fz / ty.tyres_per_wheel) * w.Fz;
+          fz += w.Fz;
+        }
+        sum_pred += scale * mu_fz / fz * kStandardGravity;
+        sum += -tr.longitudinal_accel();
+        n += 1;
+      }
+    }
+    EXPECT_GT(n, 100);
+    return Out{sum / n, sum_pred / n};
+  };
+  const Out c1 = sliding_decel(1.0, true), c05 = sliding_decel(0.5, true);
+  EXPECT_GT(c1.a, 4.0);
+  EXPECT_NEAR(c05.a / c1.a, 0.5, 0.01 * 0.5) << "a(1) = " << c1.a << ", a(0.5) = " << c05.a;
+  for (double scale : {1.0, 0.5}) {
+    const Out o = sliding_decel(scale, false);
+    EXPECT_NEAR(o.a, o.a_pred, 0.01 * o.a_pred) << "scale " << scale;
+  }
+}
+
+// Twin rear tyres (tyres_per_wheel = 2) are two identical tyres sharing the station's spin and
+// slip: with load-independent tyre data (zero load sensitivities) the station must behave exactly
+// like one tyre of twice the nominal load, vertical stiffness and damping, contact damping and
+// spin inertia. Load case 3 on both: wheel loads, forces and speeds agree to 1e-6 at every step.
+// With the file's load-dependent data the twin station's static deflection is Fz / (2 c_z).
+TEST(Braking, TwinRearTyresActAsOneTyreOfDoubledData) {
+  Scenario s = paper_scenario();
+  TyreParams& ty = s.truck.rear.tyre;
+  ASSERT_EQ(ty.tyres_per_wheel, 2);
+  {
+    const Truck tr(s.truck, s.rigid_cargo, 0.0);
+    // axle centre height = R0 - Fz / (2 c_z): the wheel centre's z at rest
+    Truck rest(s.truck, s.rigid_cargo, 0.0);
+    rest.step(s.dt_s);
+    const double Fz = tr.static_wheel_loads()[2];
+    EXPECT_NEAR(rest.wheels()[2].centre_W.z(),
+                ty.unloaded_radius_m - Fz / (2 * ty.vertical_stiffness_N_per_m), 1e-5);
+  }
+  for (TyreParams* t : {&s.truck.front.tyre, &ty})
+    t->mu_x_load = t->kx_load = t->mu_y_load = t->ky_load = 0.0;
+  Scenario single = s;
+  TyreParams& t1 = single.truck.rear.tyre;
+  t1.tyres_per_wheel = 1;
+  t1.nominal_load_N *= 2;
+  t1.vertical_stiffness_N_per_m *= 2;
+  t1.vertical_damping_Ns_per_m *= 2;
+  t1.contact_damping_x_Ns_per_m *= 2;
+  t1.contact_damping_y_Ns_per_m *= 2;
+  t1.spin_inertia_kg_m2 *= 2;
+  Truck a(s.truck, s.rigid_cargo, 20.0), b(single.truck, single.rigid_cargo, 20.0);
+  double max_dF = 0, max_dw = 0;
+  while (a.time() < 4.0) {
+    const double ramp = std::min(1.0, a.time() / s.truck.brake_build_up_s);
+    set_brakes(a, ramp * 16000, ramp * 8000);
+    set_brakes(b, ramp * 16000, ramp * 8000);
+    a.step(s.dt_s);
+    b.step(s.dt_s);
+    for (int i = 0; i < kWheels; ++i) {
+      const auto &wa = a.wheels()[i], &wb = b.wheels()[i];
+      max_dF = std::max(
+          {max_dF, std::abs(wa.Fz - wb.Fz), std::abs(wa.Fx - wb.Fx), std::abs(wa.Fy - wb.Fy)});
+      max_dw = std::max(max_dw, std::abs(wa.omega - wb.omega));
+    }
+  }
+  EXPECT_LT(max_dF, 1e-6 * 20000);
+  EXPECT_LT(max_dw, 1e-6 * 40);
+  EXPECT_NEAR(a.forward_speed(), b.forward_speed(), 1e-6);
 }
 
 // The co-simulation's way in: a ManeuverSession for load case 2 stepped at the DEM step (1e-4 s)
@@ -352,5 +540,84 @@ TEST(Braking, StepAboveTheStabilityLimitIsRefused) {
     FAIL() << "dt = 0.05 s accepted";
   } catch (const Error& e) {
     EXPECT_NE(std::string(e.what()).find("stability limit"), std::string::npos) << e.what();
+  }
+}
+
+// Not a check: prints the rigid-cargo numbers quoted in studies/vehicles/README.md (rear- and
+// front-lock thresholds by bisection on the lock metric, the load-case 1-3 table, the
+// sensitivity variants). Run with --gtest_also_run_disabled_tests --gtest_filter=*Study*.
+TEST(Braking, DISABLED_StudyPaperLoadCasesWithRigidCargo) {
+  auto locks = [](const Scenario& s, double Tf, double Tr, bool rear) {
+    BrakingManeuver m;
+    m.front_brake_torque_Nm = Tf;
+    m.rear_brake_torque_Nm = Tr;
+    const RunResult r = run(s, m);
+    return rear ? (r.braking.lock[2].locked || r.braking.lock[3].locked)
+                : (r.braking.lock[0].locked || r.braking.lock[1].locked);
+  };
+  auto threshold = [&](const Scenario& s, double other, bool rear) {
+    double lo = 1000, hi = 40000;
+    if (!(rear ? locks(s, other, hi, true) : locks(s, hi, other, false))) return -1.0;
+    while (hi - lo > 1.0) {
+      const double mid = 0.5 * (lo + hi);
+      (rear ? locks(s, other, mid, true) : locks(s, mid, other, false)) ? hi = mid : lo = mid;
+    }
+    return 0.5 * (lo + hi);
+  };
+  const Scenario base = paper_scenario();
+  Scenario qs = base;
+  qs.truck.brake_build_up_s = 5.0;
+  std::printf(
+      "rear-lock threshold (front 16000): quasi-static (build-up 5 s) %.0f N m, "
+      "build-up 0.4 s %.0f N m\n",
+      threshold(qs, 16000, true), threshold(base, 16000, true));
+  std::printf("front-lock threshold (rear 8000): quasi-static %.0f N m, build-up 0.4 s %.0f N m\n",
+              threshold(qs, 8000, false), threshold(base, 8000, false));
+  const std::pair<double, double> lc[] = {{10000, 5000}, {13000, 6500}, {16000, 8000}};
+  for (int k = 0; k < 3; ++k) {
+    BrakingManeuver m;
+    m.front_brake_torque_Nm = lc[k].first;
+    m.rear_brake_torque_Nm = lc[k].second;
+    const RunResult r = run(base, m);
+    const auto& b = r.braking;
+    std::printf(
+        "LC%d: stopped %d dist %.2f m time %.2f s mfdd %.3f peak %.3f m/s2 pitch %.2f deg "
+        "minFz %.1f %.1f %.1f %.1f kN lock",
+        k + 1, b.stopped, b.stopping_distance_m, b.stopping_time_s, b.mfdd_m_s2, b.peak_decel_m_s2,
+        b.peak_pitch_rad * 180 / kPi, b.min_Fz_N[0] / 1e3, b.min_Fz_N[1] / 1e3, b.min_Fz_N[2] / 1e3,
+        b.min_Fz_N[3] / 1e3);
+    for (const auto& L : b.lock) std::printf(" [%d %.2f %.2f]", L.locked, L.onset_s, L.locked_s);
+    std::printf("\n");
+  }
+  struct Variant {
+    const char* name;
+    std::function<void(TruckParams&)> f;
+  };
+  const Variant variants[] = {
+      {"as chosen (build-up 0.4 s)", [](TruckParams&) {}},
+      {"build-up 0.6 s", [](TruckParams& p) { p.brake_build_up_s = 0.6; }},
+      {"build-up 1.0 s", [](TruckParams& p) { p.brake_build_up_s = 1.0; }},
+      {"dampers x 1.5",
+       [](TruckParams& p) { p.front.damping_Ns_per_m *= 1.5, p.rear.damping_Ns_per_m *= 1.5; }},
+      {"springs x 1.5",
+       [](TruckParams& p) {
+         p.front.spring_stiffness_N_per_m *= 1.5, p.rear.spring_stiffness_N_per_m *= 1.5;
+       }},
+      {"build-up 5 s (quasi-static)", [](TruckParams& p) { p.brake_build_up_s = 5.0; }},
+      {"single rear tyres (previous file)",
+       [](TruckParams& p) { p.rear.tyre.tyres_per_wheel = 1; }},
+      {"TMeasy tyre",
+       [](TruckParams& p) { p.front.tyre.model = p.rear.tyre.model = TyreModel::TMeasy; }}};
+  for (const auto& v : variants) {
+    Scenario s = base;
+    v.f(s.truck);
+    BrakingManeuver m;
+    m.front_brake_torque_Nm = 16000;
+    m.rear_brake_torque_Nm = 8000;
+    const RunResult r = run(s, m);
+    std::printf(
+        "%-36s LC3 rear lock %d onset %.2f minFz_rear %.1f kN  threshold %.0f N m\n", v.name,
+        r.braking.lock[2].locked || r.braking.lock[3].locked, r.braking.lock[2].onset_s,
+        std::min(r.braking.min_Fz_N[2], r.braking.min_Fz_N[3]) / 1e3, threshold(s, 16000, true));
   }
 }

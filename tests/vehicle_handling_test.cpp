@@ -66,12 +66,16 @@ TEST(Circle, LateralAccelerationIsVSquaredOverR) {
 }
 
 // The understeer gradient's sign follows the axle-load split and the tyres' degressive cornering
-// stiffness: the paper truck (rear-heavy, 6.7 / 8.3 t) is slightly oversteering; moving the cargo
-// forward (tank origin 1.0 m behind the front axle) makes it understeer, moving it over the rear
-// overhang (3.4 m) oversteers more. Measured between a_y = 0.5 and 1.5 m/s^2 on a 50 m circle.
+// stiffness: the paper truck (6.7 / 8.3 t, twin rear tyres at half the load per tyre, so more
+// cornering stiffness per newton at the rear) understeers (K ~ 0.9e-3 rad s^2/m predicted);
+// moving the cargo forward (tank origin 1.0 m behind the front axle) understeers more; moving it
+// far behind the rear axle (4.5 m behind the front axle, a test configuration beyond the body)
+// oversteers. (At 3.4 m the linear prediction is neutral within 1e-4, too close to judge: the
+// measured K lies ~3.5e-4 above the linear one there and elsewhere, the lateral load transfer on
+// the degressive single front tyres.) Measured between a_y = 0.5 and 1.5 m/s^2 on a 50 m circle.
 TEST(Circle, UndersteerGradientSignMatchesAxleLoadsAndTyreData) {
   double prev = 1e9;
-  for (double x_tank : {-1.0, -2.15, -3.4}) {
+  for (double x_tank : {-1.0, -2.15, -4.5}) {
     Scenario s = paper_scenario();
     s.truck.tank_origin_m.x() = x_tank;
     const Truck tr(s.truck, s.rigid_cargo, 0.0);
@@ -103,8 +107,9 @@ TEST(LaneChange, LowSpeedStaysWithinTheCones) {
 }
 
 // The obstacle-avoidance course (ISO 3888-2, 12 m lanes, 13.5 m gap) at the paper's 20 m/s is
-// extreme for a loaded 6.5 m truck: the result says so (wheel lift-off and rollover with its
-// time), with finite metrics, instead of failing silently or producing NaN. (On ISO 3888-1 the
+// extreme for a loaded 6.5 m truck: the result says so (wheel lift-off, and rollover with its
+// time if it rolls; with twin rears an inner rear wheel station lifts for ~1 s), with finite
+// metrics, instead of failing silently or producing NaN. (On ISO 3888-1 the
 // truck runs wide and hits cones above ~10 m/s, peaking at load-transfer ratios ~0.98.)
 TEST(LaneChange, ExtremeSpeedReportsLiftOffOrRollover) {
   const Scenario s = paper_scenario();
@@ -121,7 +126,12 @@ TEST(LaneChange, ExtremeSpeedReportsLiftOffOrRollover) {
   const std::string dump = r.metrics_json().dump();
   EXPECT_EQ(dump.find("nan"), std::string::npos);
   EXPECT_EQ(dump.find("null"), std::string::npos);
-  EXPECT_DOUBLE_EQ(r.lane_change.peak_ltr_front, 1.0);  // a front wheel left the ground
+  // a wheel left the ground: its axle's load-transfer ratio reached 1, its minimum load is 0
+  EXPECT_DOUBLE_EQ(std::max(r.lane_change.peak_ltr_front, r.lane_change.peak_ltr_rear), 1.0);
+  for (int i = 0; i < kWheels; ++i)
+    if (r.lane_change.lift_off_s[i] > 0) {
+      EXPECT_EQ(r.lane_change.min_Fz_N[i], 0.0) << i;
+    }
 }
 
 // Cone lanes from the vehicle width (ISO 3888-1: 1.1 w + 0.25, 1.2 w + 0.25, 1.3 w + 0.25; lane 3's

@@ -60,3 +60,41 @@ TEST(VehicleFile, BrokenFilesAreRefusedWithPointerAndAllowedRange) {
   EXPECT_NE(error_of(j).find("/sprung/com_m"), std::string::npos);
   EXPECT_THROW(load_truck("/nonexistent/truck.json"), Error);
 }
+
+// Twin rear tyres (`rear_twin_tyres`): the paper truck's loaded rear tyres then stay within the
+// 315/80R22.5 load index 156 rating (4000 kg per single tyre); with single rears they would not.
+// The front axle has single tyres.
+TEST(VehicleFile, RearTwinTyresKeepTheRearTyreLoadWithinItsRating) {
+  auto j = paper_json();
+  const TruckParams p = truck_from_json(j);
+  EXPECT_EQ(p.rear.tyre.tyres_per_wheel, 2);
+  EXPECT_EQ(p.front.tyre.tyres_per_wheel, 1);
+  const Truck tr(p, rigid_payload_from_json(j), 0.0);
+  const double rear_per_tyre_kg = tr.static_wheel_loads()[2] / 2 / kStandardGravity;
+  const double front_per_tyre_kg = tr.static_wheel_loads()[0] / kStandardGravity;
+  EXPECT_LT(rear_per_tyre_kg, 4000.0);
+  EXPECT_LT(front_per_tyre_kg, 4000.0);
+  EXPECT_GT(2 * rear_per_tyre_kg, 4000.0);  // a single rear tyre would be overloaded
+  j["rear_twin_tyres"] = false;
+  EXPECT_EQ(truck_from_json(j).rear.tyre.tyres_per_wheel, 1);
+  j["rear_twin_tyres"] = 2;
+  EXPECT_NE(error_of(j).find("/rear_twin_tyres: not a boolean"), std::string::npos) << error_of(j);
+  j.erase("rear_twin_tyres");
+  EXPECT_NE(error_of(j).find("/rear_twin_tyres: missing"), std::string::npos) << error_of(j);
+}
+
+// `road_friction_scale`: optional, default 1, range-checked ([0.05, 2]).
+TEST(VehicleFile, RoadFrictionScaleDefaultsToOneAndIsRangeChecked) {
+  auto j = paper_json();
+  EXPECT_DOUBLE_EQ(truck_from_json(j).road_friction_scale, 1.0);
+  j["road_friction_scale"] = 0.5;
+  EXPECT_DOUBLE_EQ(truck_from_json(j).road_friction_scale, 0.5);
+  j.erase("road_friction_scale");
+  EXPECT_DOUBLE_EQ(truck_from_json(j).road_friction_scale, 1.0);
+  for (double bad : {0.0, -1.0, 2.5}) {
+    j["road_friction_scale"] = bad;
+    const std::string e = error_of(j);
+    EXPECT_NE(e.find("/road_friction_scale"), std::string::npos) << e;
+    EXPECT_NE(e.find("out of range"), std::string::npos) << e;
+  }
+}

@@ -41,6 +41,7 @@ class Recorder {
     for (const char* q :
          {"cargo_Fx_N", "cargo_Fy_N", "cargo_Fz_N", "cargo_Mx_Nm", "cargo_My_Nm", "cargo_Mz_Nm"})
       n.push_back(q);
+    n.push_back("speed_m_s");  // forward speed in the road plane (Truck::forward_speed)
     ts_.names = n;
     ts_.columns.assign(n.size(), {});
   }
@@ -56,6 +57,7 @@ class Recorder {
     for (double q :
          {cw.force.x(), cw.force.y(), cw.force.z(), cw.torque.x(), cw.torque.y(), cw.torque.z()})
       row.push_back(q);
+    row.push_back(tr.forward_speed());
     for (size_t k = 0; k < row.size(); ++k) ts_.columns[k].push_back(row[k]);
   }
 
@@ -232,7 +234,7 @@ struct ManeuverSession::Impl {
   bool done = false;
   // braking
   std::array<double, kWheels> run_len{};
-  double s_b = -1, s_e = -1, x0 = 0;
+  double s_b = -1, s_e = -1, x0 = 0, v_prev = 0, dist_prev = 0;
   // lane change
   Course course;
   LanePath path;
@@ -276,6 +278,7 @@ struct ManeuverSession::Impl {
     res.maneuver = "braking";
     res.braking.min_Fz_N.fill(1e300);
     x0 = truck.position_W().x();
+    v_prev = truck.forward_speed();
   }
   void init(const LaneChangeManeuver& lc) {
     res.maneuver = lc.standard == LaneChangeStandard::Iso3888_1 ? "lane_change_iso3888_1"
@@ -349,8 +352,17 @@ struct ManeuverSession::Impl {
         run_len[i] = 0;
       }
     }
-    if (s_b < 0 && v <= 0.8 * b.v0_m_s) s_b = dist;
-    if (s_e < 0 && v <= 0.1 * b.v0_m_s) s_e = dist;
+    // ECE R13 distances s_b (at v_b = 0.8 v0) and s_e (at v_e = 0.1 v0): linear interpolation
+    // between the two steps that bracket the speed.
+    auto crossing = [&](double v_target) {
+      const double dv = v_prev - v;
+      const double u = dv > 0 ? std::clamp((v_prev - v_target) / dv, 0.0, 1.0) : 1.0;
+      return dist_prev + u * (dist - dist_prev);
+    };
+    if (s_b < 0 && v <= 0.8 * b.v0_m_s) s_b = crossing(0.8 * b.v0_m_s);
+    if (s_e < 0 && v <= 0.1 * b.v0_m_s) s_e = crossing(0.1 * b.v0_m_s);
+    v_prev = v;
+    dist_prev = dist;
     if (v <= 0.01) {
       bm.stopped = true;
       done = true;
@@ -437,8 +449,10 @@ struct ManeuverSession::Impl {
       const double vb = 0.8 * b.v0_m_s * 3.6, ve = 0.1 * b.v0_m_s * 3.6;  // km/h
       bm.mfdd_m_s2 = (vb * vb - ve * ve) / (25.92 * (s_e - s_b));
     }
-    bm.stopping_time_s = truck.time();
-    bm.stopping_distance_m = truck.position_W().x() - x0;
+    bm.time_s = truck.time();
+    bm.distance_m = truck.position_W().x() - x0;
+    bm.stopping_time_s = bm.stopped ? bm.time_s : -1.0;
+    bm.stopping_distance_m = bm.stopped ? bm.distance_m : -1.0;
   }
   void finish(const LaneChangeManeuver&, RunResult&) const {}
   void finish(const CircleManeuver&, RunResult& r) const {
@@ -583,6 +597,8 @@ nlohmann::json RunResult::metrics_json() const {
     j["stopped"] = b.stopped;
     j["stopping_distance_m"] = b.stopping_distance_m;
     j["stopping_time_s"] = b.stopping_time_s;
+    j["distance_m"] = b.distance_m;
+    j["time_s"] = b.time_s;
     j["mfdd_m_s2"] = b.mfdd_m_s2;
     j["peak_decel_m_s2"] = b.peak_decel_m_s2;
     j["peak_pitch_rad"] = b.peak_pitch_rad;

@@ -106,7 +106,6 @@ AxleParams axle(const json& j, const std::string& b, const TyreParams& t) {
   a.steered = flag(j, b + "/steered");
   a.driven = flag(j, b + "/driven");
   a.tyre = t;
-  a.tyre.tyres_per_wheel = static_cast<int>(num(j, b + "/tyres_per_wheel", 1, 2));
   return a;
 }
 }  // namespace
@@ -121,6 +120,10 @@ TruckParams truck_from_json(const json& j) {
   const TyreParams t = tyre(j, "/tyre");
   p.front = axle(j, "/front_axle", t);
   p.rear = axle(j, "/rear_axle", t);
+  // Twin rear tyres: each rear wheel station carries two identical tyres of the /tyre data that
+  // share the station's spin and slip (truck.cpp: load Fz/2 per tyre, twice the force, vertical
+  // stiffness, damping and spin inertia). The front (steer) axle always has single tyres.
+  p.rear.tyre.tyres_per_wheel = flag(j, "/rear_twin_tyres") ? 2 : 1;
   if (std::abs(p.front.x_m - p.rear.x_m - p.wheelbase_m) > 1e-9)
     throw Error("/rear_axle/x_m", "front_axle.x_m - rear_axle.x_m differs from wheelbase_m",
                 "x_front - x_rear = wheelbase");
@@ -132,6 +135,8 @@ TruckParams truck_from_json(const json& j) {
   p.air_density_kg_m3 = num(j, "/aero/air_density_kg_m3", 0, 2);
   p.drag_height_m = num(j, "/aero/drag_height_m", 0, 5);
   p.brake_build_up_s = num(j, "/brakes/build_up_s", 0, 5);
+  p.road_friction_scale =
+      j.contains("road_friction_scale") ? num(j, "/road_friction_scale", 0.05, 2.0) : 1.0;
   p.preview_time_s = num(j, "/driver/preview_time_s", 0.05, 5);
   p.preview_min_m = num(j, "/driver/preview_min_m", 0.5, 100);
   p.steer_lag_s = num(j, "/driver/steer_lag_s", 1e-3, 2);

@@ -234,7 +234,7 @@ void Truck::step(double dt, const Wrench& W_tank) {
       const double v_ref = rD * std::abs(Om) + ty.slip_speed_floor_m_per_s;
       const double vsx = vx - rD * Om;
       const double sx = -vsx / v_ref, sy = -vy / v_ref;
-      const SteadyTyreForce st = steady_tyre_force(ty, sx, sy, Fz / n);
+      const SteadyTyreForce st = steady_tyre_force(ty, sx, sy, Fz / n, p_.road_friction_scale);
       // Contact deflection dynamics (tyre_deflection_step: implicit in u, coefficients frozen).
       const double cx = n * ty.nominal_load_N * ty.kx0 / ty.relaxation_length_x_m;
       const double cy = n * ty.nominal_load_N * ty.ky0 / ty.relaxation_length_y_m;

@@ -77,7 +77,10 @@ struct TyreParams {
   double contact_damping_x_Ns_per_m = 4000.0, contact_damping_y_Ns_per_m = 2000.0;
   double rolling_resistance = 0.006;       // rolling resistance coefficient, -
   double slip_speed_floor_m_per_s = 0.01;  // v_N in the slip denominators r|omega| + v_N
-  int tyres_per_wheel = 1;                 // 2 = twin tyres acting as one wheel station
+  // 2 = twin tyres: two identical tyres of these data sharing the station's spin and slip (load
+  // Fz/2 each, twice the force, vertical/contact stiffness and damping and spin inertia doubled).
+  // Vehicle file: `rear_twin_tyres` (bool) sets it for the rear axle; the front has 1.
+  int tyres_per_wheel = 1;
 };
 
 struct AxleParams {
@@ -113,6 +116,10 @@ struct TruckParams {
   double air_density_kg_m3 = 1.2;
   double drag_height_m = 1.6;
   double brake_build_up_s = 0.4;  // 0 -> full brake torque, linear ramp
+  // Road: ratio of the road's friction coefficient to the reference surface of the tyre data
+  // (similarity method: peak and sliding forces scale with it, slip stiffnesses do not). 1 = the
+  // reference (dry) road; vehicle file `road_friction_scale` (optional, default 1, in [0.05, 2]).
+  double road_friction_scale = 1.0;
   // Driver
   double preview_time_s = 1.0, preview_min_m = 6.0;
   double steer_lag_s = 0.15, steer_max_rad = 0.6, steer_rate_max_rad_s = 0.8;
@@ -285,9 +292,17 @@ struct WheelLock {
   double locked_s = 0;  // total time locked
 };
 
+// `stopped`: the forward speed fell to 0.01 m/s before t_max_s. Only then are
+// stopping_distance_m / stopping_time_s set (distance and time from the brake command to the
+// stop); otherwise both are -1 (no NaN) and distance_m / time_s say how far and how long the run
+// went. distance_m / time_s are always the run's end (equal to the stopping values if stopped).
 struct BrakingMetrics {
-  double stopping_distance_m = 0, stopping_time_s = 0;
-  double mfdd_m_s2 = 0;  // ECE R13, between 0.8 v0 and 0.1 v0
+  double stopping_distance_m = -1, stopping_time_s = -1;
+  double distance_m = 0, time_s = 0;
+  // ECE R13 mean fully developed deceleration, d_m = (v_b^2 - v_e^2) / (25.92 (s_e - s_b)) in
+  // km/h and m, v_b = 0.8 v0, v_e = 0.1 v0, s_b, s_e the distances travelled from the brake
+  // command to v_b, v_e (interpolated between steps); 0 if the speed never fell to v_e.
+  double mfdd_m_s2 = 0;
   double peak_decel_m_s2 = 0;
   std::array<WheelLock, kWheels> lock{};
   std::array<double, kWheels> min_Fz_N{};
