@@ -124,8 +124,9 @@ class DemSystem {
   // Advances one step dt under the given frame kinematics. Throws SimulationStopped.
   StepOutput step(const FrameKinematics& frame);
 
-  // Temporary extra damping for settling: contact damping ratio `zeta` (replaces c_n, c_t)
-  // and a global viscous drag `drag_rate` (1/s) on translation and spin. Off by default.
+  // Temporary extra damping for settling: contact damping ratio `zeta` (replaces c_n, c_t;
+  // < 0 keeps the law's) and a global viscous drag `drag_rate` (1/s) on translation and spin.
+  // Off by default.
   void set_settle_damping(double zeta, double drag_rate);
   void clear_settle_damping();
 
@@ -172,7 +173,11 @@ struct FillSpec {
 Bed fill_tank(const Tank& tank, const FillSpec& spec);
 
 struct SettleSpec {
-  double zeta = 0.5;              // contact damping ratio while settling
+  // Contact damping ratio while settling; < 0 keeps the law's own damping (the default).
+  // Extra contact damping gives a looser bed (measured on the paper's bed: cog 11 mm higher)
+  // that flows about twice as far under 0.45 g; settling with the law's damping and a global
+  // drag gives the bed LIGGGHTS' protocol gives (fix viscous), and the same flow.
+  double zeta = -1.0;
   double drag_rate = 5.0;         // 1/s global viscous drag while settling (terminal speed g/5)
   double min_time_s = 0.3;        // settle at least this long
   double max_time_s = 10.0;       // give up (Error) after this long
