@@ -4,7 +4,9 @@
 # cargo centre-of-mass x shift over the timed phase. See tests/bench/README.md.
 #
 # Usage: tests/bench/dem_vs_liggghts.sh [--repeat N] [--liggghts-only] [--particles N]
-#                                       [--steps N] [--seed PRIME] [--keep-tmp]
+#                                       [--steps N] [--seed PRIME] [--same-bed] [--keep-tmp]
+#   --same-bed: LIGGGHTS runs the timed phase from silodyn's settled bed (silodyn --bed,
+#               converted to a LIGGGHTS data file; needs python3-h5py) instead of its own
 # Environment:
 #   SILODYN   silodyn binary (default: build/bin/silodyn under the repository root)
 #   LIGGGHTS  LIGGGHTS binary (default: liggghts, else the first lmp_* on PATH)
@@ -27,10 +29,11 @@ seed=32452843
 particles_set=0
 steps_set=0
 keep_tmp=0
+same_bed=0
 
 die() { echo "dem_vs_liggghts: $*" >&2; exit 2; }
 log() { echo "dem_vs_liggghts: $*" >&2; }
-usage() { sed -n '2,14p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; }
+usage() { sed -n '2,16p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; }
 is_posint() { [[ "$1" =~ ^[1-9][0-9]*$ ]]; }
 
 while [[ $# -gt 0 ]]; do
@@ -45,6 +48,7 @@ while [[ $# -gt 0 ]]; do
     --seed)          [[ $# -ge 2 ]] || die "--seed needs a value"; seed="$2"; shift 2 ;;
     --seed=*)        seed="${1#*=}"; shift ;;
     --keep-tmp)      keep_tmp=1; shift ;;
+    --same-bed)      same_bed=1; shift ;;
     -h|--help)       usage; exit 0 ;;
     *)               die "unknown argument '$1' (try --help)" ;;
   esac
@@ -57,10 +61,19 @@ is_posint "$seed"      || die "--seed must be a positive integer, got '$seed'"
 
 [[ -x "$PY" ]] || die "$PY not found (Debian's python3 parses the logs: apt-get install python3)"
 [[ -f "$input" ]] || die "LIGGGHTS input $input not found"
+if [[ "$same_bed" -eq 1 ]]; then
+  [[ "$liggghts_only" -eq 0 ]] || die "--same-bed needs silodyn (it supplies the bed): drop --liggghts-only"
+  "$PY" -c 'import h5py, numpy' 2>/dev/null \
+    || die "--same-bed reads silodyn's HDF5 bed with h5py: apt-get install python3-h5py"
+fi
 
-# LIGGGHTS's random generator accepts only primes > 10000 as seeds.
-"$PY" -c 'import sys; n = int(sys.argv[1]); sys.exit(0 if n > 10000 and all(n % d for d in range(2, int(n ** 0.5) + 1)) else 1)' "$seed" \
-  || die "--seed must be a prime > 10000 (LIGGGHTS requires it), got '$seed'; e.g. 15485863, 32452843, 49979687"
+# LIGGGHTS's random generator accepts only primes > 10000 as seeds, and the insertion seed
+# must differ from the particle-template seeds in paper_bed.in (67867967, 67867979).
+"$PY" -c 'import sys; n = int(sys.argv[1]); sys.exit(0 if 10000 < n < 2**31 and all(n % d for d in range(2, int(n ** 0.5) + 1)) else 1)' "$seed" \
+  || die "--seed must be a prime between 10000 and 2^31 (LIGGGHTS requires it), got '$seed'; e.g. 15485863, 32452843, 49979687"
+case "$seed" in
+  67867967|67867979) die "--seed $seed is taken by the particle templates in paper_bed.in; pick another prime" ;;
+esac
 
 # --- binaries, checked before anything runs ----------------------------------------------
 lig="${LIGGGHTS:-}"
@@ -92,11 +105,25 @@ if [[ "$liggghts_only" -eq 0 ]]; then
   fi
   opts=(--threads)
   if [[ "$particles_set" -eq 1 ]]; then opts+=(--particles); fi
-  if [[ "$steps_set" -eq 1 ]]; then opts+=(--steps); fi
   for opt in "${opts[@]}"; do
     grep -q -- "$opt" <<<"$sil_help" \
       || die "'$silodyn bench dem' has no $opt option (see '$silodyn bench dem --help'); pass --liggghts-only or drop the option"
   done
+  if [[ "$same_bed" -eq 1 ]] && ! grep -q -- '--bed' <<<"$sil_help"; then
+    die "'$silodyn bench dem' has no --bed option, which --same-bed needs"
+  fi
+  # The step count: `--steps N` where silodyn has it, else `--time N*dt` (dt = 1e-4 s in
+  # both codes; silodyn rounds time/dt to the nearest step).
+  sil_steps_args=()
+  if [[ "$steps_set" -eq 1 ]]; then
+    if grep -qE -- '--steps\b' <<<"$sil_help"; then
+      sil_steps_args=(--steps "$steps")
+    elif grep -qE -- '--time\b' <<<"$sil_help"; then
+      sil_steps_args=(--time "$("$PY" -c 'import sys; print(repr(int(sys.argv[1]) * 1e-4))' "$steps")")
+    else
+      die "'$silodyn bench dem' has neither --steps nor --time (see '$silodyn bench dem --help'); pass --liggghts-only or drop --steps"
+    fi
+  fi
 fi
 
 tmp="$(mktemp -d "${TMPDIR:-/tmp}/dem_vs_liggghts.XXXXXX")"
@@ -105,6 +132,8 @@ if [[ "$keep_tmp" -eq 1 ]]; then
 else
   trap 'rm -rf "$tmp"' EXIT
 fi
+# A failed run keeps everything for inspection.
+keep_for_failure() { trap - EXIT; log "run directories kept in $tmp"; }
 
 loadavg_start="$(cut -d' ' -f1-3 /proc/loadavg 2>/dev/null || true)"
 
@@ -112,19 +141,26 @@ loadavg_start="$(cut -d' ' -f1-3 /proc/loadavg 2>/dev/null || true)"
 run_liggghts() {
   local i="$1" samples="$2" dir="$tmp/liggghts_$1"
   mkdir -p "$dir"
-  log "LIGGGHTS run $i/$repeat: $particles particles, $steps timed steps (settling first) ..."
+  if [[ "$same_bed" -eq 1 ]]; then
+    log "LIGGGHTS run $i/$repeat: silodyn's bed, $steps timed steps ..."
+  else
+    log "LIGGGHTS run $i/$repeat: $particles particles, $steps timed steps (settling first) ..."
+  fi
   # stdbuf -oL: on an error LIGGGHTS calls MPI_Abort, which would drop buffered output.
   # `time` records wall, user and sys seconds of the whole process: (user+sys)/wall well
   # below 1 means it shared its core with other work and the sample is suspect.
   local TIMEFORMAT="%R %U %S"
+  local bed_vars=()
+  if [[ "$same_bed" -eq 1 ]]; then bed_vars=(-var from_bed 1 -var bed_data "$bed_data"); fi
   if ! { time (cd "$dir" && OMP_NUM_THREADS=1 stdbuf -oL -eL "$lig" -in "$input" \
-          -var np "$particles" -var nsteps "$steps" -var seed "$seed" \
+          -var np "$particles" -var nsteps "$steps" -var seed "$seed" "${bed_vars[@]}" \
           >"$dir/out.txt" 2>&1 </dev/null); } 2>"$dir/time.txt"; then
     log "LIGGGHTS run $i failed; last lines of $dir/out.txt:"
     grep -v '^insertion: ' "$dir/out.txt" | tail -n 20 >&2 || true
+    keep_for_failure
     return 1
   fi
-  "$PY" - "$dir/out.txt" "$dir/time.txt" >>"$samples" <<'PYEOF'
+  "$PY" - "$dir/out.txt" "$dir/time.txt" >>"$samples" <<'PYEOF' || { keep_for_failure; return 1; }
 import json, re, sys
 path, time_path = sys.argv[1:3]
 text = open(path, errors="replace").read()
@@ -156,6 +192,9 @@ if procs != 1:
     fail(f"LIGGGHTS ran on {procs} procs, expected 1")
 builds = re.search(r"Neighbor list builds = (\d+)", timed)
 dangerous = re.search(r"Dangerous builds = (\d+)", timed)
+ticks = dict((m.group(1), (int(m.group(2)) + int(m.group(3))) / int(m.group(4)))
+             for m in re.finditer(r"^SILODYN_CPU_TICKS (begin|end) (\d+) (\d+) (\d+)\s*$", text, re.M))
+timed_cpu_s = ticks["end"] - ticks["begin"] if len(ticks) == 2 else None
 ins = tagged("SILODYN_INSERTED")
 if int(ins["particles"]) != int(ins["requested"]):
     fail(f"LIGGGHTS inserted only {ins['particles']} of {ins['requested']} particles "
@@ -165,26 +204,33 @@ print(json.dumps(dict(
     loop_time_s=loop, particles=natoms, steps=nsteps,
     particle_steps_per_s=natoms * nsteps / loop,
     cog_x0_m=float(res["cog_x0_m"]), cog_x_shift_m=float(res["cog_x_shift_m"]),
-    settled=settle["settled"] == "yes", settle_steps=int(settle["settle_steps"]),
+    settled=settle["settled"] in ("yes", "loaded"), bed_loaded=settle["settled"] == "loaded",
+    settle_steps=int(settle["settle_steps"]),
     settle_ke_trans_J=float(settle["ke_trans_J"]), settle_ke_rot_J=float(settle["ke_rot_J"]),
-    process_wall_s=real, process_cpu_share=cpu_share,
+    process_wall_s=real, process_cpu_share=cpu_share, timed_cpu_s=timed_cpu_s,
+    cpu_particle_steps_per_s=natoms * nsteps / timed_cpu_s if timed_cpu_s else None,
     neighbor_builds=int(builds.group(1)) if builds else None,
     dangerous_builds=int(dangerous.group(1)) if dangerous else None)))
 PYEOF
 }
 
-# --- one silodyn run: appends its JSON line to $2 ------------------------------------------
+# --- one silodyn run: appends its JSON line to $2, its CPU share to $3 --------------------
 run_silodyn() {
-  local i="$1" samples="$2" dir="$tmp/silodyn_$1"
+  local i="$1" samples="$2" shares="$3" dir="$tmp/silodyn_$1"
   mkdir -p "$dir"
   local args=(bench dem --threads 1)
   # Pass the sizes only when asked for: the defaults of `silodyn bench dem` are the scene's.
   if [[ "$particles_set" -eq 1 ]]; then args+=(--particles "$particles"); fi
-  if [[ "$steps_set" -eq 1 ]]; then args+=(--steps "$steps"); fi
+  args+=("${sil_steps_args[@]}")
+  # --same-bed: the first run settles and saves the bed, the later ones load it.
+  if [[ "$same_bed" -eq 1 ]]; then args+=(--bed "$bed_h5"); fi
   log "silodyn run $i/$repeat: $silodyn ${args[*]} ..."
-  if ! (cd "$dir" && OMP_NUM_THREADS=1 "$silodyn" "${args[@]}" >"$dir/out.txt" 2>"$dir/err.txt" </dev/null); then
+  local TIMEFORMAT="%R %U %S"
+  if ! { time (cd "$dir" && OMP_NUM_THREADS=1 "$silodyn" "${args[@]}" \
+          >"$dir/out.txt" 2>"$dir/err.txt" </dev/null); } 2>"$dir/time.txt"; then
     log "silodyn run $i failed; its stderr:"
     tail -n 20 "$dir/err.txt" >&2 || true
+    keep_for_failure
     return 1
   fi
   local line
@@ -192,33 +238,72 @@ run_silodyn() {
   if [[ -z "$line" ]]; then
     log "silodyn run $i printed no JSON line; its stdout:"
     tail -n 20 "$dir/out.txt" >&2 || true
+    keep_for_failure
     return 1
   fi
   printf '%s\n' "$line" >>"$samples"
+  awk '{ print ($1 > 0) ? ($2 + $3) / $1 : "null" }' "$dir/time.txt" >>"$shares"
 }
 
 lig_samples="$tmp/liggghts_samples.jsonl"
 sil_samples="$tmp/silodyn_samples.jsonl"
+sil_shares="$tmp/silodyn_cpu_shares.txt"
 : >"$lig_samples"
 : >"$sil_samples"
+: >"$sil_shares"
+
+# --same-bed: silodyn's bed, saved by its first run, as a LIGGGHTS data file (atom_style
+# granular: id type diameter density x y z; velocities: id vx vy vz wx wy wz).
+bed_h5="$tmp/silodyn_bed.h5"
+bed_data="$tmp/silodyn_bed.data"
+convert_bed() {
+  "$PY" - "$bed_h5" "$bed_data" <<'PYEOF' || { keep_for_failure; return 1; }
+import sys
+import h5py, numpy as np
+src, dst = sys.argv[1:3]
+with h5py.File(src, "r") as f:
+    x = f["particles/position"][:]
+    v = f["particles/velocity"][:]
+    w = f["particles/angular_velocity"][:]
+    r = f["particles/radius"][:]
+    rho = f["materials/density"][:][f["particles/material"][:]]
+lo, hi = (-1.5, -1.0, -0.75), (1.5, 1.0, 0.75)   # paper_bed.in's box (silodyn box-1)
+if np.any(x < np.array(lo)) or np.any(x > np.array(hi)):
+    sys.exit("dem_vs_liggghts: silodyn's bed has particle centres outside the 3 x 2 x 1.5 m box")
+with open(dst, "w") as o:
+    o.write(f"silodyn settled bed from {src}\n\n{len(r)} atoms\n1 atom types\n\n"
+            f"{lo[0]} {hi[0]} xlo xhi\n{lo[1]} {hi[1]} ylo yhi\n{lo[2]} {hi[2]} zlo zhi\n\nAtoms\n\n")
+    for i in range(len(r)):
+        o.write(f"{i + 1} 1 {2 * r[i]!r} {rho[i]!r} {x[i, 0]!r} {x[i, 1]!r} {x[i, 2]!r}\n")
+    o.write("\nVelocities\n\n")
+    for i in range(len(r)):
+        o.write(f"{i + 1} {v[i, 0]!r} {v[i, 1]!r} {v[i, 2]!r} {w[i, 0]!r} {w[i, 1]!r} {w[i, 2]!r}\n")
+PYEOF
+}
 
 # One process at a time; LIGGGHTS and silodyn alternate so that a change in machine load
-# is spread over both.
+# is spread over both (with --same-bed silodyn goes first: it makes the bed).
 for ((i = 1; i <= repeat; i++)); do
-  run_liggghts "$i" "$lig_samples" || exit 1
-  if [[ "$liggghts_only" -eq 0 ]]; then
-    run_silodyn "$i" "$sil_samples" || exit 1
+  if [[ "$same_bed" -eq 1 ]]; then
+    run_silodyn "$i" "$sil_samples" "$sil_shares" || exit 1
+    if [[ "$i" -eq 1 ]]; then convert_bed || exit 1; fi
+    run_liggghts "$i" "$lig_samples" || exit 1
+  else
+    run_liggghts "$i" "$lig_samples" || exit 1
+    if [[ "$liggghts_only" -eq 0 ]]; then
+      run_silodyn "$i" "$sil_samples" "$sil_shares" || exit 1
+    fi
   fi
 done
 
 lig_version="$(grep -m1 -o 'LIGGGHTS-PUBLIC [0-9.]*' "$tmp/liggghts_1/out.txt" | awk '{print $2}' || true)"
 loadavg_end="$(cut -d' ' -f1-3 /proc/loadavg 2>/dev/null || true)"
 
-"$PY" - "$lig_samples" "$sil_samples" "$liggghts_only" "$seed" "$repeat" \
+"$PY" - "$lig_samples" "$sil_samples" "$sil_shares" "$liggghts_only" "$seed" "$repeat" \
       "${lig_version:-unknown}" "$loadavg_start" "$loadavg_end" <<'PYEOF'
 import json, statistics, sys
 
-lig_path, sil_path, lig_only, seed, repeat, version, load0, load1 = sys.argv[1:]
+lig_path, sil_path, sil_shares_path, lig_only, seed, repeat, version, load0, load1 = sys.argv[1:]
 lig_only = lig_only == "1"
 
 def warn(msg):
@@ -239,6 +324,7 @@ out = {
     "loadavg_at_start": load0,
     "loadavg_at_end": load1,
     "liggghts_version": version,
+    "bed": "silodyn" if all(s["bed_loaded"] for s in lig) else "own",
     "liggghts_seed": int(seed),
     "liggghts_neighbor_skin_m": 0.009,
     "liggghts_particle_steps_per_s": med([s["particle_steps_per_s"] for s in lig]),
@@ -254,6 +340,10 @@ out = {
     "liggghts_samples_particle_steps_per_s": [s["particle_steps_per_s"] for s in lig],
     "liggghts_samples_loop_time_s": [s["loop_time_s"] for s in lig],
     "liggghts_samples_cog_x_shift_m": [s["cog_x_shift_m"] for s in lig],
+    "liggghts_cpu_particle_steps_per_s": med([s["cpu_particle_steps_per_s"] for s in lig
+                                              if s["cpu_particle_steps_per_s"]]),
+    "liggghts_samples_cpu_particle_steps_per_s": [s["cpu_particle_steps_per_s"] for s in lig],
+    "liggghts_samples_timed_cpu_s": [s["timed_cpu_s"] for s in lig],
     "liggghts_samples_process_cpu_share": [s["process_cpu_share"] for s in lig],
     "liggghts_samples_process_wall_s": [s["process_wall_s"] for s in lig],
 }
@@ -296,7 +386,14 @@ else:
         silodyn_samples_particle_steps_per_s=[float(s["particle_steps_per_s"]) for s in sil],
         silodyn_samples_wall_s=[float(s["wall_s"]) for s in sil],
         silodyn_samples_cog_x_shift_m=[float(s["cog_x_shift_m"]) for s in sil],
+        silodyn_samples_process_cpu_share=[json.loads(l) for l in open(sil_shares_path)
+                                           if l.strip()],
         ratio_silodyn_over_liggghts=sp / out["liggghts_particle_steps_per_s"],
     )
+    shares = [c for c in out["silodyn_samples_process_cpu_share"] if c is not None]
+    if any(c > 1.1 for c in shares):
+        warn("silodyn used more than one core (process_cpu_share > 1.1) despite --threads 1")
+    if any(c < 0.95 for c in shares):
+        warn("a silodyn run got less than 95 % of a core: other work was competing for the CPU")
 print(json.dumps(out))
 PYEOF
