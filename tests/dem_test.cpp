@@ -568,3 +568,40 @@ TEST(DemTanks, MeshTankFromStlHoldsBedAndCarriesItsWeight) {
     EXPECT_TRUE((p.array() > tank.lo.array()).all() && (p.array() < tank.hi.array()).all()) << i;
   }
 }
+
+// The linear law has two implementations: the batched, vectorised kernel (used when there is
+// no rolling resistance) and the scalar template (used with rolling resistance, and for
+// Hertz). With a vanishing rolling coefficient (torque cap ~1e-14 x R F_n) the scalar path
+// must give the batched path's motion. Granular flow amplifies round-off about 100x per
+// 0.05 s (measured), so the comparison runs 0.05 s from a settled bed.
+TEST(DemContact, BatchedAndScalarLinearKernelsAgree) {
+  const Tank tank = make_box_tank(1.0, 0.8, 1.2, 1);
+  FillSpec fill;
+  fill.count = 250;
+  fill.radius_m = 0.06;
+  fill.radius_spread = 0.1;
+  fill.seed = 21;
+  ContactLaw batched;
+  ContactLaw scalar = batched;
+  scalar.rolling_mu = 1e-14;
+  DemSystem settling(tank, batched, DemSettings{}, fill_tank(tank, fill));
+  settle(settling, SettleSpec{});
+  const Bed bed = settling.bed();
+  DemSystem a(tank, batched, DemSettings{}, bed), b(tank, scalar, DemSettings{}, bed);
+  FrameKinematics f;
+  f.accel_origin = Vec3(-3.0, 1.0, 0.0);
+  f.omega = Vec3(0.1, 0.0, 0.2);
+  StepOutput oa, ob;
+  for (int s = 0; s < 500; ++s) oa = a.step(f), ob = b.step(f);
+  ASSERT_GT(oa.pair_contacts, 200u);
+  EXPECT_EQ(oa.pair_contacts, ob.pair_contacts);
+  double worst = 0, moved = 0;
+  for (uint32_t i = 0; i < a.size(); ++i) {
+    worst = std::max(worst, (a.position(i) - b.position(i)).norm());
+    moved = std::max(moved, (a.position(i) - Vec3(bed.x[i], bed.y[i], bed.z[i])).norm());
+  }
+  EXPECT_GT(moved, 1e-3);    // the bed did move under the load
+  EXPECT_LT(worst, 1e-9);    // round-off only
+  EXPECT_NEAR(oa.wall_wrench.force.z(), ob.wall_wrench.force.z(),
+              1e-6 * std::abs(oa.wall_wrench.force.z()));
+}
