@@ -452,7 +452,7 @@ struct DemSystem::Impl {
             const uint32_t touching = dx * dx + dy * dy + dz * dz < rs * rs;
             sc.ci[n_batch] = i, sc.cj[n_batch] = j, sc.cp[n_batch] = p;
             n_batch += touching;
-            if (!touching && pair_touch[p]) {
+            if ((touching ^ 1u) & pair_touch[p]) {  // one predictable branch (rarely true)
               double* o = &pair_out[6 * size_t(p)];
               o[0] = o[1] = o[2] = o[3] = o[4] = o[5] = 0.0;
               if constexpr (kTangential) {
@@ -778,7 +778,7 @@ struct DemSystem::Impl {
         px[j] += dt * vnx, py[j] += dt * vny, pz[j] += dt * vnz;
         const double ddx = px[j] - bx[j], ddy = py[j] - by[j], ddz = pz[j] - bz[j];
         const double d2 = ddx * ddx + ddy * ddy + ddz * ddz;
-        if (d2 > s.max_disp2) s.max_disp2 = d2;
+        s.max_disp2 = std::max(s.max_disp2, d2);
         if (!std::isfinite(d2 + vnx + vny + vnz + wnx + wny + wnz) && s.bad_index == kNone)
           s.bad_index = j;
       }
