@@ -51,6 +51,7 @@ struct ForceSums {
 struct BatchScratch {
   std::vector<uint32_t> ci, cj, cp;
   std::vector<double> f[15];
+  std::vector<double> pfrac = std::vector<double>(kBlockSize), pov = std::vector<double>(kBlockSize);
   void reserve(size_t n) {
     if (ci.size() >= n) return;
     ci.resize(n), cj.resize(n), cp.resize(n);
@@ -126,6 +127,7 @@ struct DemSystem::Impl {
 
   // ---- neighbour lists (CSR) and histories ----
   std::vector<uint32_t> pair_begin, pair_j;
+  std::vector<uint32_t> pair_i;  // owner of each pair (flat loops over a block's pairs)
   std::vector<double> pair_hist, pair_roll;  // 3 per pair each
   std::vector<double> pair_out;              // 6 per pair: force and torque on j
   uint32_t max_listed = 0;  // longest pair list of one particle
@@ -335,6 +337,9 @@ struct DemSystem::Impl {
       }
     });
     pair_begin.swap(new_begin);
+    pair_i.resize(npairs);
+    for (uint32_t i = 0; i < n; ++i)
+      for (uint32_t p = pair_begin[i]; p < pair_begin[i + 1]; ++p) pair_i[p] = i;
     pair_j.swap(new_j);
     pair_hist.swap(new_hist);
     pair_roll.swap(new_roll);
@@ -437,18 +442,19 @@ struct DemSystem::Impl {
       ForceSums s;
       const uint32_t begin = b * kBlockSize, end = std::min(n, (b + 1) * kBlockSize);
       constexpr bool kBatch = kModel == NormalModel::Linear && !kRolling;
-      uint32_t n_batch = 0, kk = 0;
+      uint32_t n_batch = 0;
       BatchScratch& sc = batch[b];
       detail::PairBatchOut bo{};
       if constexpr (kBatch) {
         // 1. compact list of the block's touching pairs; separating pairs lose their history
         sc.reserve(pair_begin[end] - pair_begin[begin] + 1);
-        for (uint32_t i = begin; i < end; ++i) {
-          const double xi = px[i], yi = py[i], zi = pz[i], ri = rad[i];
-          for (uint32_t p = pair_begin[i]; p < pair_begin[i + 1]; ++p) {
-            const uint32_t j = pair_j[p];
-            const double dx = xi - px[j], dy = yi - py[j], dz = zi - pz[j];
-            const double rs = ri + rad[j];
+        // one flat loop over the block's pairs: no per-particle loop exit to mispredict
+        const uint32_t* __restrict pair_i = this->pair_i.data();
+        {
+          for (uint32_t p = pair_begin[begin]; p < pair_begin[end]; ++p) {
+            const uint32_t i = pair_i[p], j = pair_j[p];
+            const double dx = px[i] - px[j], dy = py[i] - py[j], dz = pz[i] - pz[j];
+            const double rs = rad[i] + rad[j];
             const uint32_t touching = dx * dx + dy * dy + dz * dz < rs * rs;
             sc.ci[n_batch] = i, sc.cj[n_batch] = j, sc.cp[n_batch] = p;
             n_batch += touching;
@@ -471,28 +477,35 @@ struct DemSystem::Impl {
               sc.f[10].data(), sc.f[11].data(), sc.f[12].data(), sc.f[13].data(), sc.f[14].data()};
         detail::linear_pair_batch<kTangential>(n_batch, bi, bo, lp.k_n, lp.c_n, lp.k_t, lp.c_t,
                                                lp.mu, lp.dt, lp.settle_zeta);
+        // 3. add up each particle's contacts in list order (one flat loop), store reactions
+        // and history
+        for (uint32_t i = begin; i < end; ++i) {
+          fx[i] = fy[i] = fz[i] = tx[i] = ty[i] = tz[i] = 0.0;
+          sc.pfrac[i - begin] = sc.pov[i - begin] = 0.0;
+        }
+        for (uint32_t k = 0; k < n_batch; ++k) {
+          const uint32_t i = sc.ci[k], p = sc.cp[k];
+          fx[i] += bo.fx[k], fy[i] += bo.fy[k], fz[i] += bo.fz[k];
+          tx[i] += bo.tix[k], ty[i] += bo.tiy[k], tz[i] += bo.tiz[k];
+          double* o = &pair_out[6 * size_t(p)];
+          o[0] = -bo.fx[k], o[1] = -bo.fy[k], o[2] = -bo.fz[k];
+          o[3] = bo.tjx[k], o[4] = bo.tjy[k], o[5] = bo.tjz[k];
+          if constexpr (kTangential) {
+            double* h = &pair_hist[3 * size_t(p)];
+            h[0] = bo.h0[k], h[1] = bo.h1[k], h[2] = bo.h2[k];
+          }
+          s.elastic += bo.energy[k];
+          sc.pfrac[i - begin] = std::max(sc.pfrac[i - begin], bo.frac[k]);
+          sc.pov[i - begin] = std::max(sc.pov[i - begin], bo.overlap[k]);
+        }
       }
       for (uint32_t i = begin; i < end; ++i) {
         double fxi = 0, fyi = 0, fzi = 0, txi = 0, tyi = 0, tzi = 0;
         const double xi = px[i], yi = py[i], zi = pz[i], ri = rad[i], inv_ri = inv_rad[i];
         double max_frac = 0.0, max_ov = 0.0;
         if constexpr (kBatch) {
-          // 3. add up this particle's contacts in list order, store reactions and history
-          for (; kk < n_batch && sc.ci[kk] == i; ++kk) {
-            const uint32_t p = sc.cp[kk];
-            fxi += bo.fx[kk], fyi += bo.fy[kk], fzi += bo.fz[kk];
-            txi += bo.tix[kk], tyi += bo.tiy[kk], tzi += bo.tiz[kk];
-            double* o = &pair_out[6 * size_t(p)];
-            o[0] = -bo.fx[kk], o[1] = -bo.fy[kk], o[2] = -bo.fz[kk];
-            o[3] = bo.tjx[kk], o[4] = bo.tjy[kk], o[5] = bo.tjz[kk];
-            if constexpr (kTangential) {
-              double* h = &pair_hist[3 * size_t(p)];
-              h[0] = bo.h0[kk], h[1] = bo.h1[kk], h[2] = bo.h2[kk];
-            }
-            s.elastic += bo.energy[kk];
-            max_frac = std::max(max_frac, bo.frac[kk]);
-            max_ov = std::max(max_ov, bo.overlap[kk]);
-          }
+          fxi = fx[i], fyi = fy[i], fzi = fz[i], txi = tx[i], tyi = ty[i], tzi = tz[i];
+          max_frac = sc.pfrac[i - begin], max_ov = sc.pov[i - begin];
         }
         if constexpr (!kBatch)
         for (uint32_t p = pair_begin[i]; p < pair_begin[i + 1]; ++p) {
