@@ -6,6 +6,7 @@
 
 #include <cmath>
 #include <filesystem>
+#include <utility>
 
 #include "dem/dem.hpp"
 
@@ -54,6 +55,19 @@ FrameKinematics no_gravity() {
   return f;
 }
 
+// Steps a sphere flying at the floor until it leaves again; returns when the floor started and
+// stopped pushing (-1 when it never did within max_steps).
+std::pair<double, double> impact_times(DemSystem& sys, int max_steps) {
+  double t_start = -1;
+  for (int s = 0; s < max_steps; ++s) {
+    const StepOutput out = sys.step(no_gravity());
+    const bool pushing = out.wall_wrench.force.z() < 0.0;
+    if (pushing && t_start < 0) t_start = out.time;
+    if (!pushing && t_start >= 0) return {t_start, out.time};
+  }
+  return {t_start, -1.0};
+}
+
 }  // namespace
 
 // --- single contacts -------------------------------------------------------------------
@@ -72,16 +86,7 @@ TEST(DemContact, SphereOnPlaneRestitutionAndDurationMatchAnalytic) {
     st.dt = 1e-6;
     DemSystem sys(floor_tank(), law, st, one_sphere(Vec3(0, 0, r + 1e-3), r, rho));
     sys.set_velocity(0, Vec3(0, 0, -v0));
-    double t_start = -1, t_end = -1;
-    for (int s = 0; s < 200000; ++s) {
-      const StepOutput out = sys.step(no_gravity());
-      const bool pushing = out.wall_wrench.force.z() < 0.0;
-      if (pushing && t_start < 0) t_start = out.time;
-      if (!pushing && t_start >= 0) {
-        t_end = out.time;
-        break;
-      }
-    }
+    const auto [t_start, t_end] = impact_times(sys, 200000);
     ASSERT_GT(t_end, 0.0) << "sphere never left the plane";
     for (int s = 0; s < 10; ++s) sys.step(no_gravity());  // free flight: velocity constant
     const double e = sys.velocity(0).z() / v0;
@@ -109,16 +114,7 @@ TEST(DemContact, HertzImpactDurationMatchesHertzTheory) {
   st.dt = 1e-7;
   DemSystem sys(floor_tank(), law, st, one_sphere(Vec3(0, 0, r + 1e-5), r, rho));
   sys.set_velocity(0, Vec3(0, 0, -v0));
-  double t_start = -1, t_end = -1;
-  for (int s = 0; s < 2000000; ++s) {
-    const StepOutput out = sys.step(no_gravity());
-    const bool pushing = out.wall_wrench.force.z() < 0.0;
-    if (pushing && t_start < 0) t_start = out.time;
-    if (!pushing && t_start >= 0) {
-      t_end = out.time;
-      break;
-    }
-  }
+  const auto [t_start, t_end] = impact_times(sys, 2000000);
   ASSERT_GT(t_end, 0.0);
   const double e_star = law.youngs_modulus / (2 * (1 - 0.09));
   const double tc = 2.87 * std::pow(m * m / (r * e_star * e_star * v0), 0.2);
