@@ -10,4 +10,10 @@ std::string hex64(uint64_t v) {
   return buf;
 }
 
+std::string format_number(double v, int significant) {
+  char buf[40];
+  std::snprintf(buf, sizeof buf, "%.*g", significant, v);
+  return buf;
+}
+
 }  // namespace silodyn

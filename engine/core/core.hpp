@@ -104,6 +104,8 @@ class StateHasher {
 };
 
 std::string hex64(uint64_t v);
+// A number for a message: `significant` digits, %g style ("1e+09", "0.0001").
+std::string format_number(double v, int significant = 4);
 
 // The motion of a body frame B (the tank's) as seen by what it carries. All vectors are in B.
 // This is what the truck hands to the cargo each step.

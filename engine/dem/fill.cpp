@@ -1,6 +1,5 @@
 // Fill (seeded random sequential insertion) and settle (extra damping until at rest).
 #include <cmath>
-#include <sstream>
 #include <unordered_map>
 
 #include "dem/dem.hpp"
@@ -8,12 +7,7 @@
 namespace silodyn::dem {
 
 namespace {
-std::string num(double v) {
-  std::ostringstream s;
-  s.precision(4);
-  s << v;
-  return s.str();
-}
+std::string num(double v) { return format_number(v, 4); }
 }  // namespace
 
 Bed fill_tank(const Tank& tank, const FillSpec& spec) {

@@ -8,7 +8,6 @@
 #include <cmath>
 #include <limits>
 #include <numeric>
-#include <sstream>
 
 #include "dem/contact.hpp"
 #include "dem/contact_batch.hpp"
@@ -21,12 +20,7 @@ namespace {
 constexpr uint32_t kBlockSize = 256;  // particles per task; fixed so reductions are deterministic
 constexpr uint32_t kNone = std::numeric_limits<uint32_t>::max();
 
-std::string fmt(double v) {
-  std::ostringstream s;
-  s.precision(4);
-  s << v;
-  return s.str();
-}
+std::string fmt(double v) { return format_number(v, 4); }
 
 template <class F>
 void for_blocks(uint32_t n_blocks, F&& f) {

@@ -26,11 +26,7 @@ const std::array<Vec3, 3> kParityRayDirections = {
 // out of the wall elements (its edges belong to its neighbours in a closed mesh).
 constexpr double kDegenerateTriangleSine = 1e-12;
 
-std::string format_number(double value) {
-  char buffer[32];
-  std::snprintf(buffer, sizeof buffer, "%.9g", value);
-  return buffer;
-}
+std::string format_number(double value) { return silodyn::format_number(value, 9); }
 
 std::string format_point(const Vec3& p) {
   // Built with append rather than operator+ chains: GCC 12 reports a false -Wrestrict on
