@@ -1,0 +1,88 @@
+// silodyn io: study results in one HDF5 file (layout: schemas/results.md).
+//
+// The data model is plain: a StudyRecord (the study's definition and its cases) holds one
+// CaseRecord per case; a case holds its attributes, named time-series datasets grouped as in
+// the file (vehicle/, wheels/, cargo/), scalar metrics with units and optional particle
+// snapshots. engine/study fills these; write_results() writes them (one writer, atomically:
+// temporary file + rename); read_results() reads a file back (for merge and inspect).
+#pragma once
+
+#include <cstdint>
+#include <string>
+#include <vector>
+
+namespace silodyn::io {
+
+// One time-series dataset: `rows` x `cols` doubles, row-major (cols = 1: a 1-D dataset).
+// `column_names` label the columns when cols > 1 (wheels: FL FR RL RR; cog: x y z;
+// wrench: Fx Fy Fz Mx My Mz); empty for 1-D datasets.
+struct Series {
+  std::string group;  // "vehicle", "wheels" or "cargo"
+  std::string name;   // dataset name, e.g. "speed", "Fz", "cog"
+  std::string units;  // SI unit string, "1" for dimensionless
+  std::string description;
+  size_t cols = 1;
+  std::vector<std::string> column_names;
+  std::vector<double> values;  // rows * cols, row-major
+  size_t rows() const { return cols == 0 ? 0 : values.size() / cols; }
+};
+
+struct Metric {
+  std::string name;   // e.g. "stopping_distance"
+  double value = 0;   // finite; booleans as 0 / 1. A metric the case did not reach (no stop,
+                      // no lock) is not in the list at all.
+  std::string units;  // "m", "m/s^2", "N", "rad", "s", "1"
+  std::string description;
+};
+
+// Particle positions at one instant (tank frame), for the XDMF snapshot files.
+struct Snapshot {
+  double time_s = 0;
+  std::vector<float> position;  // n x 3, tank frame, m
+  std::vector<float> velocity;  // n x 3, relative to the tank, m/s
+  std::vector<float> radius;    // n
+};
+
+struct CaseRecord {
+  std::string name;          // unique within the study, [A-Za-z0-9._-]+
+  int index = 0;             // position in the expanded case list (0-based)
+  std::string status;        // "ok" | "failed" | "cancelled"
+  std::string error;         // message when failed or cancelled, else ""
+  std::string parameters;    // JSON object text: the swept values, by JSON pointer
+  std::string scene;         // JSON text: the case's full scene with defaults filled
+  std::string components;    // JSON array text: the parts the case was built with
+  double wall_time_s = 0;
+  double particle_steps_per_s = 0;  // 0 without DEM
+  double simulated_time_s = 0;
+  uint64_t particles = 0;
+  std::vector<double> time;  // s, the dimension scale of every series (rows = time.size())
+  std::vector<Series> series;
+  std::vector<Metric> metrics;
+  std::vector<Snapshot> snapshots;
+};
+
+struct StudyRecord {
+  std::string name;
+  std::string definition;       // the study JSON with defaults filled (text)
+  std::string silodyn_version;  // filled by the writer's caller
+  std::string created_utc;      // ISO 8601, e.g. 2026-12-13T14:05:00Z
+  int case_count = 0;           // cases in the whole study (a shard holds fewer)
+  std::string shard;            // "" for a whole study, "I/N" for a shard
+  std::vector<CaseRecord> cases;  // in index order
+};
+
+// Writes `study` to `path` atomically: a temporary file in the same directory, renamed into
+// place after a successful close. Writes XDMF files for snapshots beside it
+// (<path stem>.<case>.xmf). Throws silodyn::Error naming the file and the step that failed.
+void write_results(const std::string& path, const StudyRecord& study);
+
+// Reads a file written by write_results (everything, snapshots included). Throws
+// silodyn::Error naming the file and what is wrong (not a silodyn results file, version).
+StudyRecord read_results(const std::string& path);
+
+// Merges the shards of one study (same name and definition, disjoint cases that together are
+// all case_count cases) into the record a single run would give. Throws silodyn::Error saying
+// which shard is missing, duplicated or from another study.
+StudyRecord merge_results(const std::vector<StudyRecord>& shards);
+
+}  // namespace silodyn::io
