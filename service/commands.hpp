@@ -6,12 +6,13 @@
 
 namespace silodyn::cli {
 
-// Set by a subcommand's callback; main() returns it. 0 ok, 1 some cases failed or a run
-// stopped, 2 invalid input.
+// Set by a subcommand's callback; main() returns it. 0 ok, 1 some cases failed or were
+// cancelled, 2 invalid input.
 inline int exit_code = 0;
 
 void register_bench_dem(CLI::App& bench);    // silodyn bench dem      (bench_dem.cpp)
 void register_bench_truck(CLI::App& bench);  // silodyn bench truck    (bench_truck.cpp)
-void register_run(CLI::App& app);            // silodyn run SCENE.json (run.cpp)
+// silodyn run | validate | merge | inspect | schema (study_commands.cpp)
+void register_study_commands(CLI::App& app);
 
 }  // namespace silodyn::cli

@@ -1,5 +1,5 @@
-// The silodyn executable: CLI subcommands. Exit codes: 0 ok, 1 some cases failed or a run
-// stopped, 2 invalid input.
+// The silodyn executable: CLI subcommands. Exit codes: 0 ok, 1 some cases failed or were
+// cancelled, 2 invalid input.
 #include <CLI/CLI.hpp>
 #include <exception>
 #include <iostream>
@@ -14,7 +14,7 @@ int main(int argc, char** argv) {
   bench->require_subcommand(1);
   silodyn::cli::register_bench_dem(*bench);
   silodyn::cli::register_bench_truck(*bench);
-  silodyn::cli::register_run(app);
+  silodyn::cli::register_study_commands(app);
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {

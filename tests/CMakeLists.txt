@@ -1,11 +1,10 @@
 # One GoogleTest executable per *_test.cpp file. A file's prefix says which engine library it
-# tests and links (core_, dem_, io_, vehicle_); any other prefix links the whole engine.
+# tests and links (core_, dem_, io_, vehicle_, cargo_, scene_, study_); any other prefix links
+# the whole engine.
 include(GoogleTest)
 file(GLOB SILODYN_TEST_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/*_test.cpp)
-set(SILODYN_ALL_LIBS silodyn_io silodyn_dem silodyn_core)
-if(TARGET silodyn_vehicle)
-  list(PREPEND SILODYN_ALL_LIBS silodyn_vehicle)
-endif()
+set(SILODYN_ALL_LIBS silodyn_study silodyn_scene silodyn_vehicle silodyn_cargo silodyn_io
+    silodyn_dem silodyn_core)
 foreach(src ${SILODYN_TEST_SOURCES})
   get_filename_component(name ${src} NAME_WE)
   string(REGEX MATCH "^[a-z]+" prefix ${name})

@@ -1,4 +1,3 @@
-# Cargo models behind one interface (cargo.hpp): none, rigid, and the slot for the granular
-# (DEM) model, which engine/dem fills in a later issue.
-add_library(silodyn_cargo STATIC cargo.cpp)
-target_link_libraries(silodyn_cargo PUBLIC silodyn_core)
+# Cargo models behind one interface (cargo.hpp): none, rigid, granular (the DEM of engine/dem).
+add_library(silodyn_cargo STATIC cargo.cpp granular.cpp)
+target_link_libraries(silodyn_cargo PUBLIC silodyn_core silodyn_dem)

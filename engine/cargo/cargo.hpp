@@ -9,15 +9,22 @@
 //                  effect enters the truck's equations of motion exactly, not as a lagged
 //                  wrench; step() then returns zero and only records, for output, the inertial
 //                  wrench the load exerts on the tank under the given kinematics.
-//   - granular:    the DEM model (engine/dem, next issue) implements CargoModel: lumped() is
-//                  empty and step() integrates the particles over dt and returns the wall
-//                  reaction wrench.
+//   - GranularCargo: the DEM model (engine/dem). lumped() is empty; step(kin, H) runs the
+//                  DEM sub-steps of the macro step H under kin and returns the wall reaction
+//                  wrench averaged over them. The DEM works about the tank's bounding-box
+//                  centre; this adapter moves kinematics and wrench to the truck's tank
+//                  origin O (the centre of the tank floor).
 #pragma once
 
 #include <memory>
 #include <string>
 
 #include "core/core.hpp"
+
+namespace silodyn::dem {
+class DemSystem;
+struct StepOutput;
+}  // namespace silodyn::dem
 
 namespace silodyn::cargo {
 
@@ -67,6 +74,35 @@ class RigidCargo final : public CargoModel {
  private:
   MassProperties props_;
   Wrench last_;
+};
+
+class GranularCargo final : public CargoModel {
+ public:
+  // Takes the DEM system (its particles in DEM coordinates, origin at the tank's bounding-box
+  // centre) and the position of the truck's tank origin O in DEM coordinates (the centre of
+  // the tank floor: ((lo.x + hi.x) / 2, (lo.y + hi.y) / 2, lo.z)).
+  GranularCargo(std::unique_ptr<dem::DemSystem> system, const Vec3& origin_in_dem_m);
+  ~GranularCargo() override;
+  std::string name() const override { return "granular"; }
+  MassProperties at_rest() const override;  // of the particles now, in T
+  // Runs round(dt / dt_dem) DEM steps (dt must be a whole multiple of the DEM step: Error
+  // otherwise) and returns their average wrench about O, in T. Throws dem::SimulationStopped.
+  Wrench step(const FrameKinematics& kin, double dt) override;
+  Wrench last_total_wrench() const override { return last_; }
+  // The DEM's output of the last sub-step, converted to T (cog and wrench about O).
+  Vec3 cog() const;  // m, in T
+  const dem::StepOutput& last_output() const;  // raw, DEM coordinates
+  dem::DemSystem& system() { return *system_; }
+  const dem::DemSystem& system() const { return *system_; }
+  uint64_t particle_steps() const { return particle_steps_; }
+
+ private:
+  FrameKinematics to_dem(const FrameKinematics& kin) const;
+  std::unique_ptr<dem::DemSystem> system_;
+  Vec3 origin_;  // O in DEM coordinates
+  Wrench last_;
+  std::unique_ptr<dem::StepOutput> out_;
+  uint64_t particle_steps_ = 0;
 };
 
 // A uniform solid box of bulk material resting on the tank floor: mass m, floor footprint

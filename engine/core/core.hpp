@@ -30,11 +30,14 @@ class Error : public std::runtime_error {
   explicit Error(const std::string& message) : std::runtime_error(message) {}
   Error(const std::string& where, const std::string& what, const std::string& allowed)
       : std::runtime_error(where + ": " + what + (allowed.empty() ? "" : " (allowed: " + allowed + ")")),
-        where_(where) {}
+        where_(where), problem_(what), allowed_(allowed) {}
   const std::string& where() const { return where_; }
+  // The parts of a three-part error ("" for a plain message).
+  const std::string& problem() const { return problem_; }
+  const std::string& allowed() const { return allowed_; }
 
  private:
-  std::string where_;
+  std::string where_, problem_, allowed_;
 };
 
 // xoshiro256** seeded by splitmix64. Same sequence on every platform and compiler,

@@ -1,31 +1,32 @@
-// Settled-bed HDF5 files (layout: engine/io/README.md), through the HDF5 C API.
-//
-// Every hid_t lives in an Hid (closed on scope exit, whatever path is taken), every HDF5 call
-// is checked, and every failure becomes a silodyn::Error "<file>: <step> failed (HDF5: ...)".
-// HDF5's automatic error printing is switched off while we are inside the library.
-#include <fcntl.h>
+// Settled-bed HDF5 files (layout: engine/io/README.md), through the HDF5 C API and the
+// helpers of hdf5_util.hpp (owned handles, checked calls, errors that name the file).
 #include <hdf5.h>
 #include <unistd.h>
 
 #include <algorithm>
 #include <array>
-#include <cerrno>
 #include <cmath>
 #include <cstdint>
 #include <cstdio>
 #include <cstring>
 #include <filesystem>
 #include <limits>
-#include <memory>
 #include <string>
 #include <utility>
 #include <vector>
 
 #include "core/core.hpp"
+#include "io/hdf5_util.hpp"
 #include "io/io.hpp"
 
 namespace silodyn::io {
 namespace {
+
+using detail::Hid;
+using detail::read_string_attr;
+using detail::read_uint_attr;
+using detail::Site;
+using detail::write_string_attr;
 
 constexpr const char* kFormat = "silodyn-bed";
 constexpr uint32_t kFormatVersion = 1;
@@ -33,109 +34,6 @@ constexpr uint32_t kFormatVersion = 1;
 // 1 MiB chunk cache.
 constexpr hsize_t kChunkRows = 16384;
 constexpr unsigned kDeflateLevel = 4;
-
-// Owns one HDF5 identifier and closes it with the matching H5?close.
-class Hid {
- public:
-  using Closer = herr_t (*)(hid_t);
-
-  Hid() = default;
-  Hid(hid_t id, Closer closer) : id_(id), closer_(closer) {}
-  Hid(Hid&& other) noexcept
-      : id_(std::exchange(other.id_, H5I_INVALID_HID)), closer_(other.closer_) {}
-  Hid& operator=(Hid&& other) noexcept {
-    if (this != &other) {
-      reset();
-      id_ = std::exchange(other.id_, H5I_INVALID_HID);
-      closer_ = other.closer_;
-    }
-    return *this;
-  }
-  Hid(const Hid&) = delete;
-  Hid& operator=(const Hid&) = delete;
-  ~Hid() { reset(); }
-
-  hid_t get() const { return id_; }
-  // Closes now and returns the close status (for a file, closing is when data is flushed).
-  herr_t close() {
-    const herr_t status = id_ >= 0 ? closer_(id_) : 0;
-    id_ = H5I_INVALID_HID;
-    return status;
-  }
-
- private:
-  void reset() {
-    if (id_ >= 0) closer_(id_);
-    id_ = H5I_INVALID_HID;
-  }
-
-  hid_t id_ = H5I_INVALID_HID;
-  Closer closer_ = nullptr;
-};
-
-// Turns HDF5's automatic error printing off for the current thread (the error stack is per
-// thread in a thread-safe build) and restores whatever was there before on scope exit.
-class QuietHdf5 {
- public:
-  QuietHdf5() {
-    saved_ = H5Eget_auto2(H5E_DEFAULT, &func_, &data_) >= 0;
-    H5Eset_auto2(H5E_DEFAULT, nullptr, nullptr);
-  }
-  QuietHdf5(const QuietHdf5&) = delete;
-  QuietHdf5& operator=(const QuietHdf5&) = delete;
-  ~QuietHdf5() {
-    if (saved_) H5Eset_auto2(H5E_DEFAULT, func_, data_);
-  }
-
- private:
-  H5E_auto2_t func_ = nullptr;
-  void* data_ = nullptr;
-  bool saved_ = false;
-};
-
-herr_t collect_error(unsigned n, const H5E_error2_t* err, void* client_data) {
-  auto* descs = static_cast<std::vector<std::string>*>(client_data);
-  if (err->desc != nullptr && err->desc[0] != '\0') {
-    descs->emplace_back(err->desc);
-  } else if (n == 0 && err->func_name != nullptr) {
-    descs->emplace_back(std::string(err->func_name) + " failed");
-  }
-  return 0;
-}
-
-// " (HDF5: <outermost description>; <innermost description>)" from the current error stack,
-// or "" if the stack is empty.
-std::string hdf5_detail() {
-  std::vector<std::string> descs;
-  H5Ewalk2(H5E_DEFAULT, H5E_WALK_DOWNWARD, collect_error, &descs);
-  if (descs.empty()) return "";
-  std::string detail = " (HDF5: " + descs.front();
-  if (descs.size() > 1 && descs.back() != descs.front()) detail += "; " + descs.back();
-  return detail + ")";
-}
-
-// The file an operation is about, for error messages.
-class Site {
- public:
-  explicit Site(const std::string& path) : path_(path) {}
-
-  [[noreturn]] void fail(const std::string& what, const std::string& allowed = "") const {
-    throw Error(path_, what, allowed);
-  }
-  [[noreturn]] void hdf5_fail(const std::string& step) const {
-    fail(step + " failed" + hdf5_detail());
-  }
-  Hid own(hid_t id, Hid::Closer closer, const std::string& step) const {
-    if (id < 0) hdf5_fail(step);
-    return Hid(id, closer);
-  }
-  void check(herr_t status, const std::string& step) const {
-    if (status < 0) hdf5_fail(step);
-  }
-
- private:
-  const std::string& path_;
-};
 
 std::string format_double(double v) {
   char buf[32];
@@ -192,32 +90,10 @@ void validate(const Site& site, const dem::Bed& b) {
 
 // ---- writing -----------------------------------------------------------------------------
 
-Hid make_string_type(const Site& site, H5T_cset_t cset) {
-  Hid type = site.own(H5Tcopy(H5T_C_S1), H5Tclose, "creating a string type");
-  site.check(H5Tset_size(type.get(), H5T_VARIABLE), "creating a string type");
-  site.check(H5Tset_cset(type.get(), cset), "creating a string type");
-  return type;
-}
-
-void write_string_attr(const Site& site, hid_t loc, const std::string& where, const char* name,
-                       const std::string& value) {
-  const std::string step = "writing attribute " + where + name;
-  if (value.find('\0') != std::string::npos) site.fail(std::string(name) + " contains a NUL byte");
-  Hid type = make_string_type(site, H5T_CSET_UTF8);
-  Hid space = site.own(H5Screate(H5S_SCALAR), H5Sclose, step);
-  Hid attr = site.own(H5Acreate2(loc, name, type.get(), space.get(), H5P_DEFAULT, H5P_DEFAULT),
-                      H5Aclose, step);
-  const char* data = value.c_str();
-  site.check(H5Awrite(attr.get(), type.get(), &data), step);
-}
-
-void write_u64_attr(const Site& site, hid_t loc, const char* name, hid_t file_type,
+// A scalar unsigned attribute of the root group.
+void write_u64_attr(const Site& site, hid_t root, const char* name, hid_t file_type,
                     uint64_t value) {
-  const std::string step = std::string("writing attribute /") + name;
-  Hid space = site.own(H5Screate(H5S_SCALAR), H5Sclose, step);
-  Hid attr = site.own(H5Acreate2(loc, name, file_type, space.get(), H5P_DEFAULT, H5P_DEFAULT),
-                      H5Aclose, step);
-  site.check(H5Awrite(attr.get(), H5T_NATIVE_UINT64, &value), step);
+  detail::write_scalar_attr(site, root, "/", name, file_type, H5T_NATIVE_UINT64, &value);
 }
 
 // Creates dataset `where` (an absolute path; its group exists) and writes `data` to it.
@@ -303,73 +179,7 @@ void write_bed_file(const Site& site, const std::string& file_path, const dem::B
   site.check(file.close(), "closing (flushing) temporary file " + file_path);
 }
 
-// fsync of a file or directory; returns errno or 0.
-int sync_path(const std::string& p, bool directory) {
-  const int fd = ::open(p.c_str(), directory ? (O_RDONLY | O_DIRECTORY) : O_RDONLY);
-  if (fd < 0) return errno;
-  const int rc = ::fsync(fd);
-  const int err = rc == 0 ? 0 : errno;
-  ::close(fd);
-  return err;
-}
-
 // ---- reading -----------------------------------------------------------------------------
-
-Hid open_attr(const Site& site, hid_t loc, const std::string& where, const char* name) {
-  const htri_t exists = H5Aexists(loc, name);
-  if (exists < 0) site.hdf5_fail("looking for attribute " + where + name);
-  if (exists == 0) site.fail("missing attribute " + where + name + " (not a silodyn bed file?)");
-  Hid attr =
-      site.own(H5Aopen(loc, name, H5P_DEFAULT), H5Aclose, "opening attribute " + where + name);
-  Hid space = site.own(H5Aget_space(attr.get()), H5Sclose, "reading attribute " + where + name);
-  if (H5Sget_simple_extent_npoints(space.get()) != 1) {
-    site.fail("attribute " + where + name + " is not a single value");
-  }
-  return attr;
-}
-
-std::string read_string_attr(const Site& site, hid_t loc, const std::string& where,
-                             const char* name) {
-  const std::string step = "reading attribute " + where + name;
-  Hid attr = open_attr(site, loc, where, name);
-  Hid file_type = site.own(H5Aget_type(attr.get()), H5Tclose, step);
-  if (H5Tget_class(file_type.get()) != H5T_STRING) {
-    site.fail("attribute " + where + name + " is not a string");
-  }
-  const htri_t is_variable = H5Tis_variable_str(file_type.get());
-  if (is_variable < 0) site.hdf5_fail(step);
-  const H5T_cset_t cset = H5Tget_cset(file_type.get());
-  if (cset < 0) site.hdf5_fail(step);
-  if (is_variable > 0) {
-    Hid mem_type = make_string_type(site, cset);
-    char* raw = nullptr;
-    site.check(H5Aread(attr.get(), mem_type.get(), &raw), step);
-    const std::unique_ptr<char, herr_t (*)(void*)> owned(raw, H5free_memory);
-    return raw != nullptr ? std::string(raw) : std::string();
-  }
-  // Fixed-length (as other writers may produce): read with room for a terminator.
-  const size_t size = H5Tget_size(file_type.get());
-  if (size == 0) site.hdf5_fail(step);
-  Hid mem_type = site.own(H5Tcopy(H5T_C_S1), H5Tclose, step);
-  site.check(H5Tset_size(mem_type.get(), size + 1), step);
-  site.check(H5Tset_strpad(mem_type.get(), H5T_STR_NULLTERM), step);
-  site.check(H5Tset_cset(mem_type.get(), cset), step);
-  std::vector<char> buf(size + 1, '\0');
-  site.check(H5Aread(attr.get(), mem_type.get(), buf.data()), step);
-  return std::string(buf.data());
-}
-
-uint64_t read_u64_attr(const Site& site, hid_t loc, const char* name) {
-  Hid attr = open_attr(site, loc, "/", name);
-  Hid file_type = site.own(H5Aget_type(attr.get()), H5Tclose, std::string("reading /") + name);
-  if (H5Tget_class(file_type.get()) != H5T_INTEGER) {
-    site.fail(std::string("attribute /") + name + " is not an integer");
-  }
-  uint64_t value = 0;
-  site.check(H5Aread(attr.get(), H5T_NATIVE_UINT64, &value),
-             std::string("reading attribute /") + name);
-  return value;
-}
 
 Hid open_group(const Site& site, hid_t file, const char* name) {
   const std::string where = std::string("/") + name;
@@ -441,21 +251,12 @@ dem::Bed read_bed_file(const Site& site, const std::string& path) {
   Hid file =
       site.own(H5Fopen(path.c_str(), H5F_ACC_RDONLY, H5P_DEFAULT), H5Fclose, "opening the file");
   const hid_t root = file.get();
-  const std::string format = read_string_attr(site, root, "/", "format");
-  if (format != kFormat) {
-    site.fail("attribute /format is \"" + format + "\", not a silodyn bed file",
-              std::string("\"") + kFormat + "\"");
-  }
-  const uint64_t version = read_u64_attr(site, root, "format_version");
-  if (version != kFormatVersion) {
-    site.fail("unsupported format_version " + std::to_string(version),
-              std::to_string(kFormatVersion));
-  }
+  detail::check_format(site, root, kFormat, kFormatVersion, "bed");
   dem::Bed bed;
   bed.tank_name = read_string_attr(site, root, "/", "tank_name");
-  bed.seed = read_u64_attr(site, root, "seed");
+  bed.seed = read_uint_attr(site, root, "/", "seed");
   bed.key = read_string_attr(site, root, "/", "key");
-  const uint64_t n = read_u64_attr(site, root, "particle_count");
+  const uint64_t n = read_uint_attr(site, root, "/", "particle_count");
 
   Hid particles = open_group(site, root, "particles");
   const hid_t g = particles.get();
@@ -526,13 +327,13 @@ dem::Bed read_bed_file(const Site& site, const std::string& path) {
 }  // namespace
 
 void save_bed(const std::string& path, const dem::Bed& bed) {
-  const QuietHdf5 quiet;
+  const detail::QuietHdf5 quiet;
   const Site site(path);
   validate(site, bed);
   const std::string tmp = path + ".tmp." + std::to_string(::getpid());
   try {
     write_bed_file(site, tmp, bed);
-    if (const int err = sync_path(tmp, false); err != 0) {
+    if (const int err = detail::sync_path(tmp, false); err != 0) {
       site.fail("syncing temporary file " + tmp + " to disk failed: " + std::strerror(err));
     }
     std::error_code ec;
@@ -544,22 +345,13 @@ void save_bed(const std::string& path, const dem::Bed& bed) {
     throw;
   }
   // Make the rename itself durable. Best effort: the file is complete and in place already.
-  const std::filesystem::path parent = std::filesystem::path(path).parent_path();
-  static_cast<void>(sync_path(parent.empty() ? std::string(".") : parent.string(), true));
+  detail::sync_parent(path);
 }
 
 dem::Bed load_bed(const std::string& path) {
-  const QuietHdf5 quiet;
+  const detail::QuietHdf5 quiet;
   const Site site(path);
-  std::error_code ec;
-  const std::filesystem::file_status status = std::filesystem::status(path, ec);
-  if (status.type() == std::filesystem::file_type::not_found) site.fail("file not found");
-  if (status.type() == std::filesystem::file_type::directory) {
-    site.fail("is a directory, not a bed file");
-  }
-  const htri_t is_hdf5 = H5Fis_hdf5(path.c_str());
-  if (is_hdf5 < 0) site.hdf5_fail("opening the file");
-  if (is_hdf5 == 0) site.fail("not an HDF5 file");
+  detail::check_is_hdf5_file(site, "bed");
   dem::Bed bed = read_bed_file(site, path);
   validate(site, bed);
   return bed;

@@ -25,6 +25,7 @@ struct Series {
   std::vector<std::string> column_names;
   std::vector<double> values;  // rows * cols, row-major
   size_t rows() const { return cols == 0 ? 0 : values.size() / cols; }
+  bool operator==(const Series&) const = default;
 };
 
 struct Metric {
@@ -33,6 +34,7 @@ struct Metric {
                       // no lock) is not in the list at all.
   std::string units;  // "m", "m/s^2", "N", "rad", "s", "1"
   std::string description;
+  bool operator==(const Metric&) const = default;
 };
 
 // Particle positions at one instant (tank frame), for the XDMF snapshot files.
@@ -41,6 +43,7 @@ struct Snapshot {
   std::vector<float> position;  // n x 3, tank frame, m
   std::vector<float> velocity;  // n x 3, relative to the tank, m/s
   std::vector<float> radius;    // n
+  bool operator==(const Snapshot&) const = default;
 };
 
 struct CaseRecord {
@@ -59,6 +62,7 @@ struct CaseRecord {
   std::vector<Series> series;
   std::vector<Metric> metrics;
   std::vector<Snapshot> snapshots;
+  bool operator==(const CaseRecord&) const = default;
 };
 
 struct StudyRecord {
@@ -69,6 +73,7 @@ struct StudyRecord {
   int case_count = 0;           // cases in the whole study (a shard holds fewer)
   std::string shard;            // "" for a whole study, "I/N" for a shard
   std::vector<CaseRecord> cases;  // in index order
+  bool operator==(const StudyRecord&) const = default;
 };
 
 // Writes `study` to `path` atomically: a temporary file in the same directory, renamed into
@@ -76,12 +81,16 @@ struct StudyRecord {
 // (<path stem>.<case>.xmf). Throws silodyn::Error naming the file and the step that failed.
 void write_results(const std::string& path, const StudyRecord& study);
 
-// Reads a file written by write_results (everything, snapshots included). Throws
-// silodyn::Error naming the file and what is wrong (not a silodyn results file, version).
+// Reads a file written by write_results (everything, snapshots included). Cases come in index
+// order, series grouped by group (groups in first-appearance order, then the order written),
+// metrics in the order written: a record whose series of one group are adjacent reads back
+// equal (==). Throws silodyn::Error naming the file and what is wrong (not a silodyn results
+// file, version, a record write_results would refuse).
 StudyRecord read_results(const std::string& path);
 
 // Merges the shards of one study (same name and definition, disjoint cases that together are
-// all case_count cases) into the record a single run would give. Throws silodyn::Error saying
+// all case_count cases) into the record a single run would give (shard "", created_utc the
+// latest of the shards', silodyn_version the first shard's). Throws silodyn::Error saying
 // which shard is missing, duplicated or from another study.
 StudyRecord merge_results(const std::vector<StudyRecord>& shards);
 

@@ -1,0 +1,516 @@
+// Scene JSON <-> structs (schemas/study.md), semantic checks and builder pieces.
+#include "scene/scene.hpp"
+
+#include <cmath>
+#include <filesystem>
+#include <fstream>
+
+#include "scene/json_reader.hpp"
+
+namespace silodyn::scene {
+
+using nlohmann::json;
+using detail::closed;
+using detail::JsonReader;
+using detail::left_open;
+using detail::Range;
+namespace fs = std::filesystem;
+
+std::string Problem::message() const {
+  return (pointer.empty() ? "/" : pointer) + ": found " + found + " (allowed: " + allowed + ")";
+}
+
+namespace {
+std::string problems_text(const std::string& source, const std::vector<Problem>& problems) {
+  std::string s = source + ": " + std::to_string(problems.size()) + " problem(s)";
+  for (const auto& p : problems) s += "\n  " + p.message();
+  return s;
+}
+}  // namespace
+
+InvalidInput::InvalidInput(const std::string& source, std::vector<Problem> problems)
+    : Error(problems_text(source, problems)), problems_(std::move(problems)) {}
+
+namespace {
+
+constexpr double kMaxSpeed = 60.0, kMaxTorque = 1e6, kMaxTime = 3600.0;
+const double kPaperCylinderRadius = std::sqrt(9.0 / (3.0 * kPi));  // 0.977 m: the box's 9 m^3
+
+std::string resolve(const std::string& base_dir, const std::string& path) {
+  if (path.empty() || fs::path(path).is_absolute() || base_dir.empty()) return path;
+  return (fs::path(base_dir) / path).lexically_normal().string();
+}
+
+std::vector<std::string> vehicle_search_dirs(const ReadContext& ctx) {
+  std::vector<std::string> dirs;
+  if (!ctx.base_dir.empty()) dirs.push_back((fs::path(ctx.base_dir) / "vehicles").string());
+  dirs.push_back(ctx.base_dir.empty() ? "." : ctx.base_dir);
+  dirs.insert(dirs.end(), ctx.vehicle_dirs.begin(), ctx.vehicle_dirs.end());
+#ifdef SILODYN_SOURCE_DIR
+  dirs.push_back(std::string(SILODYN_SOURCE_DIR) + "/studies/vehicles");
+#endif
+  dirs.push_back("/usr/share/silodyn/vehicles");
+  return dirs;
+}
+
+void read_vehicle(const json& v, const std::string& ptr, const ReadContext& ctx, Scene& s,
+                  JsonReader& r) {
+  s.vehicle_ref = v;
+  std::string path;
+  try {
+    if (v.is_object()) {
+      s.truck = vehicle::truck_from_json(v);
+      return;
+    }
+    if (!v.is_string() || v.get<std::string>().empty()) {
+      r.problem(ptr, detail::found_text(v),
+                "a vehicle name from studies/vehicles, a vehicle file path or a vehicle object");
+      return;
+    }
+    const std::string name = v.get<std::string>();
+    const bool is_path = name.find('/') != std::string::npos || name.ends_with(".json");
+    if (is_path) {
+      path = resolve(ctx.base_dir, name);
+    } else {
+      for (const auto& d : vehicle_search_dirs(ctx)) {
+        const fs::path candidate = fs::path(d) / (name + ".json");
+        if (fs::exists(candidate)) {
+          path = candidate.string();
+          break;
+        }
+      }
+      if (path.empty()) {
+        r.problem(ptr, "\"" + name + "\" (no " + name + ".json in " +
+                           detail::join(vehicle_search_dirs(ctx), ", ") + ")",
+                  "the name of a vehicle file in studies/vehicles, e.g. \"paper_truck\"");
+        return;
+      }
+    }
+    s.truck = vehicle::load_truck(path);
+  } catch (const Error& e) {
+    const bool parts = !e.problem().empty();
+    if (v.is_object())
+      r.problem(ptr + e.where(), parts ? e.problem() : e.what(),
+                parts ? e.allowed() : "a valid vehicle (studies/vehicles/README.md)");
+    else
+      r.problem(ptr, path + ": " + e.what(), "a valid vehicle file (studies/vehicles/README.md)");
+  }
+}
+
+void read_tank(const json& t, const std::string& ptr, const ReadContext& ctx, TankSpec& k,
+               JsonReader& r) {
+  if (!r.object(t, ptr, {"preset", "shape", "length_m", "width_m", "height_m", "radius_m",
+                         "compartments", "baffle_height_fraction", "stl_file", "stl_scale"}))
+    return;
+  k.baffle_height_fraction = r.number(t, ptr, "baffle_height_fraction", 1.0, left_open(0, 1));
+  if (r.has(t, "preset") && r.has(t, "shape")) {
+    r.problem(ptr + "/shape", "both \"preset\" and \"shape\"", "either a preset or a shape");
+    return;
+  }
+  if (!r.has(t, "shape")) {
+    k.preset = r.choice(t, ptr, "preset", "box-1", {"box-1", "box-2", "cylinder-3"});
+    for (const char* key : {"length_m", "width_m", "height_m", "radius_m", "compartments",
+                            "stl_file", "stl_scale"})
+      if (r.has(t, key))
+        r.problem(ptr + "/" + key, "a shape key with a preset",
+                  "only \"baffle_height_fraction\" besides \"preset\" (or use \"shape\")");
+    return;
+  }
+  k.preset = "";
+  k.shape = r.choice(t, ptr, "shape", "box", {"box", "cylinder", "mesh"});
+  std::vector<std::string> allowed = {"shape"};
+  if (k.shape == "box") allowed = {"shape", "length_m", "width_m", "height_m", "compartments", "baffle_height_fraction"};
+  if (k.shape == "cylinder") allowed = {"shape", "length_m", "radius_m", "compartments", "baffle_height_fraction"};
+  if (k.shape == "mesh") allowed = {"shape", "stl_file", "stl_scale"};
+  for (auto it = t.begin(); it != t.end(); ++it) {
+    bool ok = false;
+    for (const auto& a : allowed) ok = ok || a == it.key();
+    if (!ok && it.key() != "preset")
+      r.problem(ptr + "/" + it.key(), "not a key of shape \"" + k.shape + "\"", detail::join(allowed, ", "));
+  }
+  const Range positive{0, 100, true, false};
+  k.length_m = r.number(t, ptr, "length_m", 3.0, positive);
+  k.width_m = r.number(t, ptr, "width_m", 2.0, positive);
+  k.height_m = r.number(t, ptr, "height_m", 1.5, positive);
+  k.radius_m = r.number(t, ptr, "radius_m", kPaperCylinderRadius, positive);
+  k.compartments = int(r.integer(t, ptr, "compartments", 1, 1, 50));
+  k.stl_scale = r.number(t, ptr, "stl_scale", 1.0, {0, 1e6, true, false});
+  if (k.shape == "mesh") {
+    if (!r.has(t, "stl_file"))
+      r.problem(ptr + "/stl_file", "missing", "the path of a closed STL surface");
+    else
+      k.stl_file = resolve(ctx.base_dir, r.text(t, ptr, "stl_file", ""));
+  }
+}
+
+void read_material(const json& m, const std::string& ptr, MaterialSpec& mat, JsonReader& r) {
+  if (!r.object(m, ptr, {"radius_m", "radius_spread", "density_kg_m3", "contact_model", "k_n_N_m",
+                         "c_n_Ns_m", "k_t_N_m", "c_t_Ns_m", "mu", "mu_wall", "rolling_mu",
+                         "youngs_modulus_Pa", "poisson_ratio", "restitution"}))
+    return;
+  mat.radius_m = r.number(m, ptr, "radius_m", 0.0448, closed(1e-4, 1));
+  mat.radius_spread = r.number(m, ptr, "radius_spread", 0.0, closed(0, 0.5));
+  mat.density_kg_m3 = r.number(m, ptr, "density_kg_m3", 2500.0, closed(1, 1e5));
+  dem::ContactLaw& law = mat.law;
+  law.model = r.choice(m, ptr, "contact_model", "linear", {"linear", "hertz"}) == "hertz"
+                  ? dem::NormalModel::Hertz
+                  : dem::NormalModel::Linear;
+  law.k_n = r.number(m, ptr, "k_n_N_m", 1.12e5, closed(1, 1e12));
+  law.c_n = r.number(m, ptr, "c_n_Ns_m", 0.7, closed(0, 1e9));
+  law.k_t = r.number(m, ptr, "k_t_N_m", law.k_n, closed(0, 1e12));
+  law.c_t = r.number(m, ptr, "c_t_Ns_m", law.c_n, closed(0, 1e9));
+  law.mu = r.number(m, ptr, "mu", 0.5, closed(0, 10));
+  law.mu_wall = r.number(m, ptr, "mu_wall", law.mu, closed(0, 10));
+  law.rolling_mu = r.number(m, ptr, "rolling_mu", 0.0, closed(0, 10));
+  law.youngs_modulus = r.number(m, ptr, "youngs_modulus_Pa", 5e6, closed(1e3, 1e13));
+  law.poisson_ratio = r.number(m, ptr, "poisson_ratio", 0.3, closed(0, 0.49));
+  law.restitution = r.number(m, ptr, "restitution", 0.9, left_open(0, 1));
+}
+
+void read_cargo(const json& c, const std::string& ptr, CargoSpec& k, JsonReader& r) {
+  if (!r.object(c, ptr, {"model", "mass_kg", "particles", "seed", "rigid_mass_properties", "material"}))
+    return;
+  const std::string model = r.choice(c, ptr, "model", "granular", {"granular", "rigid", "none"});
+  k.model = model == "rigid" ? CargoModelKind::Rigid
+            : model == "none" ? CargoModelKind::None
+                              : CargoModelKind::Granular;
+  if (r.has(c, "mass_kg") && r.has(c, "particles"))
+    r.problem(ptr + "/particles", "both \"mass_kg\" and \"particles\"", "one of them");
+  k.mass_kg = r.number(c, ptr, "mass_kg", 4700.0, closed(0, 1e6));
+  k.particles = uint32_t(r.integer(c, ptr, "particles", 0, 1, 20'000'000));
+  if (k.particles > 0) k.mass_kg = 0.0;
+  k.seed = uint64_t(r.integer(c, ptr, "seed", 1, 0, (1LL << 53)));
+  k.rigid_from_settled_bed =
+      r.choice(c, ptr, "rigid_mass_properties", "settled_bed", {"settled_bed", "uniform_fill"}) ==
+      "settled_bed";
+  if (r.has(c, "material")) read_material(c.at("material"), ptr + "/material", k.material, r);
+}
+
+void read_maneuver(const json& m, const std::string& ptr, ManeuverSpec& k, JsonReader& r) {
+  if (!m.is_object()) {
+    r.problem(ptr, detail::found_text(m), "an object");
+    return;
+  }
+  const std::string type = r.choice(m, ptr, "type", "braking",
+                                    {"braking", "lane_change", "steady_circle", "step_steer",
+                                     "tank_deceleration"});
+  const Range speed = closed(0, kMaxSpeed), time{0, kMaxTime, true, false};
+  if (type == "braking") {
+    k.kind = ManeuverKind::Braking;
+    r.object(m, ptr, {"type", "speed_m_s", "brake_torque_Nm", "max_time_s"});
+    k.braking.v0_m_s = r.number(m, ptr, "speed_m_s", 20.0, speed);
+    k.braking.t_max_s = r.number(m, ptr, "max_time_s", 15.0, time);
+    if (r.has(m, "brake_torque_Nm")) {
+      const json& b = m.at("brake_torque_Nm");
+      const std::string bp = ptr + "/brake_torque_Nm";
+      if (r.object(b, bp, {"front", "rear"})) {
+        for (const char* key : {"front", "rear"})
+          if (!b.contains(key)) r.problem(bp + "/" + key, "missing", "brake torque per wheel, N m");
+        k.braking.front_brake_torque_Nm = r.number(b, bp, "front", 10000.0, closed(0, kMaxTorque));
+        k.braking.rear_brake_torque_Nm = r.number(b, bp, "rear", 5000.0, closed(0, kMaxTorque));
+      }
+    }
+  } else if (type == "lane_change") {
+    k.kind = ManeuverKind::LaneChange;
+    r.object(m, ptr, {"type", "standard", "speed_m_s", "iso1_offset_m"});
+    k.lane_change.standard = r.choice(m, ptr, "standard", "iso3888-1", {"iso3888-1", "iso3888-2"}) == "iso3888-2"
+                                 ? vehicle::LaneChangeStandard::Iso3888_2
+                                 : vehicle::LaneChangeStandard::Iso3888_1;
+    k.lane_change.speed_m_s = r.number(m, ptr, "speed_m_s", 20.0, speed);
+    k.lane_change.iso1_offset_m = r.number(m, ptr, "iso1_offset_m", 3.5, closed(0, 20));
+  } else if (type == "steady_circle") {
+    k.kind = ManeuverKind::SteadyCircle;
+    r.object(m, ptr, {"type", "radius_m", "speed_m_s", "max_time_s"});
+    k.circle.radius_m = r.number(m, ptr, "radius_m", 50.0, {1, 1e4, false, false});
+    k.circle.speed_m_s = r.number(m, ptr, "speed_m_s", 8.0, speed);
+    k.circle.t_max_s = r.number(m, ptr, "max_time_s", 40.0, time);
+  } else if (type == "step_steer") {
+    k.kind = ManeuverKind::StepSteer;
+    r.object(m, ptr, {"type", "speed_m_s", "steer_rad", "step_time_s", "max_time_s"});
+    k.step_steer.speed_m_s = r.number(m, ptr, "speed_m_s", 15.0, speed);
+    k.step_steer.steer_rad = r.number(m, ptr, "steer_rad", 0.03, closed(-0.6, 0.6));
+    k.step_steer.t_step_s = r.number(m, ptr, "step_time_s", 0.5, closed(0, kMaxTime));
+    k.step_steer.t_max_s = r.number(m, ptr, "max_time_s", 6.0, time);
+  } else {
+    k.kind = ManeuverKind::TankDeceleration;
+    r.object(m, ptr, {"type", "deceleration_g", "ramp_s", "duration_s"});
+    k.tank_deceleration.deceleration_g = r.number(m, ptr, "deceleration_g", 0.45, closed(-10, 10));
+    k.tank_deceleration.ramp_s = r.number(m, ptr, "ramp_s", 0.0, closed(0, kMaxTime));
+    k.tank_deceleration.duration_s = r.number(m, ptr, "duration_s", 2.0, time);
+  }
+}
+
+void read_solver(const json& s, const std::string& ptr, SolverSpec& k, JsonReader& r) {
+  if (!r.object(s, ptr, {"dem_dt_s", "truck_dt_s", "macro_steps", "skin_fraction", "settle"})) return;
+  if (r.has(s, "dem_dt_s") && s.at("dem_dt_s").is_string()) {
+    if (s.at("dem_dt_s") == "auto")
+      k.dem_dt_auto = true;
+    else
+      r.problem(ptr + "/dem_dt_s", detail::found_text(s.at("dem_dt_s")),
+                "a number in [1e-07, 0.01] or \"auto\"");
+  } else {
+    k.dem_dt_s = r.number(s, ptr, "dem_dt_s", 1e-4, closed(1e-7, 1e-2));
+  }
+  k.truck_dt_s = r.number(s, ptr, "truck_dt_s", 1e-3, closed(1e-5, 1e-2));
+  k.macro_steps = int(r.integer(s, ptr, "macro_steps", 1, 1, 1000));
+  k.skin_fraction = r.number(s, ptr, "skin_fraction", 0.25, closed(0.01, 2));
+  if (r.has(s, "settle")) {
+    const json& st = s.at("settle");
+    const std::string sp = ptr + "/settle";
+    if (r.object(st, sp, {"drag_rate_1_s", "min_time_s", "max_time_s", "ke_per_weight"})) {
+      k.settle.drag_rate = r.number(st, sp, "drag_rate_1_s", 5.0, closed(0, 1000));
+      k.settle.min_time_s = r.number(st, sp, "min_time_s", 0.3, closed(0, 60));
+      k.settle.max_time_s = r.number(st, sp, "max_time_s", 10.0, left_open(0, 600));
+      k.settle.ke_per_weight = r.number(st, sp, "ke_per_weight", 1e-5, left_open(0, 1));
+    }
+  }
+}
+
+void read_outputs(const json& o, const std::string& ptr, OutputSpec& k, JsonReader& r) {
+  if (!r.object(o, ptr, {"interval_s", "snapshots_interval_s"})) return;
+  k.interval_s = r.number(o, ptr, "interval_s", 1e-3, closed(1e-5, 10));
+  k.snapshots_interval_s = r.number(o, ptr, "snapshots_interval_s", 0.0, closed(0, kMaxTime));
+}
+
+}  // namespace
+
+Scene read_scene(const json& j, const std::string& prefix, const ReadContext& ctx,
+                 std::vector<Problem>& problems) {
+  Scene s;
+  JsonReader r(problems);
+  if (!r.object(j, prefix, {"vehicle", "tank", "cargo", "maneuver", "solver", "outputs"})) return s;
+  read_vehicle(j.contains("vehicle") ? j.at("vehicle") : json("paper_truck"), prefix + "/vehicle",
+               ctx, s, r);
+  if (j.contains("tank")) read_tank(j.at("tank"), prefix + "/tank", ctx, s.tank, r);
+  if (j.contains("cargo")) read_cargo(j.at("cargo"), prefix + "/cargo", s.cargo, r);
+  if (j.contains("maneuver")) read_maneuver(j.at("maneuver"), prefix + "/maneuver", s.maneuver, r);
+  if (j.contains("solver")) read_solver(j.at("solver"), prefix + "/solver", s.solver, r);
+  if (j.contains("outputs")) read_outputs(j.at("outputs"), prefix + "/outputs", s.outputs, r);
+  if (s.maneuver.kind == ManeuverKind::TankDeceleration && s.cargo.model != CargoModelKind::Granular)
+    r.problem(prefix + "/cargo/model", "\"" + std::string(s.cargo.model == CargoModelKind::Rigid ? "rigid" : "none") +
+                                           "\" with maneuver \"tank_deceleration\"",
+              "\"granular\" (the tank-only maneuver moves particles, nothing else)");
+  return s;
+}
+
+json scene_to_json(const Scene& s) {
+  json j;
+  j["vehicle"] = s.vehicle_ref;
+  const TankSpec& t = s.tank;
+  if (!t.preset.empty()) {
+    j["tank"] = {{"preset", t.preset}, {"baffle_height_fraction", t.baffle_height_fraction}};
+  } else if (t.shape == "box") {
+    j["tank"] = {{"shape", "box"},          {"length_m", t.length_m},
+                 {"width_m", t.width_m},    {"height_m", t.height_m},
+                 {"compartments", t.compartments}, {"baffle_height_fraction", t.baffle_height_fraction}};
+  } else if (t.shape == "cylinder") {
+    j["tank"] = {{"shape", "cylinder"},      {"length_m", t.length_m},
+                 {"radius_m", t.radius_m},   {"compartments", t.compartments},
+                 {"baffle_height_fraction", t.baffle_height_fraction}};
+  } else {
+    j["tank"] = {{"shape", "mesh"}, {"stl_file", t.stl_file}, {"stl_scale", t.stl_scale}};
+  }
+  const CargoSpec& c = s.cargo;
+  const MaterialSpec& m = c.material;
+  json cargo = {{"model", c.model == CargoModelKind::Granular ? "granular"
+                          : c.model == CargoModelKind::Rigid  ? "rigid"
+                                                              : "none"},
+                {"seed", c.seed},
+                {"rigid_mass_properties", c.rigid_from_settled_bed ? "settled_bed" : "uniform_fill"}};
+  if (c.particles > 0)
+    cargo["particles"] = c.particles;
+  else
+    cargo["mass_kg"] = c.mass_kg;
+  cargo["material"] = {{"radius_m", m.radius_m},
+                       {"radius_spread", m.radius_spread},
+                       {"density_kg_m3", m.density_kg_m3},
+                       {"contact_model", m.law.model == dem::NormalModel::Hertz ? "hertz" : "linear"},
+                       {"k_n_N_m", m.law.k_n},
+                       {"c_n_Ns_m", m.law.c_n},
+                       {"k_t_N_m", m.law.k_t},
+                       {"c_t_Ns_m", m.law.c_t},
+                       {"mu", m.law.mu},
+                       {"mu_wall", m.law.mu_wall},
+                       {"rolling_mu", m.law.rolling_mu},
+                       {"youngs_modulus_Pa", m.law.youngs_modulus},
+                       {"poisson_ratio", m.law.poisson_ratio},
+                       {"restitution", m.law.restitution}};
+  j["cargo"] = cargo;
+  const ManeuverSpec& mv = s.maneuver;
+  switch (mv.kind) {
+    case ManeuverKind::Braking:
+      j["maneuver"] = {{"type", "braking"},
+                       {"speed_m_s", mv.braking.v0_m_s},
+                       {"brake_torque_Nm", {{"front", mv.braking.front_brake_torque_Nm},
+                                            {"rear", mv.braking.rear_brake_torque_Nm}}},
+                       {"max_time_s", mv.braking.t_max_s}};
+      break;
+    case ManeuverKind::LaneChange:
+      j["maneuver"] = {{"type", "lane_change"},
+                       {"standard", mv.lane_change.standard == vehicle::LaneChangeStandard::Iso3888_2
+                                        ? "iso3888-2"
+                                        : "iso3888-1"},
+                       {"speed_m_s", mv.lane_change.speed_m_s},
+                       {"iso1_offset_m", mv.lane_change.iso1_offset_m}};
+      break;
+    case ManeuverKind::SteadyCircle:
+      j["maneuver"] = {{"type", "steady_circle"},
+                       {"radius_m", mv.circle.radius_m},
+                       {"speed_m_s", mv.circle.speed_m_s},
+                       {"max_time_s", mv.circle.t_max_s}};
+      break;
+    case ManeuverKind::StepSteer:
+      j["maneuver"] = {{"type", "step_steer"},
+                       {"speed_m_s", mv.step_steer.speed_m_s},
+                       {"steer_rad", mv.step_steer.steer_rad},
+                       {"step_time_s", mv.step_steer.t_step_s},
+                       {"max_time_s", mv.step_steer.t_max_s}};
+      break;
+    case ManeuverKind::TankDeceleration:
+      j["maneuver"] = {{"type", "tank_deceleration"},
+                       {"deceleration_g", mv.tank_deceleration.deceleration_g},
+                       {"ramp_s", mv.tank_deceleration.ramp_s},
+                       {"duration_s", mv.tank_deceleration.duration_s}};
+      break;
+  }
+  const SolverSpec& sv = s.solver;
+  j["solver"] = {{"dem_dt_s", sv.dem_dt_auto ? json("auto") : json(sv.dem_dt_s)},
+                 {"truck_dt_s", sv.truck_dt_s},
+                 {"macro_steps", sv.macro_steps},
+                 {"skin_fraction", sv.skin_fraction},
+                 {"settle", {{"drag_rate_1_s", sv.settle.drag_rate},
+                             {"min_time_s", sv.settle.min_time_s},
+                             {"max_time_s", sv.settle.max_time_s},
+                             {"ke_per_weight", sv.settle.ke_per_weight}}}};
+  j["outputs"] = {{"interval_s", s.outputs.interval_s},
+                  {"snapshots_interval_s", s.outputs.snapshots_interval_s}};
+  return j;
+}
+
+vehicle::Maneuver ManeuverSpec::vehicle_maneuver() const {
+  switch (kind) {
+    case ManeuverKind::LaneChange: return lane_change;
+    case ManeuverKind::SteadyCircle: return circle;
+    case ManeuverKind::StepSteer: return step_steer;
+    default: return braking;
+  }
+}
+
+double ManeuverSpec::max_time_s() const {
+  switch (kind) {
+    case ManeuverKind::Braking: return braking.t_max_s;
+    case ManeuverKind::SteadyCircle: return circle.t_max_s;
+    case ManeuverKind::StepSteer: return step_steer.t_max_s;
+    case ManeuverKind::TankDeceleration: return tank_deceleration.duration_s;
+    case ManeuverKind::LaneChange: {
+      // The course length over the speed plus a run-out: an upper bound for progress bars.
+      const auto c = vehicle::iso3888_course(lane_change.standard, 2.5, lane_change.iso1_offset_m);
+      return (c.x_end + 40.0) / std::max(1.0, lane_change.speed_m_s);
+    }
+  }
+  return 0.0;
+}
+
+bool Scene::needs_dem() const {
+  return cargo.model == CargoModelKind::Granular ||
+         (cargo.model == CargoModelKind::Rigid && cargo.rigid_from_settled_bed);
+}
+
+dem::Tank build_tank(const TankSpec& t) {
+  if (t.preset == "box-1") return t.baffle_height_fraction == 1.0 ? dem::make_paper_tank("box-1") : dem::make_box_tank(3.0, 2.0, 1.5, 1, t.baffle_height_fraction);
+  if (t.preset == "box-2" || t.preset == "cylinder-3") {
+    if (t.baffle_height_fraction == 1.0) return dem::make_paper_tank(t.preset);
+    dem::Tank k = t.preset == "box-2"
+                      ? dem::make_box_tank(3.0, 2.0, 1.5, 2, t.baffle_height_fraction)
+                      : dem::make_cylinder_tank(3.0, kPaperCylinderRadius, 3, t.baffle_height_fraction);
+    k.name = t.preset + "-baffle" + format_number(t.baffle_height_fraction, 3);
+    return k;
+  }
+  if (t.shape == "box") return dem::make_box_tank(t.length_m, t.width_m, t.height_m, t.compartments, t.baffle_height_fraction);
+  if (t.shape == "cylinder") return dem::make_cylinder_tank(t.length_m, t.radius_m, t.compartments, t.baffle_height_fraction);
+  return dem::make_mesh_tank(t.stl_file, t.stl_scale);
+}
+
+dem::FillSpec fill_spec(const CargoSpec& c) {
+  dem::FillSpec f;
+  f.count = c.particles;
+  f.target_mass_kg = c.particles > 0 ? 0.0 : c.mass_kg;
+  f.radius_m = c.material.radius_m;
+  f.radius_spread = c.material.radius_spread;
+  f.density = c.material.density_kg_m3;
+  f.seed = c.seed;
+  return f;
+}
+
+namespace {
+dem::StabilityLimit scene_limit(const Scene& s) {
+  const MaterialSpec& m = s.cargo.material;
+  const double r_min = m.radius_m * (1.0 - m.radius_spread);
+  const double m_min = m.density_kg_m3 * 4.0 / 3.0 * kPi * r_min * r_min * r_min;
+  return dem::stability_limit(m.law, m_min, r_min);
+}
+}  // namespace
+
+double dem_dt(const Scene& s) {
+  return s.solver.dem_dt_auto ? dem::auto_dt(scene_limit(s)) : s.solver.dem_dt_s;
+}
+
+Vec3 tank_origin_in_dem(const dem::Tank& tank) {
+  return Vec3(0.5 * (tank.lo.x() + tank.hi.x()), 0.5 * (tank.lo.y() + tank.hi.y()), tank.lo.z());
+}
+
+void check_scene(const Scene& s, const std::string& prefix, std::vector<Problem>& problems) {
+  JsonReader r(problems);
+  if (s.needs_dem()) {
+    // Random sequential insertion of equal spheres jams near a solid fraction of 0.38; the
+    // fill itself is the exact test, this catches the hopeless cases before anything runs.
+    constexpr double kInsertionLimit = 0.38;
+    try {
+      const dem::Tank tank = build_tank(s.tank);
+      const MaterialSpec& m = s.cargo.material;
+      const double r_max = m.radius_m * (1.0 + m.radius_spread);
+      const Vec3 size = tank.hi - tank.lo;
+      const double sphere = 4.0 / 3.0 * kPi * m.radius_m * m.radius_m * m.radius_m *
+                            (1.0 + m.radius_spread * m.radius_spread);  // mean r^3, uniform spread
+      const double volume = s.cargo.particles > 0 ? s.cargo.particles * sphere
+                                                  : s.cargo.mass_kg / m.density_kg_m3;
+      if (2.0 * r_max >= size.minCoeff())
+        r.problem(prefix + "/cargo/material/radius_m",
+                  format_number(m.radius_m) + " m (largest particle " + format_number(2 * r_max) +
+                      " m across, tank " + format_number(size.minCoeff()) + " m in its smallest dimension)",
+                  "particles smaller than the tank");
+      else if (volume > kInsertionLimit * tank.interior_volume)
+        r.problem(prefix + (s.cargo.particles > 0 ? "/cargo/particles" : "/cargo/mass_kg"),
+                  format_number(volume) + " m^3 of particles for a " +
+                      format_number(tank.interior_volume) + " m^3 tank (solid fraction " +
+                      format_number(volume / tank.interior_volume, 3) + ")",
+                  "a solid fraction up to " + format_number(kInsertionLimit) +
+                      " (random insertion cannot place more): less cargo, a bigger tank or other particles");
+    } catch (const Error& e) {
+      r.problem(prefix + "/tank", e.what(), "a tank that can be built");
+    }
+    const dem::StabilityLimit lim = scene_limit(s);
+    if (!s.solver.dem_dt_auto && s.solver.dem_dt_s > lim.dt_max)
+      r.problem(prefix + "/solver/dem_dt_s",
+                format_number(s.solver.dem_dt_s) + " s, above the stability limit " +
+                    format_number(lim.dt_max) + " s (" + lim.reason + ")",
+                "dem_dt_s <= " + format_number(lim.dt_max) + ", or \"auto\"");
+  }
+  if (s.maneuver.has_truck()) {
+    const double h = s.granular() ? s.solver.macro_steps * dem_dt(s) : s.solver.truck_dt_s;
+    try {
+      const vehicle::Truck truck(s.truck, {}, 0.0);
+      const double limit = truck.step_limit_s();
+      if (h > limit)
+        r.problem(prefix + (s.granular() ? "/solver/macro_steps" : "/solver/truck_dt_s"),
+                  "truck step " + format_number(h) + " s, above the truck's step limit " +
+                      format_number(limit) + " s",
+                  s.granular() ? "macro_steps x dem_dt_s <= " + format_number(limit) + " s"
+                               : "truck_dt_s <= " + format_number(limit) + " s");
+    } catch (const Error& e) {
+      r.problem(prefix + "/vehicle", e.what(), "a vehicle that can be built");
+    }
+  }
+}
+
+}  // namespace silodyn::scene

@@ -1,0 +1,141 @@
+// silodyn scene: one case's description as plain structs, read from and written to JSON, and
+// the builder pieces that turn it into engine objects.
+//
+// A Scene is validated and immutable once read (schemas/study.md documents every key, its
+// default and unit; schemas/study.schema.json is the same as JSON Schema). Reading never
+// throws on bad input: every problem goes into a list (JSON pointer, what was found, what is
+// allowed), so a user sees all of them at once. check_scene() adds the checks that need the
+// built objects (particles fit the tank, DEM step against the stability limit, truck step).
+#pragma once
+
+#include <cstdint>
+#include <nlohmann/json.hpp>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "dem/dem.hpp"
+#include "vehicle/vehicle.hpp"
+
+namespace silodyn::scene {
+
+// One input problem: where (JSON pointer), what was found, what is allowed.
+struct Problem {
+  std::string pointer;
+  std::string found;
+  std::string allowed;
+  std::string message() const;  // "<pointer>: found <found> (allowed: <allowed>)"
+};
+
+// Thrown where input must be refused as a whole (study files, HTTP bodies): carries every
+// problem; what() lists them one per line.
+class InvalidInput : public Error {
+ public:
+  InvalidInput(const std::string& source, std::vector<Problem> problems);
+  const std::vector<Problem>& problems() const { return problems_; }
+
+ private:
+  std::vector<Problem> problems_;
+};
+
+struct TankSpec {
+  std::string preset = "box-1";  // "box-1" | "box-2" | "cylinder-3" | "" (own shape)
+  std::string shape;             // "box" | "cylinder" | "mesh" when preset is ""
+  double length_m = 3.0, width_m = 2.0, height_m = 1.5, radius_m = 0.977;
+  int compartments = 1;
+  double baffle_height_fraction = 1.0;
+  std::string stl_file;  // resolved path
+  double stl_scale = 1.0;
+};
+
+enum class CargoModelKind { Granular, Rigid, None };
+
+struct MaterialSpec {
+  double radius_m = 0.0448, radius_spread = 0.0, density_kg_m3 = 2500.0;
+  dem::ContactLaw law;  // paper's Table 2 by default
+};
+
+struct CargoSpec {
+  CargoModelKind model = CargoModelKind::Granular;
+  double mass_kg = 4700.0;
+  uint32_t particles = 0;  // > 0: fill to this count instead of mass_kg
+  uint64_t seed = 1;
+  bool rigid_from_settled_bed = true;  // "settled_bed" | "uniform_fill"
+  MaterialSpec material;
+};
+
+enum class ManeuverKind { Braking, LaneChange, SteadyCircle, StepSteer, TankDeceleration };
+
+struct TankDecelerationSpec {
+  double deceleration_g = 0.45, ramp_s = 0.0, duration_s = 2.0;
+};
+
+struct ManeuverSpec {
+  ManeuverKind kind = ManeuverKind::Braking;
+  vehicle::BrakingManeuver braking;
+  vehicle::LaneChangeManeuver lane_change{vehicle::LaneChangeStandard::Iso3888_1, 20.0, 3.5};
+  vehicle::CircleManeuver circle;
+  vehicle::StepSteerManeuver step_steer;
+  TankDecelerationSpec tank_deceleration;
+  bool has_truck() const { return kind != ManeuverKind::TankDeceleration; }
+  vehicle::Maneuver vehicle_maneuver() const;  // for the truck maneuvers
+  double max_time_s() const;                   // upper bound of the simulated time
+};
+
+struct SolverSpec {
+  double dem_dt_s = 1e-4;
+  bool dem_dt_auto = false;  // dt chosen at build time: dem::auto_dt of the stability limit
+  double truck_dt_s = 1e-3;
+  int macro_steps = 1;
+  double skin_fraction = 0.25;
+  dem::SettleSpec settle;
+};
+
+struct OutputSpec {
+  double interval_s = 1e-3;
+  double snapshots_interval_s = 0.0;
+};
+
+struct Scene {
+  nlohmann::json vehicle_ref = "paper_truck";  // as written: a name, a path or an object
+  vehicle::TruckParams truck;                  // the vehicle it names, read
+  TankSpec tank;
+  CargoSpec cargo;
+  ManeuverSpec maneuver;
+  SolverSpec solver;
+  OutputSpec outputs;
+
+  bool needs_dem() const;  // granular cargo, or rigid cargo from the settled bed
+  bool granular() const { return cargo.model == CargoModelKind::Granular; }
+};
+
+// Where relative paths in a scene (vehicle files, STL files) are looked up.
+struct ReadContext {
+  std::string base_dir;  // the study file's directory ("" = current directory)
+  // Extra directories searched for a vehicle given by name (`"paper_truck"`), after
+  // <base_dir>/vehicles and the built-in studies/vehicles of this build.
+  std::vector<std::string> vehicle_dirs;
+};
+
+// Reads a scene object; `prefix` is the JSON pointer of `j` in its document (for messages).
+// Problems are appended; the returned scene has defaults wherever a value was bad.
+Scene read_scene(const nlohmann::json& j, const std::string& prefix, const ReadContext& ctx,
+                 std::vector<Problem>& problems);
+// The scene as JSON with every default filled in (the vehicle as it was referenced).
+nlohmann::json scene_to_json(const Scene& s);
+
+// Checks that need built objects: the fill fits (estimate from the tank volume and a random
+// packing limit), the DEM step against the stability limit, the truck step limit.
+void check_scene(const Scene& s, const std::string& prefix, std::vector<Problem>& problems);
+
+// ---- builder pieces (the study's case runner assembles them) ------------------------------
+
+dem::Tank build_tank(const TankSpec& t);
+dem::FillSpec fill_spec(const CargoSpec& c);
+// The DEM step this scene runs at (auto resolved against the stability limit of its law and
+// smallest particle).
+double dem_dt(const Scene& s);
+// Position of the truck's tank origin O (centre of the tank floor) in DEM coordinates.
+Vec3 tank_origin_in_dem(const dem::Tank& tank);
+
+}  // namespace silodyn::scene

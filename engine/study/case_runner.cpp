@@ -1,0 +1,397 @@
+// One case: scene in, results record out. Builds only what the scene needs (design.md,
+// idea 1) and names it in the record's `components`.
+#include <chrono>
+#include <deque>
+#include <cmath>
+#include <optional>
+
+#include "cargo/cargo.hpp"
+#include "study/study.hpp"
+
+namespace silodyn::study {
+
+using nlohmann::json;
+using scene::CargoModelKind;
+using scene::ManeuverKind;
+
+namespace {
+
+struct Cancelled {};
+
+const std::vector<std::string> kWheelColumns = {"FL", "FR", "RL", "RR"};
+
+// The case's time series, filled row by row through the references add() returns.
+class Recorder {
+ public:
+  io::Series& add(const std::string& group, const std::string& name, const std::string& units,
+                  const std::string& description, std::vector<std::string> columns = {}) {
+    io::Series s;
+    s.group = group;
+    s.name = name;
+    s.units = units;
+    s.description = description;
+    s.cols = columns.empty() ? 1 : columns.size();
+    s.column_names = std::move(columns);
+    series_.push_back(std::move(s));
+    return series_.back();
+  }
+  std::vector<io::Series> take() {
+    return {std::make_move_iterator(series_.begin()), std::make_move_iterator(series_.end())};
+  }
+
+ private:
+  std::deque<io::Series> series_;  // a deque: references from add() stay valid
+};
+
+std::string wall_kind_name(dem::WallKind k) {
+  switch (k) {
+    case dem::WallKind::Plane: return "walls:plane";
+    case dem::WallKind::Rectangle: return "walls:rectangle";
+    case dem::WallKind::Cylinder: return "walls:cylinder";
+    case dem::WallKind::Disc: return "walls:disc";
+    case dem::WallKind::Triangle: return "walls:triangle";
+  }
+  return "walls:other";
+}
+
+void add_metric(io::CaseRecord& rec, const std::string& name, double value, const std::string& units,
+                const std::string& description) {
+  if (std::isfinite(value)) rec.metrics.push_back({name, value, units, description});
+}
+
+void maneuver_metrics(const vehicle::RunResult& r, ManeuverKind kind, io::CaseRecord& rec) {
+  if (kind == ManeuverKind::Braking) {
+    const vehicle::BrakingMetrics& b = r.braking;
+    if (b.stopped) {
+      add_metric(rec, "stopping_distance", b.stopping_distance_m, "m", "distance from the brake command to standstill");
+      add_metric(rec, "stopping_time", b.stopping_time_s, "s", "time from the brake command to standstill");
+    }
+    add_metric(rec, "distance", b.distance_m, "m", "distance travelled in the run");
+    if (b.mfdd_m_s2 > 0) add_metric(rec, "mfdd", b.mfdd_m_s2, "m/s^2", "mean fully developed deceleration (ECE R13)");
+    add_metric(rec, "peak_deceleration", b.peak_decel_m_s2, "m/s^2", "largest deceleration of the vehicle's centre of mass");
+    for (int axle = 0; axle < 2; ++axle) {
+      const auto& l = b.lock[2 * axle];
+      const auto& rr = b.lock[2 * axle + 1];
+      const std::string a = axle == 0 ? "front" : "rear";
+      const bool locked = l.locked || rr.locked;
+      add_metric(rec, a + "_axle_locked", locked ? 1.0 : 0.0, "1", "1 if a " + a + " wheel locked for at least 0.1 s");
+      if (locked) {
+        double onset = 1e300;
+        if (l.locked) onset = std::min(onset, l.onset_s);
+        if (rr.locked) onset = std::min(onset, rr.onset_s);
+        add_metric(rec, a + "_lock_onset", onset, "s", "start of the first " + a + " wheel lock");
+      }
+      add_metric(rec, "min_" + a + "_normal_load", std::min(b.min_Fz_N[2 * axle], b.min_Fz_N[2 * axle + 1]), "N",
+                 "smallest normal load of a " + a + " wheel");
+    }
+    add_metric(rec, "peak_pitch_angle", b.peak_pitch_rad, "rad", "largest |pitch| of the sprung body");
+  } else if (kind == ManeuverKind::LaneChange) {
+    const vehicle::LaneChangeMetrics& l = r.lane_change;
+    add_metric(rec, "peak_roll_angle", l.peak_roll_rad, "rad", "largest |roll| of the sprung body");
+    add_metric(rec, "peak_load_transfer_ratio", std::max(l.peak_ltr_front, l.peak_ltr_rear), "1",
+               "largest |Fz_L - Fz_R| / (Fz_L + Fz_R) of either axle");
+    add_metric(rec, "peak_ltr_front", l.peak_ltr_front, "1", "front axle load transfer ratio, peak");
+    add_metric(rec, "peak_ltr_rear", l.peak_ltr_rear, "1", "rear axle load transfer ratio, peak");
+    add_metric(rec, "peak_lateral_acceleration", l.peak_lateral_accel_m_s2, "m/s^2", "largest |lateral acceleration|");
+    double fz_min = 1e300;
+    for (double f : l.min_Fz_N) fz_min = std::min(fz_min, f);
+    add_metric(rec, "min_normal_load", fz_min, "N", "smallest normal load of any wheel");
+    add_metric(rec, "cones_hit", l.cones_hit, "1", "cones the vehicle outline touched");
+    add_metric(rec, "completed", l.completed ? 1 : 0, "1", "1 if the course was completed");
+    add_metric(rec, "rollover", l.rollover ? 1 : 0, "1", "1 if the vehicle rolled over");
+    add_metric(rec, "wheel_lift_off", l.wheel_lift_off ? 1 : 0, "1", "1 if a wheel lifted off");
+  } else if (kind == ManeuverKind::SteadyCircle) {
+    add_metric(rec, "lateral_acceleration", r.circle.lateral_accel_m_s2, "m/s^2", "steady lateral acceleration");
+    add_metric(rec, "yaw_rate", r.circle.yaw_rate_rad_s, "rad/s", "steady yaw rate");
+    add_metric(rec, "steer_angle", r.circle.steer_rad, "rad", "mean road-wheel steer angle");
+  } else if (kind == ManeuverKind::StepSteer) {
+    add_metric(rec, "steady_yaw_rate", r.step_steer.steady_yaw_rate_rad_s, "rad/s", "yaw rate after the step");
+    add_metric(rec, "peak_yaw_rate", r.step_steer.peak_yaw_rate_rad_s, "rad/s", "largest yaw rate");
+    add_metric(rec, "yaw_rate_rise_time", r.step_steer.yaw_rate_rise_time_s, "s", "step to 90 % of the steady yaw rate");
+    add_metric(rec, "yaw_rate_overshoot", r.step_steer.overshoot, "1", "peak / steady - 1");
+  }
+}
+
+// The granular part of a case: the DEM system on the cached bed, its records and metrics.
+struct Granular {
+  std::unique_ptr<cargo::GranularCargo> cargo;
+  Vec3 cog0 = Vec3::Zero(), max_shift = Vec3::Zero();
+  double max_overlap_fraction = 0;
+  std::vector<io::Snapshot> snapshots;
+  Vec3 origin = Vec3::Zero();
+
+  void track() {
+    const Vec3 d = cargo->cog() - cog0;
+    for (int k = 0; k < 3; ++k)
+      if (std::abs(d[k]) > std::abs(max_shift[k])) max_shift[k] = d[k];
+    max_overlap_fraction = std::max(max_overlap_fraction, cargo->last_output().max_overlap_fraction);
+  }
+  void snapshot(double t) {
+    const dem::Bed b = cargo->system().bed();
+    io::Snapshot s;
+    s.time_s = t;
+    for (size_t i = 0; i < b.size(); ++i) {
+      s.position.insert(s.position.end(), {float(b.x[i] - origin.x()), float(b.y[i] - origin.y()), float(b.z[i] - origin.z())});
+      s.velocity.insert(s.velocity.end(), {float(b.vx[i]), float(b.vy[i]), float(b.vz[i])});
+      s.radius.push_back(float(b.radius[i]));
+    }
+    snapshots.push_back(std::move(s));
+  }
+  void metrics(io::CaseRecord& rec) const {
+    add_metric(rec, "cargo_cog_x_shift", max_shift.x(), "m", "largest |x shift| of the cargo centre of mass from the start (signed)");
+    add_metric(rec, "cargo_cog_y_shift", max_shift.y(), "m", "largest |y shift| of the cargo centre of mass from the start (signed)");
+    add_metric(rec, "max_overlap_fraction", max_overlap_fraction, "1", "largest contact overlap / smaller radius");
+  }
+};
+
+long steps_per(double interval, double h) { return std::max(1L, std::lround(interval / h)); }
+
+}  // namespace
+
+io::CaseRecord run_case(const Case& c, const CaseContext& ctx) {
+  using clock = std::chrono::steady_clock;
+  const auto t_start = clock::now();
+  io::CaseRecord rec;
+  rec.name = c.name;
+  rec.index = c.index;
+  rec.parameters = c.parameters.dump();
+  rec.scene = c.scene_json.dump();
+  json components = json::array();
+  Recorder out;
+  std::vector<double> time;
+  const scene::Scene& s = c.scene;
+  double dem_run_s = 0;
+  uint64_t particle_steps = 0;
+  try {
+    // ---- the cargo's parts -------------------------------------------------------------
+    std::optional<dem::Tank> tank;
+    std::optional<dem::Bed> bed;
+    dem::ContactLaw law = s.cargo.material.law;
+    dem::DemSettings settings;
+    settings.dt = scene::dem_dt(s);
+    settings.skin_fraction = s.solver.skin_fraction;
+    if (s.needs_dem()) {
+      tank = scene::build_tank(s.tank);
+      std::vector<std::string> kinds;
+      for (const auto& e : tank->elements) {
+        const std::string k = wall_kind_name(e.kind);
+        if (std::find(kinds.begin(), kinds.end(), k) == kinds.end()) kinds.push_back(k);
+      }
+      for (const auto& k : kinds) components.push_back(k);
+      if (s.solver.dem_dt_auto) components.push_back("dem:auto_dt=" + format_number(settings.dt, 4));
+      std::string source;
+      BedCache local;
+      bed = (ctx.beds ? *ctx.beds : local).get(*tank, scene::fill_spec(s.cargo), law, s.solver.settle, settings, source);
+      components.push_back("bed:" + source);
+    }
+    Granular g;
+    cargo::MassProperties rigid;
+    if (s.cargo.model == CargoModelKind::Granular) {
+      g.origin = scene::tank_origin_in_dem(*tank);
+      g.cargo = std::make_unique<cargo::GranularCargo>(std::make_unique<dem::DemSystem>(*tank, law, settings, *bed), g.origin);
+      rec.particles = g.cargo->system().size();
+      g.cog0 = g.cargo->at_rest().com_m;
+      components.push_back("cargo:granular");
+      components.push_back(law.model == dem::NormalModel::Hertz ? "dem:hertz" : "dem:linear");
+      if (law.tangential()) components.push_back("dem:tangential_history");
+      if (law.rolling()) components.push_back("dem:rolling_resistance");
+    } else if (s.cargo.model == CargoModelKind::Rigid) {
+      if (s.cargo.rigid_from_settled_bed) {
+        const dem::MassProperties m = dem::DemSystem(*tank, law, settings, *bed).mass_properties();
+        const Vec3 o = scene::tank_origin_in_dem(*tank);
+        rigid = {m.mass, m.cog - o, m.inertia_cog};
+        components.push_back("cargo:rigid(settled_bed)");
+      } else {
+        const dem::Tank t = scene::build_tank(s.tank);
+        const Vec3 size = t.hi - t.lo;
+        rigid = cargo::settled_box_load(s.cargo.mass_kg, 1500.0, size.x(), size.y(), Vec3::Zero());
+        components.push_back("cargo:rigid(uniform_fill)");
+      }
+    } else {
+      components.push_back("cargo:none");
+    }
+    if (s.outputs.snapshots_interval_s > 0 && g.cargo) components.push_back("snapshots");
+
+    const auto check_cancel = [&] {
+      if (ctx.cancel && ctx.cancel->load(std::memory_order_relaxed)) throw Cancelled{};
+    };
+
+    // ---- the maneuver --------------------------------------------------------------------
+    if (!s.maneuver.has_truck()) {
+      components.push_back("maneuver:tank_deceleration");
+      const auto& td = s.maneuver.tank_deceleration;
+      const auto motion = vehicle::PrescribedTankMotion::braking(td.deceleration_g * kStandardGravity, td.ramp_s, td.duration_s);
+      const double h = settings.dt;
+      const long steps = std::lround(td.duration_s / h), every = steps_per(s.outputs.interval_s, h);
+      const long snap_every = s.outputs.snapshots_interval_s > 0 ? steps_per(s.outputs.snapshots_interval_s, h) : 0;
+      auto& cog = out.add("cargo", "cog", "m", "cargo centre of mass, tank frame", {"x", "y", "z"});
+      auto& wrench = out.add("cargo", "wrench", "N, N m", "cargo on the tank about the tank origin",
+                             {"Fx", "Fy", "Fz", "Mx", "My", "Mz"});
+      auto& ke = out.add("cargo", "kinetic_energy", "J", "cargo kinetic energy relative to the tank");
+      auto& contacts = out.add("cargo", "contacts", "1", "particle-particle and particle-wall contacts");
+      if (snap_every) g.snapshot(0.0);
+      const auto t_run = clock::now();
+      for (long n = 0; n < steps; ++n) {
+        check_cancel();
+        const double t = (n + 1) * h;  // the state after this step
+        const Wrench w = g.cargo->step(motion.at(n * h), h);
+        g.track();
+        if ((n + 1) % every == 0 || n + 1 == steps) {
+          const auto& o = g.cargo->last_output();
+          time.push_back(t);
+          const Vec3 cg = g.cargo->cog();
+          cog.values.insert(cog.values.end(), {cg.x(), cg.y(), cg.z()});
+          wrench.values.insert(wrench.values.end(), {w.force.x(), w.force.y(), w.force.z(), w.torque.x(), w.torque.y(), w.torque.z()});
+          ke.values.push_back(o.kinetic_energy);
+          contacts.values.push_back(double(o.pair_contacts + o.wall_contacts));
+        }
+        if (snap_every && (n + 1) % snap_every == 0) g.snapshot(t);
+        if (ctx.on_progress && n % std::max(1L, steps / 100) == 0) ctx.on_progress(t);
+      }
+      dem_run_s = std::chrono::duration<double>(clock::now() - t_run).count();
+      rec.simulated_time_s = steps * h;
+    } else {
+      vehicle::Scenario sc;
+      sc.truck = s.truck;
+      sc.record = false;
+      cargo::MassProperties static_extra;
+      if (s.cargo.model == CargoModelKind::Rigid) {
+        sc.cargo = vehicle::CargoKind::Rigid;
+        sc.rigid_cargo = rigid;
+      } else {
+        sc.cargo = vehicle::CargoKind::None;
+        if (g.cargo) static_extra = g.cargo->at_rest();
+      }
+      const double h = g.cargo ? s.solver.macro_steps * settings.dt : s.solver.truck_dt_s;
+      sc.dt_s = h;
+      components.push_back("truck");
+      const char* mname[] = {"maneuver:braking", "maneuver:lane_change", "maneuver:steady_circle",
+                             "maneuver:step_steer", "maneuver:tank_deceleration"};
+      components.push_back(mname[int(s.maneuver.kind)]);
+      if (g.cargo) components.push_back("coupling:macro_steps=" + std::to_string(s.solver.macro_steps));
+      vehicle::ManeuverSession session(sc, s.maneuver.vehicle_maneuver(), static_extra);
+      const long every = steps_per(s.outputs.interval_s, h);
+      const long snap_every = s.outputs.snapshots_interval_s > 0 && g.cargo ? steps_per(s.outputs.snapshots_interval_s, h) : 0;
+      const long progress_every = std::max(1L, std::lround(s.maneuver.max_time_s() / h / 100));
+      auto& pos = out.add("vehicle", "position", "m", "x, y of the chassis reference point, world", {"x", "y"});
+      auto& speed = out.add("vehicle", "speed", "m/s", "forward speed in the road plane");
+      auto& acc = out.add("vehicle", "acceleration", "m/s^2", "longitudinal, lateral acceleration of the centre of mass",
+                          {"longitudinal", "lateral"});
+      auto& att = out.add("vehicle", "attitude", "rad", "roll, pitch, yaw (ISO 8855 z-y-x)", {"roll", "pitch", "yaw"});
+      auto& yaw_rate = out.add("vehicle", "yaw_rate", "rad/s", "yaw rate of the sprung body");
+      auto& steer = out.add("vehicle", "steer", "rad", "road-wheel steer angle");
+      auto& fz = out.add("wheels", "Fz", "N", "normal load", kWheelColumns);
+      auto& fx = out.add("wheels", "Fx", "N", "longitudinal tyre force", kWheelColumns);
+      auto& fy = out.add("wheels", "Fy", "N", "lateral tyre force", kWheelColumns);
+      auto& omega = out.add("wheels", "omega", "rad/s", "wheel spin rate", kWheelColumns);
+      auto& slip = out.add("wheels", "slip_x", "1", "longitudinal slip", kWheelColumns);
+      auto& brake = out.add("wheels", "brake_torque", "N m", "torque transmitted by the brake", kWheelColumns);
+      io::Series* cog = nullptr;
+      io::Series* wrench = nullptr;
+      io::Series* ke = nullptr;
+      io::Series* contacts = nullptr;
+      if (s.cargo.model != CargoModelKind::None) {
+        cog = &out.add("cargo", "cog", "m", "cargo centre of mass, tank frame", {"x", "y", "z"});
+        wrench = &out.add("cargo", "wrench", "N, N m", "cargo on the tank about the tank origin",
+                          {"Fx", "Fy", "Fz", "Mx", "My", "Mz"});
+      }
+      if (g.cargo) {
+        ke = &out.add("cargo", "kinetic_energy", "J", "cargo kinetic energy relative to the tank");
+        contacts = &out.add("cargo", "contacts", "1", "particle-particle and particle-wall contacts");
+      }
+      const auto record = [&](double t, const Wrench& w) {
+        const vehicle::Truck& tr = session.truck();
+        time.push_back(t);
+        const Vec3 p = tr.position_W(), a = tr.attitude();
+        pos.values.insert(pos.values.end(), {p.x(), p.y()});
+        speed.values.push_back(tr.forward_speed());
+        acc.values.insert(acc.values.end(), {tr.longitudinal_accel(), tr.lateral_accel()});
+        att.values.insert(att.values.end(), {a.x(), a.y(), a.z()});
+        yaw_rate.values.push_back(tr.omega_B().z());
+        steer.values.push_back(tr.steer());
+        for (int k = 0; k < vehicle::kWheels; ++k) {
+          const auto& wo = tr.wheels()[k];
+          fz.values.push_back(wo.Fz);
+          fx.values.push_back(wo.Fx);
+          fy.values.push_back(wo.Fy);
+          omega.values.push_back(wo.omega);
+          slip.values.push_back(wo.slip_x);
+          brake.values.push_back(wo.brake_torque);
+        }
+        if (cog) {
+          const Vec3 cg = g.cargo ? g.cargo->cog() : rigid.com_m;
+          const Wrench ww = g.cargo ? w : cargo::RigidCargo::inertial_wrench(rigid, tr.tank_kinematics());
+          cog->values.insert(cog->values.end(), {cg.x(), cg.y(), cg.z()});
+          wrench->values.insert(wrench->values.end(), {ww.force.x(), ww.force.y(), ww.force.z(),
+                                                      ww.torque.x(), ww.torque.y(), ww.torque.z()});
+        }
+        if (g.cargo) {
+          const auto& o = g.cargo->last_output();
+          ke->values.push_back(o.kinetic_energy);
+          contacts->values.push_back(double(o.pair_contacts + o.wall_contacts));
+        }
+      };
+      if (snap_every) g.snapshot(0.0);
+      const auto t_run = clock::now();
+      Wrench w;
+      long n = 0;
+      bool recorded_last = false;
+      while (!session.done()) {
+        check_cancel();
+        if (g.cargo) {
+          w = g.cargo->step(session.tank_kinematics(), h);  // cargo first, then the truck
+          g.track();
+        }
+        const bool more = session.step(h, w);
+        ++n;
+        recorded_last = n % every == 0;
+        if (recorded_last) record(n * h, w);
+        if (snap_every && n % snap_every == 0) g.snapshot(n * h);
+        if (ctx.on_progress && n % progress_every == 0) ctx.on_progress(n * h);
+        if (!more) break;
+      }
+      if (!recorded_last && n > 0) record(n * h, w);
+      dem_run_s = std::chrono::duration<double>(clock::now() - t_run).count();
+      const vehicle::RunResult res = session.result();
+      rec.simulated_time_s = res.simulated_s;
+      if (res.status.rfind("diverged", 0) == 0) throw Error("case " + c.name, res.status, "a stable run");
+      maneuver_metrics(res, s.maneuver.kind, rec);
+    }
+    if (g.cargo) {
+      g.metrics(rec);
+      particle_steps = g.cargo->particle_steps();
+      rec.snapshots = std::move(g.snapshots);
+    }
+    rec.status = "ok";
+  } catch (const Cancelled&) {
+    rec.status = "cancelled";
+    rec.error = "cancelled by the user";
+    rec.metrics.clear();
+  } catch (const std::exception& e) {
+    rec.status = "failed";
+    rec.error = e.what();
+    rec.metrics.clear();
+  }
+  // Series recorded up to a failure stay; trim them to whole rows of the time axis.
+  rec.time = std::move(time);
+  rec.series = out.take();
+  for (auto& sr : rec.series) sr.values.resize(std::min(sr.values.size(), rec.time.size() * sr.cols));
+  for (auto& sr : rec.series)
+    if (sr.values.size() < rec.time.size() * sr.cols) rec.time.resize(sr.values.size() / sr.cols);
+  // A run that went non-finite keeps only its rows before that (no NaN reaches a file).
+  size_t finite_rows = rec.time.size();
+  for (const auto& sr : rec.series)
+    for (size_t i = 0; i < finite_rows * sr.cols; ++i)
+      if (!std::isfinite(sr.values[i])) {
+        finite_rows = i / sr.cols;
+        break;
+      }
+  rec.time.resize(finite_rows);
+  for (auto& sr : rec.series) sr.values.resize(rec.time.size() * sr.cols);
+  rec.components = components.dump();
+  rec.particle_steps_per_s = dem_run_s > 0 ? double(particle_steps) / dem_run_s : 0.0;
+  rec.wall_time_s = std::chrono::duration<double>(clock::now() - t_start).count();
+  return rec;
+}
+
+}  // namespace silodyn::study

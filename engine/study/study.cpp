@@ -1,0 +1,304 @@
+// Study files: parse, expand the sweep into cases, validate every case (schemas/study.md).
+#include <filesystem>
+#include <fstream>
+#include <regex>
+#include <set>
+#include <sstream>
+
+#include "scene/json_reader.hpp"
+#include "study/study.hpp"
+
+namespace silodyn::study {
+
+using nlohmann::json;
+using scene::Problem;
+namespace fs = std::filesystem;
+
+namespace {
+
+const std::regex kNamePattern("[A-Za-z0-9._-]{1,64}");
+const std::regex kCaseNamePattern("[A-Za-z0-9._-]{1,128}");
+const std::regex kLabelPattern("[A-Za-z0-9._-]+");
+
+struct Axis {
+  std::string pointer;  // of the axis in the study ("/sweep/grid/0")
+  std::string path;
+  std::vector<json> values;
+  std::vector<std::string> labels;
+};
+
+std::string sanitize_label(std::string s) {
+  std::string out;
+  for (char ch : s)
+    if (std::isalnum(static_cast<unsigned char>(ch)) || ch == '.' || ch == '_' || ch == '-') out += ch;
+    else if (ch != '+') out += '_';
+  return out.empty() ? "_" : out;
+}
+
+std::string last_token(const std::string& path) {
+  const auto pos = path.rfind('/');
+  return pos == std::string::npos ? path : path.substr(pos + 1);
+}
+
+// RFC 6901: a key as one reference token.
+std::string escape_token(const std::string& key) {
+  std::string out;
+  for (char ch : key) out += ch == '~' ? "~0" : ch == '/' ? "~1" : std::string(1, ch);
+  return out;
+}
+
+bool valid_pointer(const std::string& path) {
+  if (path.empty() || path[0] != '/') return false;
+  try {
+    json::json_pointer p(path);
+    return true;
+  } catch (const json::exception&) {
+    return false;
+  }
+}
+
+Axis read_axis(const json& a, const std::string& ptr, scene::detail::JsonReader& r) {
+  Axis axis;
+  axis.pointer = ptr;
+  if (!r.object(a, ptr, {"path", "values", "labels", "name"})) return axis;
+  axis.path = r.text(a, ptr, "path", "");
+  if (!valid_pointer(axis.path))
+    r.problem(ptr + "/path", scene::detail::found_text(a.value("path", json())),
+              "a JSON pointer into the scene, e.g. \"/maneuver/speed_m_s\"");
+  if (!a.contains("values") || !a.at("values").is_array() || a.at("values").empty()) {
+    r.problem(ptr + "/values", a.contains("values") ? scene::detail::found_text(a.at("values")) : "missing",
+              "a non-empty list of values");
+    return axis;
+  }
+  axis.values = a.at("values").get<std::vector<json>>();
+  const std::string name = a.contains("name") ? r.text(a, ptr, "name", "") : last_token(axis.path);
+  if (a.contains("labels")) {
+    const json& l = a.at("labels");
+    if (!l.is_array() || l.size() != axis.values.size()) {
+      r.problem(ptr + "/labels", scene::detail::found_text(l),
+                "a list of " + std::to_string(axis.values.size()) + " labels, one per value");
+    } else {
+      for (size_t k = 0; k < l.size(); ++k) {
+        if (!l[k].is_string() || !std::regex_match(l[k].get<std::string>(), kLabelPattern))
+          r.problem(ptr + "/labels/" + std::to_string(k), scene::detail::found_text(l[k]),
+                    "a string of letters, digits, '.', '_' and '-'");
+        axis.labels.push_back(l[k].is_string() ? l[k].get<std::string>() : "x");
+      }
+      return axis;
+    }
+  }
+  for (size_t k = 0; k < axis.values.size(); ++k) {
+    const json& v = axis.values[k];
+    if (v.is_string())
+      axis.labels.push_back(sanitize_label(v.get<std::string>()));
+    else if (v.is_number())
+      axis.labels.push_back(sanitize_label(name + format_number(v.get<double>(), 6)));
+    else
+      axis.labels.push_back(sanitize_label(name + std::to_string(k + 1)));
+  }
+  return axis;
+}
+
+struct CaseDraft {
+  std::string name;
+  std::vector<std::pair<std::string, json>> set;  // path -> value
+  std::vector<std::string> origin;                // study pointer each value came from
+};
+
+std::vector<CaseDraft> expand(const json& sweep, scene::detail::JsonReader& r) {
+  std::vector<CaseDraft> cases;
+  if (!r.object(sweep, "/sweep", {"grid", "zip", "cases"})) return cases;
+  const int kinds = int(sweep.contains("grid")) + int(sweep.contains("zip")) + int(sweep.contains("cases"));
+  if (kinds != 1) {
+    r.problem("/sweep", kinds == 0 ? "no sweep kind" : "more than one sweep kind",
+              "exactly one of \"grid\", \"zip\", \"cases\"");
+    return cases;
+  }
+  if (sweep.contains("cases")) {
+    const json& list = sweep.at("cases");
+    if (!list.is_array() || list.empty()) {
+      r.problem("/sweep/cases", scene::detail::found_text(list), "a non-empty list of cases");
+      return cases;
+    }
+    for (size_t i = 0; i < list.size(); ++i) {
+      const std::string p = "/sweep/cases/" + std::to_string(i);
+      CaseDraft d;
+      if (!r.object(list[i], p, {"name", "set"})) continue;
+      if (!list[i].contains("name")) r.problem(p + "/name", "missing", "the case's name");
+      d.name = r.text(list[i], p, "name", "case" + std::to_string(i + 1));
+      if (list[i].contains("set")) {
+        const json& set = list[i].at("set");
+        if (!set.is_object()) {
+          r.problem(p + "/set", scene::detail::found_text(set), "an object of JSON pointer -> value");
+        } else {
+          for (auto it = set.begin(); it != set.end(); ++it) {
+            if (!valid_pointer(it.key()))
+              r.problem(p + "/set/" + it.key(), "not a JSON pointer", "keys like \"/maneuver/speed_m_s\"");
+            else
+              d.set.emplace_back(it.key(), it.value()),
+                  d.origin.push_back(p + "/set/" + escape_token(it.key()));
+          }
+        }
+      }
+      cases.push_back(std::move(d));
+    }
+    return cases;
+  }
+  const bool grid = sweep.contains("grid");
+  const std::string kind = grid ? "grid" : "zip";
+  const json& list = sweep.at(kind);
+  if (!list.is_array() || list.empty()) {
+    r.problem("/sweep/" + kind, scene::detail::found_text(list), "a non-empty list of axes");
+    return cases;
+  }
+  std::vector<Axis> axes;
+  for (size_t i = 0; i < list.size(); ++i)
+    axes.push_back(read_axis(list[i], "/sweep/" + kind + "/" + std::to_string(i), r));
+  for (const auto& a : axes)
+    if (a.values.empty()) return cases;
+  if (!grid) {
+    for (size_t i = 1; i < axes.size(); ++i)
+      if (axes[i].values.size() != axes[0].values.size()) {
+        r.problem(axes[i].pointer + "/values", std::to_string(axes[i].values.size()) + " values",
+                  std::to_string(axes[0].values.size()) + " values, as many as the first zip axis");
+        return cases;
+      }
+    for (size_t k = 0; k < axes[0].values.size(); ++k) {
+      CaseDraft d;
+      for (const auto& a : axes) {
+        d.name += (d.name.empty() ? "" : "-") + a.labels[k];
+        d.set.emplace_back(a.path, a.values[k]);
+        d.origin.push_back(a.pointer + "/values/" + std::to_string(k));
+      }
+      cases.push_back(std::move(d));
+    }
+    return cases;
+  }
+  double total = 1;
+  for (const auto& a : axes) total *= double(a.values.size());
+  if (total > kMaxCases) {
+    r.problem("/sweep/grid", format_number(total, 8) + " cases", "at most " + std::to_string(kMaxCases) + " cases");
+    return cases;
+  }
+  std::vector<size_t> idx(axes.size(), 0);
+  for (size_t n = 0; n < size_t(total); ++n) {
+    CaseDraft d;
+    for (size_t i = 0; i < axes.size(); ++i) {
+      d.name += (d.name.empty() ? "" : "-") + axes[i].labels[idx[i]];
+      d.set.emplace_back(axes[i].path, axes[i].values[idx[i]]);
+      d.origin.push_back(axes[i].pointer + "/values/" + std::to_string(idx[i]));
+    }
+    cases.push_back(std::move(d));
+    for (size_t i = axes.size(); i-- > 0;) {  // last axis fastest
+      if (++idx[i] < axes[i].values.size()) break;
+      idx[i] = 0;
+    }
+  }
+  return cases;
+}
+
+// A problem found in a case's scene, moved to where the user can fix it: the sweep value that
+// put it there, or the base.
+Problem locate(const Problem& p, const CaseDraft& d) {
+  Problem q = p;
+  const std::string rel = p.pointer.substr(std::string("/base").size());
+  for (size_t i = d.set.size(); i-- > 0;) {
+    const std::string& path = d.set[i].first;
+    if (rel == path || rel.rfind(path + "/", 0) == 0 || path.rfind(rel + "/", 0) == 0) {
+      q.pointer = d.origin[i] + (rel.size() > path.size() ? rel.substr(path.size()) : "");
+      q.found = "case " + d.name + ": " + p.found;
+      return q;
+    }
+  }
+  q.found = "case " + d.name + ": " + p.found;
+  return q;
+}
+
+}  // namespace
+
+Study read_study(const json& j, const scene::ReadContext& ctx, const std::string& source) {
+  std::vector<Problem> problems;
+  scene::detail::JsonReader r(problems);
+  Study st;
+  if (!r.object(j, "", {"name", "description", "base", "sweep"})) throw scene::InvalidInput(source, problems);
+  if (!j.contains("name")) r.problem("/name", "missing", "the study's name, [A-Za-z0-9._-]{1,64}");
+  st.name = r.text(j, "", "name", "");
+  if (j.contains("name") && j.at("name").is_string() && !std::regex_match(st.name, kNamePattern))
+    r.problem("/name", scene::detail::found_text(j.at("name")), "1 to 64 of A-Z a-z 0-9 . _ -");
+  st.description = r.text(j, "", "description", "");
+  const json base = j.contains("base") ? j.at("base") : json::object();
+  const scene::Scene base_scene = scene::read_scene(base, "/base", ctx, problems);
+  const size_t base_problems = problems.size();
+  if (base_problems == 0) scene::check_scene(base_scene, "/base", problems);
+
+  std::vector<CaseDraft> drafts;
+  if (j.contains("sweep"))
+    drafts = expand(j.at("sweep"), r);
+  else
+    drafts.push_back({"base", {}, {}});
+  if (drafts.size() > size_t(kMaxCases))
+    r.problem("/sweep", std::to_string(drafts.size()) + " cases", "at most " + std::to_string(kMaxCases));
+
+  std::set<std::string> names, seen_messages;
+  for (const auto& p : problems) seen_messages.insert(p.message());
+  for (size_t i = 0; i < drafts.size() && i < size_t(kMaxCases); ++i) {
+    const CaseDraft& d = drafts[i];
+    if (!std::regex_match(d.name, kCaseNamePattern))
+      r.problem(d.origin.empty() ? "/sweep" : d.origin[0], "case name \"" + d.name + "\"",
+                "1 to 128 of A-Z a-z 0-9 . _ -");
+    if (!names.insert(d.name).second)
+      r.problem(d.origin.empty() ? "/sweep" : d.origin[0], "duplicate case name \"" + d.name + "\"",
+                "unique case names (give labels)");
+    Case c;
+    c.name = d.name;
+    c.index = int(i);
+    json scene_j = base;
+    bool ok = true;
+    for (size_t k = 0; k < d.set.size(); ++k) {
+      try {
+        const json::json_pointer p(d.set[k].first);
+        if (!p.empty() && !scene_j.contains(p.parent_pointer()) && p.parent_pointer() != json::json_pointer())
+          scene_j[p.parent_pointer()] = json::object();
+        scene_j[p] = d.set[k].second;
+        c.parameters[d.set[k].first] = d.set[k].second;
+      } catch (const json::exception& e) {
+        r.problem(d.origin[k], "cannot set " + d.set[k].first + " (" + e.what() + ")",
+                  "a path whose parent is an object");
+        ok = false;
+      }
+    }
+    if (!ok) continue;
+    std::vector<Problem> case_problems;
+    c.scene = scene::read_scene(scene_j, "/base", ctx, case_problems);
+    if (case_problems.empty()) scene::check_scene(c.scene, "/base", case_problems);
+    for (const auto& p : case_problems) {
+      const Problem q = locate(p, d);
+      // The base's own problems are reported once, not once per case.
+      if (seen_messages.count(p.message()) && q.pointer.rfind("/base", 0) == 0) continue;
+      if (seen_messages.insert(q.message()).second) problems.push_back(q);
+    }
+    c.scene_json = scene::scene_to_json(c.scene);
+    st.cases.push_back(std::move(c));
+  }
+  if (!problems.empty()) throw scene::InvalidInput(source, problems);
+  st.definition = {{"name", st.name}, {"description", st.description},
+                   {"base", scene::scene_to_json(base_scene)}};
+  if (j.contains("sweep")) st.definition["sweep"] = j.at("sweep");
+  return st;
+}
+
+Study load_study(const std::string& path) {
+  std::ifstream in(path);
+  if (!in) throw scene::InvalidInput(path, {{"", "cannot open " + path, "a readable study file"}});
+  json j;
+  try {
+    j = json::parse(in);
+  } catch (const json::parse_error& e) {
+    throw scene::InvalidInput(path, {{"", std::string("not valid JSON: ") + e.what(), "a JSON document"}});
+  }
+  scene::ReadContext ctx;
+  ctx.base_dir = fs::path(path).parent_path().string();
+  return read_study(j, ctx, path);
+}
+
+}  // namespace silodyn::study

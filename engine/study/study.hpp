@@ -1,0 +1,105 @@
+// silodyn study: a study file -> its cases -> one results record.
+//
+//  - read_study / load_study: parse and validate a study (schemas/study.md): the base scene,
+//    the sweep expanded into named cases, every case's scene validated (scene::read_scene and
+//    scene::check_scene). Any problem refuses the whole study (scene::InvalidInput, with every
+//    problem listed).
+//  - run_case: one case, a pure function of its scene (and the bed cache): builds only the
+//    parts the scene needs, runs the maneuver, returns the case's io::CaseRecord (status
+//    ok / failed / cancelled; a failure never escapes as an exception).
+//  - run_study: the job queue. Cases that are light (no DEM, or few particles) run side by
+//    side, one per thread, each in its own one-thread TBB arena; heavy cases run one at a time
+//    with every thread. A settled bed is computed once per distinct bed and reused
+//    (BedCache: in memory and on disk, keyed by dem::bed_key). Results are deterministic and
+//    independent of the scheduling (each case's DEM is bit-identical on any thread count).
+#pragma once
+
+#include <atomic>
+#include <functional>
+#include <map>
+#include <memory>
+#include <mutex>
+#include <nlohmann/json.hpp>
+#include <string>
+#include <vector>
+
+#include "dem/dem.hpp"
+#include "io/results.hpp"
+#include "scene/scene.hpp"
+
+namespace silodyn::study {
+
+struct Case {
+  std::string name;
+  int index = 0;
+  nlohmann::json parameters = nlohmann::json::object();  // swept values by JSON pointer
+  nlohmann::json scene_json;                             // the case's scene, defaults filled
+  scene::Scene scene;
+};
+
+struct Study {
+  std::string name, description;
+  nlohmann::json definition;  // the study with defaults filled (base expanded)
+  std::vector<Case> cases;
+};
+
+inline constexpr int kMaxCases = 10000;
+
+// Throws scene::InvalidInput listing every problem (JSON pointers into the study).
+Study read_study(const nlohmann::json& j, const scene::ReadContext& ctx,
+                 const std::string& source = "study");
+// Reads a file (relative paths in it are relative to its directory). A file that is missing
+// or not JSON is an InvalidInput too.
+Study load_study(const std::string& path);
+// schemas/study.schema.json as built into this executable.
+const std::string& study_schema_text();
+
+// Settled beds, computed once per content key and kept in memory and (if `dir` is not empty)
+// on disk as <dir>/<key>.h5. Thread-safe: cases needing the same bed at the same time wait
+// for the first one to settle it.
+class BedCache {
+ public:
+  explicit BedCache(std::string dir = "") : dir_(std::move(dir)) {}
+  // `source` is set to "memory", "disk" or "settled".
+  dem::Bed get(const dem::Tank& tank, const dem::FillSpec& fill, const dem::ContactLaw& law,
+               const dem::SettleSpec& settle, const dem::DemSettings& settings,
+               std::string& source);
+  static std::string default_dir();  // $SILODYN_CACHE_DIR, else $XDG_CACHE_HOME or ~/.cache + /silodyn/beds
+
+ private:
+  struct Entry;
+  std::string dir_;
+  std::mutex mutex_;
+  std::map<std::string, std::shared_ptr<Entry>> entries_;
+};
+
+// What a running study reports (from worker threads: the callback must be thread-safe).
+struct ProgressEvent {
+  enum Kind { CaseStarted, CaseProgress, CaseFinished } kind = CaseProgress;
+  int case_index = 0;
+  std::string case_name;
+  double simulated_s = 0, end_s = 0;  // case's simulated time and its upper bound
+  std::string status;                 // CaseFinished: ok | failed | cancelled
+  std::string error;
+  double wall_time_s = 0;
+  int finished = 0, total = 0;  // cases of this run (shard) finished so far and in all
+};
+
+struct RunOptions {
+  int threads = 0;                     // 0: all cores
+  int shard_index = 1, shard_count = 1;  // run cases with index % count == index - 1
+  std::string cache_dir;               // "" : no disk cache
+  std::function<void(const ProgressEvent&)> on_progress;
+  const std::atomic<bool>* cancel = nullptr;  // set -> running cases stop, the rest are skipped
+};
+
+struct CaseContext {
+  BedCache* beds = nullptr;
+  const std::atomic<bool>* cancel = nullptr;
+  std::function<void(double simulated_s)> on_progress;  // ~ every 1 % of the case
+};
+
+io::CaseRecord run_case(const Case& c, const CaseContext& ctx);
+io::StudyRecord run_study(const Study& s, const RunOptions& options);
+
+}  // namespace silodyn::study

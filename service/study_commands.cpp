@@ -1,0 +1,305 @@
+// silodyn run / validate / merge / inspect / schema: studies from the command line.
+#include <unistd.h>
+
+#include <chrono>
+#include <csignal>
+#include <cstdio>
+#include <ctime>
+#include <filesystem>
+#include <iostream>
+#include <mutex>
+#include <nlohmann/json.hpp>
+
+#include "commands.hpp"
+#include "io/results.hpp"
+#include "study/study.hpp"
+
+namespace silodyn::cli {
+
+namespace {
+
+namespace fs = std::filesystem;
+using nlohmann::json;
+
+std::atomic<bool> g_cancel{false};
+extern "C" void on_interrupt(int) {
+  g_cancel.store(true);
+  std::signal(SIGINT, SIG_DFL);  // a second Ctrl-C kills at once
+}
+
+std::string utc_now() {
+  const std::time_t t = std::time(nullptr);
+  std::tm tm{};
+  gmtime_r(&t, &tm);
+  char buf[32];
+  std::strftime(buf, sizeof buf, "%Y-%m-%dT%H:%M:%SZ", &tm);
+  return buf;
+}
+
+std::string duration_text(double s) {
+  if (!(s >= 0) || s > 1e7) return "?";
+  const long n = std::lround(s);
+  char buf[32];
+  if (n >= 3600) std::snprintf(buf, sizeof buf, "%ldh%02ldm", n / 3600, n / 60 % 60);
+  else if (n >= 60) std::snprintf(buf, sizeof buf, "%ldm%02lds", n / 60, n % 60);
+  else std::snprintf(buf, sizeof buf, "%lds", n);
+  return buf;
+}
+
+// Progress on stderr: a live bar on a terminal, JSON lines otherwise (or when asked).
+class Progress {
+ public:
+  Progress(const std::string& mode, int total) : total_(total) {
+    json_ = mode == "json" || (mode == "auto" && !isatty(STDERR_FILENO));
+    quiet_ = mode == "none";
+    start_ = std::chrono::steady_clock::now();
+  }
+  void operator()(const study::ProgressEvent& e) {
+    if (quiet_) return;
+    std::lock_guard<std::mutex> lock(mutex_);
+    const double elapsed = seconds();
+    if (e.kind == study::ProgressEvent::CaseFinished) {
+      running_.erase(e.case_index);
+      ++done_;
+    } else {
+      running_[e.case_index] = e.end_s > 0 ? std::min(1.0, e.simulated_s / e.end_s) : 0.0;
+    }
+    if (json_) {
+      if (e.kind == study::ProgressEvent::CaseProgress && elapsed - last_json_ < 1.0) return;
+      last_json_ = elapsed;
+      json j = {{"event", e.kind == study::ProgressEvent::CaseStarted    ? "case_started"
+                          : e.kind == study::ProgressEvent::CaseFinished ? "case_finished"
+                                                                         : "case_progress"},
+                {"case", e.case_name}, {"index", e.case_index}, {"simulated_s", e.simulated_s},
+                {"finished", done_}, {"total", total_}, {"elapsed_s", elapsed}};
+      if (e.kind == study::ProgressEvent::CaseFinished) {
+        j["status"] = e.status;
+        j["wall_time_s"] = e.wall_time_s;
+        if (!e.error.empty()) j["error"] = e.error;
+      }
+      std::cerr << j.dump() << "\n";
+      return;
+    }
+    if (e.kind == study::ProgressEvent::CaseFinished) {
+      std::fprintf(stderr, "\r\033[K%-40s %-9s %8.1f s%s%s\n", e.case_name.c_str(), e.status.c_str(),
+                   e.wall_time_s, e.error.empty() ? "" : "  ", e.error.substr(0, 200).c_str());
+    } else if (elapsed - last_bar_ < 0.2) {
+      return;
+    }
+    last_bar_ = elapsed;
+    double fraction = done_;
+    for (const auto& [i, f] : running_) fraction += f;
+    fraction /= std::max(1, total_);
+    const int width = 24, filled = int(fraction * width);
+    const double eta = fraction > 0.01 ? elapsed * (1.0 - fraction) / fraction : -1;
+    std::fprintf(stderr, "\r\033[K[%s%s] %d/%d cases | %s t=%.2f/%.0f s | %s elapsed, ETA %s",
+                 std::string(filled, '#').c_str(), std::string(width - filled, '.').c_str(), done_,
+                 total_, e.case_name.c_str(), e.simulated_s, e.end_s, duration_text(elapsed).c_str(),
+                 eta < 0 ? "?" : duration_text(eta).c_str());
+    std::fflush(stderr);
+  }
+  void finish() {
+    if (!quiet_ && !json_) std::fprintf(stderr, "\r\033[K");
+  }
+
+ private:
+  double seconds() const {
+    return std::chrono::duration<double>(std::chrono::steady_clock::now() - start_).count();
+  }
+  int total_, done_ = 0;
+  bool json_ = false, quiet_ = false;
+  double last_bar_ = -1, last_json_ = -1;
+  std::map<int, double> running_;
+  std::mutex mutex_;
+  std::chrono::steady_clock::time_point start_;
+};
+
+// The summary table of a results record: case, status, wall time, and the metrics.
+void print_table(const io::StudyRecord& r, std::ostream& os) {
+  std::vector<std::string> metrics;
+  std::map<std::string, std::string> units;
+  for (const auto& c : r.cases)
+    for (const auto& m : c.metrics)
+      if (!units.count(m.name)) metrics.push_back(m.name), units[m.name] = m.units;
+  size_t w = 4;
+  for (const auto& c : r.cases) w = std::max(w, c.name.size());
+  os << "study " << r.name << ": " << r.cases.size() << " of " << r.case_count << " cases"
+     << (r.shard.empty() ? "" : " (shard " + r.shard + ")") << "\n";
+  char buf[64];
+  std::snprintf(buf, sizeof buf, "%-*s  %-9s %9s", int(w), "case", "status", "wall_s");
+  os << buf;
+  for (const auto& m : metrics) os << "  " << m << " [" << units[m] << "]";
+  os << "\n";
+  for (const auto& c : r.cases) {
+    std::snprintf(buf, sizeof buf, "%-*s  %-9s %9.2f", int(w), c.name.c_str(), c.status.c_str(), c.wall_time_s);
+    os << buf;
+    for (const auto& m : metrics) {
+      std::string v = "-";
+      for (const auto& cm : c.metrics)
+        if (cm.name == m) v = format_number(cm.value, 5);
+      const size_t col = m.size() + units[m].size() + 3;
+      os << "  " << std::string(col > v.size() ? col - v.size() : 0, ' ') << v;
+    }
+    os << "\n";
+    if (!c.error.empty()) os << "    " << c.error << "\n";
+  }
+}
+
+void print_problems(const scene::InvalidInput& e) {
+  std::cerr << e.what() << "\n";
+}
+
+struct RunArgs {
+  std::string study, output, shard, progress = "auto", cache_dir;
+  int threads = 0;
+  bool no_cache = false;
+};
+
+int run_study_command(const RunArgs& a) {
+  study::Study st;
+  try {
+    st = study::load_study(a.study);
+  } catch (const scene::InvalidInput& e) {
+    print_problems(e);
+    return 2;
+  }
+  study::RunOptions o;
+  o.threads = a.threads;
+  if (!a.shard.empty()) {
+    int i = 0, n = 0;
+    char tail = 0;
+    if (std::sscanf(a.shard.c_str(), "%d/%d%c", &i, &n, &tail) != 2 || n < 1 || i < 1 || i > n) {
+      std::cerr << "silodyn run: --shard: found \"" << a.shard << "\" (allowed: I/N with 1 <= I <= N)\n";
+      return 2;
+    }
+    o.shard_index = i;
+    o.shard_count = n;
+  }
+  std::string out = a.output;
+  if (out.empty()) {
+    out = "results/" + st.name + (o.shard_count > 1 ? ".shard-" + std::to_string(o.shard_index) + "-of-" + std::to_string(o.shard_count) : "") + ".h5";
+    fs::create_directories("results");
+  }
+  if (!fs::path(out).parent_path().empty() && !fs::is_directory(fs::path(out).parent_path())) {
+    std::cerr << "silodyn run: -o " << out << ": directory " << fs::path(out).parent_path().string() << " does not exist\n";
+    return 2;
+  }
+  o.cache_dir = a.no_cache ? "" : (a.cache_dir.empty() ? study::BedCache::default_dir() : a.cache_dir);
+  int mine = 0;
+  for (const auto& c : st.cases) mine += c.index % o.shard_count == o.shard_index - 1;
+  Progress progress(a.progress, mine);
+  o.on_progress = [&progress](const study::ProgressEvent& e) { progress(e); };
+  g_cancel = false;
+  o.cancel = &g_cancel;
+  std::signal(SIGINT, on_interrupt);
+  std::signal(SIGTERM, on_interrupt);
+  io::StudyRecord rec = study::run_study(st, o);
+  std::signal(SIGINT, SIG_DFL);
+  std::signal(SIGTERM, SIG_DFL);
+  progress.finish();
+  rec.silodyn_version = SILODYN_VERSION;
+  rec.created_utc = utc_now();
+  io::write_results(out, rec);
+  print_table(rec, std::cout);
+  std::cout << "results: " << out << "\n";
+  bool all_ok = true;
+  for (const auto& c : rec.cases) all_ok = all_ok && c.status == "ok";
+  if (g_cancel) std::cerr << "silodyn run: cancelled; finished cases are in " << out << "\n";
+  return all_ok ? 0 : 1;
+}
+
+}  // namespace
+
+void register_study_commands(CLI::App& app) {
+  auto ra = std::make_shared<RunArgs>();
+  auto* run = app.add_subcommand("run", "Run a study: every case, one HDF5 results file");
+  run->add_option("study", ra->study, "study JSON file (schemas/study.md)")->required();
+  run->add_option("-o,--output", ra->output, "results file (default results/<study name>.h5)");
+  run->add_option("--threads", ra->threads, "worker threads (default: all cores)")->check(CLI::Range(1, 1024));
+  run->add_option("--shard", ra->shard, "run only shard I of N (cases with index % N == I - 1), e.g. 2/4");
+  run->add_option("--progress", ra->progress, "auto (bar on a terminal, JSON lines otherwise) | bar | json | none")
+      ->check(CLI::IsMember({"auto", "bar", "json", "none"}));
+  run->add_option("--cache-dir", ra->cache_dir, "settled-bed cache directory (default $SILODYN_CACHE_DIR or ~/.cache/silodyn/beds)");
+  run->add_flag("--no-cache", ra->no_cache, "do not read or write the on-disk bed cache");
+  run->callback([ra] {
+    try {
+      exit_code = run_study_command(*ra);
+    } catch (const Error& e) {
+      std::cerr << "silodyn run: " << e.what() << "\n";
+      exit_code = 2;
+    }
+  });
+
+  auto vpath = std::make_shared<std::string>();
+  auto* validate = app.add_subcommand("validate", "Check a study file; list every problem (exit 0 valid, 2 invalid)");
+  validate->add_option("study", *vpath, "study JSON file")->required();
+  validate->callback([vpath] {
+    try {
+      const study::Study st = study::load_study(*vpath);
+      std::cout << *vpath << ": valid, " << st.cases.size() << " case(s)\n";
+      for (const auto& c : st.cases) std::cout << "  " << c.name << "\n";
+      exit_code = 0;
+    } catch (const scene::InvalidInput& e) {
+      print_problems(e);
+      exit_code = 2;
+    }
+  });
+
+  auto* schema = app.add_subcommand("schema", "Print the study JSON Schema (schemas/study.schema.json)");
+  schema->callback([] { std::cout << study::study_schema_text(); });
+
+  auto mparts = std::make_shared<std::vector<std::string>>();
+  auto mout = std::make_shared<std::string>();
+  auto* merge = app.add_subcommand("merge", "Merge the shard files of one study into the file a single run gives");
+  merge->add_option("parts", *mparts, "shard results files")->required()->check(CLI::ExistingFile);
+  merge->add_option("-o,--output", *mout, "merged results file")->required();
+  merge->callback([mparts, mout] {
+    try {
+      std::vector<io::StudyRecord> shards;
+      for (const auto& p : *mparts) shards.push_back(io::read_results(p));
+      io::StudyRecord merged = io::merge_results(shards);
+      merged.silodyn_version = SILODYN_VERSION;
+      merged.created_utc = utc_now();
+      io::write_results(*mout, merged);
+      std::cout << "merged " << mparts->size() << " shards, " << merged.cases.size() << " cases: " << *mout << "\n";
+      exit_code = 0;
+    } catch (const Error& e) {
+      std::cerr << "silodyn merge: " << e.what() << "\n";
+      exit_code = 2;
+    }
+  });
+
+  auto ipath = std::make_shared<std::string>();
+  auto ijson = std::make_shared<bool>(false);
+  auto* inspect = app.add_subcommand("inspect", "Print a results file's summary table");
+  inspect->add_option("results", *ipath, "results HDF5 file")->required()->check(CLI::ExistingFile);
+  inspect->add_flag("--json", *ijson, "the summary as JSON instead of a table");
+  inspect->callback([ipath, ijson] {
+    try {
+      const io::StudyRecord r = io::read_results(*ipath);
+      if (*ijson) {
+        json j = {{"study", r.name}, {"case_count", r.case_count}, {"created_utc", r.created_utc},
+                  {"silodyn_version", r.silodyn_version}, {"cases", json::array()}};
+        for (const auto& c : r.cases) {
+          json m = json::object();
+          for (const auto& x : c.metrics) m[x.name] = {{"value", x.value}, {"units", x.units}};
+          j["cases"].push_back({{"name", c.name}, {"status", c.status}, {"error", c.error},
+                                {"wall_time_s", c.wall_time_s}, {"particle_steps_per_s", c.particle_steps_per_s},
+                                {"components", json::parse(c.components.empty() ? "[]" : c.components)},
+                                {"metrics", m}});
+        }
+        std::cout << j.dump(2) << "\n";
+      } else {
+        print_table(r, std::cout);
+      }
+      bool ok = true;
+      for (const auto& c : r.cases) ok = ok && c.status == "ok";
+      exit_code = ok ? 0 : 1;
+    } catch (const Error& e) {
+      std::cerr << "silodyn inspect: " << e.what() << "\n";
+      exit_code = 2;
+    }
+  });
+}
+
+}  // namespace silodyn::cli

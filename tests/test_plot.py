@@ -1,0 +1,72 @@
+#!/usr/bin/python3
+"""studies/plot.py on the synthetic results file (tests/data/make_synthetic_results.py).
+
+Runs with /usr/bin/python3 (Debian's h5py, numpy, matplotlib); no pytest. CTest runs it with
+SILODYN_SOURCE_DIR set to the repository root (default: this file's parent directory's parent).
+"""
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+SOURCE = Path(os.environ.get("SILODYN_SOURCE_DIR", Path(__file__).resolve().parent.parent))
+PLOT = SOURCE / "studies" / "plot.py"
+sys.dont_write_bytecode = True  # no __pycache__ in the source tree
+sys.path.insert(0, str(SOURCE / "tests" / "data"))
+import make_synthetic_results  # noqa: E402
+
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+failures = []
+
+
+def check(condition, message):
+    if not condition:
+        failures.append(message)
+        print("FAIL:", message)
+
+
+def plot(*args):
+    r = subprocess.run([sys.executable, str(PLOT), *map(str, args)], capture_output=True, text=True, timeout=300)
+    return r.returncode, r.stdout, r.stderr
+
+
+def check_pngs(outdir, expected, stdout):
+    written = sorted(p.name for p in outdir.glob("*.png"))
+    check(written == sorted(expected), f"{outdir}: wrote {written}, expected {sorted(expected)}")
+    for name in expected:
+        path = outdir / name
+        data = path.read_bytes() if path.is_file() else b""
+        check(len(data) > 1000 and data.startswith(PNG_SIGNATURE), f"{path}: not a non-empty PNG")
+        check(str(path) in stdout, f"{path} not printed")
+
+
+with tempfile.TemporaryDirectory() as tmp:
+    tmp = Path(tmp)
+    results = tmp / "synthetic.h5"
+    make_synthetic_results.write(str(results))
+
+    # Every case, default output directory beside the file; the failed case has no series.
+    code, out, err = plot(results)
+    check(code == 0, f"plot.py exit {code}: {err}")
+    check_pngs(tmp / "synthetic_plots", ["LC1-granular.png", "LC1-rigid.png", "ISO1-rigid.png",
+                                         "compare_braking.png", "compare_lane_change.png", "metrics.png"], out)
+    check("LC1-broken" in out, "no note about the skipped failed case")
+
+    # --cases and -o.
+    code, out, err = plot(results, "-o", tmp / "lc1", "--cases", "LC1-*")
+    check(code == 0, f"plot.py --cases exit {code}: {err}")
+    check_pngs(tmp / "lc1", ["LC1-granular.png", "LC1-rigid.png", "compare_braking.png", "metrics.png"], out)
+
+    # Not a results file, missing file: exit 2 with a message.
+    (tmp / "notes.txt").write_text("not HDF5\n")
+    import h5py
+    with h5py.File(tmp / "other.h5", "w") as f:
+        f.attrs["format"] = "something-else"
+    for bad in (tmp / "notes.txt", tmp / "other.h5", tmp / "missing.h5"):
+        code, out, err = plot(bad, "-o", tmp / "bad")
+        check(code == 2 and str(bad) in err, f"{bad.name}: exit {code}, stderr {err!r} (expected 2 and a message)")
+    check(not (tmp / "bad").exists() or not any((tmp / "bad").iterdir()), "wrote plots for a bad file")
+
+print("FAILED" if failures else "ok", f"({len(failures)} failure(s))" if failures else "")
+sys.exit(1 if failures else 0)
