@@ -1,0 +1,300 @@
+// Studies: sweep expansion and case names, defaults, problem lists, the case runner (only what
+// a scene needs, failures isolated, cancellation), the bed cache and determinism of a whole
+// study across thread counts and schedules.
+#include <gtest/gtest.h>
+#include <unistd.h>
+
+#include <filesystem>
+
+#include "study/study.hpp"
+
+using namespace silodyn;
+using nlohmann::json;
+
+namespace {
+
+study::Study read(const json& j) { return study::read_study(j, scene::ReadContext{}); }
+
+std::vector<std::string> names(const study::Study& s) {
+  std::vector<std::string> n;
+  for (const auto& c : s.cases) n.push_back(c.name);
+  return n;
+}
+
+std::vector<scene::Problem> problems_of(const json& j) {
+  try {
+    read(j);
+  } catch (const scene::InvalidInput& e) {
+    return e.problems();
+  }
+  return {};
+}
+
+bool has_pointer(const std::vector<scene::Problem>& ps, const std::string& ptr) {
+  for (const auto& p : ps)
+    if (p.pointer == ptr) return true;
+  return false;
+}
+
+// A tiny granular braking scene: 60 coarse particles, 3 m/s.
+json tiny_base() {
+  return json::parse(R"({
+    "tank": {"preset": "box-1"},
+    "cargo": {"model": "granular", "particles": 60, "material": {"radius_m": 0.12}},
+    "maneuver": {"type": "braking", "speed_m_s": 3},
+    "outputs": {"interval_s": 0.02}
+  })");
+}
+
+const io::Series& series(const io::CaseRecord& c, const std::string& group, const std::string& name) {
+  for (const auto& s : c.series)
+    if (s.group == group && s.name == name) return s;
+  throw std::runtime_error("no series " + group + "/" + name);
+}
+
+const io::Metric* metric(const io::CaseRecord& c, const std::string& name) {
+  for (const auto& m : c.metrics)
+    if (m.name == name) return &m;
+  return nullptr;
+}
+
+}  // namespace
+
+TEST(Sweep, GridIsTheCartesianProductWithTheLastAxisFastestAndLabelledNames) {
+  const auto s = read(json::parse(R"({"name": "g", "sweep": {"grid": [
+      {"path": "/maneuver/brake_torque_Nm", "values": [{"front": 10000, "rear": 5000}, {"front": 16000, "rear": 8000}], "labels": ["LC1", "LC3"]},
+      {"path": "/tank/preset", "values": ["box-1", "box-2"], "labels": ["1comp", "2comp"]},
+      {"path": "/cargo/model", "values": ["granular", "rigid"]}]}})"));
+  EXPECT_EQ(names(s), (std::vector<std::string>{"LC1-1comp-granular", "LC1-1comp-rigid", "LC1-2comp-granular",
+                                                "LC1-2comp-rigid", "LC3-1comp-granular", "LC3-1comp-rigid",
+                                                "LC3-2comp-granular", "LC3-2comp-rigid"}));
+  const auto& c = s.cases[6];
+  EXPECT_EQ(c.index, 6);
+  EXPECT_EQ(c.scene.maneuver.braking.rear_brake_torque_Nm, 8000.0);
+  EXPECT_EQ(c.scene.tank.preset, "box-2");
+  EXPECT_EQ(c.scene.cargo.model, scene::CargoModelKind::Granular);
+  EXPECT_EQ(c.parameters.at("/tank/preset"), "box-2");
+}
+
+TEST(Sweep, ZipRunsInLockStepAndNumbersGetTheirAxisName) {
+  const auto s = read(json::parse(R"({"name": "z", "sweep": {"zip": [
+      {"path": "/maneuver/speed_m_s", "values": [20, 12.5], "name": "v"},
+      {"path": "/cargo/seed", "values": [1, 2]}]}})"));
+  EXPECT_EQ(names(s), (std::vector<std::string>{"v20-seed1", "v12.5-seed2"}));
+  EXPECT_EQ(s.cases[1].scene.maneuver.braking.v0_m_s, 12.5);
+  EXPECT_EQ(s.cases[1].scene.cargo.seed, 2u);
+}
+
+TEST(Sweep, ExplicitCasesAndNoSweepGiveTheNamedCasesOrOneBaseCase) {
+  const auto s = read(json::parse(R"({"name": "c", "sweep": {"cases": [
+      {"name": "slow", "set": {"/maneuver/speed_m_s": 5}}, {"name": "as-base"}]}})"));
+  EXPECT_EQ(names(s), (std::vector<std::string>{"slow", "as-base"}));
+  EXPECT_EQ(s.cases[0].scene.maneuver.braking.v0_m_s, 5.0);
+  EXPECT_EQ(s.cases[1].scene.maneuver.braking.v0_m_s, 20.0);
+  EXPECT_EQ(names(read(json{{"name", "one"}})), std::vector<std::string>{"base"});
+}
+
+TEST(Scene, DefaultsAreThePapersAndWritingThemOutReadsBackTheSame) {
+  const auto s = read(json{{"name", "d"}});
+  const scene::Scene& sc = s.cases[0].scene;
+  EXPECT_EQ(sc.cargo.mass_kg, 4700.0);
+  EXPECT_EQ(sc.cargo.material.law.k_n, 1.12e5);
+  EXPECT_EQ(sc.cargo.material.law.c_n, 0.7);
+  EXPECT_EQ(sc.cargo.material.law.mu, 0.5);
+  EXPECT_EQ(sc.cargo.material.radius_m, 0.0448);
+  EXPECT_EQ(sc.solver.dem_dt_s, 1e-4);
+  EXPECT_EQ(sc.maneuver.braking.v0_m_s, 20.0);
+  EXPECT_EQ(sc.maneuver.braking.front_brake_torque_Nm, 10000.0);
+  EXPECT_EQ(sc.truck.wheelbase_m, 3.1);
+  // The defaults-filled JSON is a fixed point: reading it gives the same JSON again.
+  const json filled = s.cases[0].scene_json;
+  std::vector<scene::Problem> problems;
+  const scene::Scene again = scene::read_scene(filled, "", scene::ReadContext{}, problems);
+  EXPECT_TRUE(problems.empty());
+  EXPECT_EQ(scene::scene_to_json(again), filled);
+  EXPECT_EQ(s.definition.at("base"), filled);
+}
+
+TEST(Scene, EveryProblemIsListedAtOnceWithItsPointer) {
+  const auto ps = problems_of(json::parse(R"({"name": "bad name!", "extra": 1,
+      "base": {"cargo": {"mu": 0.3, "material": {"mu": 12, "radius_m": "big"}},
+               "maneuver": {"type": "braking", "speed_m_s": -1, "steer_rad": 0.1},
+               "solver": {"dem_dt_s": "fast"}}})"));
+  for (const char* p : {"/name", "/extra", "/base/cargo/mu", "/base/cargo/material/mu", "/base/cargo/material/radius_m",
+                        "/base/maneuver/speed_m_s", "/base/maneuver/steer_rad", "/base/solver/dem_dt_s"})
+    EXPECT_TRUE(has_pointer(ps, p)) << p;
+  EXPECT_EQ(ps.size(), 8u);
+  for (const auto& p : ps) EXPECT_FALSE(p.allowed.empty()) << p.message();
+}
+
+TEST(Scene, ImpossibleScenesAreRefusedWithTheLimitAndTheFix) {
+  auto ps = problems_of(json::parse(R"({"name": "s", "base": {"cargo": {"material": {"k_n_N_m": 1e9, "k_t_N_m": 1e9}}}})"));
+  ASSERT_TRUE(has_pointer(ps, "/base/solver/dem_dt_s"));
+  EXPECT_NE(ps[0].found.find("stability limit"), std::string::npos) << ps[0].message();
+  EXPECT_NE(ps[0].allowed.find("auto"), std::string::npos);
+  // dt "auto" makes the same scene valid, at half the limit.
+  const auto s = read(json::parse(R"({"name": "s", "base": {"cargo": {"material": {"k_n_N_m": 1e9, "k_t_N_m": 1e9}},
+                                      "solver": {"dem_dt_s": "auto"}}})"));
+  const double dt = scene::dem_dt(s.cases[0].scene);
+  EXPECT_GT(dt, 0.0);
+  EXPECT_LT(dt, 1e-5);
+  ps = problems_of(json::parse(R"({"name": "f", "base": {"cargo": {"mass_kg": 60000}}})"));
+  EXPECT_TRUE(has_pointer(ps, "/base/cargo/mass_kg"));
+  // A sweep value is blamed where it was written, naming the case.
+  ps = problems_of(json::parse(R"({"name": "w", "sweep": {"grid": [{"path": "/cargo/material/mu", "values": [0.5, 20]}]}})"));
+  ASSERT_EQ(ps.size(), 1u);
+  EXPECT_EQ(ps[0].pointer, "/sweep/grid/0/values/1");
+  EXPECT_NE(ps[0].found.find("mu20"), std::string::npos);
+}
+
+TEST(CaseRunner, RigidUniformFillBuildsNoDemAndGranularRecordsWhatItRanWith) {
+  json j = {{"name", "parts"}, {"base", tiny_base()}};
+  j["sweep"] = json::parse(R"({"cases": [{"name": "rigid", "set": {"/cargo/model": "rigid", "/cargo/rigid_mass_properties": "uniform_fill"}},
+                                         {"name": "granular"}]})");
+  const auto s = read(j);
+  study::BedCache beds;
+  const io::CaseRecord rigid = study::run_case(s.cases[0], {&beds, nullptr, {}});
+  const io::CaseRecord gran = study::run_case(s.cases[1], {&beds, nullptr, {}});
+  ASSERT_EQ(rigid.status, "ok") << rigid.error;
+  ASSERT_EQ(gran.status, "ok") << gran.error;
+  const json rc = json::parse(rigid.components), gc = json::parse(gran.components);
+  for (const auto& c : rc) EXPECT_EQ(c.get<std::string>().rfind("dem:", 0), std::string::npos) << c;
+  for (const auto& c : rc) EXPECT_EQ(c.get<std::string>().rfind("bed:", 0), std::string::npos) << c;
+  EXPECT_NE(std::find(gc.begin(), gc.end(), "dem:linear"), gc.end());
+  EXPECT_NE(std::find(gc.begin(), gc.end(), "dem:tangential_history"), gc.end());
+  EXPECT_NE(std::find(gc.begin(), gc.end(), "bed:settled"), gc.end());
+  EXPECT_EQ(rigid.particles, 0u);
+  EXPECT_EQ(gran.particles, 60u);
+  EXPECT_EQ(rigid.particle_steps_per_s, 0.0);
+  EXPECT_GT(gran.particle_steps_per_s, 0.0);
+  ASSERT_NE(metric(gran, "stopping_distance"), nullptr);
+  ASSERT_NE(metric(gran, "cargo_cog_x_shift"), nullptr);
+  EXPECT_EQ(metric(rigid, "cargo_cog_x_shift"), nullptr);
+  // Braking pushes the cargo forward (+x in the tank frame).
+  EXPECT_GT(metric(gran, "cargo_cog_x_shift")->value, 0.0);
+}
+
+TEST(CaseRunner, RigidEquivalentHasTheSettledBedsMassAndCentreOfMass) {
+  json j = {{"name", "eq"}, {"base", tiny_base()}};
+  j["sweep"] = json::parse(R"({"cases": [{"name": "granular"}, {"name": "rigid", "set": {"/cargo/model": "rigid"}}]})");
+  const auto s = read(j);
+  study::BedCache beds;
+  const io::CaseRecord gran = study::run_case(s.cases[0], {&beds, nullptr, {}});
+  const io::CaseRecord rigid = study::run_case(s.cases[1], {&beds, nullptr, {}});
+  ASSERT_EQ(rigid.status, "ok") << rigid.error;
+  EXPECT_NE(rigid.components.find("bed:memory"), std::string::npos) << rigid.components;
+  // The rigid cog is the bed's at rest; the granular bed starts there (first sample: 0.02 s into
+  // the brake ramp, where the bed has barely moved: 1 mm).
+  const auto& rc = series(rigid, "cargo", "cog").values;
+  const auto& gcog = series(gran, "cargo", "cog").values;
+  for (int k = 0; k < 3; ++k) EXPECT_NEAR(rc[k], gcog[k], 1e-3) << k;
+  // Static check at the first sample: the cargo weighs on the tank with m g (within the small
+  // braking ramp and bed vibration: 3 %).
+  const auto& rw = series(rigid, "cargo", "wrench").values;
+  const double mass = 60 * 2500.0 * 4.0 / 3.0 * kPi * 0.12 * 0.12 * 0.12;
+  EXPECT_NEAR(-rw[2], mass * kStandardGravity, 0.03 * mass * kStandardGravity);
+}
+
+TEST(Study, AFailingCaseIsIsolatedAndTheOthersRun) {
+  json j = {{"name", "iso"}, {"base", tiny_base()}};
+  j["sweep"] = json::parse(R"({"cases": [{"name": "ok1"},
+      {"name": "unsettled", "set": {"/solver/settle": {"min_time_s": 0, "max_time_s": 0.001}}},
+      {"name": "ok2", "set": {"/cargo/model": "none"}}]})");
+  const auto s = read(j);
+  study::RunOptions o;
+  o.threads = 2;
+  const io::StudyRecord r = study::run_study(s, o);
+  ASSERT_EQ(r.cases.size(), 3u);
+  EXPECT_EQ(r.cases[0].status, "ok") << r.cases[0].error;
+  EXPECT_EQ(r.cases[1].status, "failed");
+  EXPECT_NE(r.cases[1].error.find("overlap"), std::string::npos) << r.cases[1].error;
+  EXPECT_TRUE(r.cases[1].metrics.empty());
+  EXPECT_EQ(r.cases[2].status, "ok") << r.cases[2].error;
+}
+
+TEST(Study, CancelledBeforeStartMarksEveryCaseCancelled) {
+  const auto s = read({{"name", "c"}, {"base", tiny_base()}});
+  std::atomic<bool> cancel{true};
+  study::RunOptions o;
+  o.cancel = &cancel;
+  const io::StudyRecord r = study::run_study(s, o);
+  ASSERT_EQ(r.cases.size(), 1u);
+  EXPECT_EQ(r.cases[0].status, "cancelled");
+  EXPECT_FALSE(r.cases[0].error.empty());
+}
+
+TEST(Study, ResultsAreIdenticalOnOneAndTwoThreadsAndInShards) {
+  json j = {{"name", "det"}, {"base", tiny_base()}};
+  j["sweep"] = json::parse(R"({"grid": [{"path": "/cargo/seed", "values": [1, 2]}, {"path": "/cargo/model", "values": ["granular", "rigid"]}]})");
+  const auto s = read(j);
+  study::RunOptions one, two, shard;
+  one.threads = 1;
+  two.threads = 2;
+  shard.threads = 2;
+  shard.shard_index = 2;
+  shard.shard_count = 2;
+  const io::StudyRecord a = study::run_study(s, one), b = study::run_study(s, two), c = study::run_study(s, shard);
+  ASSERT_EQ(a.cases.size(), 4u);
+  ASSERT_EQ(c.cases.size(), 2u);
+  EXPECT_EQ(c.shard, "2/2");
+  for (size_t i = 0; i < a.cases.size(); ++i) {
+    ASSERT_EQ(a.cases[i].status, "ok") << a.cases[i].error;
+    EXPECT_EQ(a.cases[i].time, b.cases[i].time);
+    ASSERT_EQ(a.cases[i].series.size(), b.cases[i].series.size());
+    for (size_t k = 0; k < a.cases[i].series.size(); ++k)
+      EXPECT_EQ(a.cases[i].series[k].values, b.cases[i].series[k].values) << a.cases[i].name << " " << a.cases[i].series[k].name;
+    EXPECT_EQ(a.cases[i].metrics, b.cases[i].metrics);
+  }
+  EXPECT_EQ(c.cases[0].index, 1);
+  EXPECT_EQ(c.cases[0].series, a.cases[1].series);
+  EXPECT_EQ(c.cases[1].series, a.cases[3].series);
+}
+
+TEST(BedCache, ADistinctBedIsSettledOnceAndComesBackFromDisk) {
+  const std::string dir = (std::filesystem::temp_directory_path() / ("silodyn-beds-" + std::to_string(getpid()))).string();
+  const auto s = read({{"name", "b"}, {"base", tiny_base()}});
+  const scene::Scene& sc = s.cases[0].scene;
+  const dem::Tank tank = scene::build_tank(sc.tank);
+  dem::DemSettings settings;
+  std::string source;
+  dem::Bed first, second, third;
+  {
+    study::BedCache cache(dir);
+    first = cache.get(tank, scene::fill_spec(sc.cargo), sc.cargo.material.law, sc.solver.settle, settings, source);
+    EXPECT_EQ(source, "settled");
+    second = cache.get(tank, scene::fill_spec(sc.cargo), sc.cargo.material.law, sc.solver.settle, settings, source);
+    EXPECT_EQ(source, "memory");
+  }
+  study::BedCache fresh(dir);
+  third = fresh.get(tank, scene::fill_spec(sc.cargo), sc.cargo.material.law, sc.solver.settle, settings, source);
+  EXPECT_EQ(source, "disk");
+  EXPECT_EQ(first.x, second.x);
+  EXPECT_EQ(first.x, third.x);
+  EXPECT_EQ(first.vz, third.vz);
+  std::filesystem::remove_all(dir);
+}
+
+TEST(CaseRunner, SnapshotsHoldEveryParticleInTheTankFrameFromTimeZero) {
+  json base = tiny_base();
+  base["maneuver"] = {{"type", "tank_deceleration"}, {"deceleration_g", 0.4}, {"duration_s", 0.2}};
+  base["outputs"]["snapshots_interval_s"] = 0.1;
+  const auto s = read({{"name", "snap"}, {"base", base}});
+  study::BedCache beds;
+  const io::CaseRecord r = study::run_case(s.cases[0], {&beds, nullptr, {}});
+  ASSERT_EQ(r.status, "ok") << r.error;
+  ASSERT_EQ(r.snapshots.size(), 3u);  // t = 0, 0.1, 0.2
+  EXPECT_EQ(r.snapshots[0].time_s, 0.0);
+  EXPECT_NEAR(r.snapshots[2].time_s, 0.2, 1e-12);
+  const dem::Tank tank = scene::build_tank(s.cases[0].scene.tank);
+  for (const auto& snap : r.snapshots) {
+    ASSERT_EQ(snap.position.size(), 3u * 60);
+    ASSERT_EQ(snap.radius.size(), 60u);
+    // Tank frame: origin at the floor centre, so every particle is above the floor (z > 0) and
+    // below the roof (z < height).
+    for (size_t i = 0; i < 60; ++i) {
+      EXPECT_GT(snap.position[3 * i + 2], 0.0f);
+      EXPECT_LT(snap.position[3 * i + 2], float(tank.hi.z() - tank.lo.z()));
+    }
+  }
+  EXPECT_NE(r.components.find("snapshots"), std::string::npos);
+}
