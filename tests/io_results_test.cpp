@@ -238,6 +238,90 @@ TEST_F(ResultsIo, TimeIsADimensionScaleOfEverySeries) {
   H5Fclose(file);
 }
 
+// The strings of 1-D variable-length string dataset `path`.
+std::vector<std::string> read_strings(hid_t file, const std::string& path) {
+  std::vector<std::string> out;
+  const hid_t d = H5Dopen2(file, path.c_str(), H5P_DEFAULT);
+  EXPECT_GE(d, 0) << path;
+  if (d < 0) return out;
+  const hid_t space = H5Dget_space(d);
+  const hssize_t n = H5Sget_simple_extent_npoints(space);
+  const hid_t str = H5Tcopy(H5T_C_S1);
+  H5Tset_size(str, H5T_VARIABLE);
+  H5Tset_cset(str, H5T_CSET_UTF8);
+  std::vector<char*> raw(static_cast<size_t>(std::max<hssize_t>(n, 0)), nullptr);
+  EXPECT_GE(H5Dread(d, str, H5S_ALL, H5S_ALL, H5P_DEFAULT, raw.data()), 0) << path;
+  for (char* p : raw) {
+    out.emplace_back(p != nullptr ? p : "");
+    H5free_memory(p);
+  }
+  H5Tclose(str);
+  H5Sclose(space);
+  H5Dclose(d);
+  return out;
+}
+
+TEST_F(ResultsIo, ColumnNamesAreADimensionScaleOfDimensionOne) {
+  StudyRecord st = make_study(2);
+  CaseRecord& empty = st.cases[1];  // 0 rows: the scales still hold the column names
+  empty.time.clear();
+  for (Series& s : empty.series) s.values.clear();
+  const std::string path = dir_ / "results.h5";
+  write_results(path, st);
+  EXPECT_TRUE(read_results(path) == st);  // the scales are not read as series
+
+  const hid_t file = H5Fopen(path.c_str(), H5F_ACC_RDONLY, H5P_DEFAULT);
+  ASSERT_GE(file, 0);
+  const std::pair<const char*, std::vector<std::string>> named[] = {
+      {"wheels/Fz", {"FL", "FR", "RL", "RR"}},
+      {"cargo/cog", {"x", "y", "z"}},
+      {"cargo/wrench", {"Fx", "Fy", "Fz", "Mx", "My", "Mz"}}};
+  for (const char* c : {"case-0", "case-1"}) {
+    const std::string w = std::string("/cases/") + c + "/";
+    for (const auto& [ds, columns] : named) {
+      const std::string scale_path = w + ds + "_column";
+      const hid_t d = H5Dopen2(file, (w + ds).c_str(), H5P_DEFAULT);
+      const hid_t scale = H5Dopen2(file, scale_path.c_str(), H5P_DEFAULT);
+      const hid_t time = H5Dopen2(file, (w + "time").c_str(), H5P_DEFAULT);
+      ASSERT_GE(d, 0) << w << ds;
+      ASSERT_GE(scale, 0) << scale_path;
+      EXPECT_GT(H5DSis_scale(scale), 0) << scale_path;
+      char name[32] = {};
+      EXPECT_GT(H5DSget_scale_name(scale, name, sizeof name), 0) << scale_path;
+      EXPECT_EQ(std::string(name), std::string(fs::path(ds).filename()) + "_column");
+      EXPECT_EQ(H5DSget_num_scales(d, 0), 1) << ds;
+      EXPECT_EQ(H5DSget_num_scales(d, 1), 1) << ds;
+      EXPECT_GT(H5DSis_attached(d, time, 0), 0) << ds;
+      EXPECT_GT(H5DSis_attached(d, scale, 1), 0) << ds;
+      EXPECT_EQ(read_strings(file, scale_path), columns) << scale_path;
+      EXPECT_GT(H5Aexists(d, "columns"), 0) << ds;  // kept for h5py
+      H5Dclose(time);
+      H5Dclose(scale);
+      H5Dclose(d);
+    }
+    // A 2-D series without column names and a 1-D series have no column scale.
+    for (const char* ds : {"vehicle/position", "vehicle/speed"}) {
+      EXPECT_EQ(H5Lexists(file, (w + ds + "_column").c_str(), H5P_DEFAULT), 0) << ds;
+    }
+  }
+  H5Fclose(file);
+}
+
+TEST_F(ResultsIo, ColumnScaleNamesAreReserved) {
+  const std::string path = dir_ / "results.h5";
+  StudyRecord st = make_study(1);
+  Rng rng(7);
+  const size_t rows = st.cases[0].time.size();
+  // A 1-D series that merely ends in _column is a series like any other.
+  st.cases[0].series.push_back(series("cargo", "speed_column", "1", rows, 1, rng));
+  write_results(path, st);
+  EXPECT_TRUE(read_results(path) == st);
+  // One named like the column scale of a 2-D series with column names is refused.
+  st.cases[0].series.push_back(series("cargo", "cog_column", "1", rows, 1, rng));
+  expect_error([&] { write_results(path, st); },
+               {path, "/cases/case-0/cargo/cog_column", "column scale", "cargo/cog"});
+}
+
 // Reads field `name` of every row of /study/summary as doubles.
 std::vector<double> summary_column(hid_t summary, const char* name, size_t rows) {
   const hid_t type = H5Tcreate(H5T_COMPOUND, sizeof(double));

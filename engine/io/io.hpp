@@ -1,4 +1,4 @@
-// silodyn io: HDF5 files. Settled beds (save/load) now; study results later.
+// silodyn io: HDF5 files. Settled beds (save/load) here; study results in results.hpp.
 #pragma once
 
 #include <string>

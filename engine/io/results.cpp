@@ -45,6 +45,9 @@ constexpr size_t kChunkBytes = 64 * 1024;
 // The fixed float64 fields of /study/summary after name and status, with their units.
 constexpr std::pair<const char*, const char*> kSummaryFields[] = {
     {"wall_time_s", "s"}, {"particle_steps_per_s", "1/s"}, {"simulated_time_s", "s"}};
+// A 2-D series `<name>` with column names has a string dimension scale `<name>` + this
+// suffix beside it, attached to its dimension 1 (xarray needs a scale on every dimension).
+constexpr const char* kColumnScaleSuffix = "_column";
 
 std::string in_quotes(const std::string& s) {
   return "\"" + s + "\"";
@@ -146,6 +149,13 @@ void validate_case(const Site& site, const CaseRecord& c,
                 "none, or one per column of a 2-D series");
     }
     check_finite(site, label + "dataset " + ds, s.values, s.cols);
+  }
+  for (const Series& s : c.series) {  // the column scales must not take a series' name
+    const std::string scale = s.group + "/" + s.name + kColumnScaleSuffix;
+    if (!s.column_names.empty() && seen.count(scale) != 0) {
+      site.fail(label + "series " + w + "/" + scale + " has the name of the column scale of " +
+                w + "/" + s.group + "/" + s.name);
+    }
   }
   if (c.status != "ok" && !c.metrics.empty()) {
     site.fail(
@@ -307,6 +317,32 @@ void write_string_dataset(const Site& site, hid_t loc, const std::string& where,
   site.check(H5Dwrite(dset.get(), type.get(), H5S_ALL, H5S_ALL, H5P_DEFAULT, &data), step);
 }
 
+// The column scale of 2-D series `series` (full path `where`): a 1-D string dataset
+// `<name>_column` holding the column names, made a dimension scale of that name and attached
+// to dimension 1 of the series.
+void write_column_scale(const Site& site, hid_t loc, hid_t series, const std::string& where,
+                        const std::string& series_name, const std::vector<std::string>& names) {
+  const std::string name = series_name + kColumnScaleSuffix;
+  const std::string step = "writing dataset " + where + kColumnScaleSuffix;
+  std::vector<const char*> ptrs;
+  for (const std::string& v : names) {
+    if (v.find('\0') != std::string::npos) site.fail(where + "/columns contains a NUL byte");
+    ptrs.push_back(v.c_str());
+  }
+  Hid type = detail::make_string_type(site);
+  const hsize_t n = names.size();
+  Hid space = site.own(H5Screate_simple(1, &n, nullptr), H5Sclose, step);
+  Hid dcpl = dataset_plist(site, step);
+  Hid dset = site.own(
+      H5Dcreate2(loc, name.c_str(), type.get(), space.get(), H5P_DEFAULT, dcpl.get(), H5P_DEFAULT),
+      H5Dclose, step);
+  site.check(H5Dwrite(dset.get(), type.get(), H5S_ALL, H5S_ALL, H5P_DEFAULT, ptrs.data()), step);
+  site.check(H5DSset_scale(dset.get(), name.c_str()),
+             "making " + where + kColumnScaleSuffix + " a dimension scale");
+  site.check(H5DSattach_scale(series, dset.get(), 1),
+             "attaching " + where + kColumnScaleSuffix + " to dimension 1 of " + where);
+}
+
 std::string json_string(const std::string& s) {
   std::string out = "\"";
   for (const char ch : s) {
@@ -426,6 +462,9 @@ void write_case(const Site& site, hid_t cases, const CaseRecord& c) {
     }
     site.check(H5DSattach_scale(dset.get(), time.get(), 0),
                "attaching " + w + "/time to dimension 0 of " + ds);
+    if (!s.column_names.empty()) {
+      write_column_scale(site, it->second.get(), dset.get(), ds, s.name, s.column_names);
+    }
   }
   groups.clear();
 
@@ -805,6 +844,10 @@ CaseRecord read_case(const Site& site, hid_t cases, const std::string& name) {
       for (const std::string& sn : link_names(site, sub.get(), cw)) {
         const std::string ds = cw + "/" + sn;
         Hid dset = open_dataset(site, sub.get(), sn, ds);
+        // A dimension scale (the `<name>_column` labels of a 2-D series) is not a series.
+        const htri_t is_scale = H5DSis_scale(dset.get());
+        if (is_scale < 0) site.hdf5_fail("checking whether " + ds + " is a dimension scale");
+        if (is_scale > 0) continue;
         Series s;
         s.group = child;
         s.name = sn;

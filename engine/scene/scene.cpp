@@ -405,7 +405,7 @@ double ManeuverSpec::max_time_s() const {
     case ManeuverKind::LaneChange: {
       // The course length over the speed plus a run-out: an upper bound for progress bars.
       const auto c = vehicle::iso3888_course(lane_change.standard, 2.5, lane_change.iso1_offset_m);
-      return (c.x_end + 40.0) / std::max(1.0, lane_change.speed_m_s);
+      return (c.x_end + 60.0) / std::max(1.0, lane_change.speed_m_s);
     }
   }
   return 0.0;
