@@ -230,18 +230,20 @@ void register_study_commands(CLI::App& app) {
     }
   });
 
-  auto vpath = std::make_shared<std::string>();
-  auto* validate = app.add_subcommand("validate", "Check a study file; list every problem (exit 0 valid, 2 invalid)");
-  validate->add_option("study", *vpath, "study JSON file")->required();
-  validate->callback([vpath] {
-    try {
-      const study::Study st = study::load_study(*vpath);
-      std::cout << *vpath << ": valid, " << st.cases.size() << " case(s)\n";
-      for (const auto& c : st.cases) std::cout << "  " << c.name << "\n";
-      exit_code = 0;
-    } catch (const scene::InvalidInput& e) {
-      print_problems(e);
-      exit_code = 2;
+  auto vpaths = std::make_shared<std::vector<std::string>>();
+  auto* validate = app.add_subcommand("validate", "Check study files; list every problem (exit 0 all valid, 2 any invalid)");
+  validate->add_option("study", *vpaths, "study JSON files")->required();
+  validate->callback([vpaths] {
+    exit_code = 0;
+    for (const auto& path : *vpaths) {
+      try {
+        const study::Study st = study::load_study(path);
+        std::cout << path << ": valid, " << st.cases.size() << " case(s)\n";
+        for (const auto& c : st.cases) std::cout << "  " << c.name << "\n";
+      } catch (const scene::InvalidInput& e) {
+        print_problems(e);
+        exit_code = 2;
+      }
     }
   });
 

@@ -182,7 +182,7 @@ TEST(CaseRunner, RigidEquivalentHasTheSettledBedsMassAndCentreOfMass) {
   const io::CaseRecord gran = study::run_case(s.cases[0], {&beds, nullptr, {}});
   const io::CaseRecord rigid = study::run_case(s.cases[1], {&beds, nullptr, {}});
   ASSERT_EQ(rigid.status, "ok") << rigid.error;
-  EXPECT_NE(rigid.components.find("bed:memory"), std::string::npos) << rigid.components;
+  EXPECT_NE(rigid.components.find("cargo:rigid(settled_bed)"), std::string::npos) << rigid.components;
   // The rigid cog is the bed's at rest; the granular bed starts there (first sample: 0.02 s into
   // the brake ramp, where the bed has barely moved: 1 mm).
   const auto& rc = series(rigid, "cargo", "cog").values;

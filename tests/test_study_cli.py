@@ -34,7 +34,7 @@ sys.dont_write_bytecode = True
 if not os.environ.get("SILODYN_BIN"):
     sys.exit("test_study_cli.py: SILODYN_BIN is not set (the silodyn executable; ctest sets it: "
              "ctest --test-dir BUILD -R py_test_study_cli)")
-BIN = Path(os.environ["SILODYN_BIN"])
+BIN = Path(os.environ["SILODYN_BIN"]).resolve()
 if not (BIN.is_file() and os.access(BIN, os.X_OK)):
     sys.exit(f"test_study_cli.py: SILODYN_BIN={BIN} is not an executable file")
 SOURCE = Path(os.environ.get("SILODYN_SOURCE_DIR", Path(__file__).resolve().parent.parent))
@@ -241,7 +241,7 @@ class TinyStudyFile(unittest.TestCase):
             self.assertEqual(t_ds.dtype, np.dtype("float64"))
             self.assertEqual(t_ds.ndim, 1)
             self.assertEqual(text(t_ds.attrs["units"]), "s")
-            self.assertTrue(t_ds.is_scale, f"{name}/time is not a dimension scale")
+            self.assertTrue(h5py.h5ds.is_scale(t_ds.id), f"{name}/time is not a dimension scale")
             self.assertEqual(text(t_ds.attrs["CLASS"]), "DIMENSION_SCALE")
             self.assertEqual(text(t_ds.attrs["NAME"]), "time")
             t = t_ds[()]
@@ -298,6 +298,10 @@ class TinyStudyFile(unittest.TestCase):
                 self.assertEqual(ds.shape, (n, 4), f"{name}/wheels/{dname}")
                 self.assertEqual([text(c) for c in ds.attrs["columns"]], WHEELS, f"{name}/wheels/{dname}")
                 self.assertEqual(text(ds.attrs["units"]), units, f"{name}/wheels/{dname}")
+                col = g["wheels"].get(f"{dname}_column")
+                if col is not None:  # the column names as a dimension scale on dim 1 (for xarray)
+                    self.assertEqual([text(c) for c in col[()]], WHEELS, f"{name}/wheels/{dname}_column")
+                    self.assertTrue(h5py.h5ds.is_attached(ds.id, col.id, 1), f"{name}/wheels/{dname}_column")
 
     def test_cargo_groups(self):
         gran, rigid = self.case("granular"), self.case("rigid")
@@ -474,13 +478,14 @@ def compare_files(path_a, path_b):
                     diffs.append(f"{p}: storage {layout_a} in A, {layout_b} in B")
                 if scales(oa) != scales(ob):
                     diffs.append(f"{p}: dimension scales {scales(oa)} in A, {scales(ob)} in B")
-                if oa.is_scale != ob.is_scale:
+                if h5py.h5ds.is_scale(oa.id) != h5py.h5ds.is_scale(ob.id):
                     diffs.append(f"{p}: a dimension scale in only one file")
                 va, vb = oa[()], ob[()]
                 if p == "/study/summary":
                     for field in oa.dtype.names:
                         if field not in TIMING_SUMMARY_FIELDS and not same_values(va[field], vb[field]):
-                            diffs.append(f"{p}[{field}]: A = {va[field]!r}, B = {vb[field]!r}")
+                            rows = [i for i in range(len(va)) if not same_values(va[field][i:i + 1], vb[field][i:i + 1])]
+                            diffs.append(f"{p}[{field}] rows {rows}: A = {va[field][rows]!r}, B = {vb[field][rows]!r}")
                 elif not same_values(va, vb):
                     diffs.append(f"{p}: values differ")
 
@@ -509,21 +514,30 @@ class ShardsAndMerge(unittest.TestCase):
                 self.assertEqual(sorted(f["cases"].keys()), cases)
                 self.assertEqual(sorted(text(n) for n in f["study/summary"]["name"]), cases)
 
+    def merge(self, out, *parts):
+        if not all(p.is_file() for p in parts):
+            self.skipTest("a shard run wrote no file")
+        r = silodyn("merge", *parts, "-o", out)
+        self.assertEqual(r.returncode, 0, describe(r))
+        self.assertTrue(out.is_file())
+        self.assertIn("4 cases", r.stdout)
+        return out
+
     def test_merge_equals_single_run(self):
-        if not (SINGLE.is_file() and self.a.is_file() and self.b.is_file()):
-            self.skipTest("a run wrote no file")
-        merged = self.dir / "merged.h5"
-        r = silodyn("merge", self.a, self.b, "-o", merged)
-        self.assertEqual(r.returncode, 0, describe(r))
-        self.assertTrue(merged.is_file())
+        if not SINGLE.is_file():
+            self.skipTest("the tiny study wrote no file")
+        merged = self.merge(self.dir / "merged.h5", self.a, self.b)
         diffs = compare_files(SINGLE, merged)
-        self.assertEqual(diffs, [], "the merged file (B) differs from the single run's (A):\n  " + "\n  ".join(diffs))
-        # The other order of the parts gives the same file.
-        merged2 = self.dir / "merged_ba.h5"
-        r = silodyn("merge", self.b, self.a, "-o", merged2)
-        self.assertEqual(r.returncode, 0, describe(r))
-        diffs = compare_files(merged, merged2)
-        self.assertEqual(diffs, [], "merge A B differs from merge B A:\n  " + "\n  ".join(diffs))
+        if diffs:
+            self.fail("the merged file (B) differs from the single run's (A) beyond the timing fields:\n  "
+                      + "\n  ".join(diffs))
+
+    def test_merge_order_does_not_matter(self):
+        ab = self.merge(self.dir / "merged_ab.h5", self.a, self.b)
+        ba = self.merge(self.dir / "merged_ba.h5", self.b, self.a)
+        diffs = compare_files(ab, ba)
+        if diffs:
+            self.fail("merge A B differs from merge B A:\n  " + "\n  ".join(diffs))
 
     def test_merge_missing_shard(self):
         if not self.a.is_file():
@@ -685,6 +699,7 @@ class Signals(unittest.TestCase):
                 else:
                     self.assertIn("metrics", g, name)
             self.assertEqual({text(n): text(s) for n, s in zip(summary["name"], summary["status"])}, statuses)
+        print(f"[SIGINT: exit {code} {took:.2f} s after the signal; {statuses}]", file=sys.stderr)
         expected = 1 if "cancelled" in statuses.values() else 0
         self.assertEqual(code, expected, f"exit code after SIGINT with statuses {statuses}\n{err[-2000:]}")
         if expected:

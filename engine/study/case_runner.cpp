@@ -162,6 +162,7 @@ io::CaseRecord run_case(const Case& c, const CaseContext& ctx) {
   const scene::Scene& s = c.scene;
   double dem_run_s = 0;
   uint64_t particle_steps = 0;
+  double simulated = 0;  // maneuver time reached, also when the case fails
   try {
     // ---- the cargo's parts -------------------------------------------------------------
     std::optional<dem::Tank> tank;
@@ -182,7 +183,9 @@ io::CaseRecord run_case(const Case& c, const CaseContext& ctx) {
       std::string source;
       BedCache local;
       bed = (ctx.beds ? *ctx.beds : local).get(*tank, scene::fill_spec(s.cargo), law, s.solver.settle, settings, source);
-      components.push_back("bed:" + source);
+      // Where the bed came from (memory, disk, settled now) depends on the run, not on the
+      // case: it is not a component (shards must merge into the single run's file).
+      components.push_back("bed:settled");
     }
     Granular g;
     cargo::MassProperties rigid;
@@ -235,6 +238,7 @@ io::CaseRecord run_case(const Case& c, const CaseContext& ctx) {
         check_cancel();
         const double t = (n + 1) * h;  // the state after this step
         const Wrench w = g.cargo->step(motion.at(n * h), h);
+        simulated = t;
         g.track();
         if ((n + 1) % every == 0 || n + 1 == steps) {
           const auto& o = g.cargo->last_output();
@@ -249,7 +253,6 @@ io::CaseRecord run_case(const Case& c, const CaseContext& ctx) {
         if (ctx.on_progress && n % std::max(1L, steps / 100) == 0) ctx.on_progress(t);
       }
       dem_run_s = std::chrono::duration<double>(clock::now() - t_run).count();
-      rec.simulated_time_s = steps * h;
     } else {
       vehicle::Scenario sc;
       sc.truck = s.truck;
@@ -344,6 +347,7 @@ io::CaseRecord run_case(const Case& c, const CaseContext& ctx) {
         }
         const bool more = session.step(h, w);
         ++n;
+        simulated = n * h;
         recorded_last = n % every == 0;
         if (recorded_last) record(n * h, w);
         if (snap_every && n % snap_every == 0) g.snapshot(n * h);
@@ -353,7 +357,6 @@ io::CaseRecord run_case(const Case& c, const CaseContext& ctx) {
       if (!recorded_last && n > 0) record(n * h, w);
       dem_run_s = std::chrono::duration<double>(clock::now() - t_run).count();
       const vehicle::RunResult res = session.result();
-      rec.simulated_time_s = res.simulated_s;
       if (res.status.rfind("diverged", 0) == 0) throw Error("case " + c.name, res.status, "a stable run");
       maneuver_metrics(res, s.maneuver.kind, rec);
     }
@@ -389,6 +392,7 @@ io::CaseRecord run_case(const Case& c, const CaseContext& ctx) {
   rec.time.resize(finite_rows);
   for (auto& sr : rec.series) sr.values.resize(rec.time.size() * sr.cols);
   rec.components = components.dump();
+  rec.simulated_time_s = simulated;
   rec.particle_steps_per_s = dem_run_s > 0 ? double(particle_steps) / dem_run_s : 0.0;
   rec.wall_time_s = std::chrono::duration<double>(clock::now() - t_start).count();
   return rec;
