@@ -18,6 +18,7 @@
 #include <vector>
 
 #include "core/core.hpp"
+#include "hdf5_test_dir.hpp"
 #include "io/io.hpp"
 #include "io/results.hpp"
 
@@ -140,21 +141,9 @@ std::string file_bytes(const fs::path& p) {
   return {std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>()};
 }
 
-class ResultsIo : public testing::Test {
+class ResultsIo : public Hdf5TestDir {
  protected:
-  void SetUp() override {
-    const auto* info = testing::UnitTest::GetInstance()->current_test_info();
-    dir_ = fs::temp_directory_path() /
-           ("silodyn_io_results_test_" + std::to_string(::getpid()) + "_" + info->name());
-    fs::remove_all(dir_);
-    fs::create_directories(dir_);
-  }
-  void TearDown() override {
-    // Every write and read, failed or not, must have closed all its HDF5 objects.
-    EXPECT_EQ(H5Fget_obj_count(H5F_OBJ_ALL, H5F_OBJ_ALL), 0);
-    fs::remove_all(dir_);
-  }
-  fs::path dir_;
+  ResultsIo() : Hdf5TestDir("silodyn_io_results_test") {}
 };
 
 TEST_F(ResultsIo, RoundTripIsExact) {

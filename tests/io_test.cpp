@@ -18,6 +18,7 @@
 #include <vector>
 
 #include "core/core.hpp"
+#include "hdf5_test_dir.hpp"
 #include "dem/bed.hpp"
 
 namespace fs = std::filesystem;
@@ -152,21 +153,9 @@ void edit_file(const fs::path& path, const std::function<void(hid_t)>& edit) {
   ASSERT_GE(H5Fclose(file), 0);
 }
 
-class BedIo : public testing::Test {
+class BedIo : public Hdf5TestDir {
  protected:
-  void SetUp() override {
-    const auto* info = testing::UnitTest::GetInstance()->current_test_info();
-    dir_ = fs::temp_directory_path() /
-           ("silodyn_io_test_" + std::to_string(::getpid()) + "_" + info->name());
-    fs::remove_all(dir_);
-    fs::create_directories(dir_);
-  }
-  void TearDown() override {
-    // Every save and load, failed or not, must have closed all its HDF5 objects.
-    EXPECT_EQ(H5Fget_obj_count(H5F_OBJ_ALL, H5F_OBJ_ALL), 0);
-    fs::remove_all(dir_);
-  }
-  fs::path dir_;
+  BedIo() : Hdf5TestDir("silodyn_io_test") {}
 };
 
 TEST_F(BedIo, RoundTripOfThousandParticlesIsBitIdentical) {

@@ -15,6 +15,7 @@
 #include <filesystem>
 #include <memory>
 #include <string>
+#include <type_traits>
 #include <utility>
 #include <vector>
 
@@ -249,31 +250,28 @@ inline std::string read_string_attr(const Site& site, hid_t loc, const std::stri
   return read_string(site, attr.get(), false, "reading attribute " + where + name);
 }
 
-// A scalar integer attribute, read at 64 bits (any integer type in the file).
-inline int64_t read_int_attr(const Site& site, hid_t loc, const std::string& where,
-                             const char* name) {
+// A scalar integer attribute, read at 64 bits (any integer type in the file), signed or not.
+template <class T>
+T read_integer_attr(const Site& site, hid_t loc, const std::string& where, const char* name) {
+  static_assert(sizeof(T) == 8, "read at 64 bits");
   Hid attr = open_attr(site, loc, where, name);
   const std::string step = "reading attribute " + where + name;
   Hid file_type = site.own(H5Aget_type(attr.get()), H5Tclose, step);
   if (H5Tget_class(file_type.get()) != H5T_INTEGER) {
     site.fail("attribute " + where + name + " is not an integer");
   }
-  int64_t value = 0;
-  site.check(H5Aread(attr.get(), H5T_NATIVE_INT64, &value), step);
+  T value = 0;
+  site.check(H5Aread(attr.get(), std::is_signed_v<T> ? H5T_NATIVE_INT64 : H5T_NATIVE_UINT64, &value),
+             step);
   return value;
 }
-
+inline int64_t read_int_attr(const Site& site, hid_t loc, const std::string& where,
+                             const char* name) {
+  return read_integer_attr<int64_t>(site, loc, where, name);
+}
 inline uint64_t read_uint_attr(const Site& site, hid_t loc, const std::string& where,
                                const char* name) {
-  Hid attr = open_attr(site, loc, where, name);
-  const std::string step = "reading attribute " + where + name;
-  Hid file_type = site.own(H5Aget_type(attr.get()), H5Tclose, step);
-  if (H5Tget_class(file_type.get()) != H5T_INTEGER) {
-    site.fail("attribute " + where + name + " is not an integer");
-  }
-  uint64_t value = 0;
-  site.check(H5Aread(attr.get(), H5T_NATIVE_UINT64, &value), step);
-  return value;
+  return read_integer_attr<uint64_t>(site, loc, where, name);
 }
 
 // Checks the root attributes `format` and `format_version` that every silodyn file has.
