@@ -2,8 +2,10 @@
 #include <unistd.h>
 
 #include <chrono>
+#include <cerrno>
 #include <csignal>
 #include <cstdio>
+#include <cstring>
 #include <ctime>
 #include <filesystem>
 #include <iostream>
@@ -180,9 +182,27 @@ int run_study_command(const RunArgs& a) {
     out = "results/" + st.name + (o.shard_count > 1 ? ".shard-" + std::to_string(o.shard_index) + "-of-" + std::to_string(o.shard_count) : "") + ".h5";
     fs::create_directories("results");
   }
-  if (!fs::path(out).parent_path().empty() && !fs::is_directory(fs::path(out).parent_path())) {
-    std::cerr << "silodyn run: -o " << out << ": directory " << fs::path(out).parent_path().string() << " does not exist\n";
+  // Refuse an output we could not write before running anything: a study's results must not
+  // be computed only to be lost at the end.
+  const fs::path out_dir = fs::path(out).parent_path().empty() ? fs::path(".") : fs::path(out).parent_path();
+  if (!fs::is_directory(out_dir)) {
+    std::cerr << "silodyn run: -o " << out << ": directory " << out_dir.string() << " does not exist\n";
     return 2;
+  }
+  if (fs::is_directory(out)) {
+    std::cerr << "silodyn run: -o " << out << ": is a directory (allowed: a file path)\n";
+    return 2;
+  }
+  {
+    const fs::path probe = out_dir / (".silodyn-probe-" + std::to_string(getpid()));
+    std::FILE* f = std::fopen(probe.c_str(), "wb");
+    if (!f) {
+      std::cerr << "silodyn run: -o " << out << ": cannot write in " << out_dir.string() << " ("
+                << std::strerror(errno) << ")\n";
+      return 2;
+    }
+    std::fclose(f);
+    fs::remove(probe);
   }
   o.cache_dir = a.no_cache ? "" : (a.cache_dir.empty() ? study::BedCache::default_dir() : a.cache_dir);
   int mine = 0;
@@ -199,7 +219,16 @@ int run_study_command(const RunArgs& a) {
   progress.finish();
   rec.silodyn_version = SILODYN_VERSION;
   rec.created_utc = utc_now();
-  io::write_results(out, rec);
+  try {
+    io::write_results(out, rec);
+  } catch (const Error& e) {
+    // Keep the computed results somewhere rather than losing them.
+    const fs::path rescue = fs::temp_directory_path() / ("silodyn-" + st.name + "-" + std::to_string(getpid()) + ".h5");
+    std::cerr << "silodyn run: writing " << out << " failed: " << e.what() << "\n";
+    io::write_results(rescue.string(), rec);
+    std::cerr << "silodyn run: the results are in " << rescue.string() << " instead\n";
+    out = rescue.string();
+  }
   print_table(rec, std::cout);
   std::cout << "results: " << out << "\n";
   bool all_ok = true;
