@@ -3,7 +3,7 @@
 # the whole engine.
 include(GoogleTest)
 file(GLOB SILODYN_TEST_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/*_test.cpp)
-set(SILODYN_ALL_LIBS silodyn_study silodyn_scene silodyn_vehicle silodyn_cargo silodyn_io
+set(SILODYN_ALL_LIBS silodyn_study silodyn_scene silodyn_cosim silodyn_vehicle silodyn_cargo silodyn_io
     silodyn_dem silodyn_core)
 foreach(src ${SILODYN_TEST_SOURCES})
   get_filename_component(name ${src} NAME_WE)

@@ -80,17 +80,34 @@ class GranularCargo final : public CargoModel {
  public:
   // Takes the DEM system (its particles in DEM coordinates, origin at the tank's bounding-box
   // centre) and the position of the truck's tank origin O in DEM coordinates (the centre of
-  // the tank floor: ((lo.x + hi.x) / 2, (lo.y + hi.y) / 2, lo.z)).
-  GranularCargo(std::unique_ptr<dem::DemSystem> system, const Vec3& origin_in_dem_m);
+  // the tank floor: ((lo.x + hi.x) / 2, (lo.y + hi.y) / 2, lo.z)). With `lump_reference`,
+  // lumped() is the bed's rigid equivalent as it is now (mass, centre of mass, inertia) and
+  // step() returns only the difference between the granular wrench and that rigid
+  // equivalent's under the same kinematics (engine/cosim: the inertia split); without it,
+  // lumped() is empty and step() returns the whole wrench.
+  GranularCargo(std::unique_ptr<dem::DemSystem> system, const Vec3& origin_in_dem_m,
+                bool lump_reference = false);
   ~GranularCargo() override;
   std::string name() const override { return "granular"; }
-  MassProperties at_rest() const override;  // of the particles now, in T
-  // Runs round(dt / dt_dem) DEM steps (dt must be a whole multiple of the DEM step: Error
-  // otherwise) and returns their average wrench about O, in T. Throws dem::SimulationStopped.
+  MassProperties lumped() const override { return lump_ ? reference_ : MassProperties{}; }
+  MassProperties at_rest() const override { return reference_; }
+  MassProperties now() const;  // of the particles now, in T
+  // Runs round(dt / dt_dem) DEM steps under kin (dt must be a whole multiple of the DEM step:
+  // Error otherwise) and returns their average wrench about O, in T, minus the lumped part.
+  // Throws dem::SimulationStopped.
   Wrench step(const FrameKinematics& kin, double dt) override;
-  Wrench last_total_wrench() const override { return last_; }
-  // The DEM's output of the last sub-step, converted to T (cog and wrench about O).
-  Vec3 cog() const;  // m, in T
+  Wrench last_total_wrench() const override { return last_.total; }
+
+  struct MacroStep {
+    Wrench total;      // the cargo's whole wrench on the tank (about O, in T)
+    Wrench interface;  // total minus the lumped rigid equivalent's wrench (= total without lumping)
+  };
+  // The co-simulation's entry: DEM sub-steps over the macro step dt with the kinematics varying
+  // linearly from k_start (first sub-step) towards k_end (at the end of the macro step); the
+  // wrenches are averaged over the sub-steps (`average`) or taken from the last one.
+  MacroStep advance(const FrameKinematics& k_start, const FrameKinematics& k_end, double dt,
+                    bool average);
+  Vec3 cog() const;                            // m, in T, at the start of the last sub-step
   const dem::StepOutput& last_output() const;  // raw, DEM coordinates
   dem::DemSystem& system() { return *system_; }
   const dem::DemSystem& system() const { return *system_; }
@@ -100,7 +117,9 @@ class GranularCargo final : public CargoModel {
   FrameKinematics to_dem(const FrameKinematics& kin) const;
   std::unique_ptr<dem::DemSystem> system_;
   Vec3 origin_;  // O in DEM coordinates
-  Wrench last_;
+  bool lump_;
+  MassProperties reference_;
+  MacroStep last_;
   std::unique_ptr<dem::StepOutput> out_;
   uint64_t particle_steps_ = 0;
 };

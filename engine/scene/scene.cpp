@@ -241,7 +241,7 @@ void read_maneuver(const json& m, const std::string& ptr, ManeuverSpec& k, JsonR
 }
 
 void read_solver(const json& s, const std::string& ptr, SolverSpec& k, JsonReader& r) {
-  if (!r.object(s, ptr, {"dem_dt_s", "truck_dt_s", "macro_steps", "skin_fraction", "settle"})) return;
+  if (!r.object(s, ptr, {"dem_dt_s", "truck_dt_s", "macro_steps", "coupling", "skin_fraction", "settle"})) return;
   if (r.has(s, "dem_dt_s") && s.at("dem_dt_s").is_string()) {
     if (s.at("dem_dt_s") == "auto")
       k.dem_dt_auto = true;
@@ -254,6 +254,28 @@ void read_solver(const json& s, const std::string& ptr, SolverSpec& k, JsonReade
   k.truck_dt_s = r.number(s, ptr, "truck_dt_s", 1e-3, closed(1e-5, 1e-2));
   k.macro_steps = int(r.integer(s, ptr, "macro_steps", 1, 1, 1000));
   k.skin_fraction = r.number(s, ptr, "skin_fraction", 0.25, closed(0.01, 2));
+  if (r.has(s, "coupling")) {
+    const json& c = s.at("coupling");
+    const std::string cp = ptr + "/coupling";
+    if (r.object(c, cp, {"scheme", "input", "wrench", "inertia_split"})) {
+      cosim::CouplingSettings& cs = k.coupling;
+      cs.scheme = r.choice(c, cp, "scheme", "gauss_seidel", {"gauss_seidel", "jacobi"}) == "jacobi"
+                      ? cosim::Scheme::Jacobi
+                      : cosim::Scheme::GaussSeidel;
+      cs.input = r.choice(c, cp, "input", "hold", {"hold", "extrapolate"}) == "extrapolate"
+                     ? cosim::InputMode::Extrapolate
+                     : cosim::InputMode::Hold;
+      cs.wrench = r.choice(c, cp, "wrench", "average", {"average", "last"}) == "last"
+                      ? cosim::WrenchSample::Last
+                      : cosim::WrenchSample::Average;
+      if (r.has(c, "inertia_split")) {
+        if (c.at("inertia_split").is_boolean())
+          cs.inertia_split = c.at("inertia_split").get<bool>();
+        else
+          r.problem(cp + "/inertia_split", detail::found_text(c.at("inertia_split")), "true or false");
+      }
+    }
+  }
   if (r.has(s, "settle")) {
     const json& st = s.at("settle");
     const std::string sp = ptr + "/settle";
@@ -377,6 +399,10 @@ json scene_to_json(const Scene& s) {
   j["solver"] = {{"dem_dt_s", sv.dem_dt_auto ? json("auto") : json(sv.dem_dt_s)},
                  {"truck_dt_s", sv.truck_dt_s},
                  {"macro_steps", sv.macro_steps},
+                 {"coupling", {{"scheme", cosim::scheme_name(sv.coupling.scheme)},
+                               {"input", cosim::input_name(sv.coupling.input)},
+                               {"wrench", cosim::wrench_name(sv.coupling.wrench)},
+                               {"inertia_split", sv.coupling.inertia_split}}},
                  {"skin_fraction", sv.skin_fraction},
                  {"settle", {{"drag_rate_1_s", sv.settle.drag_rate},
                              {"min_time_s", sv.settle.min_time_s},

@@ -14,6 +14,7 @@
 #include <string>
 #include <vector>
 
+#include "cosim/cosim.hpp"
 #include "dem/dem.hpp"
 #include "vehicle/vehicle.hpp"
 
@@ -87,6 +88,7 @@ struct SolverSpec {
   bool dem_dt_auto = false;  // dt chosen at build time: dem::auto_dt of the stability limit
   double truck_dt_s = 1e-3;
   int macro_steps = 1;
+  cosim::CouplingSettings coupling;  // macro_steps is copied in by the builder
   double skin_fraction = 0.25;
   dem::SettleSpec settle;
 };

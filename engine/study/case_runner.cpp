@@ -6,6 +6,7 @@
 #include <optional>
 
 #include "cargo/cargo.hpp"
+#include "cosim/cosim.hpp"
 #include "study/study.hpp"
 
 namespace silodyn::study {
@@ -191,7 +192,8 @@ io::CaseRecord run_case(const Case& c, const CaseContext& ctx) {
     cargo::MassProperties rigid;
     if (s.cargo.model == CargoModelKind::Granular) {
       g.origin = scene::tank_origin_in_dem(*tank);
-      g.cargo = std::make_unique<cargo::GranularCargo>(std::make_unique<dem::DemSystem>(*tank, law, settings, *bed), g.origin);
+      g.cargo = std::make_unique<cargo::GranularCargo>(std::make_unique<dem::DemSystem>(*tank, law, settings, *bed),
+                                                       g.origin, s.solver.coupling.inertia_split);
       rec.particles = g.cargo->system().size();
       g.cog0 = g.cargo->at_rest().com_m;
       components.push_back("cargo:granular");
@@ -237,7 +239,8 @@ io::CaseRecord run_case(const Case& c, const CaseContext& ctx) {
       for (long n = 0; n < steps; ++n) {
         check_cancel();
         const double t = (n + 1) * h;  // the state after this step
-        const Wrench w = g.cargo->step(motion.at(n * h), h);
+        const FrameKinematics k = motion.at(n * h);
+        const Wrench w = g.cargo->advance(k, k, h, true).total;
         simulated = t;
         g.track();
         if ((n + 1) % every == 0 || n + 1 == steps) {
@@ -263,7 +266,14 @@ io::CaseRecord run_case(const Case& c, const CaseContext& ctx) {
         sc.rigid_cargo = rigid;
       } else {
         sc.cargo = vehicle::CargoKind::None;
-        if (g.cargo) static_extra = g.cargo->at_rest();
+      }
+      cosim::CouplingSettings coupling = s.solver.coupling;
+      coupling.macro_steps = s.solver.macro_steps;
+      if (g.cargo) {
+        const cosim::SessionCargo sc_cargo = cosim::session_cargo(*g.cargo, coupling);
+        sc.cargo = sc_cargo.kind;
+        sc.rigid_cargo = sc_cargo.lumped;
+        static_extra = sc_cargo.static_extra;
       }
       const double h = g.cargo ? s.solver.macro_steps * settings.dt : s.solver.truck_dt_s;
       sc.dt_s = h;
@@ -271,8 +281,21 @@ io::CaseRecord run_case(const Case& c, const CaseContext& ctx) {
       const char* mname[] = {"maneuver:braking", "maneuver:lane_change", "maneuver:steady_circle",
                              "maneuver:step_steer", "maneuver:tank_deceleration"};
       components.push_back(mname[int(s.maneuver.kind)]);
-      if (g.cargo) components.push_back("coupling:macro_steps=" + std::to_string(s.solver.macro_steps));
+      if (g.cargo) {
+        components.push_back("coupling:" + cosim::scheme_name(coupling.scheme) + ",macro_steps=" +
+                             std::to_string(coupling.macro_steps) + ",input=" + cosim::input_name(coupling.input) +
+                             ",wrench=" + cosim::wrench_name(coupling.wrench) +
+                             (coupling.inertia_split ? ",inertia_split" : ""));
+      }
       vehicle::ManeuverSession session(sc, s.maneuver.vehicle_maneuver(), static_extra);
+      std::optional<cosim::Coupler> coupler;
+      if (g.cargo) {
+        const double v0 = s.maneuver.kind == ManeuverKind::Braking ? s.maneuver.braking.v0_m_s : 20.0;
+        const double energy_scale =
+            g.cargo->at_rest().mass_kg * (0.5 * std::max(v0, 1.0) * std::max(v0, 1.0) +
+                                          kStandardGravity * (tank->hi.z() - tank->lo.z()));
+        coupler.emplace(session, *g.cargo, coupling, energy_scale);
+      }
       const long every = steps_per(s.outputs.interval_s, h);
       const long snap_every = s.outputs.snapshots_interval_s > 0 && g.cargo ? steps_per(s.outputs.snapshots_interval_s, h) : 0;
       const long progress_every = std::max(1L, std::lround(s.maneuver.max_time_s() / h / 100));
@@ -341,11 +364,14 @@ io::CaseRecord run_case(const Case& c, const CaseContext& ctx) {
       bool recorded_last = false;
       while (!session.done()) {
         check_cancel();
-        if (g.cargo) {
-          w = g.cargo->step(session.tank_kinematics(), h);  // cargo first, then the truck
+        bool more;
+        if (coupler) {
+          more = coupler->step();
+          w = coupler->cargo_wrench();  // the cargo's whole wrench, for output
           g.track();
+        } else {
+          more = session.step(h, w);
         }
-        const bool more = session.step(h, w);
         ++n;
         simulated = n * h;
         recorded_last = n % every == 0;

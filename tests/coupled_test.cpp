@@ -1,0 +1,238 @@
+// The coupled truck and granular cargo (engine/cosim through the study runner): momentum
+// conservation, stability over cargo-to-truck mass ratios, convergence in the macro step,
+// and granular against rigid cargo where physics says how they must compare.
+#include <gtest/gtest.h>
+
+#include <fstream>
+
+#include "cosim/cosim.hpp"
+#include "study/study.hpp"
+
+using namespace silodyn;
+using nlohmann::json;
+
+namespace {
+
+json paper_truck() {
+  std::ifstream in(std::string(SILODYN_SOURCE_DIR) + "/studies/vehicles/paper_truck.json");
+  return json::parse(in);
+}
+
+// A small granular braking scene: `particles` coarse spheres carrying `mass_kg` in the
+// 1-compartment box (density chosen so the bed has the given mass).
+json make_scene(int particles, double mass_kg, double speed, double front_Nm, double rear_Nm) {
+  const double r = 0.11;
+  const double density = mass_kg / (particles * 4.0 / 3.0 * kPi * r * r * r);
+  json s = {{"tank", {{"preset", "box-1"}}},
+            {"cargo", {{"model", "granular"}, {"particles", particles},
+                       {"material", {{"radius_m", r}, {"density_kg_m3", density}, {"radius_spread", 0.05}}}}},
+            {"maneuver", {{"type", "braking"}, {"speed_m_s", speed},
+                          {"brake_torque_Nm", {{"front", front_Nm}, {"rear", rear_Nm}}}, {"max_time_s", 8}}},
+            {"outputs", {{"interval_s", 0.01}}}};
+  // Coarse particles: stiffness and damping scaled with the particle mass against the paper's
+  // (0.94 kg) keep the paper's contact frequency and damping ratio (the same dt = 1e-4 s
+  // resolves a contact) and its static overlap relative to the radius or smaller.
+  const double scale = std::max(1.0, density * 4.0 / 3.0 * kPi * r * r * r / 0.94);
+  s["cargo"]["material"]["k_n_N_m"] = 1.12e5 * scale;
+  s["cargo"]["material"]["k_t_N_m"] = 1.12e5 * scale;
+  s["cargo"]["material"]["c_n_Ns_m"] = 0.7 * scale;
+  s["cargo"]["material"]["c_t_Ns_m"] = 0.7 * scale;
+  return s;
+}
+
+io::CaseRecord run(const json& sc, study::BedCache& beds) {
+  const study::Study st = study::read_study({{"name", "t"}, {"base", sc}}, scene::ReadContext{});
+  return study::run_case(st.cases[0], {&beds, nullptr, {}});
+}
+
+double metric(const io::CaseRecord& c, const std::string& name) {
+  for (const auto& m : c.metrics)
+    if (m.name == name) return m.value;
+  ADD_FAILURE() << c.name << ": no metric " << name;
+  return NAN;
+}
+
+const std::vector<double>& series(const io::CaseRecord& c, const std::string& g, const std::string& n) {
+  for (const auto& s : c.series)
+    if (s.group == g && s.name == n) return s.values;
+  throw std::runtime_error("no series " + g + "/" + n);
+}
+
+}  // namespace
+
+// Brakes off, no drag, no rolling resistance, level road: the only horizontal forces on the
+// truck-plus-cargo system are the tyres', which carry only what the wheels' spin changes
+// need. So truck momentum + wheel spin momentum (J omega / r) + the cargo's momentum stay
+// constant while the cargo, thrown forward at 1 m/s relative to the tank, sloshes.
+TEST(Coupled, MomentumOfTruckPlusCargoIsConservedWhileTheCargoSloshes) {
+  json truck = paper_truck();
+  truck["aero"]["drag_area_m2"] = 0.0;
+  truck["tyre"]["rolling_resistance"] = 0.0;
+  const vehicle::TruckParams tp = vehicle::truck_from_json(truck);
+  json sc = make_scene(150, 4700, 10, 0, 0);
+  sc["vehicle"] = truck;
+  const study::Study st = study::read_study({{"name", "m"}, {"base", sc}}, scene::ReadContext{});
+  const scene::Scene& s = st.cases[0].scene;
+  const dem::Tank tank = scene::build_tank(s.tank);
+  study::BedCache beds;
+  std::string source;
+  dem::DemSettings settings;
+  dem::Bed bed = beds.get(tank, scene::fill_spec(s.cargo), s.cargo.material.law, s.solver.settle, settings, source);
+  for (auto& vx : bed.vx) vx = 1.0;  // the whole bed moves forward relative to the tank
+  cosim::CouplingSettings cs;
+  cargo::GranularCargo cargo(std::make_unique<dem::DemSystem>(tank, s.cargo.material.law, settings, bed),
+                             scene::tank_origin_in_dem(tank), cs.inertia_split);
+  vehicle::Scenario scn;
+  scn.truck = tp;
+  scn.record = false;
+  scn.dt_s = settings.dt;
+  const cosim::SessionCargo sc_cargo = cosim::session_cargo(cargo, cs);
+  scn.cargo = sc_cargo.kind;
+  scn.rigid_cargo = sc_cargo.lumped;
+  vehicle::BrakingManeuver m{10.0, 0.0, 0.0, 1.5};
+  vehicle::ManeuverSession session(scn, m, sc_cargo.static_extra);
+  cosim::Coupler coupler(session, cargo, cs, 1e6);
+  const double m_c = cargo.at_rest().mass_kg;
+  const auto momentum = [&] {
+    const vehicle::Truck& t = session.truck();
+    double spin = 0;
+    for (int k = 0; k < vehicle::kWheels; ++k) {
+      const auto& tyre = k < 2 ? tp.front.tyre : tp.rear.tyre;
+      spin += tyre.spin_inertia_kg_m2 * tyre.tyres_per_wheel * t.wheels()[k].omega / t.wheels()[k].loaded_radius;
+    }
+    double rel = 0;  // cargo momentum relative to the tank, x
+    const dem::DemSystem& d = cargo.system();
+    for (uint32_t i = 0; i < d.size(); ++i) rel += m_c / d.size() * d.velocity(i).x();
+    // Without the inertia split the truck's mass excludes the cargo: the cargo's momentum is
+    // m_c (velocity of the tank origin) + its momentum relative to the tank.
+    const Vec3 v_o = t.velocity_B() + t.omega_B().cross(tp.tank_origin_m);
+    return spin + rel + (cs.inertia_split ? 0.0 : m_c * v_o.x());
+  };
+  // The truck's momentum from its whole centre of mass (lumped cargo included), by central
+  // differences over two macro steps.
+  const double h = coupler.macro_step();
+  double x_prev = session.truck().whole_com_W().x(), other_prev = 0;
+  for (int k = 0; k < 200; ++k) {  // let the tyres' transient pass (20 ms)
+    coupler.step();
+    other_prev = momentum();
+    x_prev = session.truck().whole_com_W().x();
+  }
+  double x_mid = x_prev, p0 = NAN, worst = 0;
+  coupler.step();
+  double other_mid = momentum();
+  x_mid = session.truck().whole_com_W().x();
+  while (coupler.step()) {
+    const double x_next = session.truck().whole_com_W().x();
+    const double p = session.truck().total_mass() * (x_next - x_prev) / (2 * h) + other_mid;
+    if (std::isnan(p0)) p0 = p;
+    worst = std::max(worst, std::abs(p - p0));
+    x_prev = x_mid;
+    x_mid = x_next;
+    other_mid = momentum();
+  }
+  (void)other_prev;
+  // The cargo's momentum relative to the tank is m_c x 1 m/s = 4700 kg m/s at the start and
+  // goes into the truck when the bed hits the front wall; conservation to 3 % of it.
+  EXPECT_LT(worst, 0.03 * m_c * 1.0) << "p0 = " << p0;
+  EXPECT_GT(session.truck().time(), 1.4);
+}
+
+// Default coupling (Gauss-Seidel, hold, average, macro step = DEM step) for cargo-to-truck
+// mass ratios 0 to 3: every case brakes to a stop without the coupling guard tripping. At
+// ratio 3, Jacobi with a 10-step macro step is unstable, and the guard stops it with a message
+// naming the fix instead of producing garbage; so is the inertia split.
+TEST(Coupled, StableForMassRatiosUpToThreeAndUnstableSettingsAreStopped) {
+  study::BedCache beds;
+  const double truck_mass = 10310.0;
+  for (double ratio : {0.0, 0.5, 1.0, 3.0}) {
+    json sc = make_scene(100, std::max(1.0, ratio * truck_mass), 8, 13000, 6500);
+    if (ratio == 0.0) sc["cargo"] = {{"model", "none"}};
+    const io::CaseRecord c = run(sc, beds);
+    EXPECT_EQ(c.status, "ok") << "mass ratio " << ratio << ": " << c.error;
+    if (c.status == "ok") {
+      EXPECT_GT(metric(c, "stopping_distance"), 0.0);
+    }
+  }
+  json sc = make_scene(100, 3.0 * truck_mass, 8, 13000, 6500);
+  sc["solver"] = {{"coupling", {{"scheme", "jacobi"}}}, {"macro_steps", 10}};
+  io::CaseRecord c = run(sc, beds);
+  EXPECT_EQ(c.status, "failed");
+  EXPECT_NE(c.error.find("unstable"), std::string::npos) << c.error;
+  EXPECT_NE(c.error.find("gauss_seidel"), std::string::npos) << c.error;
+  sc["solver"] = {{"coupling", {{"inertia_split", true}}}};
+  c = run(sc, beds);
+  EXPECT_EQ(c.status, "failed");
+  EXPECT_NE(c.error.find("inertia_split false"), std::string::npos) << c.error;
+}
+
+// Macro steps of 1, 2, 5, 10 DEM steps: the stopping distance and the cargo's forward shift
+// approach the n = 1 result as H shrinks (errors shrink monotonically, and n = 2 is within
+// 1 % of n = 1 for the distance).
+TEST(Coupled, MacroStepConvergesTowardTheSingleStepResult) {
+  study::BedCache beds;
+  std::vector<double> dist, shift;
+  for (int n : {1, 2, 5, 10}) {
+    json sc = make_scene(120, 4700, 8, 16000, 8000);
+    sc["solver"] = {{"macro_steps", n}};
+    const io::CaseRecord c = run(sc, beds);
+    ASSERT_EQ(c.status, "ok") << c.error;
+    dist.push_back(metric(c, "stopping_distance"));
+    shift.push_back(metric(c, "cargo_cog_x_shift"));
+  }
+  EXPECT_LT(std::abs(dist[1] - dist[0]), 0.01 * dist[0]);
+  EXPECT_LE(std::abs(dist[2] - dist[0]), std::abs(dist[3] - dist[0]) + 1e-3 * dist[0]);
+  EXPECT_LT(std::abs(shift[3] - shift[0]), 0.25 * std::abs(shift[0]) + 0.01);
+}
+
+// Gentle braking (0.2 g, below the bed's friction limit): granular and rigid agree closely.
+// Load case 3 with one compartment (above it): the granular cargo moves forward and the rear
+// normal load in steady braking drops more than with the rigid cargo. A baffle reduces the
+// forward shift in the same case.
+TEST(Coupled, GranularMatchesRigidBelowTheFrictionLimitAndSurgesAboveIt) {
+  study::BedCache beds;
+  const auto pair = [&](json sc) {
+    const io::CaseRecord g = run(sc, beds);
+    sc["cargo"]["model"] = "rigid";
+    const io::CaseRecord r = run(sc, beds);
+    EXPECT_EQ(g.status, "ok") << g.error;
+    EXPECT_EQ(r.status, "ok") << r.error;
+    return std::make_pair(g, r);
+  };
+  // ~0.2 g: half of LC1's torques.
+  auto [g1, r1] = pair(make_scene(200, 4700, 8, 5000, 2500));
+  EXPECT_NEAR(metric(g1, "stopping_distance"), metric(r1, "stopping_distance"), 0.01 * metric(r1, "stopping_distance"));
+  EXPECT_LT(std::abs(metric(g1, "cargo_cog_x_shift")), 0.03);
+  // LC3, one compartment.
+  auto [g3, r3] = pair(make_scene(200, 4700, 12, 16000, 8000));
+  EXPECT_GT(metric(g3, "cargo_cog_x_shift"), 0.1);
+  // Steady rear load: mean over the last second before the stop, rear wheels (columns 2, 3).
+  const auto steady_rear = [](const io::CaseRecord& c) {
+    const auto& fz = series(c, "wheels", "Fz");
+    const size_t rows = fz.size() / 4, from = rows > 150 ? rows - 150 : 0, to = rows > 50 ? rows - 50 : rows;
+    double sum = 0;
+    for (size_t i = from; i < to; ++i) sum += fz[4 * i + 2] + fz[4 * i + 3];
+    return sum / double(to - from);
+  };
+  EXPECT_LT(steady_rear(g3), steady_rear(r3) - 500.0);
+  json baffled = make_scene(200, 4700, 12, 16000, 8000);
+  baffled["tank"] = {{"preset", "box-2"}};
+  const io::CaseRecord b3 = run(baffled, beds);
+  ASSERT_EQ(b3.status, "ok") << b3.error;
+  EXPECT_LT(metric(b3, "cargo_cog_x_shift"), 0.5 * metric(g3, "cargo_cog_x_shift"));
+}
+
+// A jammed bed (friction 10 between particles and on the walls) in gentle braking behaves
+// like the rigid cargo: same stopping distance within 0.5 %, same rear load within 2 %.
+TEST(Coupled, JammedGranularCargoGivesTheRigidResult) {
+  study::BedCache beds;
+  json sc = make_scene(200, 4700, 8, 5000, 2500);
+  sc["cargo"]["material"]["mu"] = 10.0;
+  sc["cargo"]["material"]["mu_wall"] = 10.0;
+  const io::CaseRecord g = run(sc, beds);
+  sc["cargo"]["model"] = "rigid";
+  const io::CaseRecord r = run(sc, beds);
+  ASSERT_EQ(g.status, "ok") << g.error;
+  ASSERT_EQ(r.status, "ok") << r.error;
+  EXPECT_NEAR(metric(g, "stopping_distance"), metric(r, "stopping_distance"), 0.005 * metric(r, "stopping_distance"));
+  EXPECT_NEAR(metric(g, "min_rear_normal_load"), metric(r, "min_rear_normal_load"), 0.02 * metric(r, "min_rear_normal_load"));
+}
