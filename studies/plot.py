@@ -285,6 +285,7 @@ def main(argv=None):
     parser.add_argument("result", type=Path, help="results file written by silodyn run / merge")
     parser.add_argument("-o", "--outdir", type=Path, help="output directory (default: <stem>_plots/ beside RESULT)")
     parser.add_argument("--cases", default="*", help="fnmatch pattern of the case names to plot (default: all)")
+    parser.add_argument("--no-per-case", action="store_true", help="only the comparison and metric figures")
     args = parser.parse_args(argv)
     if not args.result.is_file():
         fail(f"{args.result}: no such file")
@@ -312,7 +313,7 @@ def main(argv=None):
         for c in cases:
             if c.t is None or len(c.t) == 0:
                 print(f"note: skipping {c.name} ({c.status}{': ' + c.error if c.error else ''}): no time series")
-            elif plot_case(c, outdir):
+            elif args.no_per_case or plot_case(c, outdir):
                 plotted.append(c)
         for maneuver in dict.fromkeys(c.maneuver for c in plotted):
             plot_compare(maneuver, [c for c in plotted if c.maneuver == maneuver], outdir)

@@ -1,0 +1,25 @@
+#!/usr/bin/env bash
+# Regenerates the result tables' data and the figures in studies/figures/ that
+# studies/README.md shows: runs both paper studies (about 15 min on a 2-core machine) and
+# draws the comparison and metric figures with studies/plot.py.
+#   studies/make_figures.sh [SILODYN]     (default: build/bin/silodyn)
+set -euo pipefail
+here="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+cd "$here"
+silodyn="${1:-build/bin/silodyn}"
+mkdir -p results studies/figures
+"$silodyn" run studies/paper_braking.json -o results/paper-braking.h5 --progress none
+"$silodyn" run studies/paper_lane_change.json -o results/paper-lane-change.h5 --progress none
+for lc in LC1 LC2 LC3; do
+  /usr/bin/python3 studies/plot.py results/paper-braking.h5 --no-per-case --cases "$lc-*" -o "results/plots-braking-$lc"
+  cp "results/plots-braking-$lc/compare_braking.png" "studies/figures/braking-$lc.png"
+done
+/usr/bin/python3 studies/plot.py results/paper-braking.h5 --no-per-case -o results/plots-braking
+cp results/plots-braking/metrics.png studies/figures/braking-metrics.png
+for v in v20 v15; do
+  /usr/bin/python3 studies/plot.py results/paper-lane-change.h5 --no-per-case --cases "$v-*" -o "results/plots-lane-$v"
+  cp "results/plots-lane-$v/compare_lane_change.png" "studies/figures/lane-change-$v.png"
+done
+/usr/bin/python3 studies/plot.py results/paper-lane-change.h5 --no-per-case -o results/plots-lane
+cp results/plots-lane/metrics.png studies/figures/lane-change-metrics.png
+echo "figures in studies/figures/"
