@@ -111,24 +111,6 @@ StudyRecord shard_of(const StudyRecord& whole, int i, int n) {
   return s;
 }
 
-// Runs `f`, which must throw silodyn::Error whose message contains every one of `parts`,
-// without printing anything to stderr.
-void expect_error(const std::function<void()>& f, std::initializer_list<std::string> parts) {
-  testing::internal::CaptureStderr();
-  bool threw = false;
-  try {
-    f();
-  } catch (const Error& e) {
-    threw = true;
-    const std::string what = e.what();
-    for (const auto& part : parts) {
-      EXPECT_NE(what.find(part), std::string::npos) << "\"" << part << "\" not in: " << what;
-    }
-  }
-  EXPECT_TRUE(threw) << "no silodyn::Error thrown";
-  EXPECT_EQ(testing::internal::GetCapturedStderr(), "");
-}
-
 std::vector<std::string> list_dir(const fs::path& dir) {
   std::vector<std::string> names;
   for (const auto& entry : fs::directory_iterator(dir)) names.push_back(entry.path().filename());

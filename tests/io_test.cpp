@@ -77,25 +77,6 @@ void expect_identical(const Bed& a, const Bed& b) {
   EXPECT_EQ(a.key, b.key);
 }
 
-// Runs `f`, which must throw silodyn::Error whose message contains every one of `parts`.
-// Also checks that nothing was printed to stderr (HDF5's automatic error printing is off).
-void expect_error(const std::function<void()>& f, std::initializer_list<std::string> parts) {
-  testing::internal::CaptureStderr();
-  bool threw = false;
-  try {
-    f();
-  } catch (const Error& e) {
-    threw = true;
-    const std::string what = e.what();
-    for (const auto& part : parts) {
-      EXPECT_NE(what.find(part), std::string::npos) << "\"" << part << "\" not in: " << what;
-    }
-  }
-  const std::string printed = testing::internal::GetCapturedStderr();
-  EXPECT_TRUE(threw) << "no silodyn::Error thrown";
-  EXPECT_EQ(printed, "");
-}
-
 std::vector<std::string> list_dir(const fs::path& dir) {
   std::vector<std::string> names;
   for (const auto& entry : fs::directory_iterator(dir)) names.push_back(entry.path().filename());
