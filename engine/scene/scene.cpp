@@ -437,6 +437,17 @@ double ManeuverSpec::max_time_s() const {
   return 0.0;
 }
 
+double ManeuverSpec::initial_speed_m_s() const {
+  switch (kind) {
+    case ManeuverKind::Braking: return braking.v0_m_s;
+    case ManeuverKind::LaneChange: return lane_change.speed_m_s;
+    case ManeuverKind::SteadyCircle: return circle.speed_m_s;
+    case ManeuverKind::StepSteer: return step_steer.speed_m_s;
+    case ManeuverKind::TankDeceleration: return 0.0;
+  }
+  return 0.0;
+}
+
 bool Scene::needs_dem() const {
   return cargo.model == CargoModelKind::Granular ||
          (cargo.model == CargoModelKind::Rigid && cargo.rigid_from_settled_bed);

@@ -81,6 +81,7 @@ struct ManeuverSpec {
   bool has_truck() const { return kind != ManeuverKind::TankDeceleration; }
   vehicle::Maneuver vehicle_maneuver() const;  // for the truck maneuvers
   double max_time_s() const;                   // upper bound of the simulated time
+  double initial_speed_m_s() const;            // the truck's speed at t = 0 (0: no truck)
 };
 
 struct SolverSpec {

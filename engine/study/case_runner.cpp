@@ -147,249 +147,297 @@ struct Granular {
 
 long steps_per(double interval, double h) { return std::max(1L, std::lround(interval / h)); }
 
+// The series every granular or rigid cargo records (cog and wrench), and the granular extras.
+struct CargoSeries {
+  io::Series* cog = nullptr;
+  io::Series* wrench = nullptr;
+  io::Series* ke = nullptr;
+  io::Series* contacts = nullptr;
+  CargoSeries(Recorder& out, bool any_cargo, bool granular) {
+    if (any_cargo) {
+      cog = &out.add("cargo", "cog", "m", "cargo centre of mass, tank frame", {"x", "y", "z"});
+      wrench = &out.add("cargo", "wrench", "N, N m", "cargo on the tank about the tank origin",
+                        {"Fx", "Fy", "Fz", "Mx", "My", "Mz"});
+    }
+    if (granular) {
+      ke = &out.add("cargo", "kinetic_energy", "J", "cargo kinetic energy relative to the tank");
+      contacts = &out.add("cargo", "contacts", "1", "particle-particle and particle-wall contacts");
+    }
+  }
+  void record(const Vec3& cg, const Wrench& w, const dem::StepOutput* o) {
+    if (cog) {
+      cog->values.insert(cog->values.end(), {cg.x(), cg.y(), cg.z()});
+      wrench->values.insert(wrench->values.end(), {w.force.x(), w.force.y(), w.force.z(), w.torque.x(),
+                                                  w.torque.y(), w.torque.z()});
+    }
+    if (ke && o) {
+      ke->values.push_back(o->kinetic_energy);
+      contacts->values.push_back(double(o->pair_contacts + o->wall_contacts));
+    }
+  }
+};
+
+// The vehicle and wheel series of schemas/results.md.
+struct TruckSeries {
+  io::Series &pos, &speed, &acc, &att, &yaw_rate, &steer, &fz, &fx, &fy, &omega, &slip, &brake;
+  explicit TruckSeries(Recorder& out)
+      : pos(out.add("vehicle", "position", "m", "x, y of the chassis reference point, world", {"x", "y"})),
+        speed(out.add("vehicle", "speed", "m/s", "forward speed in the road plane")),
+        acc(out.add("vehicle", "acceleration", "m/s^2", "longitudinal, lateral acceleration of the centre of mass",
+                    {"longitudinal", "lateral"})),
+        att(out.add("vehicle", "attitude", "rad", "roll, pitch, yaw (ISO 8855 z-y-x)", {"roll", "pitch", "yaw"})),
+        yaw_rate(out.add("vehicle", "yaw_rate", "rad/s", "yaw rate of the sprung body")),
+        steer(out.add("vehicle", "steer", "rad", "road-wheel steer angle")),
+        fz(out.add("wheels", "Fz", "N", "normal load", kWheelColumns)),
+        fx(out.add("wheels", "Fx", "N", "longitudinal tyre force", kWheelColumns)),
+        fy(out.add("wheels", "Fy", "N", "lateral tyre force", kWheelColumns)),
+        omega(out.add("wheels", "omega", "rad/s", "wheel spin rate", kWheelColumns)),
+        slip(out.add("wheels", "slip_x", "1", "longitudinal slip", kWheelColumns)),
+        brake(out.add("wheels", "brake_torque", "N m", "torque transmitted by the brake", kWheelColumns)) {}
+  void record(const vehicle::Truck& tr) {
+    const Vec3 p = tr.position_W(), a = tr.attitude();
+    pos.values.insert(pos.values.end(), {p.x(), p.y()});
+    speed.values.push_back(tr.forward_speed());
+    acc.values.insert(acc.values.end(), {tr.longitudinal_accel(), tr.lateral_accel()});
+    att.values.insert(att.values.end(), {a.x(), a.y(), a.z()});
+    yaw_rate.values.push_back(tr.omega_B().z());
+    steer.values.push_back(tr.steer());
+    for (int k = 0; k < vehicle::kWheels; ++k) {
+      const auto& wo = tr.wheels()[k];
+      fz.values.push_back(wo.Fz);
+      fx.values.push_back(wo.Fx);
+      fy.values.push_back(wo.Fy);
+      omega.values.push_back(wo.omega);
+      slip.values.push_back(wo.slip_x);
+      brake.values.push_back(wo.brake_torque);
+    }
+  }
+};
+
+// What the builder made for a case: only the parts its scene needs.
+struct Parts {
+  std::optional<dem::Tank> tank;
+  dem::DemSettings settings;
+  Granular g;                  // g.cargo set for granular cargo
+  cargo::MassProperties rigid;  // rigid cargo's mass properties (in T)
+  json components = json::array();
+};
+
+Parts build_parts(const scene::Scene& s, const CaseContext& ctx, io::CaseRecord& rec) {
+  Parts p;
+  const dem::ContactLaw& law = s.cargo.material.law;
+  p.settings.dt = scene::dem_dt(s);
+  p.settings.skin_fraction = s.solver.skin_fraction;
+  std::optional<dem::Bed> bed;
+  if (s.needs_dem()) {
+    p.tank = scene::build_tank(s.tank);
+    std::vector<std::string> kinds;
+    for (const auto& e : p.tank->elements) {
+      const std::string k = wall_kind_name(e.kind);
+      if (std::find(kinds.begin(), kinds.end(), k) == kinds.end()) kinds.push_back(k);
+    }
+    for (const auto& k : kinds) p.components.push_back(k);
+    if (s.solver.dem_dt_auto) p.components.push_back("dem:auto_dt=" + format_number(p.settings.dt, 4));
+    std::string source;
+    BedCache local;
+    bed = (ctx.beds ? *ctx.beds : local).get(*p.tank, scene::fill_spec(s.cargo), law, s.solver.settle, p.settings, source);
+    // Where the bed came from (memory, disk, settled now) depends on the run, not on the case:
+    // it is not a component (shards must merge into the single run's file).
+    p.components.push_back("bed:settled");
+  }
+  if (s.cargo.model == CargoModelKind::Granular) {
+    p.g.origin = scene::tank_origin_in_dem(*p.tank);
+    p.g.cargo = std::make_unique<cargo::GranularCargo>(std::make_unique<dem::DemSystem>(*p.tank, law, p.settings, *bed),
+                                                       p.g.origin, s.solver.coupling.inertia_split);
+    rec.particles = p.g.cargo->system().size();
+    p.g.cog0 = p.g.cargo->at_rest().com_m;
+    p.components.push_back("cargo:granular");
+    p.components.push_back(law.model == dem::NormalModel::Hertz ? "dem:hertz" : "dem:linear");
+    if (law.tangential()) p.components.push_back("dem:tangential_history");
+    if (law.rolling()) p.components.push_back("dem:rolling_resistance");
+    if (s.outputs.snapshots_interval_s > 0) p.components.push_back("snapshots");
+  } else if (s.cargo.model == CargoModelKind::Rigid && s.cargo.rigid_from_settled_bed) {
+    const dem::MassProperties m = dem::DemSystem(*p.tank, law, p.settings, *bed).mass_properties();
+    p.rigid = {m.mass, m.cog - scene::tank_origin_in_dem(*p.tank), m.inertia_cog};
+    p.components.push_back("cargo:rigid(settled_bed)");
+  } else if (s.cargo.model == CargoModelKind::Rigid) {
+    const dem::Tank t = scene::build_tank(s.tank);
+    const Vec3 size = t.hi - t.lo;
+    p.rigid = cargo::settled_box_load(s.cargo.mass_kg, 1500.0, size.x(), size.y(), Vec3::Zero());
+    p.components.push_back("cargo:rigid(uniform_fill)");
+  } else {
+    p.components.push_back("cargo:none");
+  }
+  return p;
+}
+
+// The running state shared by both kinds of maneuver.
+struct RunState {
+  const CaseContext& ctx;
+  Recorder out;
+  std::vector<double> time;
+  double simulated = 0;  // maneuver time reached, also when the case fails
+  double dem_run_s = 0;  // wall time of the maneuver loop
+  void check_cancel() const {
+    if (ctx.cancel && ctx.cancel->load(std::memory_order_relaxed)) throw Cancelled{};
+  }
+};
+
+// No truck: the tank follows a prescribed braking deceleration (DEM benchmarks).
+void run_tank_deceleration(const scene::Scene& s, Parts& p, RunState& run) {
+  p.components.push_back("maneuver:tank_deceleration");
+  Granular& g = p.g;
+  const auto& td = s.maneuver.tank_deceleration;
+  const auto motion = vehicle::PrescribedTankMotion::braking(td.deceleration_g * kStandardGravity, td.ramp_s, td.duration_s);
+  const double h = p.settings.dt;
+  const long steps = std::lround(td.duration_s / h), every = steps_per(s.outputs.interval_s, h);
+  const long snap_every = s.outputs.snapshots_interval_s > 0 ? steps_per(s.outputs.snapshots_interval_s, h) : 0;
+  CargoSeries cargo_out(run.out, true, true);
+  if (snap_every) g.snapshot(0.0);
+  const auto t_run = std::chrono::steady_clock::now();
+  for (long n = 0; n < steps; ++n) {
+    run.check_cancel();
+    const double t = (n + 1) * h;  // the state after this step
+    const FrameKinematics k = motion.at(n * h);
+    const Wrench w = g.cargo->advance(k, k, h, true).total;
+    run.simulated = t;
+    g.track();
+    if ((n + 1) % every == 0 || n + 1 == steps) {
+      run.time.push_back(t);
+      cargo_out.record(g.cargo->cog(), w, &g.cargo->last_output());
+    }
+    if (snap_every && (n + 1) % snap_every == 0) g.snapshot(t);
+    if (run.ctx.on_progress && n % std::max(1L, steps / 100) == 0) run.ctx.on_progress(t);
+  }
+  run.dem_run_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t_run).count();
+}
+
+// A truck maneuver, with the cargo lumped (rigid), absent, or coupled (granular).
+void run_truck_maneuver(const scene::Scene& s, const std::string& name, Parts& p, RunState& run,
+                        io::CaseRecord& rec) {
+  Granular& g = p.g;
+  vehicle::Scenario sc;
+  sc.truck = s.truck;
+  sc.record = false;
+  sc.cargo = s.cargo.model == CargoModelKind::Rigid ? vehicle::CargoKind::Rigid : vehicle::CargoKind::None;
+  sc.rigid_cargo = p.rigid;
+  cargo::MassProperties static_extra;
+  cosim::CouplingSettings coupling = s.solver.coupling;
+  coupling.macro_steps = s.solver.macro_steps;
+  if (g.cargo) {
+    const cosim::SessionCargo sc_cargo = cosim::session_cargo(*g.cargo, coupling);
+    sc.cargo = sc_cargo.kind;
+    sc.rigid_cargo = sc_cargo.lumped;
+    static_extra = sc_cargo.static_extra;
+  }
+  const double h = g.cargo ? coupling.macro_steps * p.settings.dt : s.solver.truck_dt_s;
+  sc.dt_s = h;
+  p.components.push_back("truck");
+  const char* mname[] = {"maneuver:braking", "maneuver:lane_change", "maneuver:steady_circle",
+                         "maneuver:step_steer", "maneuver:tank_deceleration"};
+  p.components.push_back(mname[int(s.maneuver.kind)]);
+  if (g.cargo)
+    p.components.push_back("coupling:" + cosim::scheme_name(coupling.scheme) + ",macro_steps=" +
+                           std::to_string(coupling.macro_steps) + ",input=" + cosim::input_name(coupling.input) +
+                           ",wrench=" + cosim::wrench_name(coupling.wrench) +
+                           (coupling.inertia_split ? ",inertia_split" : ""));
+  vehicle::ManeuverSession session(sc, s.maneuver.vehicle_maneuver(), static_extra);
+  std::optional<cosim::Coupler> coupler;
+  if (g.cargo) {
+    const double v0 = std::max(1.0, s.maneuver.initial_speed_m_s());
+    const double energy_scale = g.cargo->at_rest().mass_kg *
+                                (0.5 * v0 * v0 + kStandardGravity * (p.tank->hi.z() - p.tank->lo.z()));
+    coupler.emplace(session, *g.cargo, coupling, energy_scale);
+  }
+  const long every = steps_per(s.outputs.interval_s, h);
+  const long snap_every = s.outputs.snapshots_interval_s > 0 && g.cargo ? steps_per(s.outputs.snapshots_interval_s, h) : 0;
+  const long progress_every = std::max(1L, std::lround(s.maneuver.max_time_s() / h / 100));
+  TruckSeries truck_out(run.out);
+  CargoSeries cargo_out(run.out, s.cargo.model != CargoModelKind::None, bool(g.cargo));
+  Wrench w;  // the cargo's whole wrench on the tank over the last step, for output
+  const auto record = [&](double t) {
+    const vehicle::Truck& tr = session.truck();
+    run.time.push_back(t);
+    truck_out.record(tr);
+    if (g.cargo)
+      cargo_out.record(g.cargo->cog(), w, &g.cargo->last_output());
+    else
+      cargo_out.record(p.rigid.com_m, cargo::RigidCargo::inertial_wrench(p.rigid, tr.tank_kinematics()), nullptr);
+  };
+  if (snap_every) g.snapshot(0.0);
+  const auto t_run = std::chrono::steady_clock::now();
+  long n = 0;
+  bool recorded_last = false;
+  while (!session.done()) {
+    run.check_cancel();
+    bool more;
+    if (coupler) {
+      more = coupler->step();
+      w = coupler->cargo_wrench();
+      g.track();
+    } else {
+      more = session.step(h, w);
+    }
+    ++n;
+    run.simulated = n * h;
+    recorded_last = n % every == 0;
+    if (recorded_last) record(n * h);
+    if (snap_every && n % snap_every == 0) g.snapshot(n * h);
+    if (run.ctx.on_progress && n % progress_every == 0) run.ctx.on_progress(n * h);
+    if (!more) break;
+  }
+  if (!recorded_last && n > 0) record(n * h);
+  run.dem_run_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t_run).count();
+  const vehicle::RunResult res = session.result();
+  if (res.status.rfind("diverged", 0) == 0) throw Error("case " + name, res.status, "a stable run");
+  maneuver_metrics(res, s.maneuver.kind, rec);
+}
+
+// Series recorded up to a failure stay, trimmed to whole rows of the time axis; a run that went
+// non-finite keeps only its rows before that (no NaN reaches a file).
+void trim_series(io::CaseRecord& rec) {
+  for (auto& sr : rec.series) sr.values.resize(std::min(sr.values.size(), rec.time.size() * sr.cols));
+  for (auto& sr : rec.series)
+    if (sr.values.size() < rec.time.size() * sr.cols) rec.time.resize(sr.values.size() / sr.cols);
+  size_t finite_rows = rec.time.size();
+  for (const auto& sr : rec.series)
+    for (size_t i = 0; i < finite_rows * sr.cols; ++i)
+      if (!std::isfinite(sr.values[i])) {
+        finite_rows = i / sr.cols;
+        break;
+      }
+  rec.time.resize(finite_rows);
+  for (auto& sr : rec.series) sr.values.resize(rec.time.size() * sr.cols);
+}
+
 }  // namespace
 
 io::CaseRecord run_case(const Case& c, const CaseContext& ctx) {
-  using clock = std::chrono::steady_clock;
-  const auto t_start = clock::now();
+  const auto t_start = std::chrono::steady_clock::now();
   io::CaseRecord rec;
   rec.name = c.name;
   rec.index = c.index;
   rec.parameters = c.parameters.dump();
   rec.scene = c.scene_json.dump();
+  RunState run{ctx, {}, {}, 0.0, 0.0};
   json components = json::array();
-  Recorder out;
-  std::vector<double> time;
-  const scene::Scene& s = c.scene;
-  double dem_run_s = 0;
   uint64_t particle_steps = 0;
-  double simulated = 0;  // maneuver time reached, also when the case fails
   try {
-    // ---- the cargo's parts -------------------------------------------------------------
-    std::optional<dem::Tank> tank;
-    std::optional<dem::Bed> bed;
-    dem::ContactLaw law = s.cargo.material.law;
-    dem::DemSettings settings;
-    settings.dt = scene::dem_dt(s);
-    settings.skin_fraction = s.solver.skin_fraction;
-    if (s.needs_dem()) {
-      tank = scene::build_tank(s.tank);
-      std::vector<std::string> kinds;
-      for (const auto& e : tank->elements) {
-        const std::string k = wall_kind_name(e.kind);
-        if (std::find(kinds.begin(), kinds.end(), k) == kinds.end()) kinds.push_back(k);
-      }
-      for (const auto& k : kinds) components.push_back(k);
-      if (s.solver.dem_dt_auto) components.push_back("dem:auto_dt=" + format_number(settings.dt, 4));
-      std::string source;
-      BedCache local;
-      bed = (ctx.beds ? *ctx.beds : local).get(*tank, scene::fill_spec(s.cargo), law, s.solver.settle, settings, source);
-      // Where the bed came from (memory, disk, settled now) depends on the run, not on the
-      // case: it is not a component (shards must merge into the single run's file).
-      components.push_back("bed:settled");
+    Parts parts = build_parts(c.scene, ctx, rec);
+    try {
+      if (c.scene.maneuver.has_truck())
+        run_truck_maneuver(c.scene, c.name, parts, run, rec);
+      else
+        run_tank_deceleration(c.scene, parts, run);
+    } catch (...) {
+      components = parts.components;
+      throw;
     }
-    Granular g;
-    cargo::MassProperties rigid;
-    if (s.cargo.model == CargoModelKind::Granular) {
-      g.origin = scene::tank_origin_in_dem(*tank);
-      g.cargo = std::make_unique<cargo::GranularCargo>(std::make_unique<dem::DemSystem>(*tank, law, settings, *bed),
-                                                       g.origin, s.solver.coupling.inertia_split);
-      rec.particles = g.cargo->system().size();
-      g.cog0 = g.cargo->at_rest().com_m;
-      components.push_back("cargo:granular");
-      components.push_back(law.model == dem::NormalModel::Hertz ? "dem:hertz" : "dem:linear");
-      if (law.tangential()) components.push_back("dem:tangential_history");
-      if (law.rolling()) components.push_back("dem:rolling_resistance");
-    } else if (s.cargo.model == CargoModelKind::Rigid) {
-      if (s.cargo.rigid_from_settled_bed) {
-        const dem::MassProperties m = dem::DemSystem(*tank, law, settings, *bed).mass_properties();
-        const Vec3 o = scene::tank_origin_in_dem(*tank);
-        rigid = {m.mass, m.cog - o, m.inertia_cog};
-        components.push_back("cargo:rigid(settled_bed)");
-      } else {
-        const dem::Tank t = scene::build_tank(s.tank);
-        const Vec3 size = t.hi - t.lo;
-        rigid = cargo::settled_box_load(s.cargo.mass_kg, 1500.0, size.x(), size.y(), Vec3::Zero());
-        components.push_back("cargo:rigid(uniform_fill)");
-      }
-    } else {
-      components.push_back("cargo:none");
-    }
-    if (s.outputs.snapshots_interval_s > 0 && g.cargo) components.push_back("snapshots");
-
-    const auto check_cancel = [&] {
-      if (ctx.cancel && ctx.cancel->load(std::memory_order_relaxed)) throw Cancelled{};
-    };
-
-    // ---- the maneuver --------------------------------------------------------------------
-    if (!s.maneuver.has_truck()) {
-      components.push_back("maneuver:tank_deceleration");
-      const auto& td = s.maneuver.tank_deceleration;
-      const auto motion = vehicle::PrescribedTankMotion::braking(td.deceleration_g * kStandardGravity, td.ramp_s, td.duration_s);
-      const double h = settings.dt;
-      const long steps = std::lround(td.duration_s / h), every = steps_per(s.outputs.interval_s, h);
-      const long snap_every = s.outputs.snapshots_interval_s > 0 ? steps_per(s.outputs.snapshots_interval_s, h) : 0;
-      auto& cog = out.add("cargo", "cog", "m", "cargo centre of mass, tank frame", {"x", "y", "z"});
-      auto& wrench = out.add("cargo", "wrench", "N, N m", "cargo on the tank about the tank origin",
-                             {"Fx", "Fy", "Fz", "Mx", "My", "Mz"});
-      auto& ke = out.add("cargo", "kinetic_energy", "J", "cargo kinetic energy relative to the tank");
-      auto& contacts = out.add("cargo", "contacts", "1", "particle-particle and particle-wall contacts");
-      if (snap_every) g.snapshot(0.0);
-      const auto t_run = clock::now();
-      for (long n = 0; n < steps; ++n) {
-        check_cancel();
-        const double t = (n + 1) * h;  // the state after this step
-        const FrameKinematics k = motion.at(n * h);
-        const Wrench w = g.cargo->advance(k, k, h, true).total;
-        simulated = t;
-        g.track();
-        if ((n + 1) % every == 0 || n + 1 == steps) {
-          const auto& o = g.cargo->last_output();
-          time.push_back(t);
-          const Vec3 cg = g.cargo->cog();
-          cog.values.insert(cog.values.end(), {cg.x(), cg.y(), cg.z()});
-          wrench.values.insert(wrench.values.end(), {w.force.x(), w.force.y(), w.force.z(), w.torque.x(), w.torque.y(), w.torque.z()});
-          ke.values.push_back(o.kinetic_energy);
-          contacts.values.push_back(double(o.pair_contacts + o.wall_contacts));
-        }
-        if (snap_every && (n + 1) % snap_every == 0) g.snapshot(t);
-        if (ctx.on_progress && n % std::max(1L, steps / 100) == 0) ctx.on_progress(t);
-      }
-      dem_run_s = std::chrono::duration<double>(clock::now() - t_run).count();
-    } else {
-      vehicle::Scenario sc;
-      sc.truck = s.truck;
-      sc.record = false;
-      cargo::MassProperties static_extra;
-      if (s.cargo.model == CargoModelKind::Rigid) {
-        sc.cargo = vehicle::CargoKind::Rigid;
-        sc.rigid_cargo = rigid;
-      } else {
-        sc.cargo = vehicle::CargoKind::None;
-      }
-      cosim::CouplingSettings coupling = s.solver.coupling;
-      coupling.macro_steps = s.solver.macro_steps;
-      if (g.cargo) {
-        const cosim::SessionCargo sc_cargo = cosim::session_cargo(*g.cargo, coupling);
-        sc.cargo = sc_cargo.kind;
-        sc.rigid_cargo = sc_cargo.lumped;
-        static_extra = sc_cargo.static_extra;
-      }
-      const double h = g.cargo ? s.solver.macro_steps * settings.dt : s.solver.truck_dt_s;
-      sc.dt_s = h;
-      components.push_back("truck");
-      const char* mname[] = {"maneuver:braking", "maneuver:lane_change", "maneuver:steady_circle",
-                             "maneuver:step_steer", "maneuver:tank_deceleration"};
-      components.push_back(mname[int(s.maneuver.kind)]);
-      if (g.cargo) {
-        components.push_back("coupling:" + cosim::scheme_name(coupling.scheme) + ",macro_steps=" +
-                             std::to_string(coupling.macro_steps) + ",input=" + cosim::input_name(coupling.input) +
-                             ",wrench=" + cosim::wrench_name(coupling.wrench) +
-                             (coupling.inertia_split ? ",inertia_split" : ""));
-      }
-      vehicle::ManeuverSession session(sc, s.maneuver.vehicle_maneuver(), static_extra);
-      std::optional<cosim::Coupler> coupler;
-      if (g.cargo) {
-        const double v0 = s.maneuver.kind == ManeuverKind::Braking ? s.maneuver.braking.v0_m_s : 20.0;
-        const double energy_scale =
-            g.cargo->at_rest().mass_kg * (0.5 * std::max(v0, 1.0) * std::max(v0, 1.0) +
-                                          kStandardGravity * (tank->hi.z() - tank->lo.z()));
-        coupler.emplace(session, *g.cargo, coupling, energy_scale);
-      }
-      const long every = steps_per(s.outputs.interval_s, h);
-      const long snap_every = s.outputs.snapshots_interval_s > 0 && g.cargo ? steps_per(s.outputs.snapshots_interval_s, h) : 0;
-      const long progress_every = std::max(1L, std::lround(s.maneuver.max_time_s() / h / 100));
-      auto& pos = out.add("vehicle", "position", "m", "x, y of the chassis reference point, world", {"x", "y"});
-      auto& speed = out.add("vehicle", "speed", "m/s", "forward speed in the road plane");
-      auto& acc = out.add("vehicle", "acceleration", "m/s^2", "longitudinal, lateral acceleration of the centre of mass",
-                          {"longitudinal", "lateral"});
-      auto& att = out.add("vehicle", "attitude", "rad", "roll, pitch, yaw (ISO 8855 z-y-x)", {"roll", "pitch", "yaw"});
-      auto& yaw_rate = out.add("vehicle", "yaw_rate", "rad/s", "yaw rate of the sprung body");
-      auto& steer = out.add("vehicle", "steer", "rad", "road-wheel steer angle");
-      auto& fz = out.add("wheels", "Fz", "N", "normal load", kWheelColumns);
-      auto& fx = out.add("wheels", "Fx", "N", "longitudinal tyre force", kWheelColumns);
-      auto& fy = out.add("wheels", "Fy", "N", "lateral tyre force", kWheelColumns);
-      auto& omega = out.add("wheels", "omega", "rad/s", "wheel spin rate", kWheelColumns);
-      auto& slip = out.add("wheels", "slip_x", "1", "longitudinal slip", kWheelColumns);
-      auto& brake = out.add("wheels", "brake_torque", "N m", "torque transmitted by the brake", kWheelColumns);
-      io::Series* cog = nullptr;
-      io::Series* wrench = nullptr;
-      io::Series* ke = nullptr;
-      io::Series* contacts = nullptr;
-      if (s.cargo.model != CargoModelKind::None) {
-        cog = &out.add("cargo", "cog", "m", "cargo centre of mass, tank frame", {"x", "y", "z"});
-        wrench = &out.add("cargo", "wrench", "N, N m", "cargo on the tank about the tank origin",
-                          {"Fx", "Fy", "Fz", "Mx", "My", "Mz"});
-      }
-      if (g.cargo) {
-        ke = &out.add("cargo", "kinetic_energy", "J", "cargo kinetic energy relative to the tank");
-        contacts = &out.add("cargo", "contacts", "1", "particle-particle and particle-wall contacts");
-      }
-      const auto record = [&](double t, const Wrench& w) {
-        const vehicle::Truck& tr = session.truck();
-        time.push_back(t);
-        const Vec3 p = tr.position_W(), a = tr.attitude();
-        pos.values.insert(pos.values.end(), {p.x(), p.y()});
-        speed.values.push_back(tr.forward_speed());
-        acc.values.insert(acc.values.end(), {tr.longitudinal_accel(), tr.lateral_accel()});
-        att.values.insert(att.values.end(), {a.x(), a.y(), a.z()});
-        yaw_rate.values.push_back(tr.omega_B().z());
-        steer.values.push_back(tr.steer());
-        for (int k = 0; k < vehicle::kWheels; ++k) {
-          const auto& wo = tr.wheels()[k];
-          fz.values.push_back(wo.Fz);
-          fx.values.push_back(wo.Fx);
-          fy.values.push_back(wo.Fy);
-          omega.values.push_back(wo.omega);
-          slip.values.push_back(wo.slip_x);
-          brake.values.push_back(wo.brake_torque);
-        }
-        if (cog) {
-          const Vec3 cg = g.cargo ? g.cargo->cog() : rigid.com_m;
-          const Wrench ww = g.cargo ? w : cargo::RigidCargo::inertial_wrench(rigid, tr.tank_kinematics());
-          cog->values.insert(cog->values.end(), {cg.x(), cg.y(), cg.z()});
-          wrench->values.insert(wrench->values.end(), {ww.force.x(), ww.force.y(), ww.force.z(),
-                                                      ww.torque.x(), ww.torque.y(), ww.torque.z()});
-        }
-        if (g.cargo) {
-          const auto& o = g.cargo->last_output();
-          ke->values.push_back(o.kinetic_energy);
-          contacts->values.push_back(double(o.pair_contacts + o.wall_contacts));
-        }
-      };
-      if (snap_every) g.snapshot(0.0);
-      const auto t_run = clock::now();
-      Wrench w;
-      long n = 0;
-      bool recorded_last = false;
-      while (!session.done()) {
-        check_cancel();
-        bool more;
-        if (coupler) {
-          more = coupler->step();
-          w = coupler->cargo_wrench();  // the cargo's whole wrench, for output
-          g.track();
-        } else {
-          more = session.step(h, w);
-        }
-        ++n;
-        simulated = n * h;
-        recorded_last = n % every == 0;
-        if (recorded_last) record(n * h, w);
-        if (snap_every && n % snap_every == 0) g.snapshot(n * h);
-        if (ctx.on_progress && n % progress_every == 0) ctx.on_progress(n * h);
-        if (!more) break;
-      }
-      if (!recorded_last && n > 0) record(n * h, w);
-      dem_run_s = std::chrono::duration<double>(clock::now() - t_run).count();
-      const vehicle::RunResult res = session.result();
-      if (res.status.rfind("diverged", 0) == 0) throw Error("case " + c.name, res.status, "a stable run");
-      maneuver_metrics(res, s.maneuver.kind, rec);
-    }
-    if (g.cargo) {
-      g.metrics(rec);
-      particle_steps = g.cargo->particle_steps();
-      rec.snapshots = std::move(g.snapshots);
+    components = parts.components;
+    if (parts.g.cargo) {
+      parts.g.metrics(rec);
+      particle_steps = parts.g.cargo->particle_steps();
+      rec.snapshots = std::move(parts.g.snapshots);
     }
     rec.status = "ok";
   } catch (const Cancelled&) {
@@ -401,26 +449,13 @@ io::CaseRecord run_case(const Case& c, const CaseContext& ctx) {
     rec.error = e.what();
     rec.metrics.clear();
   }
-  // Series recorded up to a failure stay; trim them to whole rows of the time axis.
-  rec.time = std::move(time);
-  rec.series = out.take();
-  for (auto& sr : rec.series) sr.values.resize(std::min(sr.values.size(), rec.time.size() * sr.cols));
-  for (auto& sr : rec.series)
-    if (sr.values.size() < rec.time.size() * sr.cols) rec.time.resize(sr.values.size() / sr.cols);
-  // A run that went non-finite keeps only its rows before that (no NaN reaches a file).
-  size_t finite_rows = rec.time.size();
-  for (const auto& sr : rec.series)
-    for (size_t i = 0; i < finite_rows * sr.cols; ++i)
-      if (!std::isfinite(sr.values[i])) {
-        finite_rows = i / sr.cols;
-        break;
-      }
-  rec.time.resize(finite_rows);
-  for (auto& sr : rec.series) sr.values.resize(rec.time.size() * sr.cols);
+  rec.time = std::move(run.time);
+  rec.series = run.out.take();
+  trim_series(rec);
   rec.components = components.dump();
-  rec.simulated_time_s = simulated;
-  rec.particle_steps_per_s = dem_run_s > 0 ? double(particle_steps) / dem_run_s : 0.0;
-  rec.wall_time_s = std::chrono::duration<double>(clock::now() - t_start).count();
+  rec.simulated_time_s = run.simulated;
+  rec.particle_steps_per_s = run.dem_run_s > 0 ? double(particle_steps) / run.dem_run_s : 0.0;
+  rec.wall_time_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t_start).count();
   return rec;
 }
 
