@@ -1,6 +1,7 @@
 // Handling: steady-state circle (v^2/R, sign of the understeer gradient against the axle loads
-// and tyre data), ISO 3888-1 double lane change (clean at low speed; lift-off / rollover reported
-// at an extreme speed), course geometry, step steer, and the DEM-only prescribed tank motion.
+// and tyre data), ISO 3888-1 double lane change (clean at low speed and at the paper's 15 and
+// 20 m/s; lift-off / rollover reported at an extreme speed), course geometry, step steer, and the
+// DEM-only prescribed tank motion.
 #include <gtest/gtest.h>
 
 #include <cmath>
@@ -71,8 +72,10 @@ TEST(Circle, LateralAccelerationIsVSquaredOverR) {
 // moving the cargo forward (tank origin 1.0 m behind the front axle) understeers more; moving it
 // far behind the rear axle (4.5 m behind the front axle, a test configuration beyond the body)
 // oversteers. (At 3.4 m the linear prediction is neutral within 1e-4, too close to judge: the
-// measured K lies ~3.5e-4 above the linear one there and elsewhere, the lateral load transfer on
-// the degressive single front tyres.) Measured between a_y = 0.5 and 1.5 m/s^2 on a 50 m circle.
+// measured K lies ~3.5e-4 above the linear one there and elsewhere. For the paper truck, 1.22e-3
+// measured against 0.88e-3 linear: ~2.6e-4 of the excess goes away without rolling resistance
+// and drag (0.96e-3), the rest with a near-rigid roll (0.88e-3), i.e. lateral load transfer on the
+// degressive tyres.) Measured between a_y = 0.5 and 1.5 m/s^2 on a 50 m circle.
 TEST(Circle, UndersteerGradientSignMatchesAxleLoadsAndTyreData) {
   double prev = 1e9;
   for (double x_tank : {-1.0, -2.15, -4.5}) {
@@ -90,7 +93,10 @@ TEST(Circle, UndersteerGradientSignMatchesAxleLoadsAndTyreData) {
 }
 
 // ISO 3888-1 at 8 m/s (29 km/h) with the rigid cargo: the driver keeps the truck inside the
-// cones, no wheel lifts, the run completes, path deviation below 0.4 m.
+// cones, no wheel lifts, the run completes, path deviation below 0.4 m (so it did pass through
+// lane 2: a truck driving straight on would hit no cone either). The reference path spreads each
+// lane change over ~50 m, so the peak lateral acceleration is small at this speed (v^2 times the
+// path's peak curvature 0.0084 1/m: 0.54 m/s^2).
 TEST(LaneChange, LowSpeedStaysWithinTheCones) {
   const Scenario s = paper_scenario();
   LaneChangeManeuver m;
@@ -102,15 +108,44 @@ TEST(LaneChange, LowSpeedStaysWithinTheCones) {
   EXPECT_FALSE(r.lane_change.wheel_lift_off);
   EXPECT_FALSE(r.lane_change.rollover);
   EXPECT_LT(r.lane_change.max_path_deviation_m, 0.4);
-  EXPECT_GT(r.lane_change.peak_lateral_accel_m_s2, 1.0);
+  EXPECT_GT(r.lane_change.peak_lateral_accel_m_s2, 0.4);
   for (double fz : r.lane_change.min_Fz_N) EXPECT_GT(fz, 0.0);
 }
 
+// The paper's double lane change speeds, rigid cargo, ISO 3888-1: the driver (optimal preview
+// control on a bicycle model, engine/vehicle/README.md) takes the course. Measured with this
+// build: 15 m/s 0 cones, the body outline clears the closest cone by 8 cm, peak a_y 2.1 m/s^2,
+// path deviation 0.03 m; 20 m/s 0 cones, closest cone 2 cm, peak a_y 3.9 m/s^2, deviation 0.11 m,
+// no wheel lift (rear load-transfer ratio 0.79). Bounds: 0 cones at 15 m/s (8 cm is well above
+// what small model changes move); at most 2 at 20 m/s, where 2 cm is within reach of small
+// changes (tyre relaxation length 0.8 m instead of 0.5 m, 30 % softer anti-roll bars or 10 %
+// less road friction: still 0, closest cone 1.8-2.2 cm). The pure-pursuit driver this replaced
+// hit 13 of 44 at both speeds (path deviation 1.1 / 2.6 m).
+TEST(LaneChange, DriverTakesIso3888_1AtThePapersSpeeds) {
+  const Scenario s = paper_scenario();
+  for (double v : {15.0, 20.0}) {
+    LaneChangeManeuver m;
+    m.speed_m_s = v;
+    const RunResult r = run(s, m);
+    const LaneChangeMetrics& l = r.lane_change;
+    EXPECT_EQ(r.status, "ok") << v;
+    EXPECT_TRUE(l.completed) << v;
+    EXPECT_FALSE(l.rollover) << v;
+    EXPECT_FALSE(l.wheel_lift_off) << v;
+    EXPECT_LE(l.cones_hit, v < 17 ? 0 : 2) << v;
+    EXPECT_LT(l.max_path_deviation_m, v < 17 ? 0.08 : 0.2) << v;
+    // the path's peak curvature 0.0084 1/m asks v^2 kappa = 1.9 / 3.4 m/s^2; the truck's
+    // response adds some overshoot, but the driver must not cut the lane change short
+    EXPECT_GT(l.peak_lateral_accel_m_s2, 0.95 * v * v * 0.0084) << v;
+    EXPECT_LT(l.peak_lateral_accel_m_s2, 1.3 * v * v * 0.0084) << v;
+  }
+}
+
 // The obstacle-avoidance course (ISO 3888-2, 12 m lanes, 13.5 m gap) at the paper's 20 m/s is
-// extreme for a loaded 6.5 m truck: the result says so (wheel lift-off, and rollover with its
-// time if it rolls; with twin rears an inner rear wheel station lifts for ~1 s), with finite
-// metrics, instead of failing silently or producing NaN. (On ISO 3888-1 the
-// truck runs wide and hits cones above ~10 m/s, peaking at load-transfer ratios ~0.98.)
+// extreme for a loaded 6.1 m truck (a 4.25 m lateral step within ~20 m asks ~20 m/s^2): the
+// result says so (wheel lift-off, and rollover with its time if it rolls; the driver attempts
+// the course and the truck rolls over), with finite metrics, instead of failing silently or
+// producing NaN. (ISO 3888-2 is clean up to ~8 m/s with this truck.)
 TEST(LaneChange, ExtremeSpeedReportsLiftOffOrRollover) {
   const Scenario s = paper_scenario();
   LaneChangeManeuver m;
@@ -136,6 +171,10 @@ TEST(LaneChange, ExtremeSpeedReportsLiftOffOrRollover) {
 
 // Cone lanes from the vehicle width (ISO 3888-1: 1.1 w + 0.25, 1.2 w + 0.25, 1.3 w + 0.25; lane 3's
 // right edge in line with lane 1's; ISO 3888-2: lane 2 is w + 1 wide, 1 m left of lane 1).
+// ISO 3888-1's lane-2 offset (3.5 m) is taken from lane 1's right edge to lane 2's right edge
+// (lane centres 3.625 m apart for w = 2.5 m). Project Chrono's DLC demo (physics notes) measures
+// it from lane 1's centre line instead (5.125 m apart; iso1_offset_m = 3.5 + (1.1 w + 0.25) / 2
+// gives that course). Not checked against the standard's drawing.
 TEST(LaneChange, CourseGeometryFollowsTheStandardsTables) {
   const double w = 2.5;
   const Course c1 = iso3888_course(LaneChangeStandard::Iso3888_1, w, 3.5);
@@ -144,6 +183,7 @@ TEST(LaneChange, CourseGeometryFollowsTheStandardsTables) {
   EXPECT_NEAR(c1.lanes[1].y_left - c1.lanes[1].y_right, 1.2 * w + 0.25, 1e-12);
   EXPECT_NEAR(c1.lanes[2].y_left - c1.lanes[2].y_right, 1.3 * w + 0.25, 1e-12);
   EXPECT_NEAR(c1.lanes[2].y_right, c1.lanes[0].y_right, 1e-12);
+  EXPECT_NEAR(c1.lanes[1].y_right - c1.lanes[0].y_right, 3.5, 1e-12);
   EXPECT_NEAR(c1.lanes[1].x_start - c1.lanes[0].x_end, 30.0, 1e-12);
   EXPECT_NEAR(c1.lanes[2].x_end, 110.0, 1e-12);
   const Course c2 = iso3888_course(LaneChangeStandard::Iso3888_2, w);

@@ -68,31 +68,149 @@ class Recorder {
 };
 
 // ---- driver and checks ----
-// Driver: pure-pursuit preview steering with a first-order steering lag (state: steer angle),
-// PI speed control (state: integral of the speed error). Reference point: rear-axle centre.
+// The driver's internal model of the loaded truck: a linear single-track (bicycle) model with
+// the whole vehicle's mass and yaw inertia (truck, rigid cargo, resting granular cargo) and each
+// axle's cornering stiffness at its static load (linear tyres, twin tyres counted). `x_cg_m`: the
+// whole CoM in B; `x_ref_m`: the point the driver steers along the path, the centre of the body
+// outline (the cones care about the outline; its ends are ~3 m either side).
+struct DriverModel {
+  double m = 1, Iz = 1, a = 1, b = 1, Cf = 1, Cr = 1;
+  double x_cg_m = 0, x_ref_m = 0;
+};
+
+DriverModel driver_model(const TruckParams& p, const Truck& tr, const cargo::MassProperties& lumped,
+                         const cargo::MassProperties& extra) {
+  struct Part {
+    double m;
+    Vec3 c;
+    double izz;
+  };
+  const std::array<Part, 5> parts{
+      Part{p.sprung_mass_kg, p.sprung_com_m, p.sprung_inertia_kg_m2.z()},
+      Part{lumped.mass_kg, p.tank_origin_m + lumped.com_m, lumped.inertia_com_kg_m2(2, 2)},
+      Part{extra.mass_kg, p.tank_origin_m + extra.com_m, extra.inertia_com_kg_m2(2, 2)},
+      Part{p.front.mass_kg, Vec3(p.front.x_m, 0, 0), p.front.yaw_inertia_kg_m2},
+      Part{p.rear.mass_kg, Vec3(p.rear.x_m, 0, 0), p.rear.yaw_inertia_kg_m2}};
+  DriverModel d;
+  d.m = 0;
+  Vec3 mc = Vec3::Zero();
+  for (const Part& q : parts) d.m += q.m, mc += q.m * q.c;
+  const Vec3 g = mc / d.m;
+  d.Iz = 0;
+  for (const Part& q : parts)
+    d.Iz += q.izz + q.m * (std::pow(q.c.x() - g.x(), 2) + std::pow(q.c.y() - g.y(), 2));
+  d.x_cg_m = g.x();
+  d.a = p.front.x_m - g.x();
+  d.b = g.x() - p.rear.x_m;
+  const auto& Fz = tr.static_wheel_loads();
+  auto axle_C = [](const AxleParams& ax, double Fz_station) {
+    const int n = ax.tyre.tyres_per_wheel;
+    return 2.0 * n * cornering_stiffness(ax.tyre, Fz_station / n);
+  };
+  d.Cf = axle_C(p.front, Fz[0]);
+  d.Cr = axle_C(p.rear, Fz[2]);
+  d.x_ref_m = 0.5 * (p.front_overhang_m + p.rear.x_m - p.rear_overhang_m);
+  return d;
+}
+
+// Lateral driver: optimal preview control after MacAdam (1980, 1981). At each step the driver
+// predicts with its internal model (bicycle model plus its own first-order steering lag) where
+// the reference point will be over the preview window (0, T] (kPreview samples) for a planned
+// steer command delta_c(eta) = c0 + c1 eta / T: by linearity
+//   y(eta_i) = y_free(eta_i) + G_i0 c0 + G_i1 c1,
+// y_free the response to delta_c = 0 from the current state (lateral velocity, yaw rate, road-
+// wheel angle). It picks (c0, c1) that minimise the squared lateral offsets of the path from
+// the predicted positions over the window (least squares; the offsets e_i are measured along
+// the current lateral axis) and applies c0, the command for now:
+//   delta_c = k . e,  k = first row of (G^T G)^-1 G^T, recomputed when the speed changes.
+// MacAdam's classic form plans a constant steer (c1 = 0); that averages the path over the window
+// and cuts the corners of a lane change whose curvature reverses within T (the truck hit 6 of
+// 44 cones at 20 m/s that way); the ramp lets the plan follow a curvature that changes within the
+// window. Then the road-wheel angle follows delta_c through the steering lag with the rate and
+// angle limits. T = max(preview_time_s, preview_min_m / v). Speed: PI on the speed error to a
+// drive torque on the driven wheels, with anti-windup.
 struct Driver {
+  static constexpr int kPreview = 20;  // prediction samples over the window
+  using Mat5 = Eigen::Matrix<double, 5, 5>;
+  using Vec5 = Eigen::Matrix<double, 5, 1>;
   double steer = 0.0, speed_integral = 0.0;
-  Vec2 rear_axle(const Truck& tr) const {
-    const Vec3 p = tr.position_W() + tr.rotation() * Vec3(tr.params().rear.x_m, 0, 0);
+  DriverModel mdl;
+  // prediction model discretised for the speed and window it was last built for
+  double v_model = -1, T_model = -1;
+  Mat5 Phi = Mat5::Identity();
+  std::array<double, kPreview> gain{};
+
+  Vec2 ref_point(const Truck& tr) const {
+    const Vec3 p = tr.position_W() + tr.rotation() * Vec3(mdl.x_ref_m, 0, 0);
     return {p.x(), p.y()};
   }
-  template <class Target>
-  void steer_step(double dt, const Truck& tr, const Target& target) {
+  // States (y of the reference point, yaw psi, v_y at the CoM, yaw rate r, road-wheel angle
+  // delta) in the frame of the current heading, input delta_c; exact discretisation over
+  // h = T / kPreview by the matrix exponential of the augmented 6 x 6 system (scaling and
+  // squaring of its Taylor series).
+  void discretise(double v, double T, double tau) {
+    const DriverModel& d = mdl;
+    const double p = d.x_ref_m - d.x_cg_m;
+    using Mat6 = Eigen::Matrix<double, 6, 6>;
+    Mat6 M = Mat6::Zero();
+    M(0, 1) = v, M(0, 2) = 1, M(0, 3) = p;
+    M(1, 3) = 1;
+    M(2, 2) = -(d.Cf + d.Cr) / (d.m * v);
+    M(2, 3) = (d.b * d.Cr - d.a * d.Cf) / (d.m * v) - v;
+    M(2, 4) = d.Cf / d.m;
+    M(3, 2) = (d.b * d.Cr - d.a * d.Cf) / (d.Iz * v);
+    M(3, 3) = -(d.a * d.a * d.Cf + d.b * d.b * d.Cr) / (d.Iz * v);
+    M(3, 4) = d.a * d.Cf / d.Iz;
+    M(4, 4) = -1.0 / tau;
+    M(4, 5) = 1.0 / tau;
+    M *= T / kPreview;
+    int sq = 0;
+    for (double nrm = M.cwiseAbs().rowwise().sum().maxCoeff(); nrm > 0.25; nrm *= 0.5) ++sq;
+    M /= std::pow(2.0, sq);
+    Mat6 E = Mat6::Identity(), term = Mat6::Identity();
+    for (int k = 1; k <= 12; ++k) {
+      term = (term * M / k).eval();
+      E += term;
+    }
+    for (int k = 0; k < sq; ++k) E = (E * E).eval();
+    Phi = E.topLeftCorner<5, 5>();
+    const Vec5 Gam = E.topRightCorner<5, 1>();
+    // responses to the two plan terms, the command held piecewise constant over each sample
+    Eigen::Matrix<double, kPreview, 2> G;
+    Vec5 x0 = Vec5::Zero(), x1 = Vec5::Zero();
+    for (int i = 0; i < kPreview; ++i) {
+      x0 = Phi * x0 + Gam;
+      x1 = Phi * x1 + Gam * ((i + 0.5) / kPreview);
+      G(i, 0) = x0(0);
+      G(i, 1) = x1(0);
+    }
+    const Eigen::Matrix2d GtG = G.transpose() * G;
+    const Eigen::Matrix<double, kPreview, 1> k = G * GtG.ldlt().solve(Eigen::Vector2d(1, 0));
+    for (int i = 0; i < kPreview; ++i) gain[i] = k(i);
+    v_model = v;
+    T_model = T;
+  }
+
+  // `offset(P, n)`: signed distance t along the unit vector n from the point P (world) to the
+  // path (P + t n on the path).
+  template <class Offset>
+  void steer_step(double dt, const Truck& tr, const Offset& offset) {
     const TruckParams& p = tr.params();
-    const double v = std::max(0.0, tr.forward_speed());
-    const double Ld = std::max(p.preview_min_m, v * p.preview_time_s);
-    const double yaw = tr.attitude().z();
-    // Reference point: the rear-axle centre where it will be after the steering lag (the
-    // driver anticipates its own delay), then the target at the preview distance from it.
-    Vec2 ra = rear_axle(tr);
-    ra.x += std::cos(yaw) * v * p.steer_lag_s;
-    ra.y += std::sin(yaw) * v * p.steer_lag_s;
-    const Vec2 T = target(ra, Ld);
-    const double dx = std::cos(yaw) * (T.x - ra.x) + std::sin(yaw) * (T.y - ra.y);
-    const double dy = -std::sin(yaw) * (T.x - ra.x) + std::cos(yaw) * (T.y - ra.y);
-    const double la = std::hypot(dx, dy);
-    const double eta = std::atan2(dy, dx);
-    double cmd = std::atan(2.0 * p.wheelbase_m * std::sin(eta) / std::max(la, 1e-3));
+    const double v = std::max(1.0, tr.forward_speed());
+    const double T = std::max(p.preview_time_s, p.preview_min_m / v);
+    if (std::abs(v - v_model) > 0.02 || std::abs(T - T_model) > 1e-3 * T)
+      discretise(v, T, p.steer_lag_s);
+    const double yaw = tr.attitude().z(), c = std::cos(yaw), s = std::sin(yaw);
+    const Vec3 vB = tr.velocity_B(), wB = tr.omega_B();
+    Vec5 x;
+    x << 0.0, 0.0, vB.y() + wB.z() * mdl.x_cg_m, wB.z(), steer;
+    const Vec2 C = ref_point(tr), n{-s, c};
+    double cmd = 0;
+    for (int i = 0; i < kPreview; ++i) {
+      x = Phi * x;  // free response (command 0)
+      const double fwd = v * T * (i + 1) / kPreview;
+      cmd += gain[i] * offset(Vec2{C.x + fwd * c + x(0) * n.x, C.y + fwd * s + x(0) * n.y}, n);
+    }
     cmd = std::clamp(cmd, -p.steer_max_rad, p.steer_max_rad);
     const double rate =
         std::clamp((cmd - steer) / p.steer_lag_s, -p.steer_rate_max_rad_s, p.steer_rate_max_rad_s);
@@ -184,38 +302,67 @@ Course iso3888_course(LaneChangeStandard st, double w, double iso1_offset) {
 }
 
 namespace {
-// The driver's reference path for the rear-axle centre: the centre of lane k while any part of
-// the body is inside it, quintic transitions in between.
+// The driver's reference path for the body (every point of the body outline follows it closely;
+// the driver steers the outline's centre along it): lane 1's centre line, then per gap one
+// quintic step (C2: continuous curvature) to the next lane's centre line, superposed,
+//   y(x) = y_1 + sum_k h_k s5((x - a_k) / L_k),   s5(u) = 10 u^3 - 15 u^4 + 6 u^5.
+// Like a driver, the path uses the lanes' spare width to spread each lane change beyond the gap:
+// each step starts inside the lane it leaves and ends inside the lane it enters, as far as keeps
+// the body (half-width w/2) at least kPathMargin inside the cone lines where the lanes end and
+// begin: at the last cone of the lane left, |y - y_k| = (W_k - w)/2 - margin, at the first cone of
+// the lane entered |y - y_k+1| = (W_k+1 - w)/2 - margin. The margin covers the body ends'
+// off-tracking about the steered point (the ends are ~3 m from it) and the tracking error;
+// chosen once for the paper truck (0.05 m hits cones at 20 m/s, 0.15 m and more asks for more
+// lateral acceleration than the truck follows there; engine/vehicle/README.md). Peak curvature
+// of a step: 5.77 |h| / L^2 (ISO 3888-1, paper truck: 0.0084 1/m).
+constexpr double kPathMargin = 0.10;  // m
+
+// Inverse of s5 on [0, 0.5] (monotone; bisection).
+double smoothstep5_inverse(double s) {
+  double lo = 0.0, hi = 0.5;
+  for (int k = 0; k < 60; ++k) {
+    const double mid = 0.5 * (lo + hi);
+    (smoothstep5(mid) < s ? lo : hi) = mid;
+  }
+  return 0.5 * (lo + hi);
+}
+
 struct LanePath {
-  std::vector<std::array<double, 3>> holds;  // x_from, x_to, y
+  struct Step {
+    double a, L, h;  // start, length, lateral step
+  };
+  double y0 = 0;
+  std::vector<Step> steps;
   double y(double x) const {
-    if (x <= holds.front()[1]) return holds.front()[2];
-    for (size_t k = 0; k + 1 < holds.size(); ++k) {
-      const auto& a = holds[k];
-      const auto& b = holds[k + 1];
-      if (x <= b[0]) return a[2] + (b[2] - a[2]) * smoothstep5((x - a[1]) / (b[0] - a[1]));
-      if (x <= b[1]) return b[2];
-    }
-    return holds.back()[2];
+    double r = y0;
+    for (const Step& st : steps) r += st.h * smoothstep5((x - st.a) / st.L);
+    return r;
+  }
+  // Distance t along the unit vector n from P to the path (P + t n on it): fixed-point iteration
+  // of P.y + t n.y = y(P.x + t n.x); converges since |y'| |n.x / n.y| << 1 on this course.
+  double offset(Vec2 P, Vec2 n) const {
+    double t = (y(P.x) - P.y) / n.y;
+    for (int k = 0; k < 3; ++k) t = (y(P.x + t * n.x) - P.y) / n.y;
+    return t;
   }
 };
 LanePath lane_path(const Course& c, const TruckParams& p) {
   LanePath path;
-  const double ahead = p.wheelbase_m + p.front_overhang_m, behind = p.rear_overhang_m;
-  for (const auto& L : c.lanes)
-    path.holds.push_back({L.x_start - ahead, L.x_end + behind, 0.5 * (L.y_left + L.y_right)});
-  // Transitions of at least 4 m: where the lanes are too close for the body, split the overlap.
-  for (size_t k = 0; k + 1 < path.holds.size(); ++k) {
-    auto& a = path.holds[k];
-    auto& b = path.holds[k + 1];
-    if (b[0] - a[1] < 4.0) {
-      const double mid = 0.5 * (a[1] + b[0]);
-      a[1] = mid - 2.0;
-      b[0] = mid + 2.0;
-    }
+  auto centre = [](const LaneSection& L) { return 0.5 * (L.y_left + L.y_right); };
+  auto spare = [&](const LaneSection& L) {
+    return std::max(0.0, 0.5 * (L.y_left - L.y_right - p.width_m) - kPathMargin);
+  };
+  path.y0 = centre(c.lanes.front());
+  for (size_t k = 0; k + 1 < c.lanes.size(); ++k) {
+    const LaneSection& A = c.lanes[k];
+    const LaneSection& B = c.lanes[k + 1];
+    const double h = centre(B) - centre(A);
+    if (std::abs(h) < 1e-9) continue;
+    const double u1 = smoothstep5_inverse(std::min(0.45, spare(A) / std::abs(h)));
+    const double u2 = 1.0 - smoothstep5_inverse(std::min(0.45, spare(B) / std::abs(h)));
+    const double L = std::max(1.0, B.x_start - A.x_end) / (u2 - u1);
+    path.steps.push_back({A.x_end - u1 * L, L, h});
   }
-  path.holds.front()[0] = -1e9;
-  path.holds.back()[1] = 1e9;
   return path;
 }
 }  // namespace
@@ -269,6 +416,7 @@ struct ManeuverSession::Impl {
                       " s is above the truck's stability limit " + std::to_string(limit) +
                       " s (stiffest mode: axle hop, axle roll or wheel spin on the tyre)",
                   "0 < dt_s <= " + std::to_string(limit));
+    drv.mdl = driver_model(s.truck, truck, rigid ? s.rigid_cargo : cargo::MassProperties{}, extra);
     std::visit([this](const auto& x) { init(x); }, m);
     rec.maybe(step, truck, Wrench{});
   }
@@ -303,19 +451,24 @@ struct ManeuverSession::Impl {
           ramp * (i < 2 ? b.front_brake_torque_Nm : b.rear_brake_torque_Nm);
   }
   void control(const LaneChangeManeuver& lc) {
-    drv.steer_step(s.dt_s, truck, [&](Vec2 r, double Ld) {
-      const double xw = r.x + x_off + Ld;
-      return Vec2{xw - x_off, path.y(xw)};
+    // the path is in course coordinates: world x = course x - x_off
+    drv.steer_step(s.dt_s, truck, [&](Vec2 P, Vec2 n) {
+      return path.offset({P.x + x_off, P.y}, n);
     });
     c.steer_rad = drv.steer;
     apply_drive(c, s.truck, drv.speed_step(s.dt_s, truck, lc.speed_m_s));
   }
   void control(const CircleManeuver& cm) {
+    // circle through the steered point's start, tangent to +x; offset: the root of
+    // |P + t n - centre| = R nearest to P
     const double R = cm.radius_m;
-    const Vec2 centre{s.truck.rear.x_m, R};  // circle through the rear axle's start, tangent to +x
-    drv.steer_step(s.dt_s, truck, [&](Vec2 ra, double Ld) {
-      const double th = std::atan2(ra.y - centre.y, ra.x - centre.x) + Ld / R;
-      return Vec2{centre.x + R * std::cos(th), centre.y + R * std::sin(th)};
+    const Vec2 centre{drv.mdl.x_ref_m, R};
+    drv.steer_step(s.dt_s, truck, [&](Vec2 P, Vec2 n) {
+      const double dx = P.x - centre.x, dy = P.y - centre.y;
+      const double dn = dx * n.x + dy * n.y, disc = dn * dn - (dx * dx + dy * dy) + R * R;
+      if (disc < 0) return -dn;
+      const double t1 = -dn + std::sqrt(disc), t2 = -dn - std::sqrt(disc);
+      return std::abs(t1) < std::abs(t2) ? t1 : t2;
     });
     c.steer_rad = drv.steer;
     apply_drive(c, s.truck, drv.speed_step(s.dt_s, truck, cm.speed_m_s));
@@ -388,9 +541,9 @@ struct ManeuverSession::Impl {
     const double sf = w[0].Fz + w[1].Fz, sr = w[2].Fz + w[3].Fz;
     if (sf > 0) lm.peak_ltr_front = std::max(lm.peak_ltr_front, std::abs(w[0].Fz - w[1].Fz) / sf);
     if (sr > 0) lm.peak_ltr_rear = std::max(lm.peak_ltr_rear, std::abs(w[2].Fz - w[3].Fz) / sr);
-    Vec2 ra = drv.rear_axle(truck);
+    Vec2 ra = drv.ref_point(truck);
     ra.x += x_off;
-    if (ra.x > course.lanes.front().x_start - p.wheelbase_m && ra.x < course.x_end)
+    if (ra.x > course.lanes.front().x_start && ra.x < course.x_end)
       lm.max_path_deviation_m = std::max(lm.max_path_deviation_m, std::abs(ra.y - path.y(ra.x)));
     // cones: inside the body outline (road plane)
     const Vec2 P{truck.position_W().x() + x_off, truck.position_W().y()};

@@ -120,7 +120,9 @@ struct TruckParams {
   // (similarity method: peak and sliding forces scale with it, slip stiffnesses do not). 1 = the
   // reference (dry) road; vehicle file `road_friction_scale` (optional, default 1, in [0.05, 2]).
   double road_friction_scale = 1.0;
-  // Driver
+  // Driver (optimal preview control on a bicycle model; engine/vehicle/README.md): preview
+  // window T = max(preview_time_s, preview_min_m / v), first-order steering lag, road-wheel
+  // angle and rate limits, PI speed control.
   double preview_time_s = 1.0, preview_min_m = 6.0;
   double steer_lag_s = 0.15, steer_max_rad = 0.6, steer_rate_max_rad_s = 0.8;
   double speed_kp_Nm_per_m_s = 8000.0, speed_ki_Nm_per_m = 2000.0;
@@ -315,7 +317,7 @@ struct LaneChangeMetrics {
   double peak_ltr_front = 0, peak_ltr_rear = 0;  // |Fz_L - Fz_R| / (Fz_L + Fz_R)
   std::array<double, kWheels> min_Fz_N{};
   double peak_yaw_rate_rad_s = 0;
-  double max_path_deviation_m = 0;  // rear-axle centre vs the driver's reference path
+  double max_path_deviation_m = 0;  // body outline's centre vs the driver's reference path
   int cones_hit = 0, cones_total = 0;
   bool wheel_lift_off = false;               // some wheel had Fz = 0
   std::array<double, kWheels> lift_off_s{};  // time each wheel spent lifted
