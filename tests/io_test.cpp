@@ -7,6 +7,8 @@
 #include <unistd.h>
 
 #include <algorithm>
+#include <atomic>
+#include <thread>
 #include <cmath>
 #include <cstring>
 #include <filesystem>
@@ -401,3 +403,28 @@ TEST_F(BedIo, FailedRenameRemovesTheTemporaryFile) {
 }
 
 }  // namespace
+
+// Cases running side by side read and write cached beds at the same time. Two threads each
+// save and load their own beds 30 times: every bed comes back exactly. (Debian's libhdf5
+// reports itself thread-safe; the io module also serialises its own calls, for builds that
+// are not.)
+TEST_F(BedIo, ConcurrentSavesAndLoadsFromTwoThreadsAreSafe) {
+  std::atomic<int> mismatches{0};
+  const auto work = [&](int who) {
+    for (int k = 0; k < 30; ++k) {
+      const Bed bed = random_bed(200 + who, 1000 * who + k);
+      std::string name = std::to_string(who);  // built piecewise: GCC 12 warns falsely on "t" + ...
+      name += "_";
+      name += std::to_string(k);
+      name += ".h5";
+      const std::string path = (dir_ / name).string();
+      save_bed(path, bed);
+      const Bed back = load_bed(path);
+      if (back.x != bed.x || back.vz != bed.vz || back.radius != bed.radius) ++mismatches;
+    }
+  };
+  std::thread a(work, 1), b(work, 2);
+  a.join();
+  b.join();
+  EXPECT_EQ(mismatches.load(), 0);
+}

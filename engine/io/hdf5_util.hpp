@@ -14,6 +14,7 @@
 #include <cstdint>
 #include <filesystem>
 #include <memory>
+#include <mutex>
 #include <string>
 #include <type_traits>
 #include <utility>
@@ -62,11 +63,19 @@ class Hid {
   Closer closer_ = nullptr;
 };
 
-// Turns HDF5's automatic error printing off for the current thread (the error stack is per
-// thread in a thread-safe build) and restores whatever was there before on scope exit.
+// Cases running side by side read and write cached beds at the same time. Debian's libhdf5
+// is built thread-safe (H5is_library_threadsafe), but HDF5 builds without that option are
+// not, so every entry point of this module holds this one lock while inside the library.
+inline std::recursive_mutex& hdf5_lock() {
+  static std::recursive_mutex m;
+  return m;
+}
+
+// Holds the HDF5 lock, turns HDF5's automatic error printing off and restores whatever was
+// there before on scope exit. Every public io function starts with one.
 class QuietHdf5 {
  public:
-  QuietHdf5() {
+  QuietHdf5() : lock_(hdf5_lock()) {
     saved_ = H5Eget_auto2(H5E_DEFAULT, &func_, &data_) >= 0;
     H5Eset_auto2(H5E_DEFAULT, nullptr, nullptr);
   }
@@ -77,6 +86,7 @@ class QuietHdf5 {
   }
 
  private:
+  std::lock_guard<std::recursive_mutex> lock_;
   H5E_auto2_t func_ = nullptr;
   void* data_ = nullptr;
   bool saved_ = false;
