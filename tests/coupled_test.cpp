@@ -86,7 +86,7 @@ TEST(Coupled, MomentumOfTruckPlusCargoIsConservedWhileTheCargoSloshes) {
   scn.truck = tp;
   scn.record = false;
   scn.dt_s = settings.dt;
-  const cosim::SessionCargo sc_cargo = cosim::session_cargo(cargo, cs);
+  const cosim::SessionCargo sc_cargo = cosim::session_cargo(cargo);
   scn.cargo = sc_cargo.kind;
   scn.rigid_cargo = sc_cargo.lumped;
   vehicle::BrakingManeuver m{10.0, 0.0, 0.0, 1.5};
@@ -111,16 +111,11 @@ TEST(Coupled, MomentumOfTruckPlusCargoIsConservedWhileTheCargoSloshes) {
   // The truck's momentum from its whole centre of mass (lumped cargo included), by central
   // differences over two macro steps.
   const double h = coupler.macro_step();
-  double x_prev = session.truck().whole_com_W().x(), other_prev = 0;
-  for (int k = 0; k < 200; ++k) {  // let the tyres' transient pass (20 ms)
-    coupler.step();
-    other_prev = momentum();
-    x_prev = session.truck().whole_com_W().x();
-  }
-  double x_mid = x_prev, p0 = NAN, worst = 0;
+  for (int k = 0; k < 200; ++k) coupler.step();  // let the tyres' transient pass (20 ms)
+  double x_prev = session.truck().whole_com_W().x();
   coupler.step();
-  double other_mid = momentum();
-  x_mid = session.truck().whole_com_W().x();
+  double x_mid = session.truck().whole_com_W().x(), other_mid = momentum();
+  double p0 = NAN, worst = 0;
   while (coupler.step()) {
     const double x_next = session.truck().whole_com_W().x();
     const double p = session.truck().total_mass() * (x_next - x_prev) / (2 * h) + other_mid;
@@ -130,7 +125,6 @@ TEST(Coupled, MomentumOfTruckPlusCargoIsConservedWhileTheCargoSloshes) {
     x_mid = x_next;
     other_mid = momentum();
   }
-  (void)other_prev;
   // The cargo's momentum relative to the tank is m_c x 1 m/s = 4700 kg m/s at the start and
   // goes into the truck when the bed hits the front wall; conservation to 3 % of it.
   EXPECT_LT(worst, 0.03 * m_c * 1.0) << "p0 = " << p0;

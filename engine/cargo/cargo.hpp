@@ -90,6 +90,7 @@ class GranularCargo final : public CargoModel {
   ~GranularCargo() override;
   std::string name() const override { return "granular"; }
   MassProperties lumped() const override { return lump_ ? reference_ : MassProperties{}; }
+  bool lumps_reference() const { return lump_; }
   MassProperties at_rest() const override { return reference_; }
   MassProperties now() const;  // of the particles now, in T
   // Runs round(dt / dt_dem) DEM steps under kin (dt must be a whole multiple of the DEM step:

@@ -11,8 +11,8 @@ std::string scheme_name(Scheme s) { return s == Scheme::Jacobi ? "jacobi" : "gau
 std::string input_name(InputMode m) { return m == InputMode::Extrapolate ? "extrapolate" : "hold"; }
 std::string wrench_name(WrenchSample w) { return w == WrenchSample::Last ? "last" : "average"; }
 
-SessionCargo session_cargo(const cargo::GranularCargo& cargo, const CouplingSettings& s) {
-  if (s.inertia_split) return {vehicle::CargoKind::Rigid, cargo.at_rest(), {}};
+SessionCargo session_cargo(const cargo::GranularCargo& cargo) {
+  if (cargo.lumps_reference()) return {vehicle::CargoKind::Rigid, cargo.at_rest(), {}};
   return {vehicle::CargoKind::None, {}, cargo.at_rest()};
 }
 
@@ -53,7 +53,7 @@ Coupler::Coupler(vehicle::ManeuverSession& session, cargo::GranularCargo& cargo,
 double Coupler::time() const { return session_.truck().time(); }
 
 std::string Coupler::fix() const {
-  if (s_.inertia_split) return "solver.coupling.inertia_split false (the default)";
+  if (cargo_.lumps_reference()) return "solver.coupling.inertia_split false (the default)";
   std::string f = "a smaller macro step (solver.macro_steps " + std::to_string(s_.macro_steps) + " -> " +
                   std::to_string(std::max(1, s_.macro_steps / 4)) + ")";
   if (s_.scheme == Scheme::Jacobi) f += " or the gauss_seidel scheme";

@@ -42,7 +42,7 @@ struct CouplingSettings {
   Scheme scheme = Scheme::GaussSeidel;
   InputMode input = InputMode::Hold;
   WrenchSample wrench = WrenchSample::Average;
-  bool inertia_split = false;
+  bool inertia_split = false;  // read when the GranularCargo is built; the coupler follows the cargo
   // Stop when |residual| exceeds this fraction of the cargo's energy scale
   // (m_c (v0^2 / 2 + g h_tank)), or the interface force exceeds `max_force_g` x m_c g.
   double residual_limit = 0.05;
@@ -91,12 +91,13 @@ class Coupler {
 };
 
 // Scenario pieces for a session that a Coupler will drive: lumps the cargo's reference mass
-// properties (inertia_split) or passes them as static_extra (no split).
+// properties if the cargo was built to lump them (inertia split), else passes them as
+// static_extra. Derived from the cargo itself, so session and cargo cannot disagree.
 struct SessionCargo {
   vehicle::CargoKind kind;
   cargo::MassProperties lumped;
   cargo::MassProperties static_extra;
 };
-SessionCargo session_cargo(const cargo::GranularCargo& cargo, const CouplingSettings& s);
+SessionCargo session_cargo(const cargo::GranularCargo& cargo);
 
 }  // namespace silodyn::cosim

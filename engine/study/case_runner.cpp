@@ -325,7 +325,7 @@ void run_truck_maneuver(const scene::Scene& s, const std::string& name, Parts& p
   cosim::CouplingSettings coupling = s.solver.coupling;
   coupling.macro_steps = s.solver.macro_steps;
   if (g.cargo) {
-    const cosim::SessionCargo sc_cargo = cosim::session_cargo(*g.cargo, coupling);
+    const cosim::SessionCargo sc_cargo = cosim::session_cargo(*g.cargo);
     sc.cargo = sc_cargo.kind;
     sc.rigid_cargo = sc_cargo.lumped;
     static_extra = sc_cargo.static_extra;
