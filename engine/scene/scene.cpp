@@ -448,6 +448,20 @@ double ManeuverSpec::initial_speed_m_s() const {
   return 0.0;
 }
 
+namespace {
+double mean_sphere_volume(const MaterialSpec& m) {
+  // <r^3> of a uniform radius distribution r (1 +- spread): r^3 (1 + spread^2) to first order.
+  return 4.0 / 3.0 * kPi * m.radius_m * m.radius_m * m.radius_m * (1.0 + m.radius_spread * m.radius_spread);
+}
+}  // namespace
+
+double CargoSpec::particle_volume_m3() const {
+  return particles > 0 ? particles * mean_sphere_volume(material) : mass_kg / material.density_kg_m3;
+}
+double CargoSpec::particle_count_estimate() const {
+  return particles > 0 ? double(particles) : particle_volume_m3() / mean_sphere_volume(material);
+}
+
 bool Scene::needs_dem() const {
   return cargo.model == CargoModelKind::Granular ||
          (cargo.model == CargoModelKind::Rigid && cargo.rigid_from_settled_bed);
@@ -507,10 +521,7 @@ void check_scene(const Scene& s, const std::string& prefix, std::vector<Problem>
       const MaterialSpec& m = s.cargo.material;
       const double r_max = m.radius_m * (1.0 + m.radius_spread);
       const Vec3 size = tank.hi - tank.lo;
-      const double sphere = 4.0 / 3.0 * kPi * m.radius_m * m.radius_m * m.radius_m *
-                            (1.0 + m.radius_spread * m.radius_spread);  // mean r^3, uniform spread
-      const double volume = s.cargo.particles > 0 ? s.cargo.particles * sphere
-                                                  : s.cargo.mass_kg / m.density_kg_m3;
+      const double volume = s.cargo.particle_volume_m3();
       if (2.0 * r_max >= size.minCoeff())
         r.problem(prefix + "/cargo/material/radius_m",
                   format_number(m.radius_m) + " m (largest particle " + format_number(2 * r_max) +

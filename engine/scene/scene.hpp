@@ -63,6 +63,10 @@ struct CargoSpec {
   uint64_t seed = 1;
   bool rigid_from_settled_bed = true;  // "settled_bed" | "uniform_fill"
   MaterialSpec material;
+  // Solid volume of the particles (m^3) and their number: exact for a count, estimated from
+  // the mean particle volume (uniform radius spread) for a target mass.
+  double particle_volume_m3() const;
+  double particle_count_estimate() const;
 };
 
 enum class ManeuverKind { Braking, LaneChange, SteadyCircle, StepSteer, TankDeceleration };

@@ -82,10 +82,7 @@ namespace {
 constexpr double kHeavyParticles = 2000;
 
 double estimated_particles(const scene::Scene& s) {
-  if (!s.granular()) return 0;
-  if (s.cargo.particles > 0) return s.cargo.particles;
-  const double r = s.cargo.material.radius_m;
-  return s.cargo.mass_kg / (s.cargo.material.density_kg_m3 * 4.0 / 3.0 * kPi * r * r * r);
+  return s.granular() ? s.cargo.particle_count_estimate() : 0.0;
 }
 
 }  // namespace
