@@ -199,6 +199,9 @@ TEST(Coupled, GranularMatchesRigidBelowTheFrictionLimitAndSurgesAboveIt) {
   // LC3, one compartment.
   auto [g3, r3] = pair(make_scene(200, 4700, 12, 16000, 8000));
   EXPECT_GT(metric(g3, "cargo_cog_x_shift"), 0.1);
+  // The default coupling conserves energy through the interface: the residual stays below
+  // 0.1 % of the cargo's energy scale m_c (v0^2 / 2 + g h_tank) even while the cargo surges.
+  EXPECT_LT(std::abs(metric(g3, "coupling_energy_residual")), 1e-3 * 4700 * (0.5 * 12 * 12 + kStandardGravity * 1.5));
   // Steady rear load: mean over the last second before the stop, rear wheels (columns 2, 3).
   const auto steady_rear = [](const io::CaseRecord& c) {
     const auto& fz = series(c, "wheels", "Fz");

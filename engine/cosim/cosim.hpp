@@ -73,8 +73,8 @@ class Coupler {
   // The cargo's whole wrench on the tank (about O, in T) over the last macro step (average or
   // last sub-step as set), for output.
   const Wrench& cargo_wrench() const { return total_; }
-  // What crossed the interface in the last macro step (the correction with inertia_split).
-  const Wrench& interface_wrench() const { return applied_; }
+  // Work the truck received minus work the cargo gave, over the run so far (J): the coupling's
+  // energy error, reported with every granular case.
   double interface_energy_residual() const { return residual_; }
 
  private:

@@ -391,6 +391,9 @@ void run_truck_maneuver(const scene::Scene& s, const std::string& name, Parts& p
   const vehicle::RunResult res = session.result();
   if (res.status.rfind("diverged", 0) == 0) throw Error("case " + name, res.status, "a stable run");
   maneuver_metrics(res, s.maneuver.kind, rec);
+  if (coupler)
+    add_metric(rec, "coupling_energy_residual", coupler->interface_energy_residual(), "J",
+               "work the truck received minus work the cargo gave through the coupling");
 }
 
 // Series recorded up to a failure stay, trimmed to whole rows of the time axis; a run that went
