@@ -15,6 +15,7 @@ int main(int argc, char** argv) {
   silodyn::cli::register_bench_dem(*bench);
   silodyn::cli::register_bench_truck(*bench);
   silodyn::cli::register_study_commands(app);
+  silodyn::cli::register_serve(app);
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {

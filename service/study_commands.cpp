@@ -30,15 +30,6 @@ extern "C" void on_interrupt(int) {
   std::signal(SIGINT, SIG_DFL);  // a second Ctrl-C kills at once
 }
 
-std::string utc_now() {
-  const std::time_t t = std::time(nullptr);
-  std::tm tm{};
-  gmtime_r(&t, &tm);
-  char buf[32];
-  std::strftime(buf, sizeof buf, "%Y-%m-%dT%H:%M:%SZ", &tm);
-  return buf;
-}
-
 std::string duration_text(double s) {
   if (!(s >= 0) || s > 1e7) return "?";
   const long n = std::lround(s);
@@ -310,16 +301,7 @@ void register_study_commands(CLI::App& app) {
     try {
       const io::StudyRecord r = io::read_results(*ipath);
       if (*ijson) {
-        json j = {{"study", r.name}, {"case_count", r.case_count}, {"created_utc", r.created_utc},
-                  {"silodyn_version", r.silodyn_version}, {"cases", json::array()}};
-        for (const auto& c : r.cases) {
-          json m = json::object();
-          for (const auto& x : c.metrics) m[x.name] = {{"value", x.value}, {"units", x.units}};
-          j["cases"].push_back({{"name", c.name}, {"status", c.status}, {"error", c.error},
-                                {"wall_time_s", c.wall_time_s}, {"particle_steps_per_s", c.particle_steps_per_s},
-                                {"components", json::parse(c.components.empty() ? "[]" : c.components)},
-                                {"metrics", m}});
-        }
+        const json j = study::summary_json(r);
         std::cout << j.dump(2) << "\n";
       } else {
         print_table(r, std::cout);

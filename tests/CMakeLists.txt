@@ -21,7 +21,9 @@ foreach(src ${SILODYN_TEST_SOURCES})
 endforeach()
 
 # Python tests (Debian's interpreter, which has h5py and jsonschema).
-file(GLOB SILODYN_PY_TESTS CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/test_*.py)
+# tests/integration: real server processes and cluster scripts, driven over HTTP and the shell.
+file(GLOB SILODYN_PY_TESTS CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/test_*.py
+     ${CMAKE_CURRENT_SOURCE_DIR}/integration/test_*.py)
 foreach(py ${SILODYN_PY_TESTS})
   get_filename_component(name ${py} NAME_WE)
   add_test(NAME py_${name} COMMAND /usr/bin/python3 ${py})

@@ -298,3 +298,76 @@ TEST(CaseRunner, SnapshotsHoldEveryParticleInTheTankFrameFromTimeZero) {
   }
   EXPECT_NE(r.components.find("snapshots"), std::string::npos);
 }
+
+TEST(Study, SkippedCasesAreLeftOutAndEveryRunCaseIsHandedToTheRecordCallback) {
+  json j = {{"name", "resume"}, {"base", tiny_base()}};
+  j["sweep"] = json::parse(R"({"grid": [{"path": "/cargo/model", "values": ["granular", "rigid", "none"]}]})");
+  const auto s = read(j);
+  study::RunOptions o;
+  o.threads = 2;
+  o.skip = {1};
+  std::mutex m;
+  std::vector<io::CaseRecord> handed;
+  std::vector<int> finished_events_after_record;
+  o.on_case_record = [&](const io::CaseRecord& c) {
+    std::lock_guard<std::mutex> lock(m);
+    handed.push_back(c);
+  };
+  o.on_progress = [&](const study::ProgressEvent& e) {
+    if (e.kind != study::ProgressEvent::CaseFinished) return;
+    std::lock_guard<std::mutex> lock(m);
+    bool seen = false;
+    for (const auto& c : handed) seen = seen || c.index == e.case_index;
+    finished_events_after_record.push_back(seen);
+  };
+  const io::StudyRecord r = study::run_study(s, o);
+  ASSERT_EQ(r.cases.size(), 2u);
+  EXPECT_EQ(r.cases[0].index, 0);
+  EXPECT_EQ(r.cases[1].index, 2);
+  EXPECT_EQ(r.case_count, 3);
+  ASSERT_EQ(handed.size(), 2u);
+  for (const auto& c : handed) EXPECT_EQ(c, r.cases[c.index == 0 ? 0 : 1]);
+  EXPECT_EQ(finished_events_after_record, (std::vector<int>{1, 1}));
+
+  // A callback that throws (a checkpoint that cannot be written) does not stop the other
+  // cases, and run_study reports it once they are done.
+  study::RunOptions bad;
+  bad.threads = 1;
+  int calls = 0;
+  bad.on_case_record = [&](const io::CaseRecord&) {
+    ++calls;
+    throw Error("checkpoint", "disk full");
+  };
+  EXPECT_THROW(study::run_study(s, bad), Error);
+  EXPECT_EQ(calls, 3);
+}
+
+TEST(Scene, ASubmittedStudyCannotNameFilesOnTheServer) {
+  scene::ReadContext server;
+  server.files_allowed = false;
+  const auto problems = [&](const json& base) {
+    try {
+      study::read_study({{"name", "x"}, {"base", base}}, server);
+    } catch (const scene::InvalidInput& e) {
+      return e.problems();
+    }
+    return std::vector<scene::Problem>{};
+  };
+  json by_path = tiny_base();
+  by_path["vehicle"] = "../../studies/vehicles/paper_truck.json";
+  auto p = problems(by_path);
+  ASSERT_EQ(p.size(), 1u);
+  EXPECT_EQ(p[0].pointer, "/base/vehicle");
+  EXPECT_NE(p[0].found.find("cannot name files"), std::string::npos) << p[0].found;
+  json mesh = tiny_base();
+  mesh["tank"] = {{"shape", "mesh"}, {"stl_file", "/etc/passwd"}};
+  p = problems(mesh);
+  ASSERT_FALSE(p.empty());
+  EXPECT_TRUE(has_pointer(p, "/base/tank/shape"));
+  json by_name = tiny_base();
+  by_name["vehicle"] = "paper_truck";
+  EXPECT_TRUE(problems(by_name).empty());
+  // The same file path is fine from the command line (relative to the study's directory).
+  by_path["vehicle"] = std::string(SILODYN_SOURCE_DIR) + "/studies/vehicles/paper_truck.json";
+  EXPECT_TRUE(problems_of({{"name", "x"}, {"base", by_path}}).empty());
+}

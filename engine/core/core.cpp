@@ -1,6 +1,7 @@
 #include "core/core.hpp"
 
 #include <cstdio>
+#include <ctime>
 
 namespace silodyn {
 
@@ -13,6 +14,15 @@ std::string hex64(uint64_t v) {
 std::string format_number(double v, int significant) {
   char buf[40];
   std::snprintf(buf, sizeof buf, "%.*g", significant, v);
+  return buf;
+}
+
+std::string utc_now() {
+  const std::time_t t = std::time(nullptr);
+  std::tm tm{};
+  gmtime_r(&t, &tm);
+  char buf[32];
+  std::strftime(buf, sizeof buf, "%Y-%m-%dT%H:%M:%SZ", &tm);
   return buf;
 }
 

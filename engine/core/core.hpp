@@ -31,6 +31,7 @@ class Error : public std::runtime_error {
   Error(const std::string& where, const std::string& what, const std::string& allowed)
       : std::runtime_error(where + ": " + what + (allowed.empty() ? "" : " (allowed: " + allowed + ")")),
         where_(where), problem_(what), allowed_(allowed) {}
+  Error(const std::string& where, const std::string& what) : Error(where, what, "") {}
   const std::string& where() const { return where_; }
   // The parts of a three-part error ("" for a plain message).
   const std::string& problem() const { return problem_; }
@@ -109,6 +110,8 @@ class StateHasher {
 std::string hex64(uint64_t v);
 // A number for a message: `significant` digits, %g style ("1e+09", "0.0001").
 std::string format_number(double v, int significant = 4);
+// The current time in UTC, ISO 8601 to the second: "2026-12-13T14:05:00Z".
+std::string utc_now();
 
 // The motion of a body frame B (the tank's) as seen by what it carries. All vectors are in B.
 // This is what the truck hands to the cargo each step.

@@ -43,8 +43,10 @@ std::string resolve(const std::string& base_dir, const std::string& path) {
 
 std::vector<std::string> vehicle_search_dirs(const ReadContext& ctx) {
   std::vector<std::string> dirs;
-  if (!ctx.base_dir.empty()) dirs.push_back((fs::path(ctx.base_dir) / "vehicles").string());
-  dirs.push_back(ctx.base_dir.empty() ? "." : ctx.base_dir);
+  if (ctx.files_allowed) {
+    if (!ctx.base_dir.empty()) dirs.push_back((fs::path(ctx.base_dir) / "vehicles").string());
+    dirs.push_back(ctx.base_dir.empty() ? "." : ctx.base_dir);
+  }
   dirs.insert(dirs.end(), ctx.vehicle_dirs.begin(), ctx.vehicle_dirs.end());
 #ifdef SILODYN_SOURCE_DIR
   dirs.push_back(std::string(SILODYN_SOURCE_DIR) + "/studies/vehicles");
@@ -69,6 +71,11 @@ void read_vehicle(const json& v, const std::string& ptr, const ReadContext& ctx,
     }
     const std::string name = v.get<std::string>();
     const bool is_path = name.find('/') != std::string::npos || name.ends_with(".json");
+    if (is_path && !ctx.files_allowed) {
+      r.problem(ptr, "the file path \"" + name + "\" (a submitted study cannot name files on the server)",
+                "a vehicle name from studies/vehicles, e.g. \"paper_truck\", or a vehicle object");
+      return;
+    }
     if (is_path) {
       path = resolve(ctx.base_dir, name);
     } else {
@@ -136,7 +143,10 @@ void read_tank(const json& t, const std::string& ptr, const ReadContext& ctx, Ta
   k.compartments = int(r.integer(t, ptr, "compartments", 1, 1, 50));
   k.stl_scale = r.number(t, ptr, "stl_scale", 1.0, {0, 1e6, true, false});
   if (k.shape == "mesh") {
-    if (!r.has(t, "stl_file"))
+    if (!ctx.files_allowed)
+      r.problem(ptr + "/shape", "\"mesh\" (a submitted study cannot name files on the server)",
+                "\"box\" or \"cylinder\", or a preset");
+    else if (!r.has(t, "stl_file"))
       r.problem(ptr + "/stl_file", "missing", "the path of a closed STL surface");
     else
       k.stl_file = resolve(ctx.base_dir, r.text(t, ptr, "stl_file", ""));

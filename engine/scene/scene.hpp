@@ -122,6 +122,9 @@ struct ReadContext {
   // Extra directories searched for a vehicle given by name (`"paper_truck"`), after
   // <base_dir>/vehicles and the built-in studies/vehicles of this build.
   std::vector<std::string> vehicle_dirs;
+  // false for studies submitted over HTTP: a scene may not name files on the server (vehicle
+  // file paths, STL meshes); vehicles by name come from the built-in directories only.
+  bool files_allowed = true;
 };
 
 // Reads a scene object; `prefix` is the JSON pointer of `j` in its document (for messages).

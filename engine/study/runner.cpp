@@ -4,6 +4,7 @@
 #include <tbb/task_arena.h>
 
 #include <cstdlib>
+#include <exception>
 #include <filesystem>
 #include <thread>
 
@@ -13,6 +14,7 @@
 namespace silodyn::study {
 
 namespace fs = std::filesystem;
+using nlohmann::json;
 
 struct BedCache::Entry {
   std::mutex mutex;  // held while the bed is being made: later askers wait for it
@@ -101,12 +103,13 @@ io::StudyRecord run_study(const Study& st, const RunOptions& o) {
   rec.shard = o.shard_count > 1 ? std::to_string(o.shard_index) + "/" + std::to_string(o.shard_count) : "";
   std::vector<const Case*> mine;
   for (const auto& c : st.cases)
-    if (c.index % o.shard_count == o.shard_index - 1) mine.push_back(&c);
+    if (c.index % o.shard_count == o.shard_index - 1 && !o.skip.count(c.index)) mine.push_back(&c);
   rec.cases.resize(mine.size());
 
   BedCache beds(o.cache_dir);
   std::atomic<int> finished{0};
   std::mutex progress_mutex;
+  std::exception_ptr callback_error;
   const int total = int(mine.size());
   const auto event = [](ProgressEvent::Kind kind, const Case& c, double t, double end) {
     ProgressEvent e;
@@ -144,6 +147,14 @@ io::StudyRecord run_study(const Study& st, const RunOptions& o) {
       ctx.on_progress = [&](double t) { emit(event(ProgressEvent::CaseProgress, c, t, end)); };
       r = run_case(c, ctx);
     }
+    if (o.on_case_record) {
+      try {
+        o.on_case_record(r);
+      } catch (...) {
+        std::lock_guard<std::mutex> lock(progress_mutex);
+        if (!callback_error) callback_error = std::current_exception();
+      }
+    }
     ++finished;
     ProgressEvent e = event(ProgressEvent::CaseFinished, c, r.simulated_time_s, end);
     e.status = r.status;
@@ -176,7 +187,22 @@ io::StudyRecord run_study(const Study& st, const RunOptions& o) {
     tbb::task_arena arena(threads);
     for (size_t i : heavy) arena.execute([&] { run_one(i); });
   }
+  if (callback_error) std::rethrow_exception(callback_error);
   return rec;
+}
+
+json summary_json(const io::StudyRecord& r) {
+  json j = {{"study", r.name}, {"case_count", r.case_count}, {"created_utc", r.created_utc},
+            {"silodyn_version", r.silodyn_version}, {"cases", json::array()}};
+  for (const auto& c : r.cases) {
+    json m = json::object();
+    for (const auto& x : c.metrics) m[x.name] = {{"value", x.value}, {"units", x.units}};
+    j["cases"].push_back({{"name", c.name}, {"status", c.status}, {"error", c.error},
+                          {"wall_time_s", c.wall_time_s}, {"particle_steps_per_s", c.particle_steps_per_s},
+                          {"components", json::parse(c.components.empty() ? "[]" : c.components)},
+                          {"metrics", m}});
+  }
+  return j;
 }
 
 }  // namespace silodyn::study

@@ -19,6 +19,7 @@
 #include <map>
 #include <memory>
 #include <mutex>
+#include <set>
 #include <nlohmann/json.hpp>
 #include <string>
 #include <vector>
@@ -91,6 +92,13 @@ struct RunOptions {
   std::string cache_dir;               // "" : no disk cache
   std::function<void(const ProgressEvent&)> on_progress;
   const std::atomic<bool>* cancel = nullptr;  // set -> running cases stop, the rest are skipped
+  // Cases (by index) not to run, e.g. finished in an earlier attempt and kept as checkpoints:
+  // they are left out of the returned record.
+  std::set<int> skip;
+  // Called with each finished case's record on the thread that ran it, before the case's
+  // CaseFinished event (checkpoints). Must be thread-safe; if it throws, run_study finishes
+  // the other cases and then rethrows the first exception.
+  std::function<void(const io::CaseRecord&)> on_case_record;
 };
 
 struct CaseContext {
@@ -101,5 +109,10 @@ struct CaseContext {
 
 io::CaseRecord run_case(const Case& c, const CaseContext& ctx);
 io::StudyRecord run_study(const Study& s, const RunOptions& options);
+
+// A results record as JSON: the study, and per case its status, error, timing, components and
+// metrics (value and units). `silodyn inspect --json` prints it; the HTTP service serves it as
+// a study's summary.
+nlohmann::json summary_json(const io::StudyRecord& r);
 
 }  // namespace silodyn::study

@@ -1,0 +1,552 @@
+// The HTTP layer of silodyn serve (server.hpp): routes, authentication, limits, errors.
+#include "server/server.hpp"
+
+#include <pthread.h>
+#include <spdlog/sinks/stdout_color_sinks.h>
+#include <spdlog/spdlog.h>
+
+#include <cctype>
+#include <chrono>
+#include <csignal>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <iostream>
+#include <nlohmann/json.hpp>
+#include <regex>
+
+#include "core/core.hpp"
+#include "io/results.hpp"
+#include "scene/scene.hpp"
+#include "server/job_store.hpp"
+#include "server/workers.hpp"
+#include "study/study.hpp"
+
+// After the engine's headers: <httplib.h> pulls in <resolv.h>, whose `_res` macro breaks Eigen.
+#include <httplib.h>
+
+namespace silodyn::server {
+
+namespace {
+
+namespace fs = std::filesystem;
+using nlohmann::json;
+
+// ---- small pieces ----------------------------------------------------------------------------
+
+void send_error(httplib::Response& res, int status, const std::string& code, const std::string& message,
+                json extra = json::object()) {
+  json body = {{"code", code}, {"message", message}};
+  for (auto& [k, v] : extra.items()) body[k] = v;
+  res.status = status;
+  res.set_content(body.dump(), "application/json");
+}
+
+void send_json(httplib::Response& res, int status, const json& body) {
+  res.status = status;
+  res.set_content(body.dump(), "application/json");
+}
+
+std::string iso_time(double unix_s) {
+  if (unix_s <= 0) return "";
+  const std::time_t t = std::time_t(unix_s);
+  std::tm tm{};
+  gmtime_r(&t, &tm);
+  char buf[32];
+  std::strftime(buf, sizeof buf, "%Y-%m-%dT%H:%M:%SZ", &tm);
+  return buf;
+}
+
+json time_or_null(double unix_s) { return unix_s > 0 ? json(iso_time(unix_s)) : json(nullptr); }
+
+double now_s() {
+  return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count();
+}
+
+// Compares every byte whatever the inputs: the time taken does not tell how much of a guess
+// was right.
+bool constant_time_equal(const std::string& a, const std::string& b) {
+  const size_t n = std::max(a.size(), b.size());
+  unsigned diff = unsigned(a.size() != b.size());
+  for (size_t i = 0; i < n; ++i) {
+    const unsigned char x = i < a.size() ? a[i] : 0, y = i < b.size() ? b[i] : 0;
+    diff |= unsigned(x ^ y);
+  }
+  return diff == 0;
+}
+
+std::string body_hash(const std::string& body) {
+  StateHasher h;
+  h.add_bytes(body.data(), body.size());
+  StateHasher g;  // a second, independently seeded hash: 128 bits against accidental clashes
+  g.add(double(body.size()));
+  g.add_bytes(body.data(), body.size());
+  return hex64(h.value()) + hex64(g.value());
+}
+
+bool is_loopback(const std::string& host) {
+  return host == "localhost" || host == "::1" || host.rfind("127.", 0) == 0;
+}
+
+struct BindAddress {
+  std::string host;
+  int port = 0;
+};
+
+BindAddress parse_bind(const std::string& s) {
+  BindAddress b;
+  std::string port;
+  if (!s.empty() && s[0] == '[') {
+    const size_t close = s.find(']');
+    if (close == std::string::npos || close + 1 >= s.size() || s[close + 1] != ':')
+      throw Error("--bind", "\"" + s + "\"", "HOST:PORT, e.g. 127.0.0.1:8080 or [::1]:8080");
+    b.host = s.substr(1, close - 1);
+    port = s.substr(close + 2);
+  } else {
+    const size_t colon = s.rfind(':');
+    if (colon == std::string::npos || colon == 0 || s.find(':') != colon)
+      throw Error("--bind", "\"" + s + "\"", "HOST:PORT, e.g. 127.0.0.1:8080 or [::1]:8080");
+    b.host = s.substr(0, colon);
+    port = s.substr(colon + 1);
+  }
+  char* end = nullptr;
+  const long p = std::strtol(port.c_str(), &end, 10);
+  if (port.empty() || *end || p < 0 || p > 65535)
+    throw Error("--bind", "port \"" + port + "\"", "0 (any free port) to 65535");
+  b.port = int(p);
+  return b;
+}
+
+std::string read_token(const std::string& path) {
+  std::ifstream f(path, std::ios::binary);
+  if (!f) throw Error("--token-file " + path, "cannot be read", "a readable file holding one token");
+  std::string t((std::istreambuf_iterator<char>(f)), std::istreambuf_iterator<char>());
+  while (!t.empty() && std::isspace(static_cast<unsigned char>(t.back()))) t.pop_back();
+  size_t i = 0;
+  while (i < t.size() && std::isspace(static_cast<unsigned char>(t[i]))) ++i;
+  t = t.substr(i);
+  if (t.size() < 16) throw Error("--token-file " + path, "a token of " + std::to_string(t.size()) + " characters", "at least 16 characters");
+  for (char c : t)
+    if (c < 0x21 || c > 0x7e) throw Error("--token-file " + path, "a token with spaces or control characters", "one line of visible ASCII");
+  return t;
+}
+
+// Connection threads: a fixed number; when all are busy and `queue_limit` connections wait,
+// the accept loop waits too (the kernel's backlog holds further clients), so memory and
+// threads stay bounded under any load.
+class BoundedPool : public httplib::TaskQueue {
+ public:
+  BoundedPool(size_t threads, size_t queue_limit) : limit_(queue_limit) {
+    for (size_t i = 0; i < threads; ++i) threads_.emplace_back([this] { work(); });
+  }
+  void enqueue(std::function<void()> fn) override {
+    std::unique_lock<std::mutex> lock(mutex_);
+    space_.wait(lock, [&] { return jobs_.size() < limit_ || shutdown_; });
+    jobs_.push_back(std::move(fn));
+    ready_.notify_one();
+  }
+  void shutdown() override {
+    {
+      std::lock_guard<std::mutex> lock(mutex_);
+      shutdown_ = true;
+    }
+    ready_.notify_all();
+    space_.notify_all();
+    for (auto& t : threads_) t.join();
+  }
+
+ private:
+  void work() {
+    for (;;) {
+      std::function<void()> fn;
+      {
+        std::unique_lock<std::mutex> lock(mutex_);
+        ready_.wait(lock, [&] { return !jobs_.empty() || shutdown_; });
+        if (jobs_.empty()) return;
+        fn = std::move(jobs_.front());
+        jobs_.pop_front();
+        space_.notify_one();
+      }
+      fn();
+    }
+  }
+  size_t limit_;
+  std::mutex mutex_;
+  std::condition_variable ready_, space_;
+  std::deque<std::function<void()>> jobs_;
+  std::vector<std::thread> threads_;
+  bool shutdown_ = false;
+};
+
+// ---- the service -----------------------------------------------------------------------------
+
+class Service {
+ public:
+  Service(const ServeOptions& o, JobStore& store, Workers& workers, std::string token)
+      : o_(o), store_(store), workers_(workers), token_(std::move(token)) {}
+
+  void install(httplib::Server& svr) {
+    svr.set_pre_routing_handler([this](const httplib::Request& req, httplib::Response& res) {
+      return authorize(req, res) ? httplib::Server::HandlerResponse::Unhandled
+                                 : httplib::Server::HandlerResponse::Handled;
+    });
+    svr.Get("/v1/health", [this](const httplib::Request&, httplib::Response& res) {
+      send_json(res, 200, {{"status", "ok"}, {"version", o_.version}});
+    });
+    svr.Get("/v1/schema", [](const httplib::Request&, httplib::Response& res) {
+      res.set_content(study::study_schema_text(), "application/schema+json");
+    });
+    svr.Post("/v1/studies", [this](const httplib::Request& req, httplib::Response& res) { submit(req, res); });
+    svr.Get("/v1/studies", [this](const httplib::Request& req, httplib::Response& res) { list(req, res); });
+    svr.Get(R"(/v1/studies/([^/]+))", [this](const httplib::Request& req, httplib::Response& res) {
+      if (auto row = find(req, res)) send_json(res, 200, status_json(*row, true));
+    });
+    svr.Delete(R"(/v1/studies/([^/]+))", [this](const httplib::Request& req, httplib::Response& res) { remove(req, res); });
+    svr.Get(R"(/v1/studies/([^/]+)/result)", [this](const httplib::Request& req, httplib::Response& res) { result(req, res); });
+    svr.Get(R"(/v1/studies/([^/]+)/summary)", [this](const httplib::Request& req, httplib::Response& res) { summary(req, res); });
+
+    svr.set_error_handler([](const httplib::Request& req, httplib::Response& res) {
+      if (!res.body.empty()) return;  // a route's own error
+      if (res.status == 404) {
+        const std::string allow = allowed_methods(req.path);
+        if (!allow.empty()) {
+          res.set_header("Allow", allow);
+          send_error(res, 405, "method_not_allowed", req.method + " is not allowed on " + req.path + " (allowed: " + allow + ")");
+        } else {
+          send_error(res, 404, "not_found", "no route " + req.method + " " + req.path + " (routes: schemas/openapi.yaml)");
+        }
+      } else if (res.status == 413) {
+        res.set_header("Connection", "close");
+        send_error(res, 413, "payload_too_large", "the request body is larger than the limit of this server");
+      } else if (res.status == 400 && req.method != "GET" && req.method != "POST" && req.method != "DELETE") {
+        const std::string allow = allowed_methods(req.path);
+        if (!allow.empty()) res.set_header("Allow", allow);
+        if (allow.empty()) send_error(res, 404, "not_found", "no route " + req.method + " " + req.path + " (routes: schemas/openapi.yaml)");
+        else send_error(res, 405, "method_not_allowed", req.method + " is not allowed on " + req.path + " (allowed: " + allow + ")");
+      } else if (res.status == 400) {
+        send_error(res, 400, "bad_request", "the request could not be read");
+      } else {
+        send_error(res, res.status, "http_" + std::to_string(res.status), "the request could not be served");
+      }
+    });
+    svr.set_exception_handler([](const httplib::Request& req, httplib::Response& res, std::exception_ptr ep) {
+      std::string what = "unknown exception";
+      try {
+        std::rethrow_exception(ep);
+      } catch (const std::exception& e) {
+        what = e.what();
+      } catch (...) {
+      }
+      spdlog::error("{} {}: {}", req.method, req.path, what);
+      send_error(res, 500, "internal", what);
+    });
+    svr.set_logger([](const httplib::Request& req, const httplib::Response& res) {
+      spdlog::info("{} {} {} {}", req.remote_addr, req.method, req.path, res.status);
+    });
+  }
+
+ private:
+  static std::string allowed_methods(const std::string& path) {
+    static const std::regex study(R"(/v1/studies/[^/]+)"), sub(R"(/v1/studies/[^/]+/(result|summary))");
+    if (path == "/v1/studies") return "GET, POST";
+    if (path == "/v1/health" || path == "/v1/schema" || std::regex_match(path, sub)) return "GET";
+    if (std::regex_match(path, study)) return "GET, DELETE";
+    return "";
+  }
+
+  // Runs before the body is read: a client without the token cannot make us read 1 MB.
+  bool authorize(const httplib::Request& req, httplib::Response& res) {
+    if (token_.empty() || (req.method == "GET" && req.path == "/v1/health")) return true;
+    const std::string h = req.get_header_value("Authorization");
+    const std::string prefix = "Bearer ";
+    if (h.size() > prefix.size() && h.compare(0, prefix.size(), prefix) == 0 &&
+        constant_time_equal(h.substr(prefix.size()), token_))
+      return true;
+    res.set_header("WWW-Authenticate", "Bearer realm=\"silodyn\"");
+    res.set_header("Connection", "close");
+    send_error(res, 401, "unauthorized",
+               h.empty() ? "this server needs an Authorization: Bearer <token> header"
+                         : "the bearer token is not this server's");
+    return false;
+  }
+
+  std::optional<StudyRow> find(const httplib::Request& req, httplib::Response& res) {
+    const std::string id = req.matches[1];
+    if (!valid_study_id(id)) {
+      send_error(res, 400, "bad_id", "\"" + id.substr(0, 64) + "\" is not a study id (allowed: 24 lowercase hex characters)");
+      return std::nullopt;
+    }
+    auto row = store_.get(id);
+    if (!row) send_error(res, 404, "study_not_found", "no study " + id + " (finished studies stay until deleted)");
+    return row;
+  }
+
+  json status_json(const StudyRow& r, bool with_cases) {
+    const std::vector<CaseRow> cases = store_.cases(r.id);
+    const std::map<int, double> live = r.state == "running" ? workers_.live_progress(r.id) : std::map<int, double>{};
+    int finished = 0, failed = 0;
+    double simulated = 0;
+    json jc = json::array();
+    for (const CaseRow& c : cases) {
+      const bool done = c.state == "ok" || c.state == "failed";
+      finished += done;
+      failed += c.state == "failed";
+      double sim = c.simulated_s;
+      if (auto it = live.find(c.index); it != live.end() && c.state == "running") sim = it->second;
+      simulated += sim;
+      if (with_cases)
+        jc.push_back({{"index", c.index}, {"name", c.name}, {"state", c.state}, {"simulated_s", sim},
+                      {"end_s", c.end_s}, {"wall_time_s", c.wall_time_s}, {"error", c.error}});
+    }
+    const double end = r.finished_s > 0 ? r.finished_s : (r.started_s > 0 ? now_s() : 0);
+    const std::string self = "/v1/studies/" + r.id;
+    json j = {{"id", r.id},
+              {"name", r.name},
+              {"state", r.state},
+              {"submitted_utc", iso_time(r.submitted_s)},
+              {"started_utc", time_or_null(r.started_s)},
+              {"finished_utc", time_or_null(r.finished_s)},
+              {"case_count", r.case_count},
+              {"cases_finished", finished},
+              {"cases_failed", failed},
+              {"attempts", r.attempts},
+              {"error", r.error},
+              {"wall_time_s", r.started_s > 0 ? end - r.started_s : 0.0},
+              {"simulated_s", simulated},
+              {"links", {{"self", self}, {"result", self + "/result"}, {"summary", self + "/summary"}}}};
+    if (with_cases) j["cases"] = jc;
+    return j;
+  }
+
+  void submit(const httplib::Request& req, httplib::Response& res) {
+    const std::string type = req.get_header_value("Content-Type");
+    std::string mime = type.substr(0, type.find(';'));
+    while (!mime.empty() && mime.back() == ' ') mime.pop_back();
+    for (auto& ch : mime) ch = char(std::tolower(static_cast<unsigned char>(ch)));
+    if (!mime.empty() && mime != "application/json")
+      return send_error(res, 415, "unsupported_media_type", "Content-Type " + type + " (allowed: application/json)");
+    const std::string key = req.get_header_value("Idempotency-Key");
+    if (req.has_header("Idempotency-Key")) {
+      bool ok = !key.empty() && key.size() <= 200;
+      for (char ch : key) ok = ok && ch >= 0x21 && ch <= 0x7e;
+      if (!ok)
+        return send_error(res, 400, "bad_idempotency_key", "Idempotency-Key: found \"" + key.substr(0, 64) +
+                                                               "\" (allowed: 1 to 200 visible ASCII characters)");
+    }
+    json j;
+    try {
+      j = json::parse(req.body);
+    } catch (const json::parse_error& e) {
+      return send_error(res, 400, "malformed_json", std::string("the body is not JSON: ") + e.what());
+    }
+    study::Study st;
+    try {
+      st = study::read_study(j, submitted_study_context(), "the submitted study");
+    } catch (const scene::InvalidInput& e) {
+      json problems = json::array();
+      for (const auto& p : e.problems())
+        problems.push_back({{"pointer", p.pointer}, {"found", p.found}, {"allowed", p.allowed}});
+      return send_error(res, 400, "invalid_study",
+                        std::to_string(e.problems().size()) + " problem(s) in the submitted study",
+                        {{"problems", problems}});
+    }
+    double particle_steps = 0;
+    for (const auto& c : st.cases)
+      if (c.scene.granular())
+        particle_steps += c.scene.cargo.particle_count_estimate() * c.scene.maneuver.max_time_s() / scene::dem_dt(c.scene);
+    if (int(st.cases.size()) > o_.max_cases || particle_steps > o_.max_particle_steps) {
+      return send_error(res, 422, "over_budget",
+                        "the study is larger than this server accepts (" + std::to_string(st.cases.size()) +
+                            " cases, " + format_number(particle_steps, 3) + " particle-steps estimated)",
+                        {{"limits",
+                          {{"cases", {{"found", st.cases.size()}, {"allowed", o_.max_cases}}},
+                           {"particle_steps", {{"found", particle_steps}, {"allowed", o_.max_particle_steps}}}}}});
+    }
+    std::vector<NewCase> cases;
+    for (const auto& c : st.cases) cases.push_back({c.name, c.scene.maneuver.max_time_s()});
+    const JobStore::Submitted s = store_.submit(st.name, req.body, body_hash(req.body), key, cases);
+    if (s.key_conflict)
+      return send_error(res, 422, "idempotency_key_reused",
+                        "Idempotency-Key " + key + " was used for another body (study " + s.row.id + ")");
+    if (s.replayed) res.set_header("Idempotent-Replayed", "true");
+    else spdlog::info("study {} ({}): queued, {} case(s)", s.row.id, s.row.name, s.row.case_count);
+    workers_.wake();
+    res.set_header("Location", "/v1/studies/" + s.row.id);
+    const auto row = store_.get(s.row.id);
+    send_json(res, 202, status_json(row ? *row : s.row, true));
+  }
+
+  void list(const httplib::Request& req, httplib::Response& res) {
+    int limit = 50;
+    int64_t before = 0;
+    if (req.has_param("limit")) {
+      const std::string v = req.get_param_value("limit");
+      char* end = nullptr;
+      const long n = std::strtol(v.c_str(), &end, 10);
+      if (v.empty() || *end || n < 1 || n > 200)
+        return send_error(res, 400, "bad_query", "limit=" + v.substr(0, 32) + " (allowed: 1 to 200)");
+      limit = int(n);
+    }
+    if (req.has_param("before")) {
+      const std::string id = req.get_param_value("before");
+      const auto row = valid_study_id(id) ? store_.get(id) : std::nullopt;
+      if (!row) return send_error(res, 400, "bad_query", "before=" + id.substr(0, 64) + " (allowed: the id of a listed study)");
+      before = row->seq;
+    }
+    for (const auto& [k, v] : req.params)
+      if (k != "limit" && k != "before")
+        return send_error(res, 400, "bad_query", "unknown parameter " + k.substr(0, 32) + " (allowed: limit, before)");
+    const std::vector<StudyRow> rows = store_.list(limit + 1, before);
+    json out = json::array();
+    for (size_t i = 0; i < rows.size() && int(i) < limit; ++i) out.push_back(status_json(rows[i], false));
+    json next = nullptr;
+    if (int(rows.size()) > limit)
+      next = "/v1/studies?limit=" + std::to_string(limit) + "&before=" + rows[size_t(limit) - 1].id;
+    send_json(res, 200, {{"studies", out}, {"next", next}});
+  }
+
+  // The finished study's file, or the reason there is none (409 / 404).
+  std::optional<std::string> result_file(const StudyRow& r, httplib::Response& res) {
+    if (r.state == "queued" || r.state == "running") {
+      send_error(res, 409, "not_finished", "study " + r.id + " is " + r.state + "; the result is served once it has finished");
+      return std::nullopt;
+    }
+    const std::string path = Workers::result_path(o_.data_dir, r.id);
+    if (!r.has_result || !fs::exists(path)) {
+      send_error(res, 404, "no_result", "study " + r.id + " is " + r.state + " without a result file" +
+                                            (r.error.empty() ? "" : " (" + r.error + ")"));
+      return std::nullopt;
+    }
+    return path;
+  }
+
+  void result(const httplib::Request& req, httplib::Response& res) {
+    const auto row = find(req, res);
+    if (!row) return;
+    const auto path = result_file(*row, res);
+    if (!path) return;
+    auto file = std::make_shared<std::ifstream>(*path, std::ios::binary);
+    std::error_code ec;
+    const auto size = fs::file_size(*path, ec);
+    if (!*file || ec) return send_error(res, 500, "internal", "the result file of study " + row->id + " cannot be read");
+    res.set_header("Content-Disposition", "attachment; filename=\"" + row->name + ".h5\"");
+    res.set_content_provider(size_t(size), "application/x-hdf5",
+                             [file](size_t offset, size_t length, httplib::DataSink& sink) {
+                               std::vector<char> buf(std::min<size_t>(length, 1 << 20));
+                               file->seekg(std::streamoff(offset));
+                               file->read(buf.data(), std::streamsize(buf.size()));
+                               const auto got = file->gcount();
+                               if (got <= 0) return false;
+                               return sink.write(buf.data(), size_t(got));
+                             });
+  }
+
+  void summary(const httplib::Request& req, httplib::Response& res) {
+    const auto row = find(req, res);
+    if (!row) return;
+    const auto path = result_file(*row, res);
+    if (!path) return;
+    send_json(res, 200, study::summary_json(io::read_results(*path)));
+  }
+
+  void remove(const httplib::Request& req, httplib::Response& res) {
+    const auto row = find(req, res);
+    if (!row) return;
+    const auto state = store_.request_cancel(row->id);
+    if (!state) return send_error(res, 404, "study_not_found", "no study " + row->id);
+    if (*state == "cancelled" && row->state == "queued") {
+      spdlog::info("study {}: cancelled before it started", row->id);
+    } else if (*state == "running") {
+      workers_.cancel(row->id);
+      spdlog::info("study {}: cancel requested", row->id);
+    } else {
+      store_.remove(row->id);  // the database first: a study is never listed without its files
+      std::error_code ec;
+      fs::remove_all(Workers::study_dir(o_.data_dir, row->id), ec);
+      spdlog::info("study {}: deleted", row->id);
+      res.status = 204;
+      return;
+    }
+    const auto now = store_.get(row->id);
+    send_json(res, 202, status_json(now ? *now : *row, true));
+  }
+
+  const ServeOptions& o_;
+  JobStore& store_;
+  Workers& workers_;
+  std::string token_;
+};
+
+}  // namespace
+
+int serve(const ServeOptions& o) {
+  if (o.data_dir.empty()) throw Error("--data", "missing", "a directory for the job database and results");
+  const BindAddress bind = parse_bind(o.bind);
+  const std::string token = o.token_file.empty() ? "" : read_token(o.token_file);
+  if (token.empty() && !is_loopback(bind.host))
+    throw Error("--bind " + o.bind, "a non-loopback address without --token-file",
+                "127.0.0.1 / ::1 / localhost, or give --token-file so that clients must authenticate");
+  std::error_code ec;
+  fs::create_directories(fs::path(o.data_dir) / "studies", ec);
+  if (ec) throw Error("--data " + o.data_dir, "cannot be created: " + ec.message(), "a writable directory");
+
+  // Logs on stderr; stdout carries only the "listening on" line.
+  auto logger = spdlog::stderr_color_mt("silodyn");
+  spdlog::set_default_logger(logger);
+
+  // SIGINT / SIGTERM are taken by one thread (sigwait), so every other thread, started below,
+  // inherits the blocked mask.
+  sigset_t signals;
+  sigemptyset(&signals);
+  sigaddset(&signals, SIGINT);
+  sigaddset(&signals, SIGTERM);
+  pthread_sigmask(SIG_BLOCK, &signals, nullptr);
+
+  JobStore store((fs::path(o.data_dir) / "silodyn.db").string());
+  if (const int n = store.recover(); n > 0) spdlog::info("{} interrupted stud{} queued again", n, n == 1 ? "y" : "ies");
+  Workers workers(store, {o.data_dir, o.workers, o.threads_per_worker, o.version});
+
+  httplib::Server svr;
+  const size_t http_threads = size_t(std::max(1, o.http_threads));
+  svr.new_task_queue = [http_threads] { return new BoundedPool(http_threads, 4 * http_threads); };
+  svr.set_payload_max_length(o.max_body_bytes);
+  svr.set_read_timeout(10, 0);
+  svr.set_write_timeout(60, 0);
+  svr.set_keep_alive_max_count(100);
+  svr.set_keep_alive_timeout(5);
+  Service service(o, store, workers, token);
+  service.install(svr);
+
+  int port = bind.port;
+  if (port == 0) {
+    port = svr.bind_to_any_port(bind.host);
+    if (port < 0) throw Error("--bind " + o.bind, "cannot bind", "a free local address");
+  } else if (!svr.bind_to_port(bind.host, port)) {
+    throw Error("--bind " + o.bind, "cannot bind (in use, or not an address of this machine)", "a free local address");
+  }
+  const std::string shown = bind.host.find(':') != std::string::npos ? "[" + bind.host + "]" : bind.host;
+  std::cout << "silodyn serve: listening on http://" << shown << ":" << port << " (data " << o.data_dir << ")"
+            << std::endl;
+  spdlog::info("workers: {}, token: {}, max body {} bytes, max cases {}, max particle-steps {}", o.workers,
+               token.empty() ? "none (loopback)" : "required", o.max_body_bytes, o.max_cases,
+               format_number(o.max_particle_steps, 3));
+  workers.start();
+
+  std::thread waiter([&] {
+    int sig = 0;
+    sigwait(&signals, &sig);
+    spdlog::info("signal {}: stopping", sig);
+    svr.stop();
+  });
+  svr.listen_after_bind();
+  // listen returned: either a signal (waiter stopped it) or a socket error. Make sure the
+  // waiter ends in both cases.
+  if (svr.is_running()) svr.stop();
+  pthread_kill(waiter.native_handle(), SIGTERM);
+  waiter.join();
+  workers.stop();
+  spdlog::info("stopped; interrupted studies resume on the next start");
+  return 0;
+}
+
+}  // namespace silodyn::server

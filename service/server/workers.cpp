@@ -1,0 +1,227 @@
+// The worker pool (workers.hpp).
+#include "server/workers.hpp"
+
+#include <spdlog/spdlog.h>
+#include <tbb/info.h>
+
+#include <algorithm>
+#include <filesystem>
+#include <nlohmann/json.hpp>
+
+#include "core/core.hpp"
+#include "io/results.hpp"
+#include "study/study.hpp"
+
+namespace silodyn::server {
+
+namespace fs = std::filesystem;
+
+scene::ReadContext submitted_study_context() {
+  scene::ReadContext ctx;
+  ctx.files_allowed = false;
+  // An installed silodyn keeps its vehicles in <prefix>/share/silodyn/vehicles.
+  std::error_code ec;
+  const fs::path exe = fs::read_symlink("/proc/self/exe", ec);
+  if (!ec) ctx.vehicle_dirs.push_back((exe.parent_path().parent_path() / "share/silodyn/vehicles").string());
+  return ctx;
+}
+
+std::string Workers::study_dir(const std::string& data_dir, const std::string& id) {
+  return (fs::path(data_dir) / "studies" / id).string();
+}
+std::string Workers::result_path(const std::string& data_dir, const std::string& id) {
+  return (fs::path(study_dir(data_dir, id)) / "result.h5").string();
+}
+
+Workers::Workers(JobStore& store, WorkerOptions options) : store_(store), options_(std::move(options)) {
+  options_.workers = std::max(1, options_.workers);
+  if (options_.threads_per_worker <= 0)
+    options_.threads_per_worker = std::max(1, tbb::info::default_concurrency() / options_.workers);
+}
+
+Workers::~Workers() { stop(); }
+
+void Workers::start() {
+  for (int i = 0; i < options_.workers; ++i) threads_.emplace_back([this] { loop(); });
+}
+
+void Workers::stop() {
+  {
+    std::lock_guard<std::mutex> lock(mutex_);
+    stopping_ = true;
+    for (auto& [id, r] : running_) r->cancel = true;
+  }
+  cv_.notify_all();
+  for (auto& t : threads_)
+    if (t.joinable()) t.join();
+  threads_.clear();
+}
+
+void Workers::wake() {
+  {
+    std::lock_guard<std::mutex> lock(mutex_);
+    woken_ = true;
+  }
+  cv_.notify_one();
+}
+
+bool Workers::cancel(const std::string& id) {
+  std::lock_guard<std::mutex> lock(mutex_);
+  auto it = running_.find(id);
+  if (it == running_.end()) return false;
+  it->second->user_cancel = true;
+  it->second->cancel = true;
+  return true;
+}
+
+std::map<int, double> Workers::live_progress(const std::string& id) {
+  std::lock_guard<std::mutex> lock(mutex_);
+  auto it = running_.find(id);
+  return it == running_.end() ? std::map<int, double>{} : it->second->simulated;
+}
+
+void Workers::loop() {
+  for (;;) {
+    {
+      std::lock_guard<std::mutex> lock(mutex_);
+      if (stopping_) return;
+      woken_ = false;
+    }
+    std::optional<StudyRow> row;
+    try {
+      row = store_.claim_next();
+    } catch (const std::exception& e) {
+      spdlog::error("job queue: {}", e.what());
+    }
+    if (!row) {
+      std::unique_lock<std::mutex> lock(mutex_);
+      cv_.wait_for(lock, std::chrono::seconds(2), [this] { return stopping_ || woken_; });
+      continue;
+    }
+    try {
+      run(*row);
+    } catch (const std::exception& e) {
+      // Anything the engine did not turn into a case failure (a disk error writing the result):
+      // the study fails with the message; the service keeps running.
+      spdlog::error("study {}: {}", row->id, e.what());
+      try {
+        store_.finish(row->id, "failed", e.what(), false);
+      } catch (const std::exception& e2) {
+        spdlog::error("job queue: {}", e2.what());
+      }
+    }
+    std::lock_guard<std::mutex> lock(mutex_);
+    running_.erase(row->id);
+  }
+}
+
+void Workers::run(const StudyRow& row) {
+  auto live = std::make_shared<Running>();
+  {
+    std::lock_guard<std::mutex> lock(mutex_);
+    if (stopping_) {
+      store_.requeue(row.id);
+      return;
+    }
+    running_[row.id] = live;
+  }
+  // A DELETE that reached the database before this worker was listed as running it.
+  if (const auto now = store_.get(row.id); now && now->cancel_requested) {
+    std::lock_guard<std::mutex> lock(mutex_);
+    live->user_cancel = true;
+    live->cancel = true;
+  }
+  spdlog::info("study {} ({}): running, attempt {}", row.id, row.name, row.attempts);
+  const study::Study st =
+      study::read_study(nlohmann::json::parse(row.definition), submitted_study_context(), "study " + row.id);
+
+  const fs::path dir = study_dir(options_.data_dir, row.id);
+  const fs::path case_dir = dir / "cases";
+  fs::create_directories(case_dir);
+  const auto checkpoint = [&](int index) { return (case_dir / (std::to_string(index) + ".h5")).string(); };
+
+  // Cases finished in an earlier attempt: their checkpoints are the results (a checkpoint that
+  // is missing or unreadable is run again).
+  study::RunOptions o;
+  std::vector<io::CaseRecord> kept;
+  std::vector<int> rerun;
+  for (const CaseRow& c : store_.cases(row.id)) {
+    if (c.state != "ok" && c.state != "failed") continue;
+    try {
+      io::StudyRecord r = io::read_results(checkpoint(c.index));
+      if (r.cases.size() == 1 && r.cases[0].index == c.index && r.cases[0].name == c.name) {
+        kept.push_back(std::move(r.cases[0]));
+        o.skip.insert(c.index);
+        continue;
+      }
+    } catch (const Error& e) {
+      spdlog::warn("study {}: checkpoint of case {} unusable ({}); running it again", row.id, c.name, e.what());
+    }
+    rerun.push_back(c.index);
+  }
+  if (!rerun.empty()) store_.reset_cases(row.id, rerun);
+  if (!kept.empty()) spdlog::info("study {}: {} case(s) kept from checkpoints", row.id, kept.size());
+
+  o.threads = options_.threads_per_worker;
+  o.cache_dir = (fs::path(options_.data_dir) / "beds").string();
+  o.cancel = &live->cancel;
+  o.on_progress = [&](const study::ProgressEvent& e) {
+    if (e.kind == study::ProgressEvent::CaseStarted) store_.case_started(row.id, e.case_index);
+    std::lock_guard<std::mutex> lock(mutex_);
+    if (e.kind == study::ProgressEvent::CaseFinished) live->simulated.erase(e.case_index);
+    else live->simulated[e.case_index] = e.simulated_s;
+  };
+  o.on_case_record = [&](const io::CaseRecord& c) {
+    if (c.status == "cancelled") return;  // not finished: runs again (or the study ends cancelled)
+    io::StudyRecord one;
+    one.name = st.name;
+    one.definition = st.definition.dump();
+    one.case_count = int(st.cases.size());
+    one.silodyn_version = options_.version;
+    one.created_utc = utc_now();
+    one.cases.push_back(c);
+    io::write_results(checkpoint(c.index), one);  // atomic: temporary file + rename
+    store_.case_finished(row.id, c.index, c.status, c.simulated_time_s, c.wall_time_s, c.error);
+  };
+  io::StudyRecord rec = study::run_study(st, o);
+
+  bool user_cancel = false, shutdown = false;
+  {
+    std::lock_guard<std::mutex> lock(mutex_);
+    user_cancel = live->user_cancel;
+    shutdown = stopping_ && !user_cancel;
+  }
+  if (!user_cancel) {
+    // DELETE may have reached the database while no worker held the study in running_.
+    const auto now = store_.get(row.id);
+    user_cancel = now && now->cancel_requested;
+  }
+  if (shutdown) {
+    store_.requeue(row.id);
+    spdlog::info("study {}: interrupted by shutdown, queued again", row.id);
+    return;
+  }
+  for (auto& c : kept) rec.cases.push_back(std::move(c));
+  std::sort(rec.cases.begin(), rec.cases.end(), [](const auto& a, const auto& b) { return a.index < b.index; });
+  rec.silodyn_version = options_.version;
+  rec.created_utc = utc_now();
+  int failed = 0, ok = 0;
+  for (const auto& c : rec.cases) {
+    failed += c.status == "failed";
+    ok += c.status == "ok";
+    if (c.status == "cancelled")
+      store_.case_finished(row.id, c.index, "cancelled", c.simulated_time_s, c.wall_time_s, c.error);
+  }
+  const bool any_finished = ok + failed > 0;
+  if (any_finished) io::write_results(result_path(options_.data_dir, row.id), rec);
+  std::string state = user_cancel ? "cancelled" : failed > 0 ? "failed" : "done";
+  std::string error;
+  if (user_cancel) error = "cancelled";
+  else if (failed > 0) error = std::to_string(failed) + " of " + std::to_string(rec.cases.size()) + " cases failed";
+  store_.finish(row.id, state, error, any_finished);
+  std::error_code ec;
+  fs::remove_all(case_dir, ec);
+  spdlog::info("study {}: {} ({} ok, {} failed)", row.id, state, ok, failed);
+}
+
+}  // namespace silodyn::server

@@ -1,0 +1,71 @@
+// The service's worker pool: N threads take the oldest queued study from the JobStore and run
+// it through the same engine code as `silodyn run` (study::run_study), one study per worker.
+//
+// Files of a study, under <data>/studies/<id>/:
+//   cases/<index>.h5  one checkpoint per finished case (written atomically, before the
+//                     database says the case is finished), so an interrupted study resumes
+//                     without rerunning finished cases;
+//   result.h5         the study's results file, written atomically once every case has run;
+//                     the database marks the study finished only after the rename.
+#pragma once
+
+#include <atomic>
+#include <condition_variable>
+#include <map>
+#include <memory>
+#include <mutex>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "scene/scene.hpp"
+#include "server/job_store.hpp"
+
+namespace silodyn::server {
+
+struct WorkerOptions {
+  std::string data_dir;
+  int workers = 1;
+  int threads_per_worker = 0;  // 0: cores / workers (at least 1)
+  std::string version;         // written into results files
+};
+
+// How a submitted study is read: no files on the server may be named.
+scene::ReadContext submitted_study_context();
+
+class Workers {
+ public:
+  Workers(JobStore& store, WorkerOptions options);
+  ~Workers();
+  void start();
+  // Interrupts running studies (they go back to the queue, finished cases kept) and joins.
+  void stop();
+  void wake();  // a study was queued
+  // Asks the worker running `id` to stop it (the study ends cancelled). false: not running here.
+  bool cancel(const std::string& id);
+  // Simulated time of the running cases of a study (case index -> s); empty if not running.
+  std::map<int, double> live_progress(const std::string& id);
+
+  static std::string study_dir(const std::string& data_dir, const std::string& id);
+  static std::string result_path(const std::string& data_dir, const std::string& id);
+
+ private:
+  struct Running {
+    std::atomic<bool> cancel{false};
+    bool user_cancel = false;
+    std::map<int, double> simulated;  // guarded by Workers::mutex_
+  };
+  void loop();
+  void run(const StudyRow& row);
+
+  JobStore& store_;
+  WorkerOptions options_;
+  std::mutex mutex_;
+  std::condition_variable cv_;
+  bool stopping_ = false;
+  bool woken_ = false;  // wake() since the last look at the queue
+  std::map<std::string, std::shared_ptr<Running>> running_;
+  std::vector<std::thread> threads_;
+};
+
+}  // namespace silodyn::server
