@@ -15,7 +15,7 @@ packages=(
   libeigen3-dev libtbb-dev libhdf5-dev libcpp-httplib-dev nlohmann-json3-dev
   libgtest-dev libgmock-dev libbenchmark-dev libcli11-dev libspdlog-dev libsqlite3-dev
   python3 python3-h5py python3-numpy python3-matplotlib python3-jsonschema
-  python3-xarray python3-h5netcdf
+  python3-xarray python3-h5netcdf python3-yaml
 )
 
 setup() {

@@ -363,7 +363,7 @@ TEST(Scene, ASubmittedStudyCannotNameFilesOnTheServer) {
   mesh["tank"] = {{"shape", "mesh"}, {"stl_file", "/etc/passwd"}};
   p = problems(mesh);
   ASSERT_FALSE(p.empty());
-  EXPECT_TRUE(has_pointer(p, "/base/tank/shape"));
+  EXPECT_TRUE(has_pointer(p, "/base/tank/stl_file"));
   json by_name = tiny_base();
   by_name["vehicle"] = "paper_truck";
   EXPECT_TRUE(problems(by_name).empty());

@@ -17,8 +17,10 @@ std::string format_number(double v, int significant) {
   return buf;
 }
 
-std::string utc_now() {
-  const std::time_t t = std::time(nullptr);
+std::string utc_now() { return utc_iso(double(std::time(nullptr))); }
+
+std::string utc_iso(double unix_s) {
+  const std::time_t t = std::time_t(unix_s);
   std::tm tm{};
   gmtime_r(&t, &tm);
   char buf[32];

@@ -110,7 +110,8 @@ class StateHasher {
 std::string hex64(uint64_t v);
 // A number for a message: `significant` digits, %g style ("1e+09", "0.0001").
 std::string format_number(double v, int significant = 4);
-// The current time in UTC, ISO 8601 to the second: "2026-12-13T14:05:00Z".
+// A Unix time (s) in UTC, ISO 8601 to the second: "2026-12-13T14:05:00Z"; utc_now() for now.
+std::string utc_iso(double unix_s);
 std::string utc_now();
 
 // The motion of a body frame B (the tank's) as seen by what it carries. All vectors are in B.

@@ -51,6 +51,13 @@ std::vector<std::string> vehicle_search_dirs(const ReadContext& ctx) {
 #ifdef SILODYN_SOURCE_DIR
   dirs.push_back(std::string(SILODYN_SOURCE_DIR) + "/studies/vehicles");
 #endif
+  // An installed silodyn: <prefix>/bin/silodyn finds <prefix>/share/silodyn/vehicles.
+  std::error_code ec;
+  const fs::path exe = fs::read_symlink("/proc/self/exe", ec);
+  if (!ec) {
+    const fs::path installed = exe.parent_path().parent_path() / "share/silodyn/vehicles";
+    if (installed != "/usr/share/silodyn/vehicles") dirs.push_back(installed.string());
+  }
   dirs.push_back("/usr/share/silodyn/vehicles");
   return dirs;
 }
@@ -144,8 +151,9 @@ void read_tank(const json& t, const std::string& ptr, const ReadContext& ctx, Ta
   k.stl_scale = r.number(t, ptr, "stl_scale", 1.0, {0, 1e6, true, false});
   if (k.shape == "mesh") {
     if (!ctx.files_allowed)
-      r.problem(ptr + "/shape", "\"mesh\" (a submitted study cannot name files on the server)",
-                "\"box\" or \"cylinder\", or a preset");
+      r.problem(ptr + (r.has(t, "stl_file") ? "/stl_file" : "/shape"),
+                "a mesh tank (a submitted study cannot name files on the server)",
+                "shape \"box\" or \"cylinder\", or a preset");
     else if (!r.has(t, "stl_file"))
       r.problem(ptr + "/stl_file", "missing", "the path of a closed STL surface");
     else

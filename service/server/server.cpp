@@ -2,6 +2,7 @@
 #include "server/server.hpp"
 
 #include <pthread.h>
+#include <sys/socket.h>
 #include <spdlog/sinks/stdout_color_sinks.h>
 #include <spdlog/spdlog.h>
 
@@ -39,23 +40,39 @@ void send_error(httplib::Response& res, int status, const std::string& code, con
   json body = {{"code", code}, {"message", message}};
   for (auto& [k, v] : extra.items()) body[k] = v;
   res.status = status;
-  res.set_content(body.dump(), "application/json");
+  res.set_content(body.dump(-1, ' ', false, json::error_handler_t::replace), "application/json");
 }
 
+// Client bytes that are not UTF-8 (a study name, a header echoed in a message) are replaced
+// rather than failing the response.
 void send_json(httplib::Response& res, int status, const json& body) {
   res.status = status;
-  res.set_content(body.dump(), "application/json");
+  res.set_content(body.dump(-1, ' ', false, json::error_handler_t::replace), "application/json");
 }
 
-std::string iso_time(double unix_s) {
-  if (unix_s <= 0) return "";
-  const std::time_t t = std::time_t(unix_s);
-  std::tm tm{};
-  gmtime_r(&t, &tm);
-  char buf[32];
-  std::strftime(buf, sizeof buf, "%Y-%m-%dT%H:%M:%SZ", &tm);
-  return buf;
+// The offset of the first byte that is not part of valid UTF-8, or npos.
+size_t invalid_utf8_at(const std::string& s) {
+  size_t i = 0;
+  while (i < s.size()) {
+    const unsigned char c = static_cast<unsigned char>(s[i]);
+    size_t n = c < 0x80 ? 1 : (c >> 5) == 6 ? 2 : (c >> 4) == 14 ? 3 : (c >> 3) == 30 ? 4 : 0;
+    if (n == 0 || i + n > s.size() || (n == 2 && c < 0xc2) || (n == 4 && c > 0xf4)) return i;
+    for (size_t k = 1; k < n; ++k)
+      if ((static_cast<unsigned char>(s[i + k]) >> 6) != 2) return i;
+    if (n == 3) {
+      const unsigned char d = static_cast<unsigned char>(s[i + 1]);
+      if ((c == 0xe0 && d < 0xa0) || (c == 0xed && d >= 0xa0)) return i;  // overlong, surrogate
+    }
+    if (n == 4) {
+      const unsigned char d = static_cast<unsigned char>(s[i + 1]);
+      if ((c == 0xf0 && d < 0x90) || (c == 0xf4 && d >= 0x90)) return i;
+    }
+    i += n;
+  }
+  return std::string::npos;
 }
+
+std::string iso_time(double unix_s) { return unix_s > 0 ? utc_iso(unix_s) : ""; }
 
 json time_or_null(double unix_s) { return unix_s > 0 ? json(iso_time(unix_s)) : json(nullptr); }
 
@@ -186,9 +203,33 @@ class Service {
       : o_(o), store_(store), workers_(workers), token_(std::move(token)) {}
 
   void install(httplib::Server& svr) {
+    // Runs after the headers, before the body is read.
     svr.set_pre_routing_handler([this](const httplib::Request& req, httplib::Response& res) {
-      return authorize(req, res) ? httplib::Server::HandlerResponse::Unhandled
-                                 : httplib::Server::HandlerResponse::Handled;
+      if (!authorize(req, res)) return httplib::Server::HandlerResponse::Handled;
+      // A declared length over the limit is answered now (httplib itself would first read and
+      // discard the whole body).
+      // A chunked body has no declared length, and httplib does not bound it: refused, so that
+      // no request can make the server hold more than the limit.
+      if (req.method == "POST" && req.path == "/v1/studies" && !json_content_type(req, res))
+        return httplib::Server::HandlerResponse::Handled;
+      if (req.has_header("Transfer-Encoding")) {
+        res.set_header("Connection", "close");
+        send_error(res, 411, "length_required", "send the body with a Content-Length header (chunked bodies are not accepted)");
+        return httplib::Server::HandlerResponse::Handled;
+      }
+      if (req.has_header("Content-Length")) {
+        const std::string v = req.get_header_value("Content-Length");
+        char* end = nullptr;
+        const unsigned long long n = std::strtoull(v.c_str(), &end, 10);
+        if (v.empty() || *end || n > o_.max_body_bytes) {
+          res.set_header("Connection", "close");
+          send_error(res, 413, "payload_too_large",
+                     "Content-Length " + v.substr(0, 32) + " is over this server's limit of " +
+                         std::to_string(o_.max_body_bytes) + " bytes");
+          return httplib::Server::HandlerResponse::Handled;
+        }
+      }
+      return httplib::Server::HandlerResponse::Unhandled;
     });
     svr.Get("/v1/health", [this](const httplib::Request&, httplib::Response& res) {
       send_json(res, 200, {{"status", "ok"}, {"version", o_.version}});
@@ -318,13 +359,20 @@ class Service {
     return j;
   }
 
-  void submit(const httplib::Request& req, httplib::Response& res) {
+  // Checked before httplib reads the body (it would parse a multipart body itself).
+  static bool json_content_type(const httplib::Request& req, httplib::Response& res) {
     const std::string type = req.get_header_value("Content-Type");
     std::string mime = type.substr(0, type.find(';'));
     while (!mime.empty() && mime.back() == ' ') mime.pop_back();
     for (auto& ch : mime) ch = char(std::tolower(static_cast<unsigned char>(ch)));
-    if (!mime.empty() && mime != "application/json")
-      return send_error(res, 415, "unsupported_media_type", "Content-Type " + type + " (allowed: application/json)");
+    if (mime.empty() || mime == "application/json") return true;
+    send_error(res, 415, "unsupported_media_type", "Content-Type " + type.substr(0, 100) + " (allowed: application/json)");
+    return false;
+  }
+
+  void submit(const httplib::Request& req, httplib::Response& res) {
+    if (req.body.size() > o_.max_body_bytes)
+      return send_error(res, 413, "payload_too_large", "the body is over this server's limit of " + std::to_string(o_.max_body_bytes) + " bytes");
     const std::string key = req.get_header_value("Idempotency-Key");
     if (req.has_header("Idempotency-Key")) {
       bool ok = !key.empty() && key.size() <= 200;
@@ -333,6 +381,8 @@ class Service {
         return send_error(res, 400, "bad_idempotency_key", "Idempotency-Key: found \"" + key.substr(0, 64) +
                                                                "\" (allowed: 1 to 200 visible ASCII characters)");
     }
+    if (const size_t at = invalid_utf8_at(req.body); at != std::string::npos)
+      return send_error(res, 400, "malformed_json", "the body is not UTF-8 (byte " + std::to_string(at) + ")");
     json j;
     try {
       j = json::parse(req.body);
@@ -516,6 +566,13 @@ int serve(const ServeOptions& o) {
   svr.set_keep_alive_timeout(5);
   Service service(o, store, workers, token);
   service.install(svr);
+  // httplib listens with a backlog of 5, so a burst of clients gets refused connections and
+  // retries (1 s and more); the socket is listened on again with the system's maximum.
+  int listen_fd = -1;
+  svr.set_socket_options([&listen_fd](socket_t sock) {
+    httplib::default_socket_options(sock);
+    listen_fd = sock;
+  });
 
   int port = bind.port;
   if (port == 0) {
@@ -524,6 +581,7 @@ int serve(const ServeOptions& o) {
   } else if (!svr.bind_to_port(bind.host, port)) {
     throw Error("--bind " + o.bind, "cannot bind (in use, or not an address of this machine)", "a free local address");
   }
+  if (listen_fd >= 0) ::listen(listen_fd, SOMAXCONN);
   const std::string shown = bind.host.find(':') != std::string::npos ? "[" + bind.host + "]" : bind.host;
   std::cout << "silodyn serve: listening on http://" << shown << ":" << port << " (data " << o.data_dir << ")"
             << std::endl;

@@ -18,11 +18,7 @@ namespace fs = std::filesystem;
 
 scene::ReadContext submitted_study_context() {
   scene::ReadContext ctx;
-  ctx.files_allowed = false;
-  // An installed silodyn keeps its vehicles in <prefix>/share/silodyn/vehicles.
-  std::error_code ec;
-  const fs::path exe = fs::read_symlink("/proc/self/exe", ec);
-  if (!ec) ctx.vehicle_dirs.push_back((exe.parent_path().parent_path() / "share/silodyn/vehicles").string());
+  ctx.files_allowed = false;  // vehicles by name: the built-in and installed directories
   return ctx;
 }
 
@@ -217,7 +213,11 @@ void Workers::run(const StudyRow& row) {
   std::string state = user_cancel ? "cancelled" : failed > 0 ? "failed" : "done";
   std::string error;
   if (user_cancel) error = "cancelled";
-  else if (failed > 0) error = std::to_string(failed) + " of " + std::to_string(rec.cases.size()) + " cases failed";
+  else if (failed > 0) {
+    error = std::to_string(failed) + " of " + std::to_string(rec.cases.size()) + " cases failed:";
+    for (const auto& c : rec.cases)
+      if (c.status == "failed") error += " " + c.name;
+  }
   store_.finish(row.id, state, error, any_finished);
   std::error_code ec;
   fs::remove_all(case_dir, ec);
