@@ -58,3 +58,18 @@ if(SILODYN_BUILD_TESTS)
   find_package(GTest REQUIRED)
   add_subdirectory(tests)
 endif()
+
+# ---- install -------------------------------------------------------------------------------
+# `cmake --install BUILD [--prefix P]`: P/bin/silodyn, P/share/silodyn/vehicles/*.json (vehicles by
+# name: an installed silodyn looks in <its prefix>/share/silodyn/vehicles, then
+# /usr/share/silodyn/vehicles) and the cluster shard scripts in P/share/silodyn/cluster
+# (run-shard.sh, merge-shards.sh; deploy/README.md). deploy/Dockerfile installs with
+# `DESTDIR=STAGE cmake --install BUILD --prefix /usr`.
+include(GNUInstallDirs)
+install(TARGETS silodyn RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
+install(DIRECTORY ${PROJECT_SOURCE_DIR}/studies/vehicles/
+        DESTINATION ${CMAKE_INSTALL_DATADIR}/silodyn/vehicles
+        FILES_MATCHING PATTERN "*.json")
+install(PROGRAMS ${PROJECT_SOURCE_DIR}/deploy/cluster/run-shard.sh ${PROJECT_SOURCE_DIR}/deploy/cluster/merge-shards.sh
+        DESTINATION ${CMAKE_INSTALL_DATADIR}/silodyn/cluster)
+# ---- end install ---------------------------------------------------------------------------
