@@ -371,3 +371,25 @@ TEST(Scene, ASubmittedStudyCannotNameFilesOnTheServer) {
   by_path["vehicle"] = std::string(SILODYN_SOURCE_DIR) + "/studies/vehicles/paper_truck.json";
   EXPECT_TRUE(problems_of({{"name", "x"}, {"base", by_path}}).empty());
 }
+
+TEST(BedCache, ACancelReachesACaseWhileItsBedIsStillSettling) {
+  const std::string dir = (std::filesystem::temp_directory_path() / ("silodyn-beds-cancel-" + std::to_string(getpid()))).string();
+  std::filesystem::remove_all(dir);
+  const auto s = read({{"name", "b"}, {"base", tiny_base()}});
+  study::BedCache cache(dir);
+  std::atomic<bool> cancel{true};
+  study::CaseContext ctx;
+  ctx.beds = &cache;
+  ctx.cancel = &cancel;
+  const io::CaseRecord r = study::run_case(s.cases[0], ctx);
+  EXPECT_EQ(r.status, "cancelled") << r.error;
+  // The settle was abandoned (at its first poll), so no bed was stored: a cancel does not wait
+  // for the whole settle.
+  EXPECT_FALSE(std::filesystem::exists(dir) && !std::filesystem::is_empty(dir));
+  // The cache is not poisoned: the next asker settles the bed.
+  cancel = false;
+  const io::CaseRecord ok = study::run_case(s.cases[0], ctx);
+  EXPECT_EQ(ok.status, "ok") << ok.error;
+  EXPECT_FALSE(std::filesystem::is_empty(dir));
+  std::filesystem::remove_all(dir);
+}

@@ -21,6 +21,7 @@
 #pragma once
 
 #include <cstdint>
+#include <functional>
 #include <memory>
 #include <string>
 #include <vector>
@@ -183,6 +184,9 @@ struct SettleSpec {
   double max_time_s = 10.0;       // give up (Error) after this long
   double ke_per_weight = 1e-5;    // at rest when KE / (m g r_mean) below this, per particle
   FrameKinematics frame;          // gravity only by default
+  // Called every 256 steps (not part of the bed's content key): may throw to abandon the
+  // settle, e.g. when the user cancels the case.
+  std::function<void()> poll;
 };
 struct SettleReport {
   double time_s;        // simulated settling time

@@ -119,6 +119,7 @@ SettleReport settle(DemSystem& system, const SettleSpec& spec) {
   for (;;) {
     out = system.step(spec.frame);
     ++rep.steps;
+    if (spec.poll && rep.steps % 256 == 0) spec.poll();
     const double elapsed = system.time() - t0;
     if (elapsed >= spec.min_time_s && out.kinetic_energy < threshold) break;
     if (elapsed > spec.max_time_s) {

@@ -330,7 +330,7 @@ void save_bed(const std::string& path, const dem::Bed& bed) {
   const detail::QuietHdf5 quiet;
   const Site site(path);
   validate(site, bed);
-  const std::string tmp = path + ".tmp." + std::to_string(::getpid());
+  const std::string tmp = detail::temp_path(path);
   try {
     write_bed_file(site, tmp, bed);
     if (const int err = detail::sync_path(tmp, false); err != 0) {

@@ -10,7 +10,9 @@
 #include <hdf5.h>
 #include <unistd.h>
 
+#include <atomic>
 #include <cerrno>
+#include <cstdio>
 #include <cstdint>
 #include <filesystem>
 #include <memory>
@@ -179,6 +181,22 @@ inline int sync_path(const std::string& p, bool directory) {
   const int err = rc == 0 ? 0 : errno;
   ::close(fd);
   return err;
+}
+
+// The temporary name a file is written under before it is renamed to `final_path`: in the same
+// directory, ".<name>.tmp.<host>.<pid>.<n>", unique across threads of one process (n) and
+// across processes sharing a directory, containers included (host: pids repeat there).
+inline std::string temp_path(const std::string& final_path) {
+  static std::atomic<unsigned> counter{0};
+  char host[64] = "host";
+  if (::gethostname(host, sizeof host - 1) != 0) std::snprintf(host, sizeof host, "host");
+  host[sizeof host - 1] = 0;
+  const std::filesystem::path p(final_path);
+  // Appended piecewise: GCC 12 warns falsely (-Wrestrict) about "." + std::string.
+  std::string name = ".";
+  name.append(p.filename().string()).append(".tmp.").append(host).append(".");
+  name.append(std::to_string(::getpid())).append(".").append(std::to_string(counter++));
+  return (p.parent_path() / name).string();
 }
 
 // fsync of the directory holding `path` (best effort: makes a rename into it durable).

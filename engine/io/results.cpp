@@ -602,7 +602,7 @@ std::string xdmf_text(const std::string& h5_name, const CaseRecord& c) {
   return x + "    </Grid>\n  </Domain>\n</Xdmf>\n";
 }
 
-// Files written under temporary names (".<name>.tmp.<pid>" in the final directory) and
+// Files written under temporary names (detail::temp_path, in the final directory) and
 // renamed into place by commit(); whatever was not renamed is removed on destruction.
 class AtomicFiles {
  public:
@@ -618,11 +618,7 @@ class AtomicFiles {
 
   // The temporary name to write `final_path` under.
   const std::string& add(const std::string& final_path) {
-    const fs::path p(final_path);
-    // Appended piecewise: GCC 12 warns falsely (-Wrestrict) about "." + std::string.
-    std::string name = ".";
-    name.append(p.filename().string()).append(".tmp.").append(std::to_string(::getpid()));
-    files_.push_back({final_path, (p.parent_path() / name).string(), false});
+    files_.push_back({final_path, detail::temp_path(final_path), false});
     return files_.back().tmp;
   }
 

@@ -240,7 +240,11 @@ Parts build_parts(const scene::Scene& s, const CaseContext& ctx, io::CaseRecord&
     if (s.solver.dem_dt_auto) p.components.push_back("dem:auto_dt=" + format_number(p.settings.dt, 4));
     std::string source;
     BedCache local;
-    bed = (ctx.beds ? *ctx.beds : local).get(*p.tank, scene::fill_spec(s.cargo), law, s.solver.settle, p.settings, source);
+    dem::SettleSpec settle = s.solver.settle;
+    settle.poll = [&ctx] {  // a cancel reaches a case that is still settling its bed
+      if (ctx.cancel && ctx.cancel->load(std::memory_order_relaxed)) throw Cancelled{};
+    };
+    bed = (ctx.beds ? *ctx.beds : local).get(*p.tank, scene::fill_spec(s.cargo), law, settle, p.settings, source);
     // Where the bed came from (memory, disk, settled now) depends on the run, not on the case:
     // it is not a component (shards must merge into the single run's file).
     p.components.push_back("bed:settled");
