@@ -8,7 +8,7 @@ target_link_libraries(silodyn_server PUBLIC silodyn_study silodyn_io silodyn_cor
 # The silodyn executable: CLI subcommands (main.cpp wires them together).
 file(GLOB SILODYN_SERVICE_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/*.cpp)
 add_executable(silodyn ${SILODYN_SERVICE_SOURCES})
-target_link_libraries(silodyn PRIVATE silodyn_server silodyn_study silodyn_dem silodyn_io silodyn_core CLI11::CLI11
+target_link_libraries(silodyn PRIVATE silodyn_server silodyn_convergence silodyn_study silodyn_dem silodyn_io silodyn_core CLI11::CLI11
                                       nlohmann_json::nlohmann_json spdlog::spdlog)
 if(TARGET silodyn_vehicle)
   target_link_libraries(silodyn PRIVATE silodyn_vehicle)

@@ -12,7 +12,7 @@ inline int exit_code = 0;
 
 void register_bench_dem(CLI::App& bench);    // silodyn bench dem      (bench_dem.cpp)
 void register_bench_truck(CLI::App& bench);  // silodyn bench truck    (bench_truck.cpp)
-// silodyn run | validate | merge | inspect | schema (study_commands.cpp)
+// silodyn run | convergence | validate | merge | inspect | schema (study_commands.cpp)
 void register_study_commands(CLI::App& app);
 void register_serve(CLI::App& app);  // silodyn serve (serve_command.cpp, server/)
 

@@ -8,6 +8,7 @@
 #include <cstring>
 #include <ctime>
 #include <filesystem>
+#include <fstream>
 #include <iostream>
 #include <map>
 #include <mutex>
@@ -15,6 +16,7 @@
 
 #include "commands.hpp"
 #include "io/results.hpp"
+#include "convergence/convergence.hpp"
 #include "study/study.hpp"
 
 namespace silodyn::cli {
@@ -143,6 +145,70 @@ void print_problems(const scene::InvalidInput& e) {
   std::cerr << e.what() << "\n";
 }
 
+// Refuses an output we could not write before running anything: a study's results must not
+// be computed only to be lost at the end.
+bool output_writable(const std::string& out, const char* command) {
+  const fs::path out_dir = fs::path(out).parent_path().empty() ? fs::path(".") : fs::path(out).parent_path();
+  if (!fs::is_directory(out_dir)) {
+    std::cerr << "silodyn " << command << ": -o " << out << ": directory " << out_dir.string() << " does not exist\n";
+    return false;
+  }
+  if (fs::is_directory(out)) {
+    std::cerr << "silodyn " << command << ": -o " << out << ": is a directory (allowed: a file path)\n";
+    return false;
+  }
+  const fs::path probe = out_dir / (".silodyn-probe-" + std::to_string(getpid()));
+  std::FILE* f = std::fopen(probe.c_str(), "wb");
+  if (!f) {
+    std::cerr << "silodyn " << command << ": -o " << out << ": cannot write in " << out_dir.string() << " ("
+              << std::strerror(errno) << ")\n";
+    return false;
+  }
+  std::fclose(f);
+  fs::remove(probe);
+  return true;
+}
+
+// Runs the study's cases (those of o's shard) with progress on stderr; Ctrl-C / SIGTERM stop
+// the running cases and keep the finished ones.
+io::StudyRecord run_with_progress(const study::Study& st, study::RunOptions o, const std::string& progress_mode) {
+  int mine = 0;
+  for (const auto& c : st.cases) mine += c.index % o.shard_count == o.shard_index - 1;
+  Progress progress(progress_mode, mine);
+  o.on_progress = [&progress](const study::ProgressEvent& e) { progress(e); };
+  g_cancel = false;
+  o.cancel = &g_cancel;
+  std::signal(SIGINT, on_interrupt);
+  std::signal(SIGTERM, on_interrupt);
+  io::StudyRecord rec = study::run_study(st, o);
+  std::signal(SIGINT, SIG_DFL);
+  std::signal(SIGTERM, SIG_DFL);
+  progress.finish();
+  rec.silodyn_version = SILODYN_VERSION;
+  rec.created_utc = utc_now();
+  return rec;
+}
+
+// Writes the results; if that fails, keeps them in the temporary directory instead of losing
+// them. Returns the path written.
+template <class Write>
+std::string write_or_rescue(const std::string& out, const std::string& name, const char* command, Write write) {
+  try {
+    write(out);
+    return out;
+  } catch (const Error& e) {
+    const fs::path rescue = fs::temp_directory_path() / ("silodyn-" + name + "-" + std::to_string(getpid()) + ".h5");
+    std::cerr << "silodyn " << command << ": writing " << out << " failed: " << e.what() << "\n";
+    write(rescue.string());
+    std::cerr << "silodyn " << command << ": the results are in " << rescue.string() << " instead\n";
+    return rescue.string();
+  }
+}
+
+std::string write_or_rescue(const std::string& out, const io::StudyRecord& rec, const char* command) {
+  return write_or_rescue(out, rec.name, command, [&](const std::string& p) { io::write_results(p, rec); });
+}
+
 struct RunArgs {
   std::string study, output, shard, progress = "auto", cache_dir;
   int threads = 0;
@@ -174,58 +240,55 @@ int run_study_command(const RunArgs& a) {
     out = "results/" + st.name + (o.shard_count > 1 ? ".shard-" + std::to_string(o.shard_index) + "-of-" + std::to_string(o.shard_count) : "") + ".h5";
     fs::create_directories("results");
   }
-  // Refuse an output we could not write before running anything: a study's results must not
-  // be computed only to be lost at the end.
-  const fs::path out_dir = fs::path(out).parent_path().empty() ? fs::path(".") : fs::path(out).parent_path();
-  if (!fs::is_directory(out_dir)) {
-    std::cerr << "silodyn run: -o " << out << ": directory " << out_dir.string() << " does not exist\n";
-    return 2;
-  }
-  if (fs::is_directory(out)) {
-    std::cerr << "silodyn run: -o " << out << ": is a directory (allowed: a file path)\n";
-    return 2;
-  }
-  {
-    const fs::path probe = out_dir / (".silodyn-probe-" + std::to_string(getpid()));
-    std::FILE* f = std::fopen(probe.c_str(), "wb");
-    if (!f) {
-      std::cerr << "silodyn run: -o " << out << ": cannot write in " << out_dir.string() << " ("
-                << std::strerror(errno) << ")\n";
-      return 2;
-    }
-    std::fclose(f);
-    fs::remove(probe);
-  }
+  if (!output_writable(out, "run")) return 2;
   o.cache_dir = a.no_cache ? "" : (a.cache_dir.empty() ? study::BedCache::default_dir() : a.cache_dir);
-  int mine = 0;
-  for (const auto& c : st.cases) mine += c.index % o.shard_count == o.shard_index - 1;
-  Progress progress(a.progress, mine);
-  o.on_progress = [&progress](const study::ProgressEvent& e) { progress(e); };
-  g_cancel = false;
-  o.cancel = &g_cancel;
-  std::signal(SIGINT, on_interrupt);
-  std::signal(SIGTERM, on_interrupt);
-  io::StudyRecord rec = study::run_study(st, o);
-  std::signal(SIGINT, SIG_DFL);
-  std::signal(SIGTERM, SIG_DFL);
-  progress.finish();
-  rec.silodyn_version = SILODYN_VERSION;
-  rec.created_utc = utc_now();
-  try {
-    io::write_results(out, rec);
-  } catch (const Error& e) {
-    // Keep the computed results somewhere rather than losing them.
-    const fs::path rescue = fs::temp_directory_path() / ("silodyn-" + st.name + "-" + std::to_string(getpid()) + ".h5");
-    std::cerr << "silodyn run: writing " << out << " failed: " << e.what() << "\n";
-    io::write_results(rescue.string(), rec);
-    std::cerr << "silodyn run: the results are in " << rescue.string() << " instead\n";
-    out = rescue.string();
-  }
+  io::StudyRecord rec = run_with_progress(st, o, a.progress);
+  out = write_or_rescue(out, rec, "run");
   print_table(rec, std::cout);
   std::cout << "results: " << out << "\n";
   bool all_ok = true;
   for (const auto& c : rec.cases) all_ok = all_ok && c.status == "ok";
   if (g_cancel) std::cerr << "silodyn run: cancelled; finished cases are in " << out << "\n";
+  return all_ok ? 0 : 1;
+}
+
+struct ConvergenceArgs {
+  std::string plan, output, markdown, progress = "auto", cache_dir;
+  int threads = 0;
+  bool no_cache = false;
+};
+
+int convergence_command(const ConvergenceArgs& a) {
+  convergence::Plan plan;
+  try {
+    plan = convergence::load_plan(a.plan);
+  } catch (const scene::InvalidInput& e) {
+    print_problems(e);
+    return 2;
+  }
+  std::string out = a.output;
+  if (out.empty()) {
+    out = "results/" + plan.study.name + ".h5";
+    fs::create_directories("results");
+  }
+  const std::string md = a.markdown.empty() ? (fs::path(out).replace_extension(".md")).string() : a.markdown;
+  if (!output_writable(out, "convergence") || !output_writable(md, "convergence")) return 2;
+  study::RunOptions o;
+  o.threads = a.threads;
+  o.cache_dir = a.no_cache ? "" : (a.cache_dir.empty() ? study::BedCache::default_dir() : a.cache_dir);
+  const io::StudyRecord rec = run_with_progress(plan.study, o, a.progress);
+  const convergence::Report report = convergence::analyse(plan, rec);
+  out = write_or_rescue(out, rec.name, "convergence",
+                        [&](const std::string& p) { convergence::write_report(p, rec, report); });
+  const std::string table = convergence::markdown(report);
+  {
+    std::ofstream f(md);
+    f << table;
+    if (!f) std::cerr << "silodyn convergence: writing " << md << " failed; the table is below\n";
+  }
+  std::cout << table << "\nresults: " << out << "\ntable: " << md << "\n";
+  bool all_ok = true;
+  for (const auto& c : rec.cases) all_ok = all_ok && c.status == "ok";
   return all_ok ? 0 : 1;
 }
 
@@ -247,6 +310,24 @@ void register_study_commands(CLI::App& app) {
       exit_code = run_study_command(*ra);
     } catch (const Error& e) {
       std::cerr << "silodyn run: " << e.what() << "\n";
+      exit_code = 2;
+    }
+  });
+
+  auto ca = std::make_shared<ConvergenceArgs>();
+  auto* conv = app.add_subcommand("convergence", "Error against run time: a reference, seed reruns and ladders of settings (schemas/convergence.md)");
+  conv->add_option("plan", ca->plan, "convergence plan JSON file")->required();
+  conv->add_option("-o,--output", ca->output, "results file (default results/<name>.h5), with /convergence");
+  conv->add_option("--markdown", ca->markdown, "the Markdown table (default: the output with .md)");
+  conv->add_option("--threads", ca->threads, "worker threads (default: all cores)")->check(CLI::Range(1, 1024));
+  conv->add_option("--progress", ca->progress, "auto | bar | json | none")->check(CLI::IsMember({"auto", "bar", "json", "none"}));
+  conv->add_option("--cache-dir", ca->cache_dir, "settled-bed cache directory");
+  conv->add_flag("--no-cache", ca->no_cache, "do not read or write the on-disk bed cache");
+  conv->callback([ca] {
+    try {
+      exit_code = convergence_command(*ca);
+    } catch (const Error& e) {
+      std::cerr << "silodyn convergence: " << e.what() << "\n";
       exit_code = 2;
     }
   });

@@ -9,6 +9,9 @@ Writes into OUTDIR (default: <result stem>_plots/ beside the file) and prints ea
                          acceleration too; cargo: cog shift and the cargo force Fx, Fy on the tank
   compare_<maneuver>.png the cases of one maneuver overlaid (granular solid, rigid dashed)
   metrics.png            one bar chart per metric of /study/summary, a bar per case
+  work_precision.png     files from `silodyn convergence` (a /convergence group): per metric
+                         and series, |relative error| against wall time (log-log), a line per
+                         ladder, the seeds' spread as a grey band (errors inside it are chaos)
 --cases keeps the cases whose name matches PATTERN (fnmatch, e.g. 'LC3-*'). Needs only h5py,
 numpy and matplotlib. Exit codes: 0 ok, 1 nothing to plot, 2 not a readable results file.
 """
@@ -275,6 +278,57 @@ def plot_metrics(f, cases, outdir):
     save(fig, outdir / "metrics.png")
 
 
+def plot_work_precision(f, outdir):
+    """|relative error| against wall time for every rung of a convergence file."""
+    conv = f["convergence"]
+    rungs = [(n, g) for n, g in conv.items() if isinstance(g, h5py.Group)]
+    ref = conv.get("reference")
+    ref_value = {k[len("value."):]: float(v) for k, v in (ref.attrs.items() if ref is not None else [])
+                 if k.startswith("value.")}
+    quantities = []
+    for n, g in rungs:
+        for k in g.attrs:
+            if (k.startswith("rel_error.") or k.startswith("rel_rms.")) and k not in quantities:
+                quantities.append(k)
+    if not quantities:
+        print("note: /convergence has no errors, no work_precision.png")
+        return
+    ladders = list(dict.fromkeys(text(g.attrs.get("ladder", "")) for n, g in rungs))
+    ladders = [l for l in ladders if l and l != "seed"]
+    palette = plt.get_cmap("tab10").colors
+    fig, axes = grid(len(quantities), 3, width=13.0, row_height=3.0)
+    for ax, q in zip(axes, quantities):
+        for i, lad in enumerate(ladders):
+            pts = [(float(g.attrs["wall_time_s"]), abs(float(g.attrs[q])), n) for n, g in rungs
+                   if text(g.attrs.get("ladder", "")) == lad and q in g.attrs and "wall_time_s" in g.attrs]
+            pts = [p for p in pts if p[1] > 0]
+            if not pts:
+                continue
+            pts.sort()
+            ax.loglog([p[0] for p in pts], [p[1] for p in pts], "o-", color=palette[i % len(palette)], label=lad, ms=4)
+        if ref is not None and "wall_time_s" in ref.attrs:
+            ax.axvline(float(ref.attrs["wall_time_s"]), color="0.3", ls=":", lw=1)
+        kind, name = q.split(".", 1)
+        spread = None
+        if kind == "rel_error" and f"seed_std.{name}" in conv.attrs and ref_value.get(name):
+            spread = 2 * float(conv.attrs[f"seed_std.{name}"]) / abs(ref_value[name])
+        elif kind == "rel_rms" and f"seed_rel_rms.{name}" in conv.attrs:
+            spread = float(conv.attrs[f"seed_rel_rms.{name}"])
+        if spread and spread > 0:
+            ax.axhspan(ax.get_ylim()[0] if ax.get_ylim()[0] > 0 else spread * 1e-3, spread, color="0.85", zorder=0)
+        ax.set_title(("metric " if kind == "rel_error" else "series ") + name, fontsize=9)
+        ax.set_xlabel("wall time [s]", fontsize=8)
+        ax.set_ylabel("|relative error|", fontsize=8)
+        ax.tick_params(labelsize=8)
+        ax.grid(alpha=0.3, which="both")
+    handles = [plt.Line2D([], [], color=palette[i % len(palette)], marker="o") for i in range(len(ladders))]
+    handles.append(plt.Rectangle((0, 0), 1, 1, color="0.85"))
+    study = text(f.attrs.get("study_name", "?"))
+    legend_on_top(fig, handles, ladders + ["seed spread (2 std; series: largest seed RMS)"],
+                  f"work-precision of {study}: error against the reference (dotted: its wall time)", 6)
+    save(fig, outdir / "work_precision.png")
+
+
 def fail(message):
     print(f"plot.py: {message}", file=sys.stderr)
     sys.exit(2)
@@ -318,6 +372,8 @@ def main(argv=None):
         for maneuver in dict.fromkeys(c.maneuver for c in plotted):
             plot_compare(maneuver, [c for c in plotted if c.maneuver == maneuver], outdir)
         plot_metrics(f, cases, outdir)
+        if "convergence" in f:
+            plot_work_precision(f, outdir)
     return 0
 
 

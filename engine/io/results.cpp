@@ -504,6 +504,33 @@ void write_case(const Site& site, hid_t cases, const CaseRecord& c) {
   }
 }
 
+// An analysis group: its path's groups are created where missing, then the attributes.
+void write_attribute_group(const Site& site, hid_t root, const AttributeGroup& g) {
+  if (g.path.size() < 2 || g.path[0] != '/' || g.path.rfind("/cases", 0) == 0 || g.path.rfind("/study", 0) == 0)
+    site.fail("analysis group " + in_quotes(g.path), "an absolute path outside /cases and /study");
+  std::vector<Hid> chain;
+  hid_t loc = root;
+  std::string where;
+  size_t start = 1;
+  while (start <= g.path.size()) {
+    const size_t end = std::min(g.path.find('/', start), g.path.size());
+    const std::string name = g.path.substr(start, end - start);
+    if (name.empty() || !valid_name(name)) site.fail("analysis group " + in_quotes(g.path), "names [A-Za-z0-9._-]+");
+    where += "/" + name;
+    const htri_t exists = H5Lexists(loc, name.c_str(), H5P_DEFAULT);
+    site.check(exists, "looking up " + where);
+    chain.push_back(exists > 0 ? site.own(H5Gopen2(loc, name.c_str(), H5P_DEFAULT), H5Gclose, "opening " + where)
+                               : make_group(site, loc, name, where));
+    loc = chain.back().get();
+    start = end + 1;
+  }
+  for (const auto& [k, v] : g.text) write_string_attr(site, loc, where + "/", k.c_str(), v);
+  for (const auto& [k, v] : g.numbers) {
+    if (!std::isfinite(v)) site.fail(where + "/" + k + " is not finite", "finite numbers");
+    write_double_attr(site, loc, where + "/", k.c_str(), v);
+  }
+}
+
 void write_results_file(const Site& site, const std::string& file_path, const StudyRecord& st) {
   // SEMI: closing the file fails (rather than silently staying open) if a handle is left.
   Hid fapl = site.own(H5Pcreate(H5P_FILE_ACCESS), H5Pclose, "creating file access properties");
@@ -531,6 +558,7 @@ void write_results_file(const Site& site, const std::string& file_path, const St
     Hid cases = make_group(site, root, "cases", "/cases");
     for (const CaseRecord& c : st.cases) write_case(site, cases.get(), c);
   }
+  for (const AttributeGroup& g : st.extra) write_attribute_group(site, root, g);
   site.check(file.close(), "closing (flushing) temporary file " + file_path);
 }
 

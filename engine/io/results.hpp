@@ -65,6 +65,16 @@ struct CaseRecord {
   bool operator==(const CaseRecord&) const = default;
 };
 
+// A group of named scalar attributes added to a results file by an analysis (e.g. one group
+// per rung under /convergence). Written by write_results after the cases (parents created);
+// read_results does not read them back.
+struct AttributeGroup {
+  std::string path;  // absolute, not under /cases or /study, e.g. "/convergence/dem_dt-5e-05"
+  std::vector<std::pair<std::string, std::string>> text;
+  std::vector<std::pair<std::string, double>> numbers;  // finite
+  bool operator==(const AttributeGroup&) const = default;
+};
+
 struct StudyRecord {
   std::string name;
   std::string definition;       // the study JSON with defaults filled (text)
@@ -73,6 +83,7 @@ struct StudyRecord {
   int case_count = 0;           // cases in the whole study (a shard holds fewer)
   std::string shard;            // "" for a whole study, "I/N" for a shard
   std::vector<CaseRecord> cases;  // in index order
+  std::vector<AttributeGroup> extra;
   bool operator==(const StudyRecord&) const = default;
 };
 

@@ -1,0 +1,185 @@
+// Convergence plans (engine/convergence): expansion into cases, problems located in the plan,
+// and the analysis checked on records with known errors (exact values), then one small plan
+// run end to end.
+#include <gtest/gtest.h>
+#include <unistd.h>
+
+#include <cmath>
+#include <filesystem>
+
+#include "convergence/convergence.hpp"
+
+namespace {
+
+using nlohmann::json;
+using namespace silodyn;
+
+json tiny_base() {
+  // Stiff enough that every seed's fill stays within the overlap guard.
+  return json::parse(R"({
+    "tank": {"preset": "box-1"},
+    "cargo": {"model": "granular", "particles": 60,
+              "material": {"radius_m": 0.12, "k_n_N_m": 1.12e6, "k_t_N_m": 1.12e6, "c_n_Ns_m": 7, "c_t_Ns_m": 7}},
+    "maneuver": {"type": "braking", "speed_m_s": 4},
+    "outputs": {"interval_s": 0.01}
+  })");
+}
+
+json plan_json() {
+  return {{"name", "p"},
+          {"base", tiny_base()},
+          {"ladders", json::parse(R"([
+            {"name": "dem_dt", "path": "/solver/dem_dt_s", "values": [2.5e-5, 5e-5, 1e-4]},
+            {"name": "scheme", "path": "/solver/coupling/scheme", "values": ["gauss_seidel", "jacobi"]}])")},
+          {"seeds", {2, 3}}};
+}
+
+std::vector<std::string> case_names(const convergence::Plan& p) {
+  std::vector<std::string> n;
+  for (const auto& c : p.study.cases) n.push_back(c.name);
+  return n;
+}
+
+io::CaseRecord record(const std::string& name, int index, std::vector<std::pair<std::string, double>> metrics,
+                      std::vector<double> speed) {
+  io::CaseRecord c;
+  c.name = name;
+  c.index = index;
+  c.status = "ok";
+  for (size_t i = 0; i < speed.size(); ++i) c.time.push_back(0.1 * double(i));
+  c.series.push_back({"vehicle", "speed", "m/s", "", 1, {}, speed});
+  for (auto& [m, v] : metrics) c.metrics.push_back({m, v, "m", ""});
+  return c;
+}
+
+}  // namespace
+
+TEST(ConvergencePlan, ReferenceSeedsAndOneRungPerFurtherValue) {
+  const auto plan = convergence::read_plan(plan_json(), scene::ReadContext{});
+  EXPECT_EQ(case_names(plan), (std::vector<std::string>{"reference", "seed-2", "seed-3", "dem_dt-5e-05", "dem_dt-0.0001",
+                                                        "scheme-jacobi"}));
+  ASSERT_EQ(plan.rungs.size(), plan.study.cases.size());
+  // The reference takes the first value of every ladder; a rung changes only its own ladder.
+  const auto& ref = plan.study.cases[0].scene;
+  EXPECT_DOUBLE_EQ(ref.solver.dem_dt_s, 2.5e-5);
+  EXPECT_EQ(ref.solver.coupling.scheme, cosim::Scheme::GaussSeidel);
+  const auto& dt = plan.study.cases[4].scene;
+  EXPECT_DOUBLE_EQ(dt.solver.dem_dt_s, 1e-4);
+  EXPECT_EQ(dt.solver.coupling.scheme, cosim::Scheme::GaussSeidel);
+  const auto& jac = plan.study.cases[5].scene;
+  EXPECT_DOUBLE_EQ(jac.solver.dem_dt_s, 2.5e-5);
+  EXPECT_EQ(jac.solver.coupling.scheme, cosim::Scheme::Jacobi);
+  EXPECT_EQ(plan.study.cases[1].scene.cargo.seed, 2u);
+  EXPECT_EQ(plan.study.cases[1].scene.solver.dem_dt_s, 2.5e-5);
+  EXPECT_DOUBLE_EQ(plan.rungs[4].numeric, 1e-4);
+  EXPECT_EQ(plan.rungs[4].ladder, "dem_dt");
+  // Braking defaults: the metrics and series a braking user reads first.
+  EXPECT_EQ(plan.metrics.front(), "stopping_distance");
+  EXPECT_EQ(plan.series.front().label, "vehicle/speed");
+}
+
+TEST(ConvergencePlan, ProblemsPointAtTheLadderValueThatCausedThem) {
+  json j = plan_json();
+  j["ladders"][0]["values"] = {2.5e-5, 5e-5, 0.5};  // 0.5 s: far above the stability limit
+  j["ladders"][1]["name"] = "dem_dt";               // a second ladder with the same name
+  j["colour"] = "red";
+  try {
+    convergence::read_plan(j, scene::ReadContext{});
+    FAIL() << "an invalid plan was accepted";
+  } catch (const scene::InvalidInput& e) {
+    std::set<std::string> ptrs;
+    for (const auto& p : e.problems()) ptrs.insert(p.pointer);
+    EXPECT_TRUE(ptrs.count("/colour")) << e.what();
+    EXPECT_TRUE(ptrs.count("/ladders/1/name")) << e.what();
+  }
+  j = plan_json();
+  j["ladders"][0]["values"] = {2.5e-5, 5e-5, 0.5};
+  try {
+    convergence::read_plan(j, scene::ReadContext{});
+    FAIL() << "a rung above the stability limit was accepted";
+  } catch (const scene::InvalidInput& e) {
+    bool found = false;
+    for (const auto& p : e.problems())
+      found = found || (p.pointer.rfind("/ladders/0/values/2", 0) == 0 && p.found.find("dem_dt-0.5") != std::string::npos);
+    EXPECT_TRUE(found) << e.what();
+  }
+}
+
+TEST(ConvergenceAnalysis, ErrorsOrdersAndSeedSpreadAreExactOnKnownRecords) {
+  json j = plan_json();
+  j["ladders"][0]["values"] = {1e-5, 2e-5, 4e-5, 8e-5};
+  j["metrics"] = {"stopping_distance"};
+  j["series"] = {"vehicle/speed"};
+  const auto plan = convergence::read_plan(j, scene::ReadContext{});
+  // Cases: reference, seed-2, seed-3, dem_dt-2e-05, dem_dt-4e-05, dem_dt-8e-05, scheme-jacobi.
+  // A second-order ladder: error = C h^2 with C = 1e8 m/s^2 -> 0.04 m, 0.16 m, 0.64 m (the
+  // reference's own error C h0^2 is part of its value).
+  const std::vector<double> base_speed = {10, 8, 6, 4, 2, 0};
+  std::vector<double> seed_speed = base_speed;
+  seed_speed[2] = 6.3;
+  io::StudyRecord r;
+  r.name = "p";
+  r.case_count = 7;
+  r.cases.push_back(record("reference", 0, {{"stopping_distance", 30.0}}, base_speed));
+  r.cases.push_back(record("seed-2", 1, {{"stopping_distance", 30.1}}, seed_speed));
+  r.cases.push_back(record("seed-3", 2, {{"stopping_distance", 29.9}}, base_speed));
+  const double C = 1e8, h0 = 1e-5;
+  for (int k = 1; k <= 3; ++k) {
+    const double h = h0 * std::pow(2.0, k);
+    std::vector<double> speed = base_speed;
+    for (auto& v : speed) v *= 1.0 + 0.01 * k;  // relative RMS error 0.01 k
+    r.cases.push_back(record("dem_dt-" + std::string(k == 1 ? "2e-05" : k == 2 ? "4e-05" : "8e-05"), 2 + k,
+                             {{"stopping_distance", 30.0 + C * (h * h - h0 * h0)}}, speed));
+  }
+  r.cases.push_back(record("scheme-jacobi", 6, {}, base_speed));  // metric missing: NaN, not 0
+  const auto rep = convergence::analyse(plan, r);
+  ASSERT_EQ(rep.rungs.size(), 7u);
+  const auto& d2 = rep.rungs[3];
+  const auto& d4 = rep.rungs[4];
+  const auto& d8 = rep.rungs[5];
+  EXPECT_NEAR(d2.error.at("stopping_distance"), C * (4e-10 - 1e-10), 1e-9);
+  EXPECT_NEAR(d4.rel_error.at("stopping_distance"), C * (16e-10 - 1e-10) / 30.0, 1e-9);
+  EXPECT_TRUE(std::isnan(d2.order.at("stopping_distance")));  // needs a previous rung
+  // Errors against the reference are C (h^2 - h0^2): the observed order tends to 2 from above.
+  const double p4 = std::log((16.0 - 1) / (4.0 - 1)) / std::log(2.0);
+  const double p8 = std::log((64.0 - 1) / (16.0 - 1)) / std::log(2.0);
+  EXPECT_NEAR(d4.order.at("stopping_distance"), p4, 1e-9);
+  EXPECT_NEAR(d8.order.at("stopping_distance"), p8, 1e-9);
+  EXPECT_NEAR(d2.rel_rms.at("vehicle/speed"), 0.01, 1e-12);
+  EXPECT_NEAR(d8.rel_rms.at("vehicle/speed"), 0.03, 1e-12);
+  EXPECT_NEAR(d8.order_rms.at("vehicle/speed"), std::log(3.0 / 2.0) / std::log(2.0), 1e-9);
+  EXPECT_TRUE(std::isnan(rep.rungs[6].error.at("stopping_distance")));
+  // Seeds: std of {30, 30.1, 29.9} = 0.1; the seed's speed differs in one sample.
+  EXPECT_EQ(rep.seeds, 2);
+  EXPECT_NEAR(rep.seed_std.at("stopping_distance"), 0.1, 1e-12);
+  double sr = 0;
+  for (double v : base_speed) sr += v * v;
+  EXPECT_NEAR(rep.seed_rel_rms.at("vehicle/speed"), 0.3 / std::sqrt(sr), 1e-12);
+  const std::string md = convergence::markdown(rep);
+  EXPECT_NE(md.find("| dem_dt-8e-05 |"), std::string::npos) << md;
+  EXPECT_NE(md.find("p=" + format_number(p8, 2)), std::string::npos) << md;
+}
+
+TEST(ConvergenceRun, ASmallPlanRunsAndWritesOneGroupPerRung) {
+  json j = plan_json();
+  j["ladders"] = json::parse(R"([{"name": "macro_steps", "path": "/solver/macro_steps", "values": [1, 4, 16]}])");
+  j["base"]["solver"] = {{"dem_dt_s", 5e-5}};
+  j.erase("seeds");
+  const auto plan = convergence::read_plan(j, scene::ReadContext{});
+  study::RunOptions o;
+  o.threads = 2;
+  const io::StudyRecord rec = study::run_study(plan.study, o);
+  const auto rep = convergence::analyse(plan, rec);
+  ASSERT_EQ(rep.rungs.size(), 3u);
+  for (const auto& r : rep.rungs) ASSERT_EQ(r.status, "ok") << r.rung.case_name << ": " << r.message;
+  // The coupling is first order in the macro step: the error grows with it.
+  const double e4 = std::abs(rep.rungs[1].error.at("stopping_distance"));
+  const double e16 = std::abs(rep.rungs[2].error.at("stopping_distance"));
+  EXPECT_GT(e16, e4);
+  EXPECT_GT(rep.rungs[1].rel_rms.at("wheels/Fz:RL"), 0.0);
+  const auto path = std::filesystem::temp_directory_path() / ("silodyn-conv-" + std::to_string(getpid()) + ".h5");
+  convergence::write_report(path.string(), rec, rep);
+  const io::StudyRecord back = io::read_results(path.string());
+  EXPECT_EQ(back.cases.size(), 3u);
+  std::filesystem::remove(path);
+}
