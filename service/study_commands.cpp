@@ -333,13 +333,19 @@ void register_study_commands(CLI::App& app) {
   });
 
   auto vpaths = std::make_shared<std::vector<std::string>>();
-  auto* validate = app.add_subcommand("validate", "Check study files; list every problem (exit 0 all valid, 2 any invalid)");
-  validate->add_option("study", *vpaths, "study JSON files")->required();
+  auto* validate = app.add_subcommand("validate", "Check study files and convergence plans; list every problem (exit 0 all valid, 2 any invalid)");
+  validate->add_option("study", *vpaths, "study JSON files or convergence plans")->required();
   validate->callback([vpaths] {
     exit_code = 0;
     for (const auto& path : *vpaths) {
       try {
-        const study::Study st = study::load_study(path);
+        // A convergence plan (it has "ladders") is checked as `silodyn convergence` reads it.
+        bool plan = false;
+        if (std::ifstream f(path); f) {
+          const json j = json::parse(f, nullptr, false);
+          plan = j.is_object() && j.contains("ladders");
+        }
+        const study::Study st = plan ? convergence::load_plan(path).study : study::load_study(path);
         std::cout << path << ": valid, " << st.cases.size() << " case(s)\n";
         for (const auto& c : st.cases) std::cout << "  " << c.name << "\n";
       } catch (const scene::InvalidInput& e) {
