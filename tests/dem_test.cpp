@@ -534,6 +534,60 @@ TEST(DemFill, SettleBringsBedToRest) {
   EXPECT_LT(o.cog.z(), tank.lo.z() + 0.5 * (tank.hi.z() - tank.lo.z()));
 }
 
+// Regression (issue 7, one particle): a single sphere bounces as a whole, so its kinetic
+// energy passes through zero at the top of each flight and at each deepest compression. The
+// settle used to stop there (at a compression of 1000 N on a 97 N sphere) and hand the truck a
+// bed that then bounced 0.17 m high. At rest now also means the floor carries its weight.
+TEST(DemFill, ASingleBouncingSphereIsNotCalledAtRest) {
+  const Tank tank = make_paper_tank("box-1");
+  FillSpec fill;
+  fill.count = 1;
+  fill.radius_m = 0.098;
+  DemSystem sys(tank, ContactLaw{}, DemSettings{}, fill_tank(tank, fill));
+  settle(sys, SettleSpec{});
+  const double weight = sys.total_mass() * kStandardGravity;
+  double z_max = -1e9, fz_max = 0;
+  for (int s = 0; s < 3000; ++s) {  // 0.3 s: longer than a bounce from 1 cm
+    const StepOutput o = sys.step(FrameKinematics{});
+    z_max = std::max(z_max, o.cog.z() - tank.lo.z());
+    fz_max = std::max(fz_max, std::abs(o.wall_wrench.force.z()));
+  }
+  EXPECT_LT(z_max, 0.098 + 1e-3) << "the settled sphere still bounces";
+  EXPECT_LT(fz_max, 1.2 * weight) << "the settled sphere still knocks on the floor";
+}
+
+// Regression (issue 7, overdamped contacts): the dashpots' step limit. c_n = c_t = 1000 N s/m
+// on the paper's spheres: at dt = 1e-4 s (3.5 c_t dt / m* = 0.74, inside the old one-contact
+// limit of 1) the bed jittered and never came to rest; that step is now refused, and the step
+// "auto" picks settles it.
+TEST(DemGuards, OverdampedContactsAboveTheDashpotLimitAreRefusedAndSettleBelowIt) {
+  const Tank tank = make_box_tank(1.2, 0.8, 0.8, 1, 1.0);
+  FillSpec fill;
+  fill.count = 400;
+  ContactLaw law;
+  law.c_n = law.c_t = 1000;
+  const double m_star = 0.5 * sphere_mass(0.0448, 2500);
+  const StabilityLimit lim = stability_limit(law, 2 * m_star, 0.0448);
+  EXPECT_NEAR(lim.dt_max, 0.5 * m_star / (3.5 * 1000), 1e-12);
+  EXPECT_NE(lim.reason.find("tangential dashpot"), std::string::npos) << lim.reason;
+  DemSettings st;
+  st.dt = 1e-4;
+  EXPECT_THROW(DemSystem(tank, law, st, fill_tank(tank, fill)), Error);
+  st.dt = auto_dt(lim);
+  DemSystem sys(tank, law, st, fill_tank(tank, fill));
+  SettleSpec spec;
+  spec.max_time_s = 4;
+  const SettleReport rep = settle(sys, spec);
+  EXPECT_LT(rep.time_s, 4.0);
+  // The jitter kept spheres at 0.1-0.6 m/s for good; a bed at rest (after what rolls off once
+  // the settling drag is gone has stopped) creeps at millimetres per second at most.
+  for (int s = 0; s < int(1.0 / st.dt); ++s) sys.step(FrameKinematics{});
+  double v_max = 0;
+  for (uint32_t i = 0; i < sys.size(); ++i)
+    v_max = std::max(v_max, sys.velocity(i).norm() + 0.0448 * sys.spin(i).norm());
+  EXPECT_LT(v_max, 0.02) << "it jitters";
+}
+
 // A freeform (STL) tank holds and carries the cargo like the analytic one: a 12-triangle box
 // mesh, settled bed, momentum balance to 0.5 % and nobody escapes.
 TEST(DemTanks, MeshTankFromStlHoldsBedAndCarriesItsWeight) {

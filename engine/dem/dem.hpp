@@ -76,14 +76,21 @@ struct DemSettings {
 // the quantity.
 class SimulationStopped : public Error {
  public:
-  using Error::Error;
+  enum class Guard { NonFinite, Overlap, Energy };
+  SimulationStopped(Guard guard, const std::string& where, const std::string& what, const std::string& allowed)
+      : Error(where, what, allowed), guard_(guard) {}
+  Guard guard() const { return guard_; }
+
+ private:
+  Guard guard_;
 };
 
 // The stability criterion for explicit integration of the contact law, stated in the docs:
 //   omega_n = sqrt(k_n / m*), omega_t = sqrt(3.5 k_t / m*) (a sphere pair's tangential mode,
 //   translation plus rotation), with m* = m_min / 2 for the lightest pair; Verlet is stable
 //   for omega dt < 2; silodyn requires dt <= 0.1 * pi / max(omega_n, omega_t), i.e. at least
-//   10 steps per (tangential or normal) half period, and c dt / m* <= 1 for the dashpots.
+//   10 steps per (tangential or normal) half period, and c dt / m* <= 0.5 for the dashpots
+//   (3.5 c_t for the tangential one; a bed of spheres jitters without end at 0.74).
 //   Hertz: t_c = 2.87 (m*^2 / (R* E*^2 v_ref))^(1/5) at v_ref = 2 m/s, dt <= t_c / 10.
 struct StabilityLimit {
   double dt_max;        // s
@@ -150,6 +157,10 @@ class DemSystem {
   void set_velocity(uint32_t id, const Vec3& v);  // for tests and initial conditions
   void set_spin(uint32_t id, const Vec3& w);
   const StabilityLimit& limit() const;
+  // The elastic normal force of a wall contact of the largest particle at this overlap (N):
+  // with StepOutput::max_overlap, the largest force one contact carries now (for the
+  // coupling's force guard, which must not take one particle's knock for an instability).
+  double contact_force(double overlap_m) const;
 
  private:
   struct Impl;
@@ -173,6 +184,11 @@ struct FillSpec {
 // the fill height). Throws Error naming how many particles fitted when the tank is too full.
 Bed fill_tank(const Tank& tank, const FillSpec& spec);
 
+// At rest, the force of the bed on the walls equals its weight m (g - a_O) to within this
+// fraction of m g (a bouncing bed's kinetic energy passes through zero too), once the bed has
+// touched anything (min_time_s 0 hands over the fill as it is, in the air, at the first step).
+inline constexpr double kSettleLoadTolerance = 0.05;
+
 struct SettleSpec {
   // Contact damping ratio while settling; < 0 keeps the law's own damping (the default).
   // Extra contact damping gives a looser bed (measured on the paper's bed: cog 11 mm higher)
@@ -182,7 +198,8 @@ struct SettleSpec {
   double drag_rate = 5.0;         // 1/s global viscous drag while settling (terminal speed g/5)
   double min_time_s = 0.3;        // settle at least this long
   double max_time_s = 10.0;       // give up (Error) after this long
-  double ke_per_weight = 1e-5;    // at rest when KE / (m g r_mean) below this, per particle
+  double ke_per_weight = 1e-5;    // at rest when KE / (m g r_mean) below this, per particle,
+                                  // and the walls carry the bed's weight (kSettleLoadTolerance)
   FrameKinematics frame;          // gravity only by default
   // Called every 256 steps (not part of the bed's content key): may throw to abandon the
   // settle, e.g. when the user cancels the case.

@@ -115,17 +115,33 @@ SettleReport settle(DemSystem& system, const SettleSpec& spec) {
   for (double r : b.radius) r_mean += r;
   r_mean /= n;
   const double threshold = spec.ke_per_weight * (mp.mass / n) * g * r_mean * n;
+  // At rest also means the walls carry the bed's weight: a bed whose kinetic energy passes
+  // through zero because it bounces as a whole (one particle, or a few in step) does so at the
+  // top of a flight (no wall force) or at the deepest compression (several times the weight),
+  // never with the walls pushing back its weight. On the paper's beds (box, cylinder, 5000
+  // spheres) and the coarse 400-sphere ones, the balance already holds when the kinetic energy
+  // falls below the threshold: those settled beds are bit for bit what they were without it.
+  // A bed that has not touched anything yet (min_time_s 0 ends the settle at the first step:
+  // the fill as it is, still in the air) is handed over as before.
+  const Vec3 load = mp.mass * (spec.frame.gravity - spec.frame.accel_origin);
+  const double load_tolerance = kSettleLoadTolerance * mp.mass * g;
+  bool touched = false;
   StepOutput out;
   for (;;) {
     out = system.step(spec.frame);
     ++rep.steps;
+    touched = touched || out.pair_contacts + out.wall_contacts > 0;
     if (spec.poll && rep.steps % 256 == 0) spec.poll();
     const double elapsed = system.time() - t0;
-    if (elapsed >= spec.min_time_s && out.kinetic_energy < threshold) break;
+    if (elapsed >= spec.min_time_s && out.kinetic_energy < threshold &&
+        (!touched || (out.wall_wrench.force - load).norm() <= load_tolerance))
+      break;
     if (elapsed > spec.max_time_s) {
       system.clear_settle_damping();
       throw Error("settle", "bed not at rest after " + num(elapsed) + " s (kinetic energy " +
-                                num(out.kinetic_energy) + " J, threshold " + num(threshold) + " J)",
+                                num(out.kinetic_energy) + " J, threshold " + num(threshold) +
+                                " J; the walls carry " + num(out.wall_wrench.force.norm()) +
+                                " N of its weight " + num(load.norm()) + " N)",
                   "a bed that comes to rest; raise settle max_time_s or zeta");
     }
   }
@@ -138,6 +154,10 @@ SettleReport settle(DemSystem& system, const SettleSpec& spec) {
 std::string bed_key(const Tank& tank, const FillSpec& fill, const ContactLaw& law,
                     const SettleSpec& settle, double dt) {
   StateHasher h;
+  // The settle protocol's version: a bed settled by an earlier protocol is not this one (2: at
+  // rest also needs the walls to carry the bed's weight).
+  const char protocol[] = "settle-2";
+  h.add_bytes(protocol, sizeof protocol - 1);
   h.add_bytes(tank.name.data(), tank.name.size());
   for (const WallElement& w : tank.elements) {
     const double v[14] = {double(w.kind), double(w.wall), w.origin.x(), w.origin.y(), w.origin.z(),

@@ -65,6 +65,13 @@ struct MoveSums {
 
 }  // namespace
 
+// The explicit dashpots: one contact alone is stable (and does not overshoot) for
+// c dt / m* <= 1, but a particle in a bed sums the dashpots of all its contacts. Measured on a
+// 400-sphere bed three layers deep and on the paper's 5000-sphere bed: at c dt / m* = 0.74
+// (tangential, 3.5 c_t) or 0.85 (normal) the bed never comes to rest (particles jitter at up to
+// 0.6 m/s, spinning); at 0.5 both settle to rest. Hence half the one-contact limit.
+constexpr double kDashpotMargin = 0.5;
+
 StabilityLimit stability_limit(const ContactLaw& law, double min_mass, double min_radius) {
   const double m_star = 0.5 * min_mass;
   StabilityLimit out{std::numeric_limits<double>::infinity(), ""};
@@ -83,11 +90,13 @@ StabilityLimit stability_limit(const ContactLaw& law, double min_mass, double mi
                    fmt(w_t) + " rad/s (k_t = " + fmt(law.k_t) + " N/m, m* = " + fmt(m_star) +
                    " kg)");
       if (law.c_t > 0.0)
-        consider(m_star / (3.5 * law.c_t),
-                 "tangential dashpot: dt <= m* / (3.5 c_t) (c_t = " + fmt(law.c_t) + " N s/m)");
+        consider(kDashpotMargin * m_star / (3.5 * law.c_t),
+                 "tangential dashpot: dt <= 0.5 m* / (3.5 c_t) (c_t = " + fmt(law.c_t) + " N s/m, m* = " +
+                     fmt(m_star) + " kg)");
     }
     if (law.c_n > 0.0)
-      consider(m_star / law.c_n, "normal dashpot: dt <= m* / c_n (c_n = " + fmt(law.c_n) + " N s/m)");
+      consider(kDashpotMargin * m_star / law.c_n,
+               "normal dashpot: dt <= 0.5 m* / c_n (c_n = " + fmt(law.c_n) + " N s/m, m* = " + fmt(m_star) + " kg)");
   } else {
     const double nu = law.poisson_ratio;
     const double e_star = law.youngs_modulus / (2.0 * (1.0 - nu * nu));
@@ -856,13 +865,14 @@ struct DemSystem::Impl {
       std::string what = !std::isfinite(px[i] + py[i] + pz[i]) ? "position"
                          : !std::isfinite(vx[i] + vy[i] + vz[i]) ? "velocity"
                                                                  : "angular velocity";
-      throw SimulationStopped("t = " + fmt(t_now) + " s, particle " + std::to_string(id[i]),
+      throw SimulationStopped(SimulationStopped::Guard::NonFinite,
+                              "t = " + fmt(t_now) + " s, particle " + std::to_string(id[i]),
                               "non-finite " + what + " (NaN or infinity) after the step",
                               "finite values; check the input state, dt and the contact law");
     }
     if (out.max_overlap_fraction > g.max_overlap_fraction) {
       throw SimulationStopped(
-          "t = " + fmt(t_now) + " s, particle " + std::to_string(ov_id),
+          SimulationStopped::Guard::Overlap, "t = " + fmt(t_now) + " s, particle " + std::to_string(ov_id),
           "overlap " + fmt(out.max_overlap) + " m = " + fmt(out.max_overlap_fraction) +
               " of the radius exceeds the limit " + fmt(g.max_overlap_fraction),
           "overlap below the limit; the contact is too soft for the load or dt too large: raise "
@@ -877,7 +887,7 @@ struct DemSystem::Impl {
         const double growth = e_sys - energy0 - body_work;
         if (growth > g.energy_tolerance * scale) {
           throw SimulationStopped(
-              "t = " + fmt(t_now) + " s, whole bed",
+              SimulationStopped::Guard::Energy, "t = " + fmt(t_now) + " s, whole bed",
               "energy grew by " + fmt(growth) + " J more than the work put in (kinetic " +
                   fmt(out.kinetic_energy) + " J, elastic " + fmt(out.elastic_energy) +
                   " J, body work " + fmt(body_work) + " J): the integration is unstable",
@@ -1021,6 +1031,14 @@ uint64_t DemSystem::steps() const { return impl_->step_count; }
 uint64_t DemSystem::neighbor_rebuilds() const { return impl_->rebuilds; }
 uint64_t DemSystem::listed_pairs() const { return impl_->pair_j.size(); }
 const StabilityLimit& DemSystem::limit() const { return impl_->limit; }
+double DemSystem::contact_force(double delta) const {
+  const Impl& s = *impl_;
+  if (!(delta > 0)) return 0.0;
+  if (s.law.model == NormalModel::Linear) return s.law.k_n * delta;
+  const double nu = s.law.poisson_ratio;
+  const double e_star = s.law.youngs_modulus / (2.0 * (1.0 - nu * nu));  // as params(): wall = pair
+  return 4.0 / 3.0 * e_star * std::sqrt(s.r_max) * delta * std::sqrt(delta);
+}
 double DemSystem::total_mass() const { return impl_->total_mass; }
 
 uint64_t DemSystem::state_hash() const {
