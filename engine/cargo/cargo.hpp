@@ -102,6 +102,7 @@ class GranularCargo final : public CargoModel {
   struct MacroStep {
     Wrench total;      // the cargo's whole wrench on the tank (about O, in T)
     Wrench interface;  // total minus the lumped rigid equivalent's wrench (= total without lumping)
+    double max_overlap = 0;  // m, largest contact overlap over the sub-steps
   };
   // The co-simulation's entry: DEM sub-steps over the macro step dt with the kinematics varying
   // linearly from k_start (first sub-step) towards k_end (at the end of the macro step); the

@@ -52,9 +52,11 @@ GranularCargo::MacroStep GranularCargo::advance(const FrameKinematics& k_start,
                                       format_number(system_->dt()) + " s",
                 "macro step = n x DEM step, n >= 1");
   Wrench sum_total, sum_ref;
+  double max_overlap = 0;
   for (long s = 0; s < n; ++s) {
     const FrameKinematics k = lerp(k_start, k_end, double(s) / double(n));
     *out_ = system_->step(to_dem(k));
+    max_overlap = std::max(max_overlap, out_->max_overlap);
     // About O: M_O = M_D + (D - O) x F, D - O = -origin_.
     Wrench w = out_->wall_wrench;
     w.torque += (-origin_).cross(w.force);
@@ -71,6 +73,7 @@ GranularCargo::MacroStep GranularCargo::advance(const FrameKinematics& k_start,
   last_.total = sum_total;
   last_.interface.force = sum_total.force - sum_ref.force;
   last_.interface.torque = sum_total.torque - sum_ref.torque;
+  last_.max_overlap = max_overlap;
   return last_;
 }
 

@@ -1,6 +1,7 @@
 // The truck-cargo exchange (cosim.hpp; orders and stability: README.md).
 #include "cosim/cosim.hpp"
 
+#include <algorithm>
 #include <cmath>
 
 #include "dem/dem.hpp"
@@ -48,12 +49,27 @@ Coupler::Coupler(vehicle::ManeuverSession& session, cargo::GranularCargo& cargo,
       h_(settings.macro_steps * cargo.system().dt()), energy_scale_(cargo_energy_scale_J) {
   if (settings.macro_steps < 1)
     throw Error("coupling", "macro_steps " + std::to_string(settings.macro_steps), ">= 1");
+  const dem::Bed b = cargo.system().bed();
+  double m_max = 0;
+  for (size_t i = 0; i < b.size(); ++i)
+    m_max = std::max(m_max, b.densities[b.material[i]] * 4.0 / 3.0 * kPi * std::pow(b.radius[i], 3));
+  const double m = cargo.system().total_mass();
+  knock_share_ = m > 0 ? m_max / m : 0.0;
 }
 
 double Coupler::time() const { return session_.truck().time(); }
 
+bool Coupler::finest() const {
+  return s_.macro_steps == 1 && s_.scheme == Scheme::GaussSeidel && s_.input == InputMode::Hold &&
+         !cargo_.lumps_reference();
+}
+
 std::string Coupler::fix() const {
   if (cargo_.lumps_reference()) return "solver.coupling.inertia_split false (the default)";
+  if (finest())
+    return "nothing smaller to take: the default coupling at macro_steps 1 is stable up to mass "
+           "ratio 3, so at this setting it comes from the cargo itself (particles striking the tank): a "
+           "stiffer or more damped contact law, or smaller and more particles";
   std::string f = "a smaller macro step (solver.macro_steps " + std::to_string(s_.macro_steps) + " -> " +
                   std::to_string(std::max(1, s_.macro_steps / 4)) + ")";
   if (s_.scheme == Scheme::Jacobi) f += " or the gauss_seidel scheme";
@@ -78,12 +94,22 @@ bool Coupler::step() {
     applied_ = combine(produced_prev_, 2.0, produced_prev2_, -1.0);
   else
     applied_ = produced_prev_;
+  // An unstable exchange drives the whole bed, so the force grows far beyond anything the
+  // cargo's weight explains. One particle striking the tank is physics, not instability (a
+  // single sphere's knock on a wall reaches 100 x its weight): its knock, up to three times
+  // the largest contact force of the macro step (a sphere driven into a corner touches three
+  // walls), is allowed on top in proportion to the particle's share of the bed's mass. All of
+  // it for a single sphere; 1 % of it in a bed of 100, where a knock cannot reach 20 x the
+  // bed's weight anyway but a marginally unstable exchange can (mass ratio 3, Jacobi, 10 steps).
   const double mg = cargo_.at_rest().mass_kg * kStandardGravity;
-  if (!(applied_.force.norm() <= s_.max_force_g * mg))
+  const double contact = 3.0 * knock_share_ * cargo_.system().contact_force(out.max_overlap);
+  if (!(applied_.force.norm() <= s_.max_force_g * mg + contact))
     throw CouplingUnstable("coupling at t = " + format_number(time(), 6) + " s",
                            "the cargo's interface force " + format_number(applied_.force.norm()) +
-                               " N exceeds " + format_number(s_.max_force_g) +
-                               " x the cargo's weight: the explicit coupling is unstable",
+                               " N exceeds " + format_number(s_.max_force_g) + " x the cargo's weight (" +
+                               format_number(s_.max_force_g * mg) + " N) plus one particle's knock (" +
+                               format_number(contact) + " N)" +
+                               (finest() ? "" : ": the explicit coupling is unstable"),
                            fix());
   const bool more = session_.step(h_, applied_);
   // Interface energy residual: work the truck received (its own tank velocity, midpoint) minus

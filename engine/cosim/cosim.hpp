@@ -79,6 +79,7 @@ class Coupler {
 
  private:
   std::string fix() const;  // what to change when the coupling is unstable
+  bool finest() const;      // the default exchange at macro_steps 1: nothing finer to take
   vehicle::ManeuverSession& session_;
   cargo::GranularCargo& cargo_;
   CouplingSettings s_;
@@ -88,6 +89,7 @@ class Coupler {
   FrameKinematics k_prev_;
   Wrench applied_, total_, produced_prev_, produced_prev2_;
   double residual_ = 0;
+  double knock_share_ = 0;  // the heaviest particle's share of the bed's mass
 };
 
 // Scenario pieces for a session that a Coupler will drive: lumps the cargo's reference mass
