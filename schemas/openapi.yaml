@@ -335,12 +335,13 @@ components:
         status: {const: ok}
         version: {type: string, pattern: "^\\d+\\.\\d+\\.\\d+"}
     StudyState:
-      description: "`done`: every case ok; `failed`: some case failed or the study could not be written (`error` says which); `cancelled`: DELETE while queued or running."
+      description: "`done`: every case ok; `failed`: some case failed or was refused, or the study could not be written (`error` says which); `cancelled`: DELETE while queued or running."
       type: string
       enum: [queued, running, done, failed, cancelled]
     CaseState:
+      description: "`refused`: the case's scene was refused when the study was read (`\"invalid_cases\": \"record\"`, schemas/study.md); it is never run and `error` lists its problems (pointer, found, allowed)."
       type: string
-      enum: [pending, running, ok, failed, cancelled]
+      enum: [pending, running, ok, failed, cancelled, refused]
     Links:
       type: object
       required: [self, result, summary]
@@ -352,7 +353,7 @@ components:
       description: A study's status without its cases (the items of a list).
       type: object
       required: [id, name, state, submitted_utc, started_utc, finished_utc, case_count,
-                 cases_finished, cases_failed, attempts, error, wall_time_s, simulated_s, links]
+                 cases_finished, cases_failed, cases_refused, attempts, error, wall_time_s, simulated_s, links]
       properties:
         id: {$ref: "#/components/schemas/Id"}
         name: {type: string, pattern: "^[A-Za-z0-9._-]{1,64}$"}
@@ -365,8 +366,9 @@ components:
           description: null until done, failed or cancelled.
           oneOf: [{$ref: "#/components/schemas/Timestamp"}, {type: "null"}]
         case_count: {type: integer, minimum: 1}
-        cases_finished: {type: integer, minimum: 0}
+        cases_finished: {type: integer, minimum: 0, description: cases ok, failed or refused}
         cases_failed: {type: integer, minimum: 0}
+        cases_refused: {type: integer, minimum: 0, description: cases whose scene was refused (never run)}
         attempts:
           description: How many times a worker started the study (a restart after a crash adds one).
           type: integer
@@ -427,7 +429,7 @@ components:
             required: [name, status, error, components, metrics, wall_time_s, particle_steps_per_s]
             properties:
               name: {type: string}
-              status: {type: string, enum: [ok, failed, cancelled]}
+              status: {type: string, enum: [ok, failed, cancelled, refused]}
               error: {type: string}
               components: {type: array, items: {type: string}}
               wall_time_s: {type: number}

@@ -346,8 +346,16 @@ void register_study_commands(CLI::App& app) {
           plan = j.is_object() && j.contains("ladders");
         }
         const study::Study st = plan ? convergence::load_plan(path).study : study::load_study(path);
-        std::cout << path << ": valid, " << st.cases.size() << " case(s)\n";
-        for (const auto& c : st.cases) std::cout << "  " << c.name << "\n";
+        std::cout << path << ": valid, " << st.cases.size() << " case(s)";
+        // "invalid_cases": "record": the study is valid, its refused cases are listed (they are
+        // recorded, not run; `run` exits 1 for them).
+        if (st.refused_count() > 0)
+          std::cout << ", " << st.refused_count() << " would be refused (invalid_cases: record; the others run)";
+        std::cout << "\n";
+        for (const auto& c : st.cases) {
+          std::cout << "  " << c.name << (c.refused() ? ": refused" : "") << "\n";
+          for (const auto& p : c.problems) std::cout << "      " << p.message() << "\n";
+        }
       } catch (const scene::InvalidInput& e) {
         print_problems(e);
         exit_code = 2;

@@ -228,7 +228,8 @@ def download(study_id, out, url=DEFAULT_URL, token=None, timeout=300):
 # ----------------------------------------------------------------------------------------------
 def progress_text(st):
     text = (f"{st['name']} {st['id']}: {st['state']}, {st['cases_finished']}/{st['case_count']} cases"
-            + (f", {st['cases_failed']} failed" if st.get("cases_failed") else ""))
+            + (f", {st['cases_failed']} failed" if st.get("cases_failed") else "")
+            + (f", {st['cases_refused']} refused" if st.get("cases_refused") else ""))
     running = [c for c in st.get("cases", []) if c.get("state") == "running"]
     if running:
         text += " | " + ", ".join(f"{c['name']} t={c['simulated_s']:.2f}/{c['end_s']:g} s" for c in running[:3])
@@ -250,7 +251,7 @@ class ProgressPrinter:
             self.stream.write("\r\033[K" + progress_text(st)[:200])
             self.stream.flush()
             return
-        key = (st["state"], st["cases_finished"], st.get("cases_failed"))
+        key = (st["state"], st["cases_finished"], st.get("cases_failed"), st.get("cases_refused"))
         if key != self.last:
             self.last = key
             print(progress_text(st), file=self.stream, flush=True)

@@ -30,7 +30,7 @@ class JobStoreTest : public ::testing::Test {
   fs::path dir_;
 };
 
-const std::vector<NewCase> kTwoCases = {{"a", 15.0}, {"b", 10.0}};
+const std::vector<NewCase> kTwoCases = {{"a", 15.0, ""}, {"b", 10.0, ""}};
 
 }  // namespace
 
@@ -193,4 +193,72 @@ TEST_F(JobStoreTest, ADatabaseFromANewerSchemaIsRefused) {
   } catch (const silodyn::Error& e) {
     EXPECT_NE(std::string(e.what()).find("newer silodyn"), std::string::npos) << e.what();
   }
+}
+
+TEST_F(JobStoreTest, RefusedCasesAreStoredRefusedAndStaySo) {
+  JobStore s(db());
+  const std::vector<NewCase> cases = {{"a", 15.0, ""}, {"b", 10.0, "/base/solver/dem_dt_s: found 0.001 s (allowed: <= 3e-4)"}};
+  const auto row = s.submit("one", "{}", "h1", "", cases).row;
+  auto c = s.cases(row.id);
+  ASSERT_EQ(c.size(), 2u);
+  EXPECT_EQ(c[0].state, "pending");
+  EXPECT_EQ(c[1].state, "refused");
+  EXPECT_EQ(c[1].error, cases[1].refused);
+  // A worker records it again (the CHECK constraint allows the state), a finish and a cancel
+  // leave it refused.
+  ASSERT_TRUE(s.claim_next());
+  s.case_finished(row.id, 1, "refused", 0, 0, cases[1].refused);
+  s.finish(row.id, "failed", "1 of 2 cases refused: b", true);
+  c = s.cases(row.id);
+  EXPECT_EQ(c[0].state, "cancelled");
+  EXPECT_EQ(c[1].state, "refused");
+  const auto queued = s.submit("two", "{}", "h2", "", cases).row;
+  EXPECT_EQ(s.request_cancel(queued.id), std::optional<std::string>("cancelled"));
+  c = s.cases(queued.id);
+  EXPECT_EQ(c[0].state, "cancelled");
+  EXPECT_EQ(c[1].state, "refused");
+}
+
+TEST_F(JobStoreTest, AVersion1DatabaseIsMigratedAndKeepsItsRows) {
+  {
+    // The version-1 schema: the cases' CHECK has no 'refused'.
+    sqlite3* raw = nullptr;
+    ASSERT_EQ(sqlite3_open(db().c_str(), &raw), SQLITE_OK);
+    const char* v1 = R"sql(
+CREATE TABLE studies (
+  seq INTEGER PRIMARY KEY AUTOINCREMENT, id TEXT NOT NULL UNIQUE, name TEXT NOT NULL,
+  state TEXT NOT NULL CHECK (state IN ('queued','running','done','failed','cancelled')),
+  submitted_s REAL NOT NULL, started_s REAL NOT NULL DEFAULT 0, finished_s REAL NOT NULL DEFAULT 0,
+  error TEXT NOT NULL DEFAULT '', definition TEXT NOT NULL, body_hash TEXT NOT NULL,
+  idempotency_key TEXT UNIQUE, case_count INTEGER NOT NULL, attempts INTEGER NOT NULL DEFAULT 0,
+  cancel_requested INTEGER NOT NULL DEFAULT 0, has_result INTEGER NOT NULL DEFAULT 0);
+CREATE TABLE cases (
+  study_id TEXT NOT NULL REFERENCES studies(id) ON DELETE CASCADE, idx INTEGER NOT NULL,
+  name TEXT NOT NULL, state TEXT NOT NULL CHECK (state IN ('pending','running','ok','failed','cancelled')),
+  simulated_s REAL NOT NULL DEFAULT 0, end_s REAL NOT NULL DEFAULT 0, wall_time_s REAL NOT NULL DEFAULT 0,
+  error TEXT NOT NULL DEFAULT '', PRIMARY KEY (study_id, idx));
+INSERT INTO studies (id, name, state, submitted_s, definition, body_hash, case_count)
+  VALUES ('0123456789abcdef01234567', 'old', 'done', 1.0, '{}', 'h', 1);
+INSERT INTO cases (study_id, idx, name, state, end_s, wall_time_s) VALUES ('0123456789abcdef01234567', 0, 'a', 'ok', 15, 2.5);
+PRAGMA user_version=1;
+)sql";
+    ASSERT_EQ(sqlite3_exec(raw, v1, nullptr, nullptr, nullptr), SQLITE_OK) << sqlite3_errmsg(raw);
+    ASSERT_NE(sqlite3_exec(raw, "UPDATE cases SET state='refused'", nullptr, nullptr, nullptr), SQLITE_OK)
+        << "the version-1 CHECK refuses the new state";
+    sqlite3_close(raw);
+  }
+  JobStore s(db());
+  const auto old = s.get("0123456789abcdef01234567");
+  ASSERT_TRUE(old);
+  EXPECT_EQ(old->state, "done");
+  auto c = s.cases(old->id);
+  ASSERT_EQ(c.size(), 1u);
+  EXPECT_EQ(c[0].state, "ok");
+  EXPECT_EQ(c[0].wall_time_s, 2.5);
+  s.case_finished(old->id, 0, "refused", 0, 0, "x");  // the migrated CHECK allows it
+  EXPECT_EQ(s.cases(old->id)[0].state, "refused");
+  const auto fresh = s.submit("new", "{}", "h2", "", {{"b", 1.0, "why"}}).row;
+  EXPECT_EQ(s.cases(fresh.id)[0].state, "refused");
+  EXPECT_TRUE(s.remove(old->id));  // the foreign key still cascades
+  EXPECT_TRUE(s.cases(old->id).empty());
 }

@@ -5,6 +5,7 @@
 #include <unistd.h>
 
 #include <filesystem>
+#include <mutex>
 
 #include "study/study.hpp"
 
@@ -392,4 +393,135 @@ TEST(BedCache, ACancelReachesACaseWhileItsBedIsStillSettling) {
   EXPECT_EQ(ok.status, "ok") << ok.error;
   EXPECT_FALSE(std::filesystem::is_empty(dir));
   std::filesystem::remove_all(dir);
+}
+
+TEST(Study, RecordedInvalidCasesAreKeptNotRunAndWrittenAsRefused) {
+  json j = {{"name", "rec"}, {"base", tiny_base()}};
+  j["sweep"] = json::parse(R"({"cases": [{"name": "ok"},
+      {"name": "mu-out-of-range", "set": {"/cargo/material/mu": 20}},
+      {"name": "too-stiff", "set": {"/cargo/material/k_n_N_m": 1e9}},
+      {"name": "stiff-auto", "set": {"/cargo/material/k_n_N_m": 1e9, "/solver/dem_dt_s": "auto", "/maneuver/max_time_s": 0.05}}]})");
+  // The default refuses the study, listing the problems of both bad cases.
+  const auto refused_whole = problems_of(j);
+  EXPECT_TRUE(has_pointer(refused_whole, "/sweep/cases/1/set/~1cargo~1material~1mu"));
+  EXPECT_TRUE(has_pointer(refused_whole, "/base/solver/dem_dt_s"));
+  j["invalid_cases"] = "record";
+  const auto s = read(j);
+  ASSERT_EQ(names(s), (std::vector<std::string>{"ok", "mu-out-of-range", "too-stiff", "stiff-auto"}));
+  EXPECT_EQ(s.invalid_cases, study::InvalidCases::Record);
+  EXPECT_EQ(s.definition.at("invalid_cases"), "record");
+  EXPECT_EQ(s.refused_count(), 2);
+  EXPECT_FALSE(s.cases[0].refused());
+  ASSERT_EQ(s.cases[1].problems.size(), 1u);
+  EXPECT_EQ(s.cases[1].problems[0].pointer, "/sweep/cases/1/set/~1cargo~1material~1mu");
+  EXPECT_EQ(s.cases[1].problems[0].found, "20");
+  EXPECT_EQ(s.cases[1].scene_json.at("cargo").at("material").at("mu"), 20) << "a refused scene is kept as written";
+  ASSERT_EQ(s.cases[2].problems.size(), 1u);
+  const std::string stiff = s.cases[2].refusal();
+  for (const char* part : {"/base/solver/dem_dt_s", "stability limit", "k_t = 1e+09", "\"auto\""})
+    EXPECT_NE(stiff.find(part), std::string::npos) << part << " not in " << stiff;
+  EXPECT_FALSE(s.cases[3].refused());
+
+  // Study-level problems still refuse the study.
+  json dup = j;
+  dup["sweep"]["cases"][1]["name"] = "ok";
+  EXPECT_FALSE(problems_of(dup).empty());
+  json bad_base = j;
+  bad_base["base"]["cargo"]["material"]["mu"] = 20;
+  EXPECT_TRUE(has_pointer(problems_of(bad_base), "/base/cargo/material/mu"));
+  json bad_value = j;
+  bad_value["invalid_cases"] = "skip";
+  EXPECT_TRUE(has_pointer(problems_of(bad_value), "/invalid_cases"));
+
+  std::vector<study::ProgressEvent> events;
+  std::mutex m;
+  study::RunOptions o;
+  o.threads = 2;
+  o.on_progress = [&](const study::ProgressEvent& e) {
+    std::lock_guard<std::mutex> lock(m);
+    events.push_back(e);
+  };
+  const io::StudyRecord r = study::run_study(s, o);
+  ASSERT_EQ(r.cases.size(), 4u);
+  EXPECT_EQ(r.cases[0].status, "ok") << r.cases[0].error;
+  EXPECT_EQ(r.cases[1].status, "refused");
+  EXPECT_EQ(r.cases[1].error, s.cases[1].refusal());
+  EXPECT_TRUE(r.cases[1].series.empty());
+  EXPECT_TRUE(r.cases[1].metrics.empty());
+  EXPECT_EQ(r.cases[1].components, "[]");
+  EXPECT_EQ(r.cases[2].status, "refused");
+  EXPECT_EQ(r.cases[3].status, "ok") << r.cases[3].error;
+  for (const auto& e : events)
+    if (e.case_index == 1 || e.case_index == 2) {
+      EXPECT_NE(e.kind, study::ProgressEvent::CaseStarted) << "a refused case never starts";
+      if (e.kind == study::ProgressEvent::CaseFinished) {
+        EXPECT_EQ(e.status, "refused");
+      }
+    }
+  // The file holds them; shards merge into the single run's record.
+  const auto dir = std::filesystem::temp_directory_path() / ("silodyn-refused-" + std::to_string(getpid()));
+  std::filesystem::create_directories(dir);
+  io::write_results((dir / "whole.h5").string(), r);
+  const io::StudyRecord back = io::read_results((dir / "whole.h5").string());
+  EXPECT_EQ(back.cases[2].status, "refused");
+  EXPECT_EQ(back.cases[2].error, r.cases[2].error);
+  study::RunOptions s1 = o, s2 = o;
+  s1.shard_index = 1, s1.shard_count = 2, s2.shard_index = 2, s2.shard_count = 2;
+  s1.on_progress = s2.on_progress = nullptr;
+  const io::StudyRecord merged = io::merge_results({study::run_study(s, s2), study::run_study(s, s1)});
+  ASSERT_EQ(merged.cases.size(), 4u);
+  for (size_t i = 0; i < 4; ++i) {
+    EXPECT_EQ(merged.cases[i].status, r.cases[i].status);
+    EXPECT_EQ(merged.cases[i].error, r.cases[i].error);
+    EXPECT_EQ(merged.cases[i].series, r.cases[i].series);
+  }
+  const json summary = study::summary_json(back);
+  EXPECT_EQ(summary["cases"][1]["status"], "refused");
+  std::filesystem::remove_all(dir);
+}
+
+// Regression (issue 7, one particle): a single sphere in the braking truck. Its settled bed
+// used to be a sphere caught at the bottom of a bounce, and its knock on the front wall (about
+// 100 x its weight) stopped the run as "the explicit coupling is unstable" with the fix
+// "solver.macro_steps 1 -> 1". Now it runs, and the knock is in the results.
+TEST(CaseRunner, ASingleSphereInABrakingTruckRunsThroughItsKnockOnTheWall) {
+  const auto s = read(json::parse(R"({"name": "one", "base": {"tank": {"preset": "box-1"},
+      "cargo": {"model": "granular", "particles": 1}, "maneuver": {"type": "braking", "speed_m_s": 20},
+      "outputs": {"interval_s": 0.001}}})"));
+  const io::CaseRecord r = study::run_case(s.cases[0], {});
+  ASSERT_EQ(r.status, "ok") << r.error;
+  const io::Series& w = series(r, "cargo", "wrench");
+  double f_max = 0;
+  for (size_t i = 0; i < w.rows(); ++i) f_max = std::max(f_max, std::hypot(w.values[6 * i], w.values[6 * i + 1], w.values[6 * i + 2]));
+  const double weight = 2500 * 4.0 / 3.0 * kPi * std::pow(0.0448, 3) * kStandardGravity;
+  EXPECT_GT(f_max, 20 * weight) << "no knock: the sphere did not reach the front wall";
+  ASSERT_NE(metric(r, "cargo_cog_x_shift"), nullptr);
+  EXPECT_GT(metric(r, "cargo_cog_x_shift")->value, 1.0) << "it rolls to the front wall";
+}
+
+// Stops of the DEM and failures of the fill say what to change in the study file, not in the
+// engine's API (guards.max_overlap_fraction, max_fill_height_fraction, zeta).
+TEST(CaseRunner, StopsAndFillFailuresNameTheStudyKeysToChange) {
+  json j = {{"name", "msg"}, {"invalid_cases", "record"}};
+  j["base"] = json::parse(R"({"tank": {"preset": "box-1"}, "cargo": {"model": "granular", "particles": 400},
+      "maneuver": {"type": "braking", "speed_m_s": 5}, "outputs": {"interval_s": 0.01}})");
+  j["sweep"] = json::parse(R"({"cases": [
+      {"name": "soft", "set": {"/cargo/material/k_n_N_m": 1e4}},
+      {"name": "too-full", "set": {"/cargo": {"model": "granular", "mass_kg": 8400, "material": {"radius_m": 0.098}}}},
+      {"name": "macro-100", "set": {"/solver/macro_steps": 100}}]})");
+  const auto s = read(j);
+  const io::CaseRecord soft = study::run_case(s.cases[0], {});
+  EXPECT_EQ(soft.status, "failed");
+  for (const char* part : {"settling the bed (400 particles, tank box-1)", "overlap", "exceeds the limit 0.25",
+                           "cargo.material.k_n_N_m (now 1e+04 N/m)", "solver.settle.drag_rate_1_s"})
+    EXPECT_NE(soft.error.find(part), std::string::npos) << part << " not in " << soft.error;
+  EXPECT_EQ(soft.error.find("guards."), std::string::npos) << soft.error;
+  const io::CaseRecord full = study::run_case(s.cases[1], {});
+  EXPECT_EQ(full.status, "failed");
+  for (const char* part : {"filling the tank (box-1)", "only", "cargo.mass_kg", "about 35 %"})
+    EXPECT_NE(full.error.find(part), std::string::npos) << part << " not in " << full.error;
+  EXPECT_EQ(full.error.find("max_fill_height_fraction"), std::string::npos) << full.error;
+  ASSERT_TRUE(s.cases[2].refused());
+  EXPECT_NE(s.cases[2].refusal().find("macro_steps <= 89 at dem_dt_s 0.0001 s"), std::string::npos)
+      << s.cases[2].refusal();
 }

@@ -114,8 +114,8 @@ void validate_case(const Site& site, const CaseRecord& c,
                    std::map<std::string, std::string>& units) {
   const std::string w = "/cases/" + c.name;
   const std::string label = "case " + c.name + ": ";
-  if (c.status != "ok" && c.status != "failed" && c.status != "cancelled") {
-    site.fail(label + "status " + in_quotes(c.status), "ok, failed, cancelled");
+  if (c.status != "ok" && c.status != "failed" && c.status != "cancelled" && c.status != "refused") {
+    site.fail(label + "status " + in_quotes(c.status), "ok, failed, cancelled, refused");
   }
   const std::pair<const char*, double> numbers[] = {
       {"wall_time_s", c.wall_time_s},

@@ -49,8 +49,8 @@ struct Snapshot {
 struct CaseRecord {
   std::string name;          // unique within the study, [A-Za-z0-9._-]+
   int index = 0;             // position in the expanded case list (0-based)
-  std::string status;        // "ok" | "failed" | "cancelled"
-  std::string error;         // message when failed or cancelled, else ""
+  std::string status;        // "ok" | "failed" | "cancelled" | "refused" (scene refused, not run)
+  std::string error;         // message when not ok, else ""
   std::string parameters;    // JSON object text: the swept values, by JSON pointer
   std::string scene;         // JSON text: the case's full scene with defaults filled
   std::string components;    // JSON array text: the parts the case was built with

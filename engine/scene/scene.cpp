@@ -556,10 +556,16 @@ void check_scene(const Scene& s, const std::string& prefix, std::vector<Problem>
       r.problem(prefix + "/tank", e.what(), "a tank that can be built");
     }
     const dem::StabilityLimit lim = scene_limit(s);
+    const dem::ContactLaw& law = s.cargo.material.law;
+    std::string defaulted;  // the tangential values the user may not have written
+    if (lim.reason.rfind("tangential spring", 0) == 0 && law.k_t == law.k_n)
+      defaulted = "; k_t_N_m is k_n_N_m unless given";
+    else if (lim.reason.rfind("tangential dashpot", 0) == 0 && law.c_t == law.c_n)
+      defaulted = "; c_t_Ns_m is c_n_Ns_m unless given";
     if (!s.solver.dem_dt_auto && s.solver.dem_dt_s > lim.dt_max)
       r.problem(prefix + "/solver/dem_dt_s",
                 format_number(s.solver.dem_dt_s) + " s, above the stability limit " +
-                    format_number(lim.dt_max) + " s (" + lim.reason + ")",
+                    format_number(lim.dt_max) + " s (" + lim.reason + defaulted + ")",
                 "dem_dt_s <= " + format_number(lim.dt_max) + ", or \"auto\"");
   }
   if (s.maneuver.has_truck()) {
@@ -571,7 +577,9 @@ void check_scene(const Scene& s, const std::string& prefix, std::vector<Problem>
         r.problem(prefix + (s.granular() ? "/solver/macro_steps" : "/solver/truck_dt_s"),
                   "truck step " + format_number(h) + " s, above the truck's step limit " +
                       format_number(limit) + " s",
-                  s.granular() ? "macro_steps x dem_dt_s <= " + format_number(limit) + " s"
+                  s.granular() ? "macro_steps x dem_dt_s <= " + format_number(limit) + " s, i.e. macro_steps <= " +
+                                     std::to_string(long(std::floor(limit / dem_dt(s)))) + " at dem_dt_s " +
+                                     format_number(dem_dt(s)) + " s"
                                : "truck_dt_s <= " + format_number(limit) + " s");
     } catch (const Error& e) {
       r.problem(prefix + "/vehicle", e.what(), "a vehicle that can be built");

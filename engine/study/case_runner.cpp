@@ -147,6 +147,55 @@ struct Granular {
 
 long steps_per(double interval, double h) { return std::max(1L, std::lround(interval / h)); }
 
+// A DEM stop or a fill / settle failure said in the study's terms: the phase, what was found
+// (the engine's own measurement, unchanged) and what to change in the study file (the engine's
+// own advice names API knobs such as guards.max_overlap_fraction that a study cannot set).
+enum class Phase { Bed, Maneuver };
+
+Error in_scene_terms(const Error& e, const scene::Scene& s, Phase phase, size_t particles) {
+  const scene::MaterialSpec& m = s.cargo.material;
+  const bool hertz = m.law.model == dem::NormalModel::Hertz;
+  const std::string stiffer = hertz ? "raise cargo.material.youngs_modulus_Pa (now " + format_number(m.law.youngs_modulus, 4) + " Pa)"
+                                    : "raise cargo.material.k_n_N_m (now " + format_number(m.law.k_n, 4) + " N/m)";
+  const double dt = scene::dem_dt(s);
+  const std::string step = "solver.dem_dt_s (now " + format_number(dt, 4) + " s" + (s.solver.dem_dt_auto ? ", auto" : "") + ")";
+  const std::string bed = "settling the bed (" + std::to_string(particles) + " particles, tank " +
+                          scene::build_tank(s.tank).name + ")";
+  const auto* stop = dynamic_cast<const dem::SimulationStopped*>(&e);
+  const std::string where = (phase == Phase::Bed ? bed : std::string("maneuver")) + ": " + e.where();
+  if (stop && stop->guard() == dem::SimulationStopped::Guard::Overlap) {
+    std::string fix = "a contact stiff enough for the load: " + stiffer +
+                      (hertz ? "" : " (overlap = load / k_n under a resting load, v sqrt(m / k_n) in an impact at speed v)");
+    if (phase == Phase::Bed) {
+      const double drag = s.solver.settle.drag_rate;
+      fix += "; or let the particles land more gently while settling: raise solver.settle.drag_rate_1_s (now " +
+             format_number(drag, 4) + " 1/s" +
+             (drag > 0 ? ": they fall at up to g / drag_rate = " + format_number(kStandardGravity / drag, 3) + " m/s)"
+                       : ": no drag, they land at free-fall speed)");
+    }
+    return Error(where, e.problem(), fix);
+  }
+  if (stop)  // non-finite state or energy growth: the step
+    return Error(where, e.problem(),
+                 "a stable step: lower " + step + "; \"auto\" takes half the stability limit of the contact law");
+  if (e.where() == "fill") {
+    const double fraction = s.cargo.particle_volume_m3() / scene::build_tank(s.tank).interior_volume;
+    return Error("filling the tank (" + scene::build_tank(s.tank).name + "): fill", e.problem(),
+                 "less cargo (cargo.mass_kg or cargo.particles), a larger tank or larger particles "
+                 "(cargo.material.radius_m): random insertion places particles up to about 35 % of the "
+                 "tank's volume (this cargo: " + format_number(100 * fraction, 3) + " %)");
+  }
+  if (e.where() == "settle") {
+    const dem::SettleSpec& st = s.solver.settle;
+    return Error(bed + ": settle", e.problem(),
+                 "a bed at rest within solver.settle.max_time_s (now " + format_number(st.max_time_s, 4) +
+                     " s): raise it, or raise solver.settle.ke_per_weight (now " + format_number(st.ke_per_weight, 3) +
+                     ") or solver.settle.drag_rate_1_s (now " + format_number(st.drag_rate, 4) +
+                     " 1/s); frictionless (mu = 0) and undamped beds keep creeping longest");
+  }
+  return e;
+}
+
 // The series every granular or rigid cargo records (cog and wrench), and the granular extras.
 struct CargoSeries {
   io::Series* cog = nullptr;
@@ -244,7 +293,11 @@ Parts build_parts(const scene::Scene& s, const CaseContext& ctx, io::CaseRecord&
     settle.poll = [&ctx] {  // a cancel reaches a case that is still settling its bed
       if (ctx.cancel && ctx.cancel->load(std::memory_order_relaxed)) throw Cancelled{};
     };
-    bed = (ctx.beds ? *ctx.beds : local).get(*p.tank, scene::fill_spec(s.cargo), law, settle, p.settings, source);
+    try {
+      bed = (ctx.beds ? *ctx.beds : local).get(*p.tank, scene::fill_spec(s.cargo), law, settle, p.settings, source);
+    } catch (const Error& e) {
+      throw in_scene_terms(e, s, Phase::Bed, size_t(std::llround(s.cargo.particle_count_estimate())));
+    }
     // Where the bed came from (memory, disk, settled now) depends on the run, not on the case:
     // it is not a component (shards must merge into the single run's file).
     p.components.push_back("bed:settled");
@@ -426,6 +479,12 @@ io::CaseRecord run_case(const Case& c, const CaseContext& ctx) {
   rec.index = c.index;
   rec.parameters = c.parameters.dump();
   rec.scene = c.scene_json.dump();
+  if (c.refused()) {  // "invalid_cases": "record": the scene was refused, nothing is built
+    rec.status = "refused";
+    rec.error = c.refusal();
+    rec.components = "[]";
+    return rec;
+  }
   RunState run{ctx, {}, {}, 0.0, 0.0};
   json components = json::array();
   uint64_t particle_steps = 0;
@@ -436,6 +495,9 @@ io::CaseRecord run_case(const Case& c, const CaseContext& ctx) {
         run_truck_maneuver(c.scene, c.name, parts, run, rec);
       else
         run_tank_deceleration(c.scene, parts, run);
+    } catch (const dem::SimulationStopped& e) {
+      components = parts.components;
+      throw in_scene_terms(e, c.scene, Phase::Maneuver, rec.particles);
     } catch (...) {
       components = parts.components;
       throw;

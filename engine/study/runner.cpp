@@ -131,7 +131,9 @@ io::StudyRecord run_study(const Study& st, const RunOptions& o) {
     const Case& c = *mine[slot];
     const double end = c.scene.maneuver.max_time_s();
     io::CaseRecord r;
-    if (o.cancel && o.cancel->load()) {
+    if (c.refused()) {  // its scene was refused at reading: recorded, never run
+      r = run_case(c, CaseContext{});
+    } else if (o.cancel && o.cancel->load()) {
       r.name = c.name;
       r.index = c.index;
       r.parameters = c.parameters.dump();
@@ -165,8 +167,10 @@ io::StudyRecord run_study(const Study& st, const RunOptions& o) {
   };
 
   std::vector<size_t> light, heavy;
-  for (size_t i = 0; i < mine.size(); ++i)
-    (estimated_particles(mine[i]->scene) >= kHeavyParticles ? heavy : light).push_back(i);
+  for (size_t i = 0; i < mine.size(); ++i) {
+    if (mine[i]->refused()) run_one(i);  // nothing to run: recorded at once
+    else (estimated_particles(mine[i]->scene) >= kHeavyParticles ? heavy : light).push_back(i);
+  }
   if (!light.empty()) {
     const size_t workers = std::min<size_t>(size_t(threads), light.size());
     if (workers <= 1) {

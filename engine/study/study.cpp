@@ -220,16 +220,30 @@ Study read_study(const json& j, const scene::ReadContext& ctx, const std::string
   std::vector<Problem> problems;
   scene::detail::JsonReader r(problems);
   Study st;
-  if (!r.object(j, "", {"name", "description", "base", "sweep"})) throw scene::InvalidInput(source, problems);
+  if (!r.object(j, "", {"name", "description", "base", "sweep", "invalid_cases"}))
+    throw scene::InvalidInput(source, problems);
   if (!j.contains("name")) r.problem("/name", "missing", "the study's name, [A-Za-z0-9._-]{1,64}");
   st.name = r.text(j, "", "name", "");
   if (j.contains("name") && j.at("name").is_string() && !std::regex_match(st.name, kNamePattern))
     r.problem("/name", scene::detail::found_text(j.at("name")), "1 to 64 of A-Z a-z 0-9 . _ -");
   st.description = r.text(j, "", "description", "");
+  const std::string invalid_cases = r.text(j, "", "invalid_cases", "refuse");
+  if (invalid_cases == "record")
+    st.invalid_cases = InvalidCases::Record;
+  else if (invalid_cases != "refuse")
+    r.problem("/invalid_cases", scene::detail::found_text(j.at("invalid_cases")), "\"refuse\" or \"record\"");
+  const bool record = st.invalid_cases == InvalidCases::Record;
   const json base = j.contains("base") ? j.at("base") : json::object();
+  // The base's own problems (keys, types, ranges: what the JSON Schema checks too) refuse the
+  // study. The checks that need built objects (fit, time-step limits) are listed once under
+  // /base with "refuse"; with "record" they are the problems of each case that keeps the base's
+  // values (a case may change the values that cause them).
   const scene::Scene base_scene = scene::read_scene(base, "/base", ctx, problems);
-  const size_t base_problems = problems.size();
-  if (base_problems == 0) scene::check_scene(base_scene, "/base", problems);
+  if (problems.empty()) {
+    std::vector<Problem> checks;
+    scene::check_scene(base_scene, "/base", checks);
+    if (!record) problems.insert(problems.end(), checks.begin(), checks.end());
+  }
 
   std::vector<CaseDraft> drafts;
   if (j.contains("sweep"))
@@ -271,20 +285,38 @@ Study read_study(const json& j, const scene::ReadContext& ctx, const std::string
     std::vector<Problem> case_problems;
     c.scene = scene::read_scene(scene_j, "/base", ctx, case_problems);
     if (case_problems.empty()) scene::check_scene(c.scene, "/base", case_problems);
-    for (const auto& p : case_problems) {
-      const Problem q = locate(p, d);
-      // The base's own problems are reported once, not once per case.
-      if (seen_messages.count(p.message()) && q.pointer.rfind("/base", 0) == 0) continue;
-      if (seen_messages.insert(q.message()).second) problems.push_back(q);
+    if (record) {
+      for (const auto& p : case_problems) c.problems.push_back({locate(p, d).pointer, p.found, p.allowed});
+    } else {
+      for (const auto& p : case_problems) {
+        const Problem q = locate(p, d);
+        // The base's own problems are reported once, not once per case.
+        if (seen_messages.count(p.message()) && q.pointer.rfind("/base", 0) == 0) continue;
+        if (seen_messages.insert(q.message()).second) problems.push_back(q);
+      }
     }
-    c.scene_json = scene::scene_to_json(c.scene);
+    // A refused scene has defaults where its values were bad: keep it as written instead.
+    c.scene_json = c.refused() ? scene_j : scene::scene_to_json(c.scene);
     st.cases.push_back(std::move(c));
   }
   if (!problems.empty()) throw scene::InvalidInput(source, problems);
   st.definition = {{"name", st.name}, {"description", st.description},
+                   {"invalid_cases", record ? "record" : "refuse"},
                    {"base", scene::scene_to_json(base_scene)}};
   if (j.contains("sweep")) st.definition["sweep"] = j.at("sweep");
   return st;
+}
+
+std::string Case::refusal() const {
+  std::string out;
+  for (const auto& p : problems) out += (out.empty() ? "" : "; ") + p.message();
+  return out;
+}
+
+int Study::refused_count() const {
+  int n = 0;
+  for (const auto& c : cases) n += c.refused();
+  return n;
 }
 
 Study load_study(const std::string& path) {

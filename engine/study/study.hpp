@@ -3,10 +3,13 @@
 //  - read_study / load_study: parse and validate a study (schemas/study.md): the base scene,
 //    the sweep expanded into named cases, every case's scene validated (scene::read_scene and
 //    scene::check_scene). Any problem refuses the whole study (scene::InvalidInput, with every
-//    problem listed).
+//    problem listed). With `"invalid_cases": "record"` a case whose scene is refused stays in
+//    the study, marked refused (Case::problems), and is not run; only problems of the study
+//    itself (its keys, the base's own keys and values, the sweep, case names) refuse it.
 //  - run_case: one case, a pure function of its scene (and the bed cache): builds only the
 //    parts the scene needs, runs the maneuver, returns the case's io::CaseRecord (status
-//    ok / failed / cancelled; a failure never escapes as an exception).
+//    ok / failed / cancelled; a failure never escapes as an exception). A refused case is not
+//    run: its record has status refused and its problems as the message.
 //  - run_study: the job queue. Cases that are light (no DEM, or few particles) run side by
 //    side, one per thread, each in its own one-thread TBB arena; heavy cases run one at a time
 //    with every thread. A settled bed is computed once per distinct bed and reused
@@ -34,14 +37,25 @@ struct Case {
   std::string name;
   int index = 0;
   nlohmann::json parameters = nlohmann::json::object();  // swept values by JSON pointer
-  nlohmann::json scene_json;                             // the case's scene, defaults filled
+  nlohmann::json scene_json;  // the case's scene, defaults filled (refused: as written)
   scene::Scene scene;
+  // Why the case's scene is refused (only with "invalid_cases": "record"; pointers into the
+  // study file, as `silodyn validate` reports them). Empty: the case is valid.
+  std::vector<scene::Problem> problems;
+  bool refused() const { return !problems.empty(); }
+  std::string refusal() const;  // the problems' messages joined by "; "
 };
+
+// What a study does with a case whose scene is invalid: refuse the whole study (default) or
+// keep the case, not run it, and record it as refused.
+enum class InvalidCases { Refuse, Record };
 
 struct Study {
   std::string name, description;
   nlohmann::json definition;  // the study with defaults filled (base expanded)
+  InvalidCases invalid_cases = InvalidCases::Refuse;
   std::vector<Case> cases;
+  int refused_count() const;
 };
 
 inline constexpr int kMaxCases = 10000;
@@ -80,7 +94,7 @@ struct ProgressEvent {
   int case_index = 0;
   std::string case_name;
   double simulated_s = 0, end_s = 0;  // case's simulated time and its upper bound
-  std::string status;                 // CaseFinished: ok | failed | cancelled
+  std::string status;                 // CaseFinished: ok | failed | cancelled | refused
   std::string error;
   double wall_time_s = 0;
   int finished = 0, total = 0;  // cases of this run (shard) finished so far and in all

@@ -1,4 +1,5 @@
-// SQLite behind JobStore (job_store.hpp). Schema version 1 (PRAGMA user_version).
+// SQLite behind JobStore (job_store.hpp). Schema version 2 (PRAGMA user_version); version 1
+// (no case state 'refused') is migrated on open.
 #include "server/job_store.hpp"
 
 #include <sqlite3.h>
@@ -14,7 +15,7 @@ namespace silodyn::server {
 
 namespace {
 
-constexpr int kSchemaVersion = 1;
+constexpr int kSchemaVersion = 2;
 
 const char* kSchema = R"sql(
 CREATE TABLE IF NOT EXISTS studies (
@@ -38,7 +39,7 @@ CREATE TABLE IF NOT EXISTS cases (
   study_id TEXT NOT NULL REFERENCES studies(id) ON DELETE CASCADE,
   idx INTEGER NOT NULL,
   name TEXT NOT NULL,
-  state TEXT NOT NULL CHECK (state IN ('pending','running','ok','failed','cancelled')),
+  state TEXT NOT NULL CHECK (state IN ('pending','running','ok','failed','cancelled','refused')),
   simulated_s REAL NOT NULL DEFAULT 0,
   end_s REAL NOT NULL DEFAULT 0,
   wall_time_s REAL NOT NULL DEFAULT 0,
@@ -46,6 +47,26 @@ CREATE TABLE IF NOT EXISTS cases (
   PRIMARY KEY (study_id, idx)
 );
 CREATE INDEX IF NOT EXISTS studies_by_state ON studies(state, seq);
+)sql";
+
+// Version 1 -> 2: the cases table's CHECK gains 'refused'. SQLite cannot change a CHECK in
+// place: the table is copied into one with the new definition.
+const char* kMigrate1To2 = R"sql(
+CREATE TABLE cases_v2 (
+  study_id TEXT NOT NULL REFERENCES studies(id) ON DELETE CASCADE,
+  idx INTEGER NOT NULL,
+  name TEXT NOT NULL,
+  state TEXT NOT NULL CHECK (state IN ('pending','running','ok','failed','cancelled','refused')),
+  simulated_s REAL NOT NULL DEFAULT 0,
+  end_s REAL NOT NULL DEFAULT 0,
+  wall_time_s REAL NOT NULL DEFAULT 0,
+  error TEXT NOT NULL DEFAULT '',
+  PRIMARY KEY (study_id, idx)
+);
+INSERT INTO cases_v2 (study_id, idx, name, state, simulated_s, end_s, wall_time_s, error)
+  SELECT study_id, idx, name, state, simulated_s, end_s, wall_time_s, error FROM cases;
+DROP TABLE cases;
+ALTER TABLE cases_v2 RENAME TO cases;
 )sql";
 
 double now_s() {
@@ -150,6 +171,7 @@ JobStore::JobStore(const std::string& path) : path_(path) {
       throw Error(path, "job database schema version " + std::to_string(version) + " (written by a newer silodyn)",
                   "version " + std::to_string(kSchemaVersion) + " or older");
     exec("BEGIN IMMEDIATE");
+    if (version == 1) exec(kMigrate1To2);
     exec(kSchema);
     exec(("PRAGMA user_version=" + std::to_string(kSchemaVersion)).c_str());
     exec("COMMIT");
@@ -254,8 +276,10 @@ JobStore::Submitted JobStore::submit(const std::string& name, const std::string&
     ins.step();
     r.seq = sqlite3_last_insert_rowid(db_);
     for (size_t i = 0; i < cases.size(); ++i) {
-      Stmt ci(db_, "INSERT INTO cases (study_id, idx, name, state, end_s) VALUES (?, ?, ?, 'pending', ?)", path_);
-      ci.bind(1, r.id).bind(2, int(i)).bind(3, cases[i].name).bind(4, cases[i].end_s);
+      const bool refused = !cases[i].refused.empty();
+      Stmt ci(db_, "INSERT INTO cases (study_id, idx, name, state, end_s, error) VALUES (?, ?, ?, ?, ?, ?)", path_);
+      ci.bind(1, r.id).bind(2, int(i)).bind(3, cases[i].name).bind(4, std::string(refused ? "refused" : "pending"));
+      ci.bind(5, cases[i].end_s).bind(6, cases[i].refused);
       ci.step();
     }
     out.row = r;
@@ -340,7 +364,7 @@ std::optional<std::string> JobStore::request_cancel(const std::string& id) {
       Stmt u(db_, "UPDATE studies SET state='cancelled', finished_s=?, error='cancelled before it started' WHERE id=?", path_);
       u.bind(1, now_s()).bind(2, id);
       u.step();
-      Stmt c(db_, "UPDATE cases SET state='cancelled' WHERE study_id=?", path_);
+      Stmt c(db_, "UPDATE cases SET state='cancelled' WHERE study_id=? AND state != 'refused'", path_);
       c.bind(1, id);
       c.step();
       return std::string("cancelled");

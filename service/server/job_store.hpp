@@ -4,7 +4,8 @@
 // that were running back in the queue and their unfinished cases back to pending.
 //
 // States: study queued -> running -> done | failed | cancelled (queued -> cancelled too);
-// case pending -> running -> ok | failed | cancelled. Thread-safe (one connection, one mutex).
+// case pending -> running -> ok | failed | cancelled, or refused from the start (its scene was
+// refused; "invalid_cases": "record"). Thread-safe (one connection, one mutex).
 #pragma once
 
 #include <cstdint>
@@ -20,7 +21,7 @@ namespace silodyn::server {
 struct CaseRow {
   int index = 0;
   std::string name;
-  std::string state;  // pending | running | ok | failed | cancelled
+  std::string state;  // pending | running | ok | failed | cancelled | refused
   double simulated_s = 0, end_s = 0, wall_time_s = 0;
   std::string error;
 };
@@ -44,6 +45,7 @@ struct StudyRow {
 struct NewCase {
   std::string name;
   double end_s = 0;  // the case's simulated end time (upper bound)
+  std::string refused;  // not empty: the case's scene was refused (state refused, this error)
 };
 
 class JobStore {

@@ -325,13 +325,14 @@ class Service {
   json status_json(const StudyRow& r, bool with_cases) {
     const std::vector<CaseRow> cases = store_.cases(r.id);
     const std::map<int, double> live = r.state == "running" ? workers_.live_progress(r.id) : std::map<int, double>{};
-    int finished = 0, failed = 0;
+    int finished = 0, failed = 0, refused = 0;
     double simulated = 0;
     json jc = json::array();
     for (const CaseRow& c : cases) {
-      const bool done = c.state == "ok" || c.state == "failed";
+      const bool done = c.state == "ok" || c.state == "failed" || c.state == "refused";
       finished += done;
       failed += c.state == "failed";
+      refused += c.state == "refused";
       double sim = c.simulated_s;
       if (auto it = live.find(c.index); it != live.end() && c.state == "running") sim = it->second;
       simulated += sim;
@@ -350,6 +351,7 @@ class Service {
               {"case_count", r.case_count},
               {"cases_finished", finished},
               {"cases_failed", failed},
+              {"cases_refused", refused},
               {"attempts", r.attempts},
               {"error", r.error},
               {"wall_time_s", r.started_s > 0 ? end - r.started_s : 0.0},
@@ -402,7 +404,7 @@ class Service {
     }
     double particle_steps = 0;
     for (const auto& c : st.cases)
-      if (c.scene.granular())
+      if (c.scene.granular() && !c.refused())  // a refused case never runs
         particle_steps += c.scene.cargo.particle_count_estimate() * c.scene.maneuver.max_time_s() / scene::dem_dt(c.scene);
     if (int(st.cases.size()) > o_.max_cases || particle_steps > o_.max_particle_steps) {
       return send_error(res, 422, "over_budget",
@@ -413,7 +415,7 @@ class Service {
                            {"particle_steps", {{"found", particle_steps}, {"allowed", o_.max_particle_steps}}}}}});
     }
     std::vector<NewCase> cases;
-    for (const auto& c : st.cases) cases.push_back({c.name, c.scene.maneuver.max_time_s()});
+    for (const auto& c : st.cases) cases.push_back({c.name, c.scene.maneuver.max_time_s(), c.refusal()});
     const JobStore::Submitted s = store_.submit(st.name, req.body, body_hash(req.body), key, cases);
     if (s.key_conflict)
       return send_error(res, 422, "idempotency_key_reused",

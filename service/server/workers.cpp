@@ -142,7 +142,7 @@ void Workers::run(const StudyRow& row) {
   std::vector<io::CaseRecord> kept;
   std::vector<int> rerun;
   for (const CaseRow& c : store_.cases(row.id)) {
-    if (c.state != "ok" && c.state != "failed") continue;
+    if (c.state != "ok" && c.state != "failed") continue;  // refused: recorded again at once
     try {
       io::StudyRecord r = io::read_results(checkpoint(c.index));
       if (r.cases.size() == 1 && r.cases[0].index == c.index && r.cases[0].name == c.name) {
@@ -201,27 +201,32 @@ void Workers::run(const StudyRow& row) {
   std::sort(rec.cases.begin(), rec.cases.end(), [](const auto& a, const auto& b) { return a.index < b.index; });
   rec.silodyn_version = options_.version;
   rec.created_utc = utc_now();
-  int failed = 0, ok = 0;
+  int failed = 0, ok = 0, refused = 0;
   for (const auto& c : rec.cases) {
     failed += c.status == "failed";
     ok += c.status == "ok";
+    refused += c.status == "refused";
     if (c.status == "cancelled")
       store_.case_finished(row.id, c.index, "cancelled", c.simulated_time_s, c.wall_time_s, c.error);
   }
-  const bool any_finished = ok + failed > 0;
+  const bool any_finished = ok + failed + refused > 0;
   if (any_finished) io::write_results(result_path(options_.data_dir, row.id), rec);
-  std::string state = user_cancel ? "cancelled" : failed > 0 ? "failed" : "done";
+  // Like `silodyn run`'s exit code: a study with a failed or refused case is not done.
+  std::string state = user_cancel ? "cancelled" : failed + refused > 0 ? "failed" : "done";
   std::string error;
   if (user_cancel) error = "cancelled";
-  else if (failed > 0) {
-    error = std::to_string(failed) + " of " + std::to_string(rec.cases.size()) + " cases failed:";
+  const auto list = [&](const char* status, int n, const char* verb) {
+    std::string e = std::to_string(n) + " of " + std::to_string(rec.cases.size()) + " cases " + verb + ":";
     for (const auto& c : rec.cases)
-      if (c.status == "failed") error += " " + c.name;
-  }
+      if (c.status == status) e += " " + c.name;
+    return e;
+  };
+  if (!user_cancel && failed > 0) error = list("failed", failed, "failed");
+  if (!user_cancel && refused > 0) error += (error.empty() ? "" : "; ") + list("refused", refused, "refused");
   store_.finish(row.id, state, error, any_finished);
   std::error_code ec;
   fs::remove_all(case_dir, ec);
-  spdlog::info("study {}: {} ({} ok, {} failed)", row.id, state, ok, failed);
+  spdlog::info("study {}: {} ({} ok, {} failed, {} refused)", row.id, state, ok, failed, refused);
 }
 
 }  // namespace silodyn::server

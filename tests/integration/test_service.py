@@ -54,7 +54,7 @@ STUDY_SCHEMA = json.loads(STUDY_SCHEMA_PATH.read_text())
 
 # The results-file comparison except the timing fields, shared with the CLI tests.
 sys.path.insert(0, str(SOURCE / "tests"))
-from test_study_cli import compare_files  # noqa: E402
+from test_study_cli import compare_files, text  # noqa: E402
 
 try:
     import yaml
@@ -79,7 +79,7 @@ CODE_STATUS = {
     "internal": 500, "bad_request": 400, "length_required": 411,
 }
 STATUS_KEYS = {"id", "name", "state", "submitted_utc", "started_utc", "finished_utc", "case_count",
-               "cases_finished", "cases_failed", "attempts", "error", "wall_time_s", "simulated_s",
+               "cases_finished", "cases_failed", "cases_refused", "attempts", "error", "wall_time_s", "simulated_s",
                "links", "cases"}
 CASE_KEYS = {"index", "name", "state", "simulated_s", "end_s", "wall_time_s", "error"}
 # The summary (silodyn inspect --json) fields that measure the run, not the physics.
@@ -712,7 +712,7 @@ class OpenApiDocument(unittest.TestCase):
     def test_status_schema(self):
         st = {"id": "0123456789abcdef01234567", "name": "tiny", "state": "running",
               "submitted_utc": "2026-12-13T14:05:00Z", "started_utc": "2026-12-13T14:05:01Z", "finished_utc": None,
-              "case_count": 1, "cases_finished": 0, "cases_failed": 0, "attempts": 1, "error": "",
+              "case_count": 1, "cases_finished": 0, "cases_failed": 0, "cases_refused": 0, "attempts": 1, "error": "",
               "wall_time_s": 0.5, "simulated_s": 0.1,
               "links": {"self": "/v1/studies/0123456789abcdef01234567",
                         "result": "/v1/studies/0123456789abcdef01234567/result",
@@ -991,6 +991,41 @@ class Lifecycle(ServerTest):
             client.submit(b'{"name": "x", "colour": 1}', url=self.server.url)
         self.assertEqual(e.exception.code, "invalid_study")
         self.assertIn("/colour", [p["pointer"] for p in e.exception.problems])
+
+    def test_14_recorded_invalid_cases(self):
+        # "invalid_cases": "record": the study is accepted, its refused cases are `refused` from
+        # the submission on (with their problems), the others run, the file is `silodyn run`'s.
+        study = dict(LIGHT, name="record-invalid", invalid_cases="record")
+        study["sweep"] = {"cases": [
+            {"name": "fine"},
+            {"name": "torque-above", "set": {"/maneuver/brake_torque_Nm": {"front": 2e6, "rear": 5000}}},
+            {"name": "too-stiff", "set": {"/cargo/model": "granular", "/cargo/particles": 10,
+                                           "/cargo/material/k_n_N_m": 1e9}}]}
+        path = TMP / "record_invalid.json"
+        path.write_text(json.dumps(study))
+        r = self.server.submit(path.read_bytes())
+        self.assertEqual(r.status, 202, r)
+        st = r.json()
+        self.assertEqual([c["state"] for c in st["cases"]][1:], ["refused", "refused"], st["cases"])
+        self.assertIn("/sweep/cases/1/set/~1maneuver~1brake_torque_Nm/front", st["cases"][1]["error"])
+        self.assertIn("1e+06", st["cases"][1]["error"])
+        self.assertIn("stability limit", st["cases"][2]["error"])
+        self.assertIn('"auto"', st["cases"][2]["error"])
+        st = self.server.wait(st["id"], timeout=30)
+        self.assertEqual(st["state"], "failed", "a refused case: the study is not done (as silodyn run's exit 1)")
+        self.assertEqual([c["state"] for c in st["cases"]], ["ok", "refused", "refused"])
+        self.assertEqual((st["cases_finished"], st["cases_failed"], st["cases_refused"]), (3, 0, 2))
+        self.assertIn("2 of 3 cases refused: torque-above too-stiff", st["error"])
+        r = self.server.get(f"/v1/studies/{st['id']}/result")
+        self.assertEqual(r.status, 200, r)
+        out = TMP / "record_invalid_served.h5"
+        out.write_bytes(r.body)
+        self.assertEqual(compare_files(cli_result(path), out), [])
+        with h5py.File(out, "r") as f:
+            self.assertEqual(text(f["cases/too-stiff"].attrs["status"]), "refused")
+            self.assertIn("stability limit", text(f["cases/too-stiff"].attrs["error"]))
+        summary = self.server.get(f"/v1/studies/{st['id']}/summary").json()
+        self.assertEqual([c["status"] for c in summary["cases"]], ["ok", "refused", "refused"])
 
     def test_13_data_dir(self):
         self.tiny()
