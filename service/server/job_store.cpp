@@ -50,23 +50,12 @@ CREATE INDEX IF NOT EXISTS studies_by_state ON studies(state, seq);
 )sql";
 
 // Version 1 -> 2: the cases table's CHECK gains 'refused'. SQLite cannot change a CHECK in
-// place: the table is copied into one with the new definition.
-const char* kMigrate1To2 = R"sql(
-CREATE TABLE cases_v2 (
-  study_id TEXT NOT NULL REFERENCES studies(id) ON DELETE CASCADE,
-  idx INTEGER NOT NULL,
-  name TEXT NOT NULL,
-  state TEXT NOT NULL CHECK (state IN ('pending','running','ok','failed','cancelled','refused')),
-  simulated_s REAL NOT NULL DEFAULT 0,
-  end_s REAL NOT NULL DEFAULT 0,
-  wall_time_s REAL NOT NULL DEFAULT 0,
-  error TEXT NOT NULL DEFAULT '',
-  PRIMARY KEY (study_id, idx)
-);
-INSERT INTO cases_v2 (study_id, idx, name, state, simulated_s, end_s, wall_time_s, error)
-  SELECT study_id, idx, name, state, simulated_s, end_s, wall_time_s, error FROM cases;
-DROP TABLE cases;
-ALTER TABLE cases_v2 RENAME TO cases;
+// place: the old table is renamed, kSchema creates the new one, the rows are copied over.
+const char* kMigrate1To2Before = "ALTER TABLE cases RENAME TO cases_v1;";
+const char* kMigrate1To2After = R"sql(
+INSERT INTO cases (study_id, idx, name, state, simulated_s, end_s, wall_time_s, error)
+  SELECT study_id, idx, name, state, simulated_s, end_s, wall_time_s, error FROM cases_v1;
+DROP TABLE cases_v1;
 )sql";
 
 double now_s() {
@@ -171,8 +160,9 @@ JobStore::JobStore(const std::string& path) : path_(path) {
       throw Error(path, "job database schema version " + std::to_string(version) + " (written by a newer silodyn)",
                   "version " + std::to_string(kSchemaVersion) + " or older");
     exec("BEGIN IMMEDIATE");
-    if (version == 1) exec(kMigrate1To2);
+    if (version == 1) exec(kMigrate1To2Before);
     exec(kSchema);
+    if (version == 1) exec(kMigrate1To2After);
     exec(("PRAGMA user_version=" + std::to_string(kSchemaVersion)).c_str());
     exec("COMMIT");
   } catch (...) {
