@@ -239,17 +239,8 @@ Plan read_plan(const json& j, const scene::ReadContext& ctx, const std::string& 
 }
 
 Plan load_plan(const std::string& path) {
-  std::ifstream f(path);
-  if (!f) throw scene::InvalidInput(path, {{"", "cannot be read", "a convergence plan file (schemas/convergence.md)"}});
-  json j;
-  try {
-    j = json::parse(f);
-  } catch (const json::parse_error& e) {
-    throw scene::InvalidInput(path, {{"", std::string("not JSON: ") + e.what(), "a JSON object"}});
-  }
-  scene::ReadContext ctx;
-  ctx.base_dir = fs::path(path).parent_path().string();
-  return read_plan(j, ctx, path);
+  const scene::JsonFile f = scene::load_json_file(path, "convergence plan file (schemas/convergence.md)");
+  return read_plan(f.json, f.ctx, path);
 }
 
 // ---- analysis --------------------------------------------------------------------------------

@@ -587,4 +587,17 @@ void check_scene(const Scene& s, const std::string& prefix, std::vector<Problem>
   }
 }
 
+JsonFile load_json_file(const std::string& path, const std::string& what) {
+  std::ifstream in(path);
+  if (!in) throw InvalidInput(path, {{"", "cannot open " + path, "a readable " + what}});
+  JsonFile f;
+  try {
+    f.json = nlohmann::json::parse(in);
+  } catch (const nlohmann::json::parse_error& e) {
+    throw InvalidInput(path, {{"", std::string("not valid JSON: ") + e.what(), "a JSON document: " + what}});
+  }
+  f.ctx.base_dir = fs::path(path).parent_path().string();
+  return f;
+}
+
 }  // namespace silodyn::scene

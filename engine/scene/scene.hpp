@@ -127,6 +127,15 @@ struct ReadContext {
   bool files_allowed = true;
 };
 
+// A study or plan file read as JSON, with the ReadContext its relative paths resolve in (its
+// own directory). A file that cannot be read or is not JSON is an InvalidInput naming `what`
+// the file should be.
+struct JsonFile {
+  nlohmann::json json;
+  ReadContext ctx;
+};
+JsonFile load_json_file(const std::string& path, const std::string& what);
+
 // Reads a scene object; `prefix` is the JSON pointer of `j` in its document (for messages).
 // Problems are appended; the returned scene has defaults wherever a value was bad.
 Scene read_scene(const nlohmann::json& j, const std::string& prefix, const ReadContext& ctx,

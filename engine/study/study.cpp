@@ -320,17 +320,8 @@ int Study::refused_count() const {
 }
 
 Study load_study(const std::string& path) {
-  std::ifstream in(path);
-  if (!in) throw scene::InvalidInput(path, {{"", "cannot open " + path, "a readable study file"}});
-  json j;
-  try {
-    j = json::parse(in);
-  } catch (const json::parse_error& e) {
-    throw scene::InvalidInput(path, {{"", std::string("not valid JSON: ") + e.what(), "a JSON document"}});
-  }
-  scene::ReadContext ctx;
-  ctx.base_dir = fs::path(path).parent_path().string();
-  return read_study(j, ctx, path);
+  const scene::JsonFile f = scene::load_json_file(path, "study file (schemas/study.md)");
+  return read_study(f.json, f.ctx, path);
 }
 
 }  // namespace silodyn::study
