@@ -36,6 +36,7 @@ EXPECTED_COLUMNS = {  # group/name -> column labels of the 2-D series
     "wheels/Fz": WHEELS, "wheels/Fx": WHEELS, "wheels/Fy": WHEELS, "wheels/omega": WHEELS,
     "wheels/slip_x": WHEELS, "wheels/brake_torque": WHEELS,
     "cargo/cog": ["x", "y", "z"], "cargo/wrench": ["Fx", "Fy", "Fz", "Mx", "My", "Mz"],
+    "cargo/energy": ["kinetic", "elastic", "potential", "frame_work", "damping", "friction", "residual"],
 }
 failures = []
 

@@ -50,6 +50,8 @@ struct PairBatchOut {
   double* __restrict energy;
   double* __restrict frac;  // overlap / smaller radius
   double* __restrict overlap;
+  double* __restrict damping;   // J taken by the dashpots this step (contact.hpp)
+  double* __restrict friction;  // J taken by sliding this step (written only with friction)
 };
 
 // k_n, c_n, k_t, c_t, mu: the law; settle_zeta >= 0 replaces c_n, c_t by 2 zeta sqrt(k m*).
@@ -79,6 +81,7 @@ void linear_pair_batch(uint32_t count, const PairBatchIn& in, const PairBatchOut
     const double c_n = settling ? zeta2 * std::sqrt(k_n * m_eff) : c_n_law;
     double fn = k_n * ov - c_n * v_n;
     fn = fn > 0.0 ? fn : 0.0;
+    double damping = (k_n * ov - fn) * v_n * dt;
     double energy = 0.5 * k_n * ov * ov;
     const double inv_ri = in.inv_rad[i], inv_rj = in.inv_rad[j];
     out.frac[k] = ov * (inv_ri > inv_rj ? inv_ri : inv_rj);
@@ -112,6 +115,11 @@ void linear_pair_batch(uint32_t count, const PairBatchIn& in, const PairBatchOut
       p0 = slide ? -(g0 + c_t * vt0) * inv_kt : p0;
       p1 = slide ? -(g1 + c_t * vt1) * inv_kt : p1;
       p2 = slide ? -(g2 + c_t * vt2) * inv_kt : p2;
+      // the losses as in contact.hpp: sticking the dashpot's, sliding the capped force's
+      const double lost_slide = -(g0 * vt0 + g1 * vt1 + g2 * vt2) * dt -
+                                0.5 * k_t * (p0 * p0 + p1 * p1 + p2 * p2 - old2);
+      damping += slide ? 0.0 : c_t * (vt0 * vt0 + vt1 * vt1 + vt2 * vt2) * dt;
+      out.friction[k] = slide ? lost_slide : 0.0;
       out.h0[k] = p0, out.h1[k] = p1, out.h2[k] = p2;
       energy += 0.5 * k_t * (p0 * p0 + p1 * p1 + p2 * p2);
       f0 += g0, f1 += g1, f2 += g2;
@@ -123,6 +131,7 @@ void linear_pair_batch(uint32_t count, const PairBatchIn& in, const PairBatchOut
     out.tix[k] = tix, out.tiy[k] = tiy, out.tiz[k] = tiz;
     out.tjx[k] = tjx, out.tjy[k] = tjy, out.tjz[k] = tjz;
     out.energy[k] = energy;
+    out.damping[k] = damping;
   }
 }
 

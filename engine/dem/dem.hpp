@@ -101,6 +101,26 @@ StabilityLimit stability_limit(const ContactLaw& law, double min_mass_kg, double
 inline double auto_dt(const StabilityLimit& limit) { return 0.5 * limit.dt_max; }
 
 // What one step reports (about the state at the start of the step, time `time`).
+// The cargo's energy balance in the tank frame, since the DEM system was built or settling
+// ended (clear_settle_damping), at the time of the step's output state t_n. Works and losses
+// are integrated step by step (rectangle rule from each step's start):
+//   kinetic + elastic - (kinetic + elastic at the start)
+//     = gravity_work + frame_work - damping - friction + residual
+// kinetic: translation and spin relative to the tank; elastic: normal, tangential and rolling
+// springs of the contacts; gravity_work = -(change of potential energy) while gravity is fixed
+// in the tank frame; frame_work: the work of the tank's motion on the cargo (the inertial
+// forces of the accelerating, rotating frame); damping: taken by the normal and tangential
+// dashpots (and, while settling, the global drag); friction: taken by Coulomb sliding and
+// rolling resistance. The residual is the integration's error in the balance: it shrinks
+// with dt (first order: dashpots and friction act on the half-step velocity).
+struct EnergyLedger {
+  double kinetic = 0.0, elastic = 0.0;        // J, now
+  double gravity_work = 0.0, frame_work = 0.0;  // J, done on the cargo since the start
+  double damping = 0.0, friction = 0.0;         // J, dissipated since the start (>= 0)
+  double residual = 0.0;                        // J
+  double work_abs = 0.0;  // J, integral of |power| of the body forces (a scale for residual)
+};
+
 struct StepOutput {
   double time = 0.0;         // s
   Wrench wall_wrench;        // cargo on the tank, about the tank frame origin, in B (N, N m)
@@ -112,6 +132,7 @@ struct StepOutput {
   double max_overlap_fraction = 0.0;  // largest overlap / smaller radius (may be another contact)
   uint32_t pair_contacts = 0;
   uint32_t wall_contacts = 0;
+  EnergyLedger energy;
 };
 
 struct MassProperties {

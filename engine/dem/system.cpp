@@ -36,6 +36,7 @@ struct ForceSums {
   double wf[3] = {0, 0, 0};  // wall force on tank
   double wt[3] = {0, 0, 0};  // wall torque on tank about O
   double elastic = 0.0;
+  double damping = 0.0, friction = 0.0;  // J taken out of the relative motion this step
   double max_ov = 0.0, max_ov_frac = 0.0;
   uint32_t max_ov_id = kNone;
   uint32_t pair_contacts = 0, wall_contacts = 0;
@@ -44,7 +45,7 @@ struct ForceSums {
 // Per-block buffers of the batched linear kernel (contact_batch.hpp).
 struct BatchScratch {
   std::vector<uint32_t> ci, cj, cp;
-  std::vector<double> f[15];
+  std::vector<double> f[17];
   std::vector<double> pfrac = std::vector<double>(kBlockSize), pov = std::vector<double>(kBlockSize);
   void reserve(size_t n) {
     if (ci.size() >= n) return;
@@ -56,8 +57,9 @@ struct BatchScratch {
 // Per-block partial results of the integration pass.
 struct MoveSums {
   double ke = 0.0;
-  double work = 0.0;
+  double work = 0.0;  // of every body force (gravity, frame, drag)
   double work_abs = 0.0;
+  double work_gravity = 0.0, work_drag = 0.0;
   double mx[3] = {0, 0, 0};
   double max_disp2 = 0.0;
   uint32_t bad_index = kNone;  // first particle with a non-finite value
@@ -157,6 +159,9 @@ struct DemSystem::Impl {
   bool primed = false;  // v holds v_{n-1/2} (true) or v_0 (false)
   double body_work = 0.0, body_work_abs = 0.0;
   double energy0 = -1.0;
+  EnergyLedger ledger;  // since the start or the end of settling (increments up to t_n+1)
+  double ledger_e0 = 0.0;
+  bool ledger_started = false;
   double settle_zeta = -1.0, drag_rate = 0.0;
 
   std::vector<ForceSums> fsums;
@@ -477,7 +482,8 @@ struct DemSystem::Impl {
                                      vz, wx, wy, wz, rad, inv_rad, mass, pair_hist};
         bo = {sc.f[0].data(),  sc.f[1].data(),  sc.f[2].data(),  sc.f[3].data(),  sc.f[4].data(),
               sc.f[5].data(),  sc.f[6].data(),  sc.f[7].data(),  sc.f[8].data(),  sc.f[9].data(),
-              sc.f[10].data(), sc.f[11].data(), sc.f[12].data(), sc.f[13].data(), sc.f[14].data()};
+              sc.f[10].data(), sc.f[11].data(), sc.f[12].data(), sc.f[13].data(), sc.f[14].data(),
+              sc.f[15].data(), sc.f[16].data()};
         detail::linear_pair_batch<kTangential>(n_batch, bi, bo, lp.k_n, lp.c_n, lp.k_t, lp.c_t,
                                                lp.mu, lp.dt, lp.settle_zeta);
         // 3. add up each particle's contacts in list order (one flat loop), store reactions
@@ -498,6 +504,8 @@ struct DemSystem::Impl {
             h[0] = bo.h0[k], h[1] = bo.h1[k], h[2] = bo.h2[k];
           }
           s.elastic += bo.energy[k];
+          s.damping += bo.damping[k];
+          if constexpr (kTangential) s.friction += bo.friction[k];
           sc.pfrac[i - begin] = std::max(sc.pfrac[i - begin], bo.frac[k]);
           sc.pov[i - begin] = std::max(sc.pov[i - begin], bo.overlap[k]);
         }
@@ -548,6 +556,7 @@ struct DemSystem::Impl {
           const double v_n = vrx * nrm[0] + vry * nrm[1] + vrz * nrm[2];
           const detail::NormalResult nr = detail::normal_force<kModel>(lp, g, v_n, false);
           s.elastic += nr.energy;
+          s.damping += nr.damping_power * lp.dt;
           ++s.pair_contacts;
           max_frac = std::max(max_frac, overlap * std::max(inv_ri, inv_rad[j]));
           max_ov = std::max(max_ov, overlap);
@@ -564,7 +573,7 @@ struct DemSystem::Impl {
                                   vrz - v_n * nrm[2] - cz};
             double ft[3];
             detail::tangential_force(&pair_hist[3 * size_t(p)], nrm, vt, nr.k_t, nr.c_t, lp.mu,
-                                     nr.fn, lp.dt, ft, s.elastic);
+                                     nr.fn, lp.dt, ft, s.elastic, s.damping, s.friction);
             ffx += ft[0], ffy += ft[1], ffz += ft[2];
             // torque on i: -a_i n x F_t ; on j: -a_j n x F_t
             const double nx_ft[3] = {nrm[1] * ft[2] - nrm[2] * ft[1], nrm[2] * ft[0] - nrm[0] * ft[2],
@@ -576,7 +585,7 @@ struct DemSystem::Impl {
             const double w_r[3] = {wx[i] - wx[j], wy[i] - wy[j], wz[i] - wz[j]};
             double tr[3];
             detail::rolling_torque(&pair_roll[3 * size_t(p)], w_r, nr.k_n_now, g.r_eff,
-                                   lp.rolling_mu, nr.fn, lp.dt, tr);
+                                   lp.rolling_mu, nr.fn, lp.dt, tr, s.elastic, s.friction);
             txi += tr[0], tyi += tr[1], tzi += tr[2];
             tjx -= tr[0], tjy -= tr[1], tjz -= tr[2];
           }
@@ -637,6 +646,7 @@ struct DemSystem::Impl {
             const double v_n = vx[i] * nrm[0] + vy[i] * nrm[1] + vz[i] * nrm[2];
             const detail::NormalResult nr = detail::normal_force<kModel>(lp, g, v_n, true);
             s.elastic += nr.energy;
+            s.damping += nr.damping_power * lp.dt;
             ++s.wall_contacts;
             max_frac = std::max(max_frac, overlap * inv_ri);
             max_ov = std::max(max_ov, overlap);
@@ -650,7 +660,7 @@ struct DemSystem::Impl {
                                     vz[i] - v_n * nrm[2] - cz};
               double ft[3];
               detail::tangential_force(&wall_hist[3 * size_t(k)], nrm, vt, nr.k_t, nr.c_t,
-                                       lp.mu_wall, nr.fn, lp.dt, ft, s.elastic);
+                                       lp.mu_wall, nr.fn, lp.dt, ft, s.elastic, s.damping, s.friction);
               ffx += ft[0], ffy += ft[1], ffz += ft[2];
               txi -= a * (nrm[1] * ft[2] - nrm[2] * ft[1]);
               tyi -= a * (nrm[2] * ft[0] - nrm[0] * ft[2]);
@@ -660,7 +670,7 @@ struct DemSystem::Impl {
               const double w_r[3] = {wx[i], wy[i], wz[i]};
               double tr[3];
               detail::rolling_torque(&wall_roll[3 * size_t(k)], w_r, nr.k_n_now, ri,
-                                     lp.rolling_mu, nr.fn, lp.dt, tr);
+                                     lp.rolling_mu, nr.fn, lp.dt, tr, s.elastic, s.friction);
               txi += tr[0], tyi += tr[1], tzi += tr[2];
               // the wall takes the opposite torque
               s.wt[0] -= tr[0], s.wt[1] -= tr[1], s.wt[2] -= tr[2];
@@ -689,6 +699,7 @@ struct DemSystem::Impl {
   void move_pass(const FrameKinematics& fk) {
     const double dt = settings.dt, h = 0.5 * dt;
     const Vec3 g_eff = fk.gravity - fk.accel_origin;
+    const Vec3 grav = fk.gravity;
     const Vec3 om = fk.omega, al = fk.alpha;
     const bool rotating = om.squaredNorm() > 0.0 || al.squaredNorm() > 0.0;
     const double drag = drag_rate;
@@ -766,9 +777,10 @@ struct DemSystem::Impl {
           aWy -= al[1] + (om[2] * ww[0] - om[0] * ww[2]);
           aWz -= al[2] + (om[0] * ww[1] - om[1] * ww[0]);
         }
+        const double w0x = wx[j], w0y = wy[j], w0z = wz[j];  // spin the drag acts on
         if (drag > 0.0) {
           ax -= drag * ux, ay -= drag * uy, az -= drag * uz;
-          aWx -= drag * wx[j], aWy -= drag * wy[j], aWz -= drag * wz[j];
+          aWx -= drag * w0x, aWy -= drag * w0y, aWz -= drag * w0z;
         }
         // v_n
         double vnx = ux, vny = uy, vnz = uz, wnx = wx[j], wny = wy[j], wnz = wz[j];
@@ -785,6 +797,9 @@ struct DemSystem::Impl {
         pw += I * ((aWx - Tx * iI) * wnx + (aWy - Ty * iI) * wny + (aWz - Tz * iI) * wnz);
         s.work += pw * dt;
         s.work_abs += std::abs(pw) * dt;
+        s.work_gravity += m * (grav[0] * vnx + grav[1] * vny + grav[2] * vnz) * dt;
+        if (drag > 0.0)
+          s.work_drag -= drag * (m * (ux * vnx + uy * vny + uz * vnz) + I * (w0x * wnx + w0y * wny + w0z * wnz)) * dt;
         s.mx[0] += m * px[j], s.mx[1] += m * py[j], s.mx[2] += m * pz[j];
         // v_{n+1/2}, x_{n+1}
         vnx += h * ax, vny += h * ay, vnz += h * az;
@@ -816,9 +831,11 @@ struct DemSystem::Impl {
     out.time = t;
     double wf[3] = {0, 0, 0}, wt[3] = {0, 0, 0};
     uint32_t ov_id = kNone;
+    double damping = 0.0, friction = 0.0;
     for (const ForceSums& s : fsums) {
       for (int d = 0; d < 3; ++d) wf[d] += s.wf[d], wt[d] += s.wt[d];
       out.elastic_energy += s.elastic;
+      damping += s.damping, friction += s.friction;
       out.pair_contacts += s.pair_contacts;
       out.wall_contacts += s.wall_contacts;
       if (s.max_ov_frac > out.max_overlap_fraction)
@@ -828,15 +845,37 @@ struct DemSystem::Impl {
     out.wall_wrench.torque = Vec3(wt[0], wt[1], wt[2]);
     double mx[3] = {0, 0, 0}, max_disp2 = 0.0;
     uint32_t bad = kNone;
+    double work = 0.0, work_gravity = 0.0, work_drag = 0.0;
     for (const MoveSums& s : msums) {
       out.kinetic_energy += s.ke;
-      body_work += s.work;
+      work += s.work, work_gravity += s.work_gravity, work_drag += s.work_drag;
       body_work_abs += s.work_abs;
       for (int d = 0; d < 3; ++d) mx[d] += s.mx[d];
       max_disp2 = std::max(max_disp2, s.max_disp2);
       if (bad == kNone && s.bad_index != kNone) bad = s.bad_index;
     }
+    body_work += work;
     out.body_work = body_work;
+    // The ledger at t_n. The force pass's losses are those of the contacts' motion from t_n-1
+    // to t_n (velocities v_n-1/2): in before the snapshot, except at the start, whose springs
+    // (loaded by this step) are part of the starting energy. The body forces' work uses v_n
+    // (the rectangle rule from t_n): in after it.
+    EnergyLedger& e = ledger;
+    if (!ledger_started) {
+      ledger_e0 = out.kinetic_energy + out.elastic_energy;
+      ledger_started = true;
+    } else {
+      e.damping += damping;
+      e.friction += friction;
+    }
+    e.kinetic = out.kinetic_energy;
+    e.elastic = out.elastic_energy;
+    e.residual = e.kinetic + e.elastic - ledger_e0 - e.gravity_work - e.frame_work + e.damping + e.friction;
+    e.work_abs = body_work_abs;
+    out.energy = e;
+    e.gravity_work += work_gravity;
+    e.frame_work += work - work_gravity - work_drag;
+    e.damping -= work_drag;
     if (total_mass > 0.0) out.cog = Vec3(mx[0], mx[1], mx[2]) / total_mass;
     primed = true;
     const double t_now = t;
@@ -1022,6 +1061,8 @@ void DemSystem::clear_settle_damping() {
   impl_->energy0 = -1.0;  // energy bookkeeping restarts with the scene's own damping
   impl_->body_work = 0.0;
   impl_->body_work_abs = 0.0;
+  impl_->ledger = EnergyLedger{};
+  impl_->ledger_started = false;
 }
 
 double DemSystem::time() const { return impl_->t; }

@@ -118,6 +118,7 @@ struct Granular {
   std::unique_ptr<cargo::GranularCargo> cargo;
   Vec3 cog0 = Vec3::Zero(), max_shift = Vec3::Zero();
   double max_overlap_fraction = 0;
+  double max_energy_residual = 0;  // J, largest |residual| of the cargo's energy balance
   std::vector<io::Snapshot> snapshots;
   Vec3 origin = Vec3::Zero();
 
@@ -126,6 +127,7 @@ struct Granular {
     for (int k = 0; k < 3; ++k)
       if (std::abs(d[k]) > std::abs(max_shift[k])) max_shift[k] = d[k];
     max_overlap_fraction = std::max(max_overlap_fraction, cargo->last_output().max_overlap_fraction);
+    max_energy_residual = std::max(max_energy_residual, std::abs(cargo->last_output().energy.residual));
   }
   void snapshot(double t) {
     const dem::Bed b = cargo->system().bed();
@@ -142,6 +144,16 @@ struct Granular {
     add_metric(rec, "cargo_cog_x_shift", max_shift.x(), "m", "largest |x shift| of the cargo centre of mass from the start (signed)");
     add_metric(rec, "cargo_cog_y_shift", max_shift.y(), "m", "largest |y shift| of the cargo centre of mass from the start (signed)");
     add_metric(rec, "max_overlap_fraction", max_overlap_fraction, "1", "largest contact overlap / smaller radius");
+    // The energy balance (dem::EnergyLedger, tank frame, from the maneuver's start).
+    const dem::EnergyLedger& e = cargo->last_output().energy;
+    add_metric(rec, "cargo_energy_damping", e.damping, "J", "energy the contact dashpots took from the cargo");
+    add_metric(rec, "cargo_energy_friction", e.friction, "J", "energy Coulomb sliding and rolling resistance took from the cargo");
+    add_metric(rec, "cargo_energy_frame_work", e.frame_work, "J", "work of the tank's motion on the cargo (inertial forces, tank frame)");
+    add_metric(rec, "cargo_energy_residual", max_energy_residual, "J", "largest |residual| of the cargo's energy balance");
+    const double lost = e.damping + e.friction;
+    if (lost > 0)
+      add_metric(rec, "cargo_energy_residual_relative", max_energy_residual / lost, "1",
+                 "largest |residual| of the energy balance / the energy dissipated");
   }
 };
 
@@ -202,6 +214,7 @@ struct CargoSeries {
   io::Series* wrench = nullptr;
   io::Series* ke = nullptr;
   io::Series* contacts = nullptr;
+  io::Series* energy = nullptr;
   CargoSeries(Recorder& out, bool any_cargo, bool granular) {
     if (any_cargo) {
       cog = &out.add("cargo", "cog", "m", "cargo centre of mass, tank frame", {"x", "y", "z"});
@@ -211,6 +224,10 @@ struct CargoSeries {
     if (granular) {
       ke = &out.add("cargo", "kinetic_energy", "J", "cargo kinetic energy relative to the tank");
       contacts = &out.add("cargo", "contacts", "1", "particle-particle and particle-wall contacts");
+      energy = &out.add("cargo", "energy", "J",
+                        "energy balance in the tank frame since the start: kinetic + elastic + potential "
+                        "(= -work of gravity) - frame_work + damping + friction = start + residual",
+                        {"kinetic", "elastic", "potential", "frame_work", "damping", "friction", "residual"});
     }
   }
   void record(const Vec3& cg, const Wrench& w, const dem::StepOutput* o) {
@@ -222,6 +239,9 @@ struct CargoSeries {
     if (ke && o) {
       ke->values.push_back(o->kinetic_energy);
       contacts->values.push_back(double(o->pair_contacts + o->wall_contacts));
+      const dem::EnergyLedger& e = o->energy;
+      energy->values.insert(energy->values.end(), {e.kinetic, e.elastic, -e.gravity_work, e.frame_work, e.damping,
+                                                   e.friction, e.residual});
     }
   }
 };
