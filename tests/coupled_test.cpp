@@ -161,15 +161,19 @@ TEST(Coupled, StableForMassRatiosUpToThreeAndUnstableSettingsAreStopped) {
 
 // Macro steps of 1, 2, 5, 10 DEM steps: the stopping distance and the cargo's forward shift
 // approach the n = 1 result as H shrinks (errors shrink monotonically, and n = 2 is within
-// 1 % of n = 1 for the distance).
+// 1 % of n = 1 for the distance). Brake torques below the wheels' lock: at 16 / 8 kN m the
+// front wheels sat at the lock threshold, and whether the second front wheel locked (stopping
+// distance 6.9 or 7.5 m) depended on the bed's chaotic response, not on H (measured on 4
+// seeds: n = 1 and n = 2 differed by 7.6 % on one of them). At 10 / 5 kN m no wheel locks.
 TEST(Coupled, MacroStepConvergesTowardTheSingleStepResult) {
   study::BedCache beds;
   std::vector<double> dist, shift;
   for (int n : {1, 2, 5, 10}) {
-    json sc = make_scene(120, 4700, 8, 16000, 8000);
+    json sc = make_scene(120, 4700, 8, 10000, 5000);
     sc["solver"] = {{"macro_steps", n}};
     const io::CaseRecord c = run(sc, beds);
     ASSERT_EQ(c.status, "ok") << c.error;
+    EXPECT_EQ(metric(c, "front_axle_locked"), 0.0) << "n = " << n << ": away from the lock threshold";
     dist.push_back(metric(c, "stopping_distance"));
     shift.push_back(metric(c, "cargo_cog_x_shift"));
   }
@@ -232,4 +236,35 @@ TEST(Coupled, JammedGranularCargoGivesTheRigidResult) {
   ASSERT_EQ(r.status, "ok") << r.error;
   EXPECT_NEAR(metric(g, "stopping_distance"), metric(r, "stopping_distance"), 0.005 * metric(r, "stopping_distance"));
   EXPECT_NEAR(metric(g, "min_rear_normal_load"), metric(r, "min_rear_normal_load"), 0.02 * metric(r, "min_rear_normal_load"));
+}
+
+// The cargo's energy balance in a coupled braking run (schemas/results.md, cargo/energy): the
+// recorded rows satisfy kinetic + elastic + potential - frame_work + damping + friction =
+// start + residual, the braking does work on the bed that the contacts dissipate, and the
+// residual stays a small part of what was dissipated (5 %; first order in dt).
+TEST(Coupled, TheCargosEnergyBalanceIsRecordedAndCloses) {
+  study::BedCache beds;
+  const io::CaseRecord c = run(make_scene(120, 4700, 8, 10000, 5000), beds);
+  ASSERT_EQ(c.status, "ok") << c.error;
+  const std::vector<double>& e = series(c, "cargo", "energy");
+  ASSERT_EQ(e.size() % 7, 0u);
+  const size_t rows = e.size() / 7;
+  ASSERT_GT(rows, 100u);
+  // The start's energy, from the first row (the ledger starts one DEM step before it).
+  const auto total = [&](size_t r) {
+    const double* x = &e[7 * r];
+    return x[0] + x[1] + x[2] - x[3] + x[4] + x[5] - x[6];
+  };
+  const double start = total(0), scale = e[7 * (rows - 1) + 4] + e[7 * (rows - 1) + 5];
+  ASSERT_GT(scale, 1.0);  // J dissipated
+  for (size_t r = 0; r < rows; ++r) EXPECT_NEAR(total(r), start, 1e-9 * scale) << "row " << r;
+  const double* last = &e[7 * (rows - 1)];
+  EXPECT_GT(last[3], 0.0);  // braking pushes the bed forward: positive work in the tank frame
+  for (size_t r = 1; r < rows; ++r) {
+    EXPECT_GE(e[7 * r + 4], e[7 * (r - 1) + 4] - 1e-9 * scale) << "damping only grows, row " << r;
+    EXPECT_GE(e[7 * r + 5], e[7 * (r - 1) + 5] - 1e-9 * scale) << "friction only grows, row " << r;
+  }
+  EXPECT_LT(metric(c, "cargo_energy_residual_relative"), 0.05);
+  EXPECT_NEAR(metric(c, "cargo_energy_damping"), last[4], 1e-9 * scale);
+  EXPECT_NEAR(metric(c, "cargo_energy_friction"), last[5], 1e-9 * scale);
 }

@@ -127,7 +127,8 @@ bool Coupler::step() {
     throw CouplingUnstable("coupling at t = " + format_number(time(), 6) + " s",
                            "interface energy residual " + format_number(residual_) + " J exceeds " +
                                format_number(s_.residual_limit * 100) + " % of the cargo's energy scale " +
-                               format_number(energy_scale_) + " J: the coupling is not conserving energy",
+                               format_number(energy_scale_) +
+                               " J: the explicit coupling is unstable or too coarse at this setting (it does not conserve energy)",
                            fix());
   produced_prev2_ = produced_prev_;
   produced_prev_ = produced;

@@ -45,7 +45,9 @@ struct CouplingSettings {
   bool inertia_split = false;  // read when the GranularCargo is built; the coupler follows the cargo
   // Stop when |residual| exceeds this fraction of the cargo's energy scale
   // (m_c (v0^2 / 2 + g h_tank)), or the interface force exceeds `max_force_g` x m_c g.
-  double residual_limit = 0.05;
+  // 0.5 %: every run of the convergence and stiff/extreme studies stays below 1.3e-4; Jacobi
+  // with 10-step macro steps at mass ratio 3 passes 3 % (README.md).
+  double residual_limit = 0.005;
   double max_force_g = 20.0;
 };
 
