@@ -54,6 +54,13 @@ struct BatchScratch {
   }
 };
 
+// Per-block scratch of the integration pass: each particle's terms of the sums.
+struct MoveScratch {
+  double ke[kBlockSize], work[kBlockSize], work_abs[kBlockSize], work_gravity[kBlockSize],
+      work_drag[kBlockSize], mx[kBlockSize], my[kBlockSize], mz[kBlockSize], disp2[kBlockSize],
+      bad[kBlockSize];
+};
+
 // Per-block partial results of the integration pass.
 struct MoveSums {
   double ke = 0.0;
@@ -134,12 +141,14 @@ struct DemSystem::Impl {
   std::vector<uint32_t> pair_begin, pair_j;
   std::vector<uint32_t> pair_i;  // owner of each pair (flat loops over a block's pairs)
   std::vector<double> pair_hist, pair_roll;  // 3 per pair each
-  std::vector<double> pair_out;              // 6 per pair: force and torque on j
+  // 6 per pair, force and torque on j, stored in the reverse lists' order (slot rev_slot[p]):
+  // the integration pass reads each particle's reactions contiguously.
+  std::vector<double> pair_out;
   uint32_t max_listed = 0;  // longest pair list of one particle
   // 0: apart, and pair_out and history are zero. Not uint8_t: a char store may alias anything
   // and makes the compiler reload every array pointer in the force loop.
   std::vector<uint32_t> pair_touch;
-  std::vector<uint32_t> rev_begin, rev_pair;
+  std::vector<uint32_t> rev_begin, rev_slot;
   std::vector<uint32_t> wall_begin, wall_elem;
   std::vector<double> wall_hist, wall_roll;  // 3 per wall candidate each
 
@@ -167,6 +176,7 @@ struct DemSystem::Impl {
   std::vector<ForceSums> fsums;
   std::vector<BatchScratch> batch;
   std::vector<MoveSums> msums;
+  std::vector<MoveScratch> move_scratch;
 
   uint32_t n_blocks() const { return (n + kBlockSize - 1) / kBlockSize; }
 
@@ -357,14 +367,15 @@ struct DemSystem::Impl {
     wall_elem.swap(new_welem);
     wall_hist.swap(new_whist);
     wall_roll.swap(new_wroll);
-    // 4. reverse list: for each j, the pairs where it is the second particle, in pair order
+    // 4. reverse lists: for each j, the pairs where it is the second particle, in pair order;
+    // rev_slot[p] is pair p's place in them (and in pair_out)
     rev_begin.assign(n + 1, 0);
     for (uint32_t p = 0; p < npairs; ++p) ++rev_begin[pair_j[p] + 1];
     for (uint32_t i = 0; i < n; ++i) rev_begin[i + 1] += rev_begin[i];
-    rev_pair.resize(npairs);
+    rev_slot.resize(npairs);
     std::vector<uint32_t> rfill(rev_begin.begin(), rev_begin.end() - 1);
     for (uint32_t i = 0; i < n; ++i)
-      for (uint32_t p = pair_begin[i]; p < pair_begin[i + 1]; ++p) rev_pair[rfill[pair_j[p]]++] = p;
+      for (uint32_t p = pair_begin[i]; p < pair_begin[i + 1]; ++p) rev_slot[p] = rfill[pair_j[p]]++;
     // 5. remember where particles were
     bx = px;
     by = py;
@@ -435,6 +446,7 @@ struct DemSystem::Impl {
       const uint32_t* __restrict wall_elem = this->wall_elem.data();
       const uint32_t* __restrict id = this->id.data();
       uint32_t* __restrict pair_touch = this->pair_touch.data();
+      const uint32_t* __restrict rev_slot = this->rev_slot.data();
       double* __restrict pair_out = this->pair_out.data();
       double* __restrict pair_hist = this->pair_hist.data();
       double* __restrict pair_roll = this->pair_roll.data();
@@ -467,7 +479,7 @@ struct DemSystem::Impl {
             sc.ci[n_batch] = i, sc.cj[n_batch] = j, sc.cp[n_batch] = p;
             n_batch += touching;
             if ((touching ^ 1u) & pair_touch[p]) {  // one predictable branch (rarely true)
-              double* o = &pair_out[6 * size_t(p)];
+              double* o = &pair_out[6 * size_t(rev_slot[p])];
               o[0] = o[1] = o[2] = o[3] = o[4] = o[5] = 0.0;
               if constexpr (kTangential) {
                 double* h = &pair_hist[3 * size_t(p)];
@@ -496,7 +508,7 @@ struct DemSystem::Impl {
           const uint32_t i = sc.ci[k], p = sc.cp[k];
           fx[i] += bo.fx[k], fy[i] += bo.fy[k], fz[i] += bo.fz[k];
           tx[i] += bo.tix[k], ty[i] += bo.tiy[k], tz[i] += bo.tiz[k];
-          double* o = &pair_out[6 * size_t(p)];
+          double* o = &pair_out[6 * size_t(rev_slot[p])];
           o[0] = -bo.fx[k], o[1] = -bo.fy[k], o[2] = -bo.fz[k];
           o[3] = bo.tjx[k], o[4] = bo.tjy[k], o[5] = bo.tjz[k];
           if constexpr (kTangential) {
@@ -527,7 +539,7 @@ struct DemSystem::Impl {
           if (d2 >= rs * rs) {
             if (pair_touch[p]) {  // just separated: no reaction, no history
               pair_touch[p] = 0;
-              double* out = &pair_out[6 * size_t(p)];
+              double* out = &pair_out[6 * size_t(rev_slot[p])];
               out[0] = out[1] = out[2] = out[3] = out[4] = out[5] = 0.0;
               if constexpr (kTangential) {
                 double* h = &pair_hist[3 * size_t(p)];
@@ -541,7 +553,7 @@ struct DemSystem::Impl {
             continue;
           }
           pair_touch[p] = 1;
-          double* out = &pair_out[6 * size_t(p)];
+          double* out = &pair_out[6 * size_t(rev_slot[p])];
           const double d = std::sqrt(d2);
           const double inv_d = d > 0.0 ? 1.0 / d : 0.0;
           const double nrm[3] = {d > 0.0 ? dx * inv_d : 0.0, d > 0.0 ? dy * inv_d : 0.0,
@@ -696,12 +708,27 @@ struct DemSystem::Impl {
   }
 
   // Pass B: gather reactions, add body forces, finish v_n, kick to v_{n+1/2}, drift to x_{n+1}.
+  // Per block: (1) each particle's reactions from other owners added to its force (scalar:
+  // indirect loads), (2) the integration, branch-free and vectorised, each particle's
+  // contributions to the sums written to scratch, (3) the sums added up in particle order.
   void move_pass(const FrameKinematics& fk) {
+    const bool rotating = fk.omega.squaredNorm() > 0.0 || fk.alpha.squaredNorm() > 0.0;
+    const bool drag = drag_rate > 0.0;
+    if (rotating) {
+      if (drag) move_pass_t<true, true>(fk);
+      else move_pass_t<true, false>(fk);
+    } else {
+      if (drag) move_pass_t<false, true>(fk);
+      else move_pass_t<false, false>(fk);
+    }
+  }
+
+  template <bool kRotating, bool kDrag>
+  void move_pass_t(const FrameKinematics& fk) {
     const double dt = settings.dt, h = 0.5 * dt;
     const Vec3 g_eff = fk.gravity - fk.accel_origin;
     const Vec3 grav = fk.gravity;
     const Vec3 om = fk.omega, al = fk.alpha;
-    const bool rotating = om.squaredNorm() > 0.0 || al.squaredNorm() > 0.0;
     const double drag = drag_rate;
     const bool primed_now = primed;
     const uint32_t nb = n_blocks();
@@ -715,12 +742,12 @@ struct DemSystem::Impl {
       double* __restrict wx = this->wx.data();
       double* __restrict wy = this->wy.data();
       double* __restrict wz = this->wz.data();
-      const double* __restrict fx = this->fx.data();
-      const double* __restrict fy = this->fy.data();
-      const double* __restrict fz = this->fz.data();
-      const double* __restrict tx = this->tx.data();
-      const double* __restrict ty = this->ty.data();
-      const double* __restrict tz = this->tz.data();
+      double* __restrict fx = this->fx.data();
+      double* __restrict fy = this->fy.data();
+      double* __restrict fz = this->fz.data();
+      double* __restrict tx = this->tx.data();
+      double* __restrict ty = this->ty.data();
+      double* __restrict tz = this->tz.data();
       const double* __restrict bx = this->bx.data();
       const double* __restrict by = this->by.data();
       const double* __restrict bz = this->bz.data();
@@ -729,23 +756,40 @@ struct DemSystem::Impl {
       const double* __restrict inertia = this->inertia.data();
       const double* __restrict inv_inertia = this->inv_inertia.data();
       const uint32_t* __restrict rev_begin = this->rev_begin.data();
-      const uint32_t* __restrict rev_pair = this->rev_pair.data();
       const double* __restrict pair_out = this->pair_out.data();
-      MoveSums s;
-      const uint32_t end = std::min(n, (b + 1) * kBlockSize);
-      for (uint32_t j = b * kBlockSize; j < end; ++j) {
+      const uint32_t begin = b * kBlockSize, end = std::min(n, (b + 1) * kBlockSize);
+      // (1) reactions, in each particle's reverse-list order
+      for (uint32_t j = begin; j < end; ++j) {
         double Fx = fx[j], Fy = fy[j], Fz = fz[j], Tx = tx[j], Ty = ty[j], Tz = tz[j];
         for (uint32_t k = rev_begin[j]; k < rev_begin[j + 1]; ++k) {
-          const uint32_t p = rev_pair[k];
-          const double* o = &pair_out[6 * size_t(p)];
+          const double* o = &pair_out[6 * size_t(k)];
           Fx += o[0], Fy += o[1], Fz += o[2], Tx += o[3], Ty += o[4], Tz += o[5];
         }
+        fx[j] = Fx, fy[j] = Fy, fz[j] = Fz, tx[j] = Tx, ty[j] = Ty, tz[j] = Tz;
+      }
+      // (2) integration; per-particle terms of the sums to scratch (their order stays fixed)
+      MoveScratch& ms = move_scratch[b];
+      double* __restrict s_ke = ms.ke;
+      double* __restrict s_work = ms.work;
+      double* __restrict s_abs = ms.work_abs;
+      double* __restrict s_grav = ms.work_gravity;
+      double* __restrict s_drag = ms.work_drag;
+      double* __restrict s_mx = ms.mx;
+      double* __restrict s_my = ms.my;
+      double* __restrict s_mz = ms.mz;
+      double* __restrict s_d2 = ms.disp2;
+      double* __restrict s_bad = ms.bad;
+#pragma GCC ivdep
+      for (uint32_t j = begin; j < end; ++j) {
+        const uint32_t q = j - begin;
+        const double Fx = fx[j], Fy = fy[j], Fz = fz[j], Tx = tx[j], Ty = ty[j], Tz = tz[j];
         const double im = inv_mass[j], m = mass[j], iI = inv_inertia[j];
         // acceleration without velocity-dependent frame terms
         double ax = Fx * im + g_eff[0], ay = Fy * im + g_eff[1], az = Fz * im + g_eff[2];
-        double ux = vx[j], uy = vy[j], uz = vz[j];  // v_{n-1/2} (or v_0)
+        const double ux = vx[j], uy = vy[j], uz = vz[j];  // v_{n-1/2} (or v_0)
         double aWx = Tx * iI, aWy = Ty * iI, aWz = Tz * iI;
-        if (rotating) {
+        const double w0x = wx[j], w0y = wy[j], w0z = wz[j];
+        if constexpr (kRotating) {
           const double r[3] = {px[j], py[j], pz[j]};
           // -alpha x r - omega x (omega x r)
           const double axr[3] = {al[1] * r[2] - al[2] * r[1], al[2] * r[0] - al[0] * r[2],
@@ -772,35 +816,32 @@ struct DemSystem::Impl {
           ay -= 2.0 * (om[2] * pvx - om[0] * pvz);
           az -= 2.0 * (om[0] * pvy - om[1] * pvx);
           // spin: -alpha - omega x w
-          const double ww[3] = {wx[j], wy[j], wz[j]};
-          aWx -= al[0] + (om[1] * ww[2] - om[2] * ww[1]);
-          aWy -= al[1] + (om[2] * ww[0] - om[0] * ww[2]);
-          aWz -= al[2] + (om[0] * ww[1] - om[1] * ww[0]);
+          aWx -= al[0] + (om[1] * w0z - om[2] * w0y);
+          aWy -= al[1] + (om[2] * w0x - om[0] * w0z);
+          aWz -= al[2] + (om[0] * w0y - om[1] * w0x);
         }
-        const double w0x = wx[j], w0y = wy[j], w0z = wz[j];  // spin the drag acts on
-        if (drag > 0.0) {
+        if constexpr (kDrag) {
           ax -= drag * ux, ay -= drag * uy, az -= drag * uz;
           aWx -= drag * w0x, aWy -= drag * w0y, aWz -= drag * w0z;
         }
         // v_n
-        double vnx = ux, vny = uy, vnz = uz, wnx = wx[j], wny = wy[j], wnz = wz[j];
+        double vnx = ux, vny = uy, vnz = uz, wnx = w0x, wny = w0y, wnz = w0z;
         if (primed_now) {
           vnx += h * ax, vny += h * ay, vnz += h * az;
           wnx += h * aWx, wny += h * aWy, wnz += h * aWz;
         }
         const double I = inertia[j];
-        s.ke += 0.5 * m * (vnx * vnx + vny * vny + vnz * vnz) +
-                0.5 * I * (wnx * wnx + wny * wny + wnz * wnz);
+        s_ke[q] = 0.5 * m * (vnx * vnx + vny * vny + vnz * vnz) + 0.5 * I * (wnx * wnx + wny * wny + wnz * wnz);
         // power of body forces = m (a - F/m) . v_n  (+ spin drag)
         const double bfx = ax - Fx * im, bfy = ay - Fy * im, bfz = az - Fz * im;
         double pw = m * (bfx * vnx + bfy * vny + bfz * vnz);
         pw += I * ((aWx - Tx * iI) * wnx + (aWy - Ty * iI) * wny + (aWz - Tz * iI) * wnz);
-        s.work += pw * dt;
-        s.work_abs += std::abs(pw) * dt;
-        s.work_gravity += m * (grav[0] * vnx + grav[1] * vny + grav[2] * vnz) * dt;
-        if (drag > 0.0)
-          s.work_drag -= drag * (m * (ux * vnx + uy * vny + uz * vnz) + I * (w0x * wnx + w0y * wny + w0z * wnz)) * dt;
-        s.mx[0] += m * px[j], s.mx[1] += m * py[j], s.mx[2] += m * pz[j];
+        s_work[q] = pw * dt;
+        s_abs[q] = std::abs(pw) * dt;
+        s_grav[q] = m * (grav[0] * vnx + grav[1] * vny + grav[2] * vnz) * dt;
+        if constexpr (kDrag)
+          s_drag[q] = -drag * (m * (ux * vnx + uy * vny + uz * vnz) + I * (w0x * wnx + w0y * wny + w0z * wnz)) * dt;
+        s_mx[q] = m * px[j], s_my[q] = m * py[j], s_mz[q] = m * pz[j];
         // v_{n+1/2}, x_{n+1}
         vnx += h * ax, vny += h * ay, vnz += h * az;
         wnx += h * aWx, wny += h * aWy, wnz += h * aWz;
@@ -809,9 +850,20 @@ struct DemSystem::Impl {
         px[j] += dt * vnx, py[j] += dt * vny, pz[j] += dt * vnz;
         const double ddx = px[j] - bx[j], ddy = py[j] - by[j], ddz = pz[j] - bz[j];
         const double d2 = ddx * ddx + ddy * ddy + ddz * ddz;
-        s.max_disp2 = std::max(s.max_disp2, d2);
-        if (!std::isfinite(d2 + vnx + vny + vnz + wnx + wny + wnz) && s.bad_index == kNone)
-          s.bad_index = j;
+        s_d2[q] = d2;
+        s_bad[q] = d2 + vnx + vny + vnz + wnx + wny + wnz;  // non-finite if anything is
+      }
+      // (3) the sums, in particle order
+      MoveSums s;
+      for (uint32_t q = 0; q < end - begin; ++q) {
+        s.ke += s_ke[q];
+        s.work += s_work[q];
+        s.work_abs += s_abs[q];
+        s.work_gravity += s_grav[q];
+        if constexpr (kDrag) s.work_drag += s_drag[q];
+        s.mx[0] += s_mx[q], s.mx[1] += s_my[q], s.mx[2] += s_mz[q];
+        s.max_disp2 = std::max(s.max_disp2, s_d2[q]);
+        if (!std::isfinite(s_bad[q]) && s.bad_index == kNone) s.bad_index = begin + q;
       }
       msums[b] = s;
     });
@@ -1043,6 +1095,7 @@ DemSystem::DemSystem(const Tank& tank, const ContactLaw& law, const DemSettings&
   s.fsums.resize(s.n_blocks());
   s.batch.resize(s.n_blocks());
   s.msums.resize(s.n_blocks());
+  s.move_scratch.resize(s.n_blocks());
 }
 
 DemSystem::~DemSystem() = default;
