@@ -153,6 +153,18 @@ def cargo_force(c, components=("Fx", "Fy")):
     return lines, unit
 
 
+ENERGY_COLUMNS = ("kinetic", "elastic", "potential", "frame_work", "damping", "friction", "residual")
+
+
+def cargo_energy(c):
+    """The cargo's energy balance (schemas/results.md cargo/energy), one line per column."""
+    lines = []
+    for i, name in enumerate(ENERGY_COLUMNS):
+        t, y, unit = c.column("cargo/energy", name, i)
+        lines.append((name, t, y))
+    return lines, unit
+
+
 QUANTITIES = {  # name -> (title, dataset it needs, function)
     "speed": ("vehicle speed", "vehicle/speed", speed),
     "decel": ("longitudinal deceleration", "vehicle/acceleration", decel),
@@ -169,9 +181,11 @@ QUANTITIES = {  # name -> (title, dataset it needs, function)
     "wrench": ("cargo force on the tank (tank axes)", "cargo/wrench", cargo_force),
     "wrench_Fx": ("cargo force on the tank Fx", "cargo/wrench", lambda c: cargo_force(c, ("Fx",))),
     "wrench_Fy": ("cargo force on the tank Fy", "cargo/wrench", lambda c: cargo_force(c, ("Fy",))),
+    "energy": ("cargo energy balance (tank frame, since the start)", "cargo/energy", cargo_energy),
 }
-CASE_PANELS = {"lane_change": ["speed", "lat_acc", "roll", "decel", "wheel_speed", "Fz", "cog_shift", "wrench"]}
-CASE_PANELS_DEFAULT = ["speed", "decel", "wheel_speed", "Fz", "cog_shift", "wrench"]
+CASE_PANELS = {"lane_change": ["speed", "lat_acc", "roll", "decel", "wheel_speed", "Fz", "cog_shift", "wrench",
+                               "energy"]}
+CASE_PANELS_DEFAULT = ["speed", "decel", "wheel_speed", "Fz", "cog_shift", "wrench", "energy"]
 COMPARE_PANELS = {"braking": ["speed", "decel", "Fz_front", "Fz_rear", "cog_x", "wrench_Fx"],
                   "lane_change": ["lat_acc", "roll", "Fz_min", "speed", "cog_y", "wrench_Fy"]}
 COMPARE_PANELS_DEFAULT = ["speed", "Fz_rear", "cog_x", "wrench_Fx"]
@@ -217,7 +231,7 @@ def plot_case(case, outdir):
         ax.set(title=title, xlabel="time [s]", ylabel=f"[{unit}]")
         ax.grid(alpha=0.3)
         if len(lines) > 1:
-            ax.legend(fontsize=8, ncol=len(lines))
+            ax.legend(fontsize=8, ncol=min(len(lines), 4))
     status = "" if case.status == "ok" else f" [{case.status}: {case.error}]"
     fig.suptitle(f"{case.name}: {case.maneuver}, {case.cargo} cargo{status}")
     fig.tight_layout()
