@@ -154,36 +154,9 @@ TEST(DemEnergy, ASloshingBedBalancesItsEnergyAndTheResidualShrinksWithDt) {
   ASSERT_GT(coarse.end.frame_work, 1.0);  // the frame drove the bed (J)
   ASSERT_GT(coarse.end.friction, 0.1 * lost);
   ASSERT_GT(coarse.end.damping, 0.02 * lost);
-  // 5 % at dt = 1e-4 s (measured 0.89 %, 0.42 % at 5e-5 s); halving dt at least 1.5x smaller (first order: 2x,
+  // 5 % at dt = 1e-4 s (measured 0.89 %, 0.43 % at 5e-5 s); halving dt at least 1.5x smaller (first order: 2x,
   // chaos between the two runs blurs it).
   EXPECT_LT(coarse.worst_relative_residual, 0.05);
   EXPECT_LT(fine.worst_relative_residual, coarse.worst_relative_residual / 1.5)
       << coarse.worst_relative_residual << " -> " << fine.worst_relative_residual;
-}
-
-// The batched linear kernel (contact_batch.hpp) and the scalar one (contact.hpp) book the same
-// losses (the scalar kernel is forced by a negligible rolling resistance).
-TEST(DemEnergy, BatchedAndScalarKernelsBookTheSameLosses) {
-  const Tank tank = make_box_tank(1.0, 0.8, 1.2, 1);
-  FillSpec fill;
-  fill.count = 250;
-  fill.radius_m = 0.06;
-  fill.radius_spread = 0.1;
-  fill.seed = 21;
-  ContactLaw batched;
-  ContactLaw scalar = batched;
-  scalar.rolling_mu = 1e-14;
-  DemSystem settling(tank, batched, DemSettings{}, fill_tank(tank, fill));
-  settle(settling, SettleSpec{});
-  const Bed bed = settling.bed();
-  DemSystem a(tank, batched, DemSettings{}, bed), b(tank, scalar, DemSettings{}, bed);
-  FrameKinematics f;
-  f.accel_origin = Vec3(-3.0, 1.0, 0.0);
-  StepOutput oa, ob;
-  for (int s = 0; s < 500; ++s) oa = a.step(f), ob = b.step(f);
-  ASSERT_GT(oa.energy.friction, 0.0);
-  ASSERT_GT(oa.energy.damping, 0.0);
-  EXPECT_NEAR(oa.energy.damping, ob.energy.damping, 1e-6 * oa.energy.damping);
-  EXPECT_NEAR(oa.energy.friction, ob.energy.friction, 1e-6 * oa.energy.friction);
-  EXPECT_NEAR(oa.energy.frame_work, ob.energy.frame_work, 1e-6 * std::abs(oa.energy.frame_work));
 }

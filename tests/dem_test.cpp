@@ -654,4 +654,10 @@ TEST(DemContact, BatchedAndScalarLinearKernelsAgree) {
   EXPECT_LT(worst, 1e-9);    // round-off only
   EXPECT_NEAR(oa.wall_wrench.force.z(), ob.wall_wrench.force.z(),
               1e-6 * std::abs(oa.wall_wrench.force.z()));
+  // They book the same losses (the energy ledger, tests/dem_energy_test.cpp).
+  ASSERT_GT(oa.energy.friction, 0.0);
+  ASSERT_GT(oa.energy.damping, 0.0);
+  EXPECT_NEAR(oa.energy.damping, ob.energy.damping, 1e-6 * oa.energy.damping);
+  EXPECT_NEAR(oa.energy.friction, ob.energy.friction, 1e-6 * oa.energy.friction);
+  EXPECT_NEAR(oa.energy.frame_work, ob.energy.frame_work, 1e-6 * std::abs(oa.energy.frame_work));
 }
