@@ -87,6 +87,8 @@ int run_bench_dem(const BenchOptions& o) {
            {"neighbor_rebuilds", sys.neighbor_rebuilds()},
            {"contacts", last.pair_contacts + last.wall_contacts},
            {"listed_pairs", sys.listed_pairs()},
+           {"memory_bytes", sys.memory_bytes()},
+           {"bytes_per_particle", double(sys.memory_bytes()) / double(std::max<size_t>(1, sys.size()))},
            {"max_overlap_fraction", max_overlap_fraction},
            {"wall_force_x_N", last.wall_wrench.force.x()},
            {"setup_s", setup_s},

@@ -165,6 +165,9 @@ class DemSystem {
   uint64_t steps() const;
   uint64_t neighbor_rebuilds() const;
   uint64_t listed_pairs() const;  // pairs in the current Verlet list (touching or within the skin)
+  // Bytes the system holds (particle state, neighbour lists and contact histories, grid,
+  // per-thread scratch): the memory a run of this bed needs beyond the process itself.
+  size_t memory_bytes() const;
   // Hash of positions, velocities and spins in id order (and the time): equal hashes mean
   // bit-identical states.
   uint64_t state_hash() const;

@@ -2,6 +2,7 @@
 // for pairs and walls with contact history that survives rebuilds, the two-pass
 // deterministic force loop, the integrator and the runtime guards.
 #include <tbb/blocked_range.h>
+#include <tbb/enumerable_thread_specific.h>
 #include <tbb/parallel_for.h>
 
 #include <algorithm>
@@ -42,7 +43,9 @@ struct ForceSums {
   uint32_t pair_contacts = 0, wall_contacts = 0;
 };
 
-// Per-block buffers of the batched linear kernel (contact_batch.hpp).
+// Buffers of the batched linear kernel (contact_batch.hpp), one per worker thread: a block
+// fills them and reads them back before it ends, so which thread's buffer it uses does not
+// change any result.
 struct BatchScratch {
   std::vector<uint32_t> ci, cj, cp;
   std::vector<double> f[17];
@@ -54,7 +57,7 @@ struct BatchScratch {
   }
 };
 
-// Per-block scratch of the integration pass: each particle's terms of the sums.
+// Scratch of the integration pass (per thread): each particle's terms of a block's sums.
 struct MoveScratch {
   double ke[kBlockSize], work[kBlockSize], work_abs[kBlockSize], work_gravity[kBlockSize],
       work_drag[kBlockSize], mx[kBlockSize], my[kBlockSize], mz[kBlockSize], disp2[kBlockSize],
@@ -174,11 +177,32 @@ struct DemSystem::Impl {
   double settle_zeta = -1.0, drag_rate = 0.0;
 
   std::vector<ForceSums> fsums;
-  std::vector<BatchScratch> batch;
+  tbb::enumerable_thread_specific<BatchScratch> batch;
   std::vector<MoveSums> msums;
-  std::vector<MoveScratch> move_scratch;
+  tbb::enumerable_thread_specific<MoveScratch> move_scratch;  // per thread, as `batch`
 
   uint32_t n_blocks() const { return (n + kBlockSize - 1) / kBlockSize; }
+
+  // Bytes held by the state, the lists, the grid and the scratch (capacities, not sizes).
+  size_t memory_bytes() const {
+    size_t b = 0;
+    const auto add = [&b](const auto& v) { b += v.capacity() * sizeof(v[0]); };
+    for (const auto* v : {&px, &py, &pz, &vx, &vy, &vz, &wx, &wy, &wz, &fx, &fy, &fz, &tx, &ty, &tz, &rad,
+                          &inv_rad, &mass, &inv_mass, &inertia, &inv_inertia, &bx, &by, &bz, &pair_hist,
+                          &pair_roll, &pair_out, &wall_hist, &wall_roll, &densities})
+      add(*v);
+    for (const auto* v : {&id, &material, &index_of_id, &pair_begin, &pair_j, &pair_i, &pair_touch, &rev_begin,
+                          &rev_slot, &wall_begin, &wall_elem, &cell_start, &global_elems, &elem_cell_begin,
+                          &elem_cell_list})
+      add(*v);
+    add(fsums), add(msums);
+    for (const BatchScratch& sc : batch) {
+      add(sc.ci), add(sc.cj), add(sc.cp), add(sc.pfrac), add(sc.pov);
+      for (const auto& f : sc.f) add(f);
+    }
+    b += move_scratch.size() * sizeof(MoveScratch);
+    return b;
+  }
 
   // ---------------------------------------------------------------------------------------
   void init_grid() {
@@ -463,7 +487,7 @@ struct DemSystem::Impl {
       const uint32_t begin = b * kBlockSize, end = std::min(n, (b + 1) * kBlockSize);
       constexpr bool kBatch = kModel == NormalModel::Linear && !kRolling;
       uint32_t n_batch = 0;
-      BatchScratch& sc = batch[b];
+      BatchScratch& sc = batch.local();
       detail::PairBatchOut bo{};
       if constexpr (kBatch) {
         // 1. compact list of the block's touching pairs; separating pairs lose their history
@@ -768,7 +792,7 @@ struct DemSystem::Impl {
         fx[j] = Fx, fy[j] = Fy, fz[j] = Fz, tx[j] = Tx, ty[j] = Ty, tz[j] = Tz;
       }
       // (2) integration; per-particle terms of the sums to scratch (their order stays fixed)
-      MoveScratch& ms = move_scratch[b];
+      MoveScratch& ms = move_scratch.local();
       double* __restrict s_ke = ms.ke;
       double* __restrict s_work = ms.work;
       double* __restrict s_abs = ms.work_abs;
@@ -1093,9 +1117,7 @@ DemSystem::DemSystem(const Tank& tank, const ContactLaw& law, const DemSettings&
   s.skin = settings.skin_fraction * s.r_max;
   s.init_grid();
   s.fsums.resize(s.n_blocks());
-  s.batch.resize(s.n_blocks());
   s.msums.resize(s.n_blocks());
-  s.move_scratch.resize(s.n_blocks());
 }
 
 DemSystem::~DemSystem() = default;
@@ -1124,6 +1146,7 @@ size_t DemSystem::size() const { return impl_->n; }
 uint64_t DemSystem::steps() const { return impl_->step_count; }
 uint64_t DemSystem::neighbor_rebuilds() const { return impl_->rebuilds; }
 uint64_t DemSystem::listed_pairs() const { return impl_->pair_j.size(); }
+size_t DemSystem::memory_bytes() const { return impl_->memory_bytes(); }
 const StabilityLimit& DemSystem::limit() const { return impl_->limit; }
 double DemSystem::contact_force(double delta) const {
   const Impl& s = *impl_;
