@@ -118,7 +118,6 @@ struct EnergyLedger {
   double gravity_work = 0.0, frame_work = 0.0;  // J, done on the cargo since the start
   double damping = 0.0, friction = 0.0;         // J, dissipated since the start (>= 0)
   double residual = 0.0;                        // J
-  double work_abs = 0.0;  // J, integral of |power| of the body forces (a scale for residual)
 };
 
 struct StepOutput {

@@ -947,7 +947,6 @@ struct DemSystem::Impl {
     e.kinetic = out.kinetic_energy;
     e.elastic = out.elastic_energy;
     e.residual = e.kinetic + e.elastic - ledger_e0 - e.gravity_work - e.frame_work + e.damping + e.friction;
-    e.work_abs = body_work_abs;
     out.energy = e;
     e.gravity_work += work_gravity;
     e.frame_work += work - work_gravity - work_drag;
