@@ -54,12 +54,41 @@ struct PairBatchOut {
   double* __restrict friction;  // J taken by sliding this step (written only with friction)
 };
 
-// k_n, c_n, k_t, c_t, mu: the law; settle_zeta >= 0 replaces c_n, c_t by 2 zeta sqrt(k m*).
-template <bool kTangential>
+// The touching pairs among listed pairs [p0, p1) (owner pair_i, partner pair_j), in list order,
+// to ci, cj, cp; returns their count. touch[p] is set to 1 for a touching pair and 0 otherwise;
+// pairs that touched before and no longer do go to separated (n_sep of them), for the caller to
+// clear their history and reaction. No branch on the data; kept out of line so that the
+// caller's live values do not crowd its registers.
+[[gnu::noinline]] inline uint32_t compact_touching(
+    uint32_t p0, uint32_t p1, const uint32_t* __restrict pair_i, const uint32_t* __restrict pair_j,
+    const double* __restrict px, const double* __restrict py, const double* __restrict pz,
+    const double* __restrict rad, uint32_t* __restrict touch, uint32_t* __restrict ci,
+    uint32_t* __restrict cj, uint32_t* __restrict cp, uint32_t* __restrict separated,
+    uint32_t& n_sep) {
+  uint32_t n = 0, ns = 0;
+  for (uint32_t p = p0; p < p1; ++p) {
+    const uint32_t i = pair_i[p], j = pair_j[p];
+    const double dx = px[i] - px[j], dy = py[i] - py[j], dz = pz[i] - pz[j];
+    const double rs = rad[i] + rad[j];
+    const uint32_t touching = dx * dx + dy * dy + dz * dz < rs * rs;
+    ci[n] = i, cj[n] = j, cp[n] = p;
+    n += touching;
+    separated[ns] = p;
+    ns += (touching ^ 1u) & touch[p];
+    touch[p] = touching;
+  }
+  n_sep = ns;
+  return n;
+}
+
+// k_n, c_n, k_t, c_t, mu: the law; while settling (kSettle, settle_zeta >= 0) c_n, c_t are
+// 2 zeta sqrt(k m*) instead. A template case: the masses, the division for m* and two square
+// roots are not computed in the maneuver.
+template <bool kTangential, bool kSettle>
 void linear_pair_batch(uint32_t count, const PairBatchIn& in, const PairBatchOut& out, double k_n,
                        double c_n_law, double k_t, double c_t_law, double mu, double dt,
                        double settle_zeta) {
-  const bool settling = settle_zeta >= 0.0;
+  constexpr bool settling = kSettle;
   const double zeta2 = 2.0 * (settling ? settle_zeta : 0.0);
   const double inv_kt = kTangential ? 1.0 / k_t : 0.0;
 #pragma GCC ivdep
@@ -76,9 +105,12 @@ void linear_pair_batch(uint32_t count, const PairBatchIn& in, const PairBatchOut
     const double ov = ri + rj - d;
     const double vrx = in.vx[i] - in.vx[j], vry = in.vy[i] - in.vy[j], vrz = in.vz[i] - in.vz[j];
     const double v_n = vrx * n0 + vry * n1 + vrz * n2;
-    const double mi = in.mass[i], mj = in.mass[j];
-    const double m_eff = mi * mj / (mi + mj);
-    const double c_n = settling ? zeta2 * std::sqrt(k_n * m_eff) : c_n_law;
+    double m_eff = 0.0, c_n = c_n_law;
+    if constexpr (settling) {
+      const double mi = in.mass[i], mj = in.mass[j];
+      m_eff = mi * mj / (mi + mj);
+      c_n = zeta2 * std::sqrt(k_n * m_eff);
+    }
     double fn = k_n * ov - c_n * v_n;
     fn = fn > 0.0 ? fn : 0.0;
     double damping = (k_n * ov - fn) * v_n * dt;
@@ -89,7 +121,8 @@ void linear_pair_batch(uint32_t count, const PairBatchIn& in, const PairBatchOut
     double f0 = fn * n0, f1 = fn * n1, f2 = fn * n2;
     double tix = 0, tiy = 0, tiz = 0, tjx = 0, tjy = 0, tjz = 0;
     if constexpr (kTangential) {
-      const double c_t = settling ? zeta2 * std::sqrt(k_t * m_eff) : c_t_law;
+      double c_t = c_t_law;
+      if constexpr (settling) c_t = zeta2 * std::sqrt(k_t * m_eff);
       const double ai = ri - 0.5 * ov, aj = rj - 0.5 * ov;
       const double sx = ai * in.wx[i] + aj * in.wx[j], sy = ai * in.wy[i] + aj * in.wy[j],
                    sz = ai * in.wz[i] + aj * in.wz[j];

@@ -32,6 +32,19 @@ void for_blocks(uint32_t n_blocks, F&& f) {
                     tbb::simple_partitioner());
 }
 
+// Sum of v[0..n) in 8 lanes (v[k] to lane k % 8), the lanes added in order: a fixed order, so
+// deterministic, and a loop the compiler vectorises.
+double lane_sum(const double* __restrict v, uint32_t n) {
+  double lane[8] = {0, 0, 0, 0, 0, 0, 0, 0};
+  uint32_t k = 0;
+  for (; k + 8 <= n; k += 8)
+    for (int l = 0; l < 8; ++l) lane[l] += v[k + l];
+  for (int l = 0; k < n; ++k, ++l) lane[l] += v[k];
+  double s = 0.0;
+  for (double x : lane) s += x;
+  return s;
+}
+
 // Per-block partial results of the force pass.
 struct ForceSums {
   double wf[3] = {0, 0, 0};  // wall force on tank
@@ -47,12 +60,11 @@ struct ForceSums {
 // fills them and reads them back before it ends, so which thread's buffer it uses does not
 // change any result.
 struct BatchScratch {
-  std::vector<uint32_t> ci, cj, cp;
+  std::vector<uint32_t> ci, cj, cp, sep;
   std::vector<double> f[17];
-  std::vector<double> pfrac = std::vector<double>(kBlockSize), pov = std::vector<double>(kBlockSize);
   void reserve(size_t n) {
     if (ci.size() >= n) return;
-    ci.resize(n), cj.resize(n), cp.resize(n);
+    ci.resize(n), cj.resize(n), cp.resize(n), sep.resize(n);
     for (auto& v : f) v.resize(n);
   }
 };
@@ -197,7 +209,7 @@ struct DemSystem::Impl {
       add(*v);
     add(fsums), add(msums);
     for (const BatchScratch& sc : batch) {
-      add(sc.ci), add(sc.cj), add(sc.cp), add(sc.pfrac), add(sc.pov);
+      add(sc.ci), add(sc.cj), add(sc.cp), add(sc.sep);
       for (const auto& f : sc.f) add(f);
     }
     b += move_scratch.size() * sizeof(MoveScratch);
@@ -493,24 +505,18 @@ struct DemSystem::Impl {
         // 1. compact list of the block's touching pairs; separating pairs lose their history
         sc.reserve(pair_begin[end] - pair_begin[begin] + 1);
         // one flat loop over the block's pairs: no per-particle loop exit to mispredict
-        const uint32_t* __restrict pair_i = this->pair_i.data();
-        {
-          for (uint32_t p = pair_begin[begin]; p < pair_begin[end]; ++p) {
-            const uint32_t i = pair_i[p], j = pair_j[p];
-            const double dx = px[i] - px[j], dy = py[i] - py[j], dz = pz[i] - pz[j];
-            const double rs = rad[i] + rad[j];
-            const uint32_t touching = dx * dx + dy * dy + dz * dz < rs * rs;
-            sc.ci[n_batch] = i, sc.cj[n_batch] = j, sc.cp[n_batch] = p;
-            n_batch += touching;
-            if ((touching ^ 1u) & pair_touch[p]) {  // one predictable branch (rarely true)
-              double* o = &pair_out[6 * size_t(rev_slot[p])];
-              o[0] = o[1] = o[2] = o[3] = o[4] = o[5] = 0.0;
-              if constexpr (kTangential) {
-                double* h = &pair_hist[3 * size_t(p)];
-                h[0] = h[1] = h[2] = 0.0;
-              }
-            }
-            pair_touch[p] = touching;
+        const uint32_t pb = pair_begin[begin], pe = pair_begin[end];
+        uint32_t n_sep = 0;
+        n_batch = detail::compact_touching(pb, pe, this->pair_i.data(), pair_j, px, py, pz, rad,
+                                           pair_touch, sc.ci.data(), sc.cj.data(), sc.cp.data(),
+                                           sc.sep.data(), n_sep);
+        for (uint32_t q = 0; q < n_sep; ++q) {
+          const uint32_t p = sc.sep[q];
+          double* o = &pair_out[6 * size_t(rev_slot[p])];
+          o[0] = o[1] = o[2] = o[3] = o[4] = o[5] = 0.0;
+          if constexpr (kTangential) {
+            double* h = &pair_hist[3 * size_t(p)];
+            h[0] = h[1] = h[2] = 0.0;
           }
         }
         // 2. all of them at once, branch-free (vectorised)
@@ -520,14 +526,15 @@ struct DemSystem::Impl {
               sc.f[5].data(),  sc.f[6].data(),  sc.f[7].data(),  sc.f[8].data(),  sc.f[9].data(),
               sc.f[10].data(), sc.f[11].data(), sc.f[12].data(), sc.f[13].data(), sc.f[14].data(),
               sc.f[15].data(), sc.f[16].data()};
-        detail::linear_pair_batch<kTangential>(n_batch, bi, bo, lp.k_n, lp.c_n, lp.k_t, lp.c_t,
-                                               lp.mu, lp.dt, lp.settle_zeta);
+        if (lp.settle_zeta >= 0.0)
+          detail::linear_pair_batch<kTangential, true>(n_batch, bi, bo, lp.k_n, lp.c_n, lp.k_t,
+                                                       lp.c_t, lp.mu, lp.dt, lp.settle_zeta);
+        else
+          detail::linear_pair_batch<kTangential, false>(n_batch, bi, bo, lp.k_n, lp.c_n, lp.k_t,
+                                                        lp.c_t, lp.mu, lp.dt, lp.settle_zeta);
         // 3. add up each particle's contacts in list order (one flat loop), store reactions
         // and history
-        for (uint32_t i = begin; i < end; ++i) {
-          fx[i] = fy[i] = fz[i] = tx[i] = ty[i] = tz[i] = 0.0;
-          sc.pfrac[i - begin] = sc.pov[i - begin] = 0.0;
-        }
+        for (uint32_t i = begin; i < end; ++i) fx[i] = fy[i] = fz[i] = tx[i] = ty[i] = tz[i] = 0.0;
         for (uint32_t k = 0; k < n_batch; ++k) {
           const uint32_t i = sc.ci[k], p = sc.cp[k];
           fx[i] += bo.fx[k], fy[i] += bo.fy[k], fz[i] += bo.fz[k];
@@ -539,21 +546,26 @@ struct DemSystem::Impl {
             double* h = &pair_hist[3 * size_t(p)];
             h[0] = bo.h0[k], h[1] = bo.h1[k], h[2] = bo.h2[k];
           }
-          s.elastic += bo.energy[k];
-          s.damping += bo.damping[k];
-          if constexpr (kTangential) s.friction += bo.friction[k];
-          sc.pfrac[i - begin] = std::max(sc.pfrac[i - begin], bo.frac[k]);
-          sc.pov[i - begin] = std::max(sc.pov[i - begin], bo.overlap[k]);
         }
+        // 4. the block's energy terms and largest overlaps: loops without a carried dependency
+        // through memory (lanes of fixed partial sums, added in lane order)
+        s.elastic += lane_sum(bo.energy, n_batch);
+        s.damping += lane_sum(bo.damping, n_batch);
+        if constexpr (kTangential) s.friction += lane_sum(bo.friction, n_batch);
+        uint32_t k_max = kNone;
+        double frac_max = 0.0, ov_max = 0.0;
+        for (uint32_t k = 0; k < n_batch; ++k) {
+          ov_max = std::max(ov_max, bo.overlap[k]);
+          if (bo.frac[k] > frac_max) frac_max = bo.frac[k], k_max = k;
+        }
+        s.max_ov = ov_max;
+        if (k_max != kNone) s.max_ov_frac = frac_max, s.max_ov_id = id[sc.ci[k_max]];
       }
       for (uint32_t i = begin; i < end; ++i) {
         double fxi = 0, fyi = 0, fzi = 0, txi = 0, tyi = 0, tzi = 0;
         const double xi = px[i], yi = py[i], zi = pz[i], ri = rad[i], inv_ri = inv_rad[i];
         double max_frac = 0.0, max_ov = 0.0;
-        if constexpr (kBatch) {
-          fxi = fx[i], fyi = fy[i], fzi = fz[i], txi = tx[i], tyi = ty[i], tzi = tz[i];
-          max_frac = sc.pfrac[i - begin], max_ov = sc.pov[i - begin];
-        }
+        if constexpr (kBatch) fxi = fx[i], fyi = fy[i], fzi = fz[i], txi = tx[i], tyi = ty[i], tzi = tz[i];
         if constexpr (!kBatch)
         for (uint32_t p = pair_begin[i]; p < pair_begin[i + 1]; ++p) {
           const uint32_t j = pair_j[p];
@@ -914,8 +926,8 @@ struct DemSystem::Impl {
       damping += s.damping, friction += s.friction;
       out.pair_contacts += s.pair_contacts;
       out.wall_contacts += s.wall_contacts;
-      if (s.max_ov_frac > out.max_overlap_fraction)
-        out.max_overlap_fraction = s.max_ov_frac, out.max_overlap = s.max_ov, ov_id = s.max_ov_id;
+      out.max_overlap = std::max(out.max_overlap, s.max_ov);
+      if (s.max_ov_frac > out.max_overlap_fraction) out.max_overlap_fraction = s.max_ov_frac, ov_id = s.max_ov_id;
     }
     out.wall_wrench.force = Vec3(wf[0], wf[1], wf[2]);
     out.wall_wrench.torque = Vec3(wt[0], wt[1], wt[2]);
