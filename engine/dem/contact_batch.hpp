@@ -168,4 +168,77 @@ void linear_pair_batch(uint32_t count, const PairBatchIn& in, const PairBatchOut
   }
 }
 
+// Adds each contact's force and torque on its first particle to that particle's sums, in list
+// order. Out of line, as the two functions below: alone, their array pointers stay in registers.
+[[gnu::noinline]] inline void add_pair_forces(uint32_t count, const uint32_t* __restrict ci,
+                                              const PairBatchOut& bo, double* __restrict fx,
+                                              double* __restrict fy, double* __restrict fz,
+                                              double* __restrict tx, double* __restrict ty,
+                                              double* __restrict tz) {
+  const double* __restrict bfx = bo.fx;
+  const double* __restrict bfy = bo.fy;
+  const double* __restrict bfz = bo.fz;
+  const double* __restrict btx = bo.tix;
+  const double* __restrict bty = bo.tiy;
+  const double* __restrict btz = bo.tiz;
+  for (uint32_t k = 0; k < count; ++k) {
+    const uint32_t i = ci[k];
+    fx[i] += bfx[k], fy[i] += bfy[k], fz[i] += bfz[k];
+    tx[i] += btx[k], ty[i] += bty[k], tz[i] += btz[k];
+  }
+}
+
+// Stores each contact's reaction on its second particle (force, torque: 6 values at slot
+// rev_slot[p] of pair_out) and, with friction, its new tangential history (3 at 3 p).
+template <bool kTangential>
+[[gnu::noinline]] void store_pair_results(uint32_t count, const uint32_t* __restrict cp,
+                                          const uint32_t* __restrict rev_slot,
+                                          const PairBatchOut& bo, double* __restrict pair_out,
+                                          double* __restrict pair_hist) {
+  const double* __restrict bfx = bo.fx;
+  const double* __restrict bfy = bo.fy;
+  const double* __restrict bfz = bo.fz;
+  const double* __restrict btx = bo.tjx;
+  const double* __restrict bty = bo.tjy;
+  const double* __restrict btz = bo.tjz;
+  const double* __restrict h0 = bo.h0;
+  const double* __restrict h1 = bo.h1;
+  const double* __restrict h2 = bo.h2;
+  for (uint32_t k = 0; k < count; ++k) {
+    const uint32_t p = cp[k];
+    double* o = &pair_out[6 * size_t(rev_slot[p])];
+    o[0] = -bfx[k], o[1] = -bfy[k], o[2] = -bfz[k];
+    o[3] = btx[k], o[4] = bty[k], o[5] = btz[k];
+    if constexpr (kTangential) {
+      double* h = &pair_hist[3 * size_t(p)];
+      h[0] = h0[k], h[1] = h1[k], h[2] = h2[k];
+    }
+  }
+}
+
+// Sum of v[0..n) in 8 lanes (v[k] to lane k % 8), the lanes added in order: a fixed order, so
+// deterministic, and a loop the compiler vectorises.
+inline double lane_sum(const double* __restrict v, uint32_t n) {
+  double lane[8] = {0, 0, 0, 0, 0, 0, 0, 0};
+  uint32_t k = 0;
+  for (; k + 8 <= n; k += 8)
+    for (int l = 0; l < 8; ++l) lane[l] += v[k + l];
+  for (int l = 0; k < n; ++k, ++l) lane[l] += v[k];
+  double s = 0.0;
+  for (double x : lane) s += x;
+  return s;
+}
+
+// Largest of v[0..n) and 0, in 8 lanes as lane_sum.
+inline double lane_max(const double* __restrict v, uint32_t n) {
+  double lane[8] = {0, 0, 0, 0, 0, 0, 0, 0};
+  uint32_t k = 0;
+  for (; k + 8 <= n; k += 8)
+    for (int l = 0; l < 8; ++l) lane[l] = v[k + l] > lane[l] ? v[k + l] : lane[l];
+  for (int l = 0; k < n; ++k, ++l) lane[l] = v[k] > lane[l] ? v[k] : lane[l];
+  double m = 0.0;
+  for (double x : lane) m = x > m ? x : m;
+  return m;
+}
+
 }  // namespace silodyn::dem::detail

@@ -32,19 +32,6 @@ void for_blocks(uint32_t n_blocks, F&& f) {
                     tbb::simple_partitioner());
 }
 
-// Sum of v[0..n) in 8 lanes (v[k] to lane k % 8), the lanes added in order: a fixed order, so
-// deterministic, and a loop the compiler vectorises.
-double lane_sum(const double* __restrict v, uint32_t n) {
-  double lane[8] = {0, 0, 0, 0, 0, 0, 0, 0};
-  uint32_t k = 0;
-  for (; k + 8 <= n; k += 8)
-    for (int l = 0; l < 8; ++l) lane[l] += v[k + l];
-  for (int l = 0; k < n; ++k, ++l) lane[l] += v[k];
-  double s = 0.0;
-  for (double x : lane) s += x;
-  return s;
-}
-
 // Per-block partial results of the force pass.
 struct ForceSums {
   double wf[3] = {0, 0, 0};  // wall force on tank
@@ -535,31 +522,23 @@ struct DemSystem::Impl {
         // 3. add up each particle's contacts in list order (one flat loop), store reactions
         // and history
         for (uint32_t i = begin; i < end; ++i) fx[i] = fy[i] = fz[i] = tx[i] = ty[i] = tz[i] = 0.0;
-        for (uint32_t k = 0; k < n_batch; ++k) {
-          const uint32_t i = sc.ci[k], p = sc.cp[k];
-          fx[i] += bo.fx[k], fy[i] += bo.fy[k], fz[i] += bo.fz[k];
-          tx[i] += bo.tix[k], ty[i] += bo.tiy[k], tz[i] += bo.tiz[k];
-          double* o = &pair_out[6 * size_t(rev_slot[p])];
-          o[0] = -bo.fx[k], o[1] = -bo.fy[k], o[2] = -bo.fz[k];
-          o[3] = bo.tjx[k], o[4] = bo.tjy[k], o[5] = bo.tjz[k];
-          if constexpr (kTangential) {
-            double* h = &pair_hist[3 * size_t(p)];
-            h[0] = bo.h0[k], h[1] = bo.h1[k], h[2] = bo.h2[k];
-          }
-        }
+        detail::add_pair_forces(n_batch, sc.ci.data(), bo, fx, fy, fz, tx, ty, tz);
+        detail::store_pair_results<kTangential>(n_batch, sc.cp.data(), rev_slot, bo, pair_out,
+                                                pair_hist);
         // 4. the block's energy terms and largest overlaps: loops without a carried dependency
         // through memory (lanes of fixed partial sums, added in lane order)
-        s.elastic += lane_sum(bo.energy, n_batch);
-        s.damping += lane_sum(bo.damping, n_batch);
-        if constexpr (kTangential) s.friction += lane_sum(bo.friction, n_batch);
-        uint32_t k_max = kNone;
-        double frac_max = 0.0, ov_max = 0.0;
-        for (uint32_t k = 0; k < n_batch; ++k) {
-          ov_max = std::max(ov_max, bo.overlap[k]);
-          if (bo.frac[k] > frac_max) frac_max = bo.frac[k], k_max = k;
-        }
-        s.max_ov = ov_max;
-        if (k_max != kNone) s.max_ov_frac = frac_max, s.max_ov_id = id[sc.ci[k_max]];
+        s.elastic += detail::lane_sum(bo.energy, n_batch);
+        s.damping += detail::lane_sum(bo.damping, n_batch);
+        if constexpr (kTangential) s.friction += detail::lane_sum(bo.friction, n_batch);
+        s.max_ov = detail::lane_max(bo.overlap, n_batch);
+        s.max_ov_frac = detail::lane_max(bo.frac, n_batch);
+        // which particle: looked up only when the guard will name it
+        if (s.max_ov_frac > settings.guards.max_overlap_fraction)
+          for (uint32_t k = 0; k < n_batch; ++k)
+            if (bo.frac[k] == s.max_ov_frac) {
+              s.max_ov_id = id[sc.ci[k]];
+              break;
+            }
       }
       for (uint32_t i = begin; i < end; ++i) {
         double fxi = 0, fyi = 0, fzi = 0, txi = 0, tyi = 0, tzi = 0;
