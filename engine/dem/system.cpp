@@ -541,6 +541,9 @@ struct DemSystem::Impl {
             }
       }
       for (uint32_t i = begin; i < end; ++i) {
+        // batched: the pair sums are in fx..tz already; only particles near a wall have more
+        if constexpr (kBatch)
+          if (wall_begin[i] == wall_begin[i + 1]) continue;
         double fxi = 0, fyi = 0, fzi = 0, txi = 0, tyi = 0, tzi = 0;
         const double xi = px[i], yi = py[i], zi = pz[i], ri = rad[i], inv_ri = inv_rad[i];
         double max_frac = 0.0, max_ov = 0.0;
