@@ -23,6 +23,7 @@ struct BenchOptions {
   double sim_time = 2.0;
   double decel_g = 0.45;
   std::string tank = "box-1";
+  double length = 0.0;  // > 0: a box of this length with the paper's cross-section (2 x 1.5 m)
   std::string bed_file;  // load if it exists, else settle and save
   uint64_t seed = 1;
   double skin_fraction = dem::DemSettings{}.skin_fraction;
@@ -33,7 +34,11 @@ int run_bench_dem(const BenchOptions& o) {
   tbb::task_arena arena(o.threads);
   nlohmann::json out;
   arena.execute([&] {
-    const dem::Tank tank = dem::make_paper_tank(o.tank);
+    dem::Tank tank = dem::make_paper_tank(o.tank);
+    if (o.length > 0.0) {
+      tank = dem::make_box_tank(o.length, 2.0, 1.5, 1);
+      tank.name = "box-1-length-" + format_number(o.length, 6);
+    }
     dem::ContactLaw law;  // the paper's: k = 1.12e5, c = 0.7, mu = 0.5, k_t = k_n, c_t = c_n
     dem::DemSettings settings;
     settings.dt = 1e-4;
@@ -77,7 +82,7 @@ int run_bench_dem(const BenchOptions& o) {
     const double wall = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
     const Vec3 cog1 = sys.mass_properties().cog;
     out = {{"bench", "dem"},
-           {"tank", o.tank},
+           {"tank", tank.name},
            {"particles", sys.size()},
            {"steps", steps},
            {"threads", o.threads},
@@ -112,6 +117,12 @@ void register_bench_dem(CLI::App& bench) {
   cmd->add_option("--time", opts->sim_time, "simulated maneuver time, s")->check(CLI::PositiveNumber);
   cmd->add_option("--decel-g", opts->decel_g, "deceleration in g");
   cmd->add_option("--tank", opts->tank, "paper tank: box-1 | box-2 | cylinder-3");
+  cmd->add_option("--length", opts->length,
+                  "box length, m: a one-compartment box with the paper's 2 x 1.5 m cross-section "
+                  "(with --particles: 50,000 in 30 m or 1,000,000 in 600 m fill it as the paper's "
+                  "5000 fill 3 m)")
+      ->check(CLI::PositiveNumber)
+      ->excludes(cmd->get_option("--tank"));
   cmd->add_option("--bed", opts->bed_file, "settled bed HDF5: loaded if present, else written");
   cmd->add_option("--seed", opts->seed, "fill seed");
   cmd->add_option("--skin", opts->skin_fraction, "Verlet skin as a fraction of the largest radius")

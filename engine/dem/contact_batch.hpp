@@ -62,7 +62,7 @@ struct PairBatchOut {
 [[gnu::noinline]] inline uint32_t compact_touching(
     uint32_t p0, uint32_t p1, const uint32_t* __restrict pair_i, const uint32_t* __restrict pair_j,
     const double* __restrict px, const double* __restrict py, const double* __restrict pz,
-    const double* __restrict rad, uint32_t* __restrict touch, uint32_t* __restrict ci,
+    const double* __restrict rad, uint8_t* __restrict touch, uint32_t* __restrict ci,
     uint32_t* __restrict cj, uint32_t* __restrict cp, uint32_t* __restrict separated,
     uint32_t& n_sep) {
   uint32_t n = 0, ns = 0;
@@ -75,7 +75,7 @@ struct PairBatchOut {
     n += touching;
     separated[ns] = p;
     ns += (touching ^ 1u) & touch[p];
-    touch[p] = touching;
+    touch[p] = static_cast<uint8_t>(touching);
   }
   n_sep = ns;
   return n;

@@ -135,7 +135,7 @@ struct DemSystem::Impl {
   uint32_t n = 0;
   std::vector<double> px, py, pz, vx, vy, vz, wx, wy, wz;
   std::vector<double> fx, fy, fz, tx, ty, tz;
-  std::vector<double> rad, inv_rad, mass, inv_mass, inertia, inv_inertia;
+  std::vector<double> rad, inv_rad, mass;  // 1 / m, I = 0.4 m r^2 and 1 / I: computed where used
   std::vector<uint32_t> id, material, index_of_id;
   std::vector<double> bx, by, bz;  // positions at the last neighbour build
 
@@ -147,9 +147,10 @@ struct DemSystem::Impl {
   // the integration pass reads each particle's reactions contiguously.
   std::vector<double> pair_out;
   uint32_t max_listed = 0;  // longest pair list of one particle
-  // 0: apart, and pair_out and history are zero. Not uint8_t: a char store may alias anything
-  // and makes the compiler reload every array pointer in the force loop.
-  std::vector<uint32_t> pair_touch;
+  // 0: apart, and pair_out and history are zero. One byte: the loops that store it take restrict
+  // pointers (a char store may alias anything, and made the compiler reload every array pointer
+  // of the inlined force loop).
+  std::vector<uint8_t> pair_touch;
   std::vector<uint32_t> rev_begin, rev_slot;
   std::vector<uint32_t> wall_begin, wall_elem;
   std::vector<double> wall_hist, wall_roll;  // 3 per wall candidate each
@@ -187,14 +188,14 @@ struct DemSystem::Impl {
     size_t b = 0;
     const auto add = [&b](const auto& v) { b += v.capacity() * sizeof(v[0]); };
     for (const auto* v : {&px, &py, &pz, &vx, &vy, &vz, &wx, &wy, &wz, &fx, &fy, &fz, &tx, &ty, &tz, &rad,
-                          &inv_rad, &mass, &inv_mass, &inertia, &inv_inertia, &bx, &by, &bz, &pair_hist,
+                          &inv_rad, &mass, &bx, &by, &bz, &pair_hist,
                           &pair_roll, &pair_out, &wall_hist, &wall_roll, &densities})
       add(*v);
-    for (const auto* v : {&id, &material, &index_of_id, &pair_begin, &pair_j, &pair_i, &pair_touch, &rev_begin,
+    for (const auto* v : {&id, &material, &index_of_id, &pair_begin, &pair_j, &pair_i, &rev_begin,
                           &rev_slot, &wall_begin, &wall_elem, &cell_start, &global_elems, &elem_cell_begin,
                           &elem_cell_list})
       add(*v);
-    add(fsums), add(msums);
+    add(pair_touch), add(fsums), add(msums);
     for (const BatchScratch& sc : batch) {
       add(sc.ci), add(sc.cj), add(sc.cp), add(sc.sep);
       for (const auto& f : sc.f) add(f);
@@ -415,8 +416,8 @@ struct DemSystem::Impl {
       v.swap(out);
     };
     apply(px), apply(py), apply(pz), apply(vx), apply(vy), apply(vz);
-    apply(wx), apply(wy), apply(wz), apply(rad), apply(inv_rad), apply(mass), apply(inv_mass);
-    apply(inertia), apply(inv_inertia), apply(id), apply(material);
+    apply(wx), apply(wy), apply(wz), apply(rad), apply(inv_rad), apply(mass);
+    apply(id), apply(material);
     for (uint32_t i = 0; i < n; ++i) index_of_id[id[i]] = i;
   }
 
@@ -468,7 +469,7 @@ struct DemSystem::Impl {
       const uint32_t* __restrict wall_begin = this->wall_begin.data();
       const uint32_t* __restrict wall_elem = this->wall_elem.data();
       const uint32_t* __restrict id = this->id.data();
-      uint32_t* __restrict pair_touch = this->pair_touch.data();
+      uint8_t* __restrict pair_touch = this->pair_touch.data();
       const uint32_t* __restrict rev_slot = this->rev_slot.data();
       double* __restrict pair_out = this->pair_out.data();
       double* __restrict pair_hist = this->pair_hist.data();
@@ -770,9 +771,7 @@ struct DemSystem::Impl {
       const double* __restrict by = this->by.data();
       const double* __restrict bz = this->bz.data();
       const double* __restrict mass = this->mass.data();
-      const double* __restrict inv_mass = this->inv_mass.data();
-      const double* __restrict inertia = this->inertia.data();
-      const double* __restrict inv_inertia = this->inv_inertia.data();
+      const double* __restrict rad = this->rad.data();
       const uint32_t* __restrict rev_begin = this->rev_begin.data();
       const double* __restrict pair_out = this->pair_out.data();
       const uint32_t begin = b * kBlockSize, end = std::min(n, (b + 1) * kBlockSize);
@@ -801,7 +800,8 @@ struct DemSystem::Impl {
       for (uint32_t j = begin; j < end; ++j) {
         const uint32_t q = j - begin;
         const double Fx = fx[j], Fy = fy[j], Fz = fz[j], Tx = tx[j], Ty = ty[j], Tz = tz[j];
-        const double im = inv_mass[j], m = mass[j], iI = inv_inertia[j];
+        const double m = mass[j], r_j = rad[j];
+        const double im = 1.0 / m, I = 0.4 * m * r_j * r_j, iI = 1.0 / I;
         // acceleration without velocity-dependent frame terms
         double ax = Fx * im + g_eff[0], ay = Fy * im + g_eff[1], az = Fz * im + g_eff[2];
         const double ux = vx[j], uy = vy[j], uz = vz[j];  // v_{n-1/2} (or v_0)
@@ -848,7 +848,6 @@ struct DemSystem::Impl {
           vnx += h * ax, vny += h * ay, vnz += h * az;
           wnx += h * aWx, wny += h * aWy, wnz += h * aWz;
         }
-        const double I = inertia[j];
         s_ke[q] = 0.5 * m * (vnx * vnx + vny * vny + vnz * vnz) + 0.5 * I * (wnx * wnx + wny * wny + wnz * wnz);
         // power of body forces = m (a - F/m) . v_n  (+ spin drag)
         const double bfx = ax - Fx * im, bfy = ay - Fy * im, bfz = az - Fz * im;
@@ -1068,7 +1067,7 @@ DemSystem::DemSystem(const Tank& tank, const ContactLaw& law, const DemSettings&
   s.rad = bed.radius;
   s.inv_rad.resize(n);
   s.material = bed.material;
-  s.mass.resize(n), s.inv_mass.resize(n), s.inertia.resize(n), s.inv_inertia.resize(n);
+  s.mass.resize(n);
   s.id.resize(n), s.index_of_id.resize(n);
   double min_mass = std::numeric_limits<double>::infinity(), min_r = min_mass, sum_r = 0.0;
   for (size_t i = 0; i < n; ++i) {
@@ -1085,10 +1084,7 @@ DemSystem::DemSystem(const Tank& tank, const ContactLaw& law, const DemSettings&
     if (!positive(rho)) throw Error(where, "density " + fmt(rho) + " kg/m^3", "> 0");
     const double r = s.rad[i];
     s.mass[i] = rho * 4.0 / 3.0 * kPi * r * r * r;
-    s.inv_mass[i] = 1.0 / s.mass[i];
-    s.inertia[i] = 0.4 * s.mass[i] * r * r;
     s.inv_rad[i] = 1.0 / r;
-    s.inv_inertia[i] = 1.0 / s.inertia[i];
     s.id[i] = static_cast<uint32_t>(i);
     s.index_of_id[i] = static_cast<uint32_t>(i);
     min_mass = std::min(min_mass, s.mass[i]);
