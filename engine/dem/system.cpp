@@ -277,11 +277,14 @@ struct DemSystem::Impl {
     // 2. pair list: for each i, neighbours j > i within r_i + r_j + skin
     std::vector<uint32_t> count(n + 1, 0);
     std::vector<uint32_t> new_begin(n + 1, 0);
+    // Particles are sorted by cell, so a cell before i's own (in index order) holds only
+    // particles before i: the scan visits i's own cell and the 13 after it (half shell).
     auto scan = [&](uint32_t i, auto&& visit) {
       const int ci = cell_coord(px[i], 0), cj = cell_coord(py[i], 1), ck = cell_coord(pz[i], 2);
-      for (int k = std::max(0, ck - 1); k <= std::min(nc[2] - 1, ck + 1); ++k)
-        for (int j = std::max(0, cj - 1); j <= std::min(nc[1] - 1, cj + 1); ++j)
-          for (int ii = std::max(0, ci - 1); ii <= std::min(nc[0] - 1, ci + 1); ++ii) {
+      for (int k = ck; k <= std::min(nc[2] - 1, ck + 1); ++k)
+        for (int j = k == ck ? cj : std::max(0, cj - 1); j <= std::min(nc[1] - 1, cj + 1); ++j)
+          for (int ii = (k == ck && j == cj) ? ci : std::max(0, ci - 1); ii <= std::min(nc[0] - 1, ci + 1);
+               ++ii) {
             const size_t c = cell_index(ii, j, k);
             for (uint32_t q = std::max(cell_start[c], i + 1); q < cell_start[c + 1]; ++q) {
               const double dx = px[i] - px[q], dy = py[i] - py[q], dz = pz[i] - pz[q];
@@ -290,13 +293,16 @@ struct DemSystem::Impl {
             }
           }
     };
+    // one scan: each block's neighbours to its own buffer, copied into place after the counts
     const uint32_t nb = n_blocks();
+    std::vector<std::vector<uint32_t>> block_j(nb);
     for_blocks(nb, [&](uint32_t b) {
       const uint32_t end = std::min(n, (b + 1) * kBlockSize);
+      std::vector<uint32_t>& found = block_j[b];
       for (uint32_t i = b * kBlockSize; i < end; ++i) {
-        uint32_t c = 0;
-        scan(i, [&](uint32_t) { ++c; });
-        count[i] = c;
+        const size_t before = found.size();
+        scan(i, [&](uint32_t q) { found.push_back(q); });
+        count[i] = static_cast<uint32_t>(found.size() - before);
       }
     });
     max_listed = 0;
@@ -309,10 +315,10 @@ struct DemSystem::Impl {
     std::vector<double> new_hist(has_tangential ? 3 * size_t(npairs) : 0, 0.0);
     std::vector<double> new_roll(has_rolling ? 3 * size_t(npairs) : 0, 0.0);
     for_blocks(nb, [&](uint32_t b) {
-      const uint32_t end = std::min(n, (b + 1) * kBlockSize);
-      for (uint32_t i = b * kBlockSize; i < end; ++i) {
-        uint32_t w = new_begin[i];
-        scan(i, [&](uint32_t q) { new_j[w++] = q; });
+      const uint32_t begin = b * kBlockSize, end = std::min(n, (b + 1) * kBlockSize);
+      std::copy(block_j[b].begin(), block_j[b].end(), new_j.begin() + new_begin[begin]);
+      std::vector<uint32_t>().swap(block_j[b]);
+      for (uint32_t i = begin; i < end; ++i) {
         std::sort(new_j.begin() + new_begin[i], new_j.begin() + new_begin[i + 1]);
         if (!has_tangential && !has_rolling) continue;
         // carry history over from the old list (old indices)

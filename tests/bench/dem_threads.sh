@@ -1,0 +1,73 @@
+#!/usr/bin/env bash
+# dem_threads.sh -- how `silodyn bench dem` scales from 1 to 2 threads, against what this
+# machine's two cores give two independent processes (the ceiling for any 2-thread code).
+#
+# Usage: tests/bench/dem_threads.sh [--repeat N] [--bed FILE.h5] [-- EXTRA bench dem ARGS]
+# Each round runs, in turn: one 1-thread run alone; one 2-thread run; two 1-thread runs at the
+# same time (their throughputs added). Rounds alternate so that a drift of the machine's speed
+# hits all three alike; the ratios are taken round by round and their medians printed.
+# Environment: SILODYN (default build/bin/silodyn under the repository root).
+# stdout: one JSON line; exit 0 ok, 1 a run failed, 2 bad usage.
+set -euo pipefail
+
+root="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
+silodyn="${SILODYN:-$root/build/bin/silodyn}"
+repeat=5
+bed=""
+extra=()
+while [[ $# -gt 0 ]]; do
+  case "$1" in
+    --repeat) [[ $# -ge 2 && "$2" =~ ^[1-9][0-9]*$ ]] || { echo "dem_threads: --repeat needs a positive integer" >&2; exit 2; }
+              repeat="$2"; shift 2 ;;
+    --bed)    [[ $# -ge 2 ]] || { echo "dem_threads: --bed needs a file" >&2; exit 2; }
+              bed="$2"; shift 2 ;;
+    --)       shift; extra=("$@"); break ;;
+    -h|--help) sed -n '2,10p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    *)        echo "dem_threads: unknown argument '$1' (try --help)" >&2; exit 2 ;;
+  esac
+done
+[[ -x "$silodyn" ]] || { echo "dem_threads: no silodyn at $silodyn (build it or set SILODYN)" >&2; exit 2; }
+tmp="$(mktemp -d)"
+trap 'rm -rf "$tmp"' EXIT
+[[ -n "$bed" ]] || bed="$tmp/bed.h5"
+args=(bench dem --bed "$bed" ${extra[@]+"${extra[@]}"})
+
+rate() {  # rate FILE: particle_steps_per_s of the JSON line in FILE
+  grep -o '"particle_steps_per_s":[0-9.eE+-]*' "$1" | cut -d: -f2
+}
+run() {  # run THREADS OUT
+  "$silodyn" "${args[@]}" --threads "$1" > "$2" || { echo "dem_threads: run failed: $silodyn ${args[*]} --threads $1" >&2; exit 1; }
+}
+
+echo "dem_threads: settling or loading the bed ($bed) ..." >&2
+run 1 "$tmp/warm.json"
+one=(); two=(); pair=()
+for r in $(seq "$repeat"); do
+  echo "dem_threads: round $r/$repeat" >&2
+  run 1 "$tmp/one.json"
+  run 2 "$tmp/two.json"
+  run 1 "$tmp/pa.json" & pa=$!
+  run 1 "$tmp/pb.json" & pb=$!
+  wait $pa; wait $pb
+  one+=("$(rate "$tmp/one.json")")
+  two+=("$(rate "$tmp/two.json")")
+  pair+=("$(/usr/bin/python3 -c "print($(rate "$tmp/pa.json") + $(rate "$tmp/pb.json"))")")
+done
+/usr/bin/python3 - "${one[*]}" "${two[*]}" "${pair[*]}" <<'PY'
+import json, statistics as st, sys
+one, two, pair = ([float(x) for x in a.split()] for a in sys.argv[1:4])
+s2 = [b / a for a, b in zip(one, two)]
+ceil = [c / a for a, c in zip(one, pair)]
+frac = [b / c for b, c in zip(two, pair)]
+print(json.dumps({
+    "bench": "dem_threads",
+    "one_thread_particle_steps_per_s": one,
+    "two_threads_particle_steps_per_s": two,
+    "two_processes_particle_steps_per_s": pair,
+    "speedup_2_threads": s2,
+    "speedup_2_threads_median": st.median(s2),
+    "two_process_ceiling": ceil,
+    "two_process_ceiling_median": st.median(ceil),
+    "two_threads_of_ceiling_median": st.median(frac),
+}))
+PY
