@@ -754,5 +754,38 @@ class RunExitCodes(unittest.TestCase):
         self.assertFalse(out.exists())
 
 
+class BenchDem(unittest.TestCase):
+    """`silodyn bench dem --length`: the long box for large beds, settled once, then loaded."""
+
+    def bench(self, *args):
+        r = silodyn("bench", "dem", *args)
+        self.assertEqual(r.returncode, 0, describe(r))
+        return json.loads(r.stdout.strip().splitlines()[-1])
+
+    def test_long_box_settles_saves_and_reloads_the_same_bed(self):
+        bed = TMP / "bench_long_box.h5"
+        args = ("--length", "1.2", "--particles", "150", "--time", "0.02", "--bed", bed)
+        first = self.bench(*args)
+        self.assertEqual(first["tank"], "box-1-length-1.2")
+        self.assertEqual(first["particles"], 150)
+        self.assertEqual(first["steps"], 200)
+        self.assertFalse(first["bed_loaded"])
+        self.assertTrue(bed.is_file())
+        self.assertTrue(math.isfinite(first["cog_x_shift_m"]))
+        self.assertGreater(first["cog_x_shift_m"], 0.0)  # 0.45 g braking pushes the bed forward
+        self.assertGreater(first["bytes_per_particle"], 0.0)
+        second = self.bench(*args, "--threads", "2")
+        self.assertTrue(second["bed_loaded"])
+        self.assertEqual(second["state_hash"], first["state_hash"])  # 1 vs 2 threads, same bits
+
+    def test_length_with_a_paper_tank_is_refused(self):
+        r = silodyn("bench", "dem", "--length", "3", "--tank", "box-2")
+        self.assertNotEqual(r.returncode, 0, describe(r))
+        self.assertIn("--length", r.stderr + r.stdout)
+        r = silodyn("bench", "dem", "--length", "-1")
+        self.assertNotEqual(r.returncode, 0, describe(r))
+        self.assertIn("--length", r.stderr + r.stdout)
+
+
 if __name__ == "__main__":
     unittest.main(verbosity=2)
