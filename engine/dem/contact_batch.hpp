@@ -28,7 +28,6 @@ struct PairBatchIn {
   const double* __restrict wy;
   const double* __restrict wz;
   const double* __restrict rad;
-  const double* __restrict inv_rad;
   const double* __restrict mass;
   const double* __restrict hist;  // 3 per pair, read
 };
@@ -54,20 +53,21 @@ struct PairBatchOut {
   double* __restrict friction;  // J taken by sliding this step (written only with friction)
 };
 
-// The touching pairs among listed pairs [p0, p1) (owner pair_i, partner pair_j), in list order,
-// to ci, cj, cp; returns their count. touch[p] is set to 1 for a touching pair and 0 otherwise;
+// The touching pairs among listed pairs [p0, p1) (owner base + owner[p], partner pair_j), in
+// list order, to ci, cj, cp; returns their count. touch[p] is set to 1 for a touching pair and 0 otherwise;
 // pairs that touched before and no longer do go to separated (n_sep of them), for the caller to
 // clear their history and reaction. No branch on the data; kept out of line so that the
 // caller's live values do not crowd its registers.
 [[gnu::noinline]] inline uint32_t compact_touching(
-    uint32_t p0, uint32_t p1, const uint32_t* __restrict pair_i, const uint32_t* __restrict pair_j,
+    uint32_t p0, uint32_t p1, uint32_t base, const uint8_t* __restrict owner,
+    const uint32_t* __restrict pair_j,
     const double* __restrict px, const double* __restrict py, const double* __restrict pz,
     const double* __restrict rad, uint8_t* __restrict touch, uint32_t* __restrict ci,
     uint32_t* __restrict cj, uint32_t* __restrict cp, uint32_t* __restrict separated,
     uint32_t& n_sep) {
   uint32_t n = 0, ns = 0;
   for (uint32_t p = p0; p < p1; ++p) {
-    const uint32_t i = pair_i[p], j = pair_j[p];
+    const uint32_t i = base + owner[p], j = pair_j[p];
     const double dx = px[i] - px[j], dy = py[i] - py[j], dz = pz[i] - pz[j];
     const double rs = rad[i] + rad[j];
     const uint32_t touching = dx * dx + dy * dy + dz * dz < rs * rs;
@@ -115,8 +115,7 @@ void linear_pair_batch(uint32_t count, const PairBatchIn& in, const PairBatchOut
     fn = fn > 0.0 ? fn : 0.0;
     double damping = (k_n * ov - fn) * v_n * dt;
     double energy = 0.5 * k_n * ov * ov;
-    const double inv_ri = in.inv_rad[i], inv_rj = in.inv_rad[j];
-    out.frac[k] = ov * (inv_ri > inv_rj ? inv_ri : inv_rj);
+    out.frac[k] = ov / (ri < rj ? ri : rj);  // a division, not two more gathers
     out.overlap[k] = ov;
     double f0 = fn * n0, f1 = fn * n1, f2 = fn * n2;
     double tix = 0, tiy = 0, tiz = 0, tjx = 0, tjy = 0, tjz = 0;

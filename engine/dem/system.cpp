@@ -19,6 +19,7 @@ namespace silodyn::dem {
 namespace {
 
 constexpr uint32_t kBlockSize = 256;  // particles per task; fixed so reductions are deterministic
+static_assert(kBlockSize <= 256, "pair_owner holds a particle's place in its block in one byte");
 constexpr uint32_t kNone = std::numeric_limits<uint32_t>::max();
 
 std::string fmt(double v) { return format_number(v, 4); }
@@ -135,13 +136,15 @@ struct DemSystem::Impl {
   uint32_t n = 0;
   std::vector<double> px, py, pz, vx, vy, vz, wx, wy, wz;
   std::vector<double> fx, fy, fz, tx, ty, tz;
-  std::vector<double> rad, inv_rad, mass;  // 1 / m, I = 0.4 m r^2 and 1 / I: computed where used
+  std::vector<double> rad, mass;  // 1 / m, I = 0.4 m r^2 and 1 / I: computed where used
   std::vector<uint32_t> id, material, index_of_id;
   std::vector<double> bx, by, bz;  // positions at the last neighbour build
 
   // ---- neighbour lists (CSR) and histories ----
   std::vector<uint32_t> pair_begin, pair_j;
-  std::vector<uint32_t> pair_i;  // owner of each pair (flat loops over a block's pairs)
+  // owner of each pair less its block's first particle (a block has 256: one byte); for flat
+  // loops over a block's pairs
+  std::vector<uint8_t> pair_owner;
   std::vector<double> pair_hist, pair_roll;  // 3 per pair each
   // 6 per pair, force and torque on j, stored in the reverse lists' order (slot rev_slot[p]):
   // the integration pass reads each particle's reactions contiguously.
@@ -188,14 +191,14 @@ struct DemSystem::Impl {
     size_t b = 0;
     const auto add = [&b](const auto& v) { b += v.capacity() * sizeof(v[0]); };
     for (const auto* v : {&px, &py, &pz, &vx, &vy, &vz, &wx, &wy, &wz, &fx, &fy, &fz, &tx, &ty, &tz, &rad,
-                          &inv_rad, &mass, &bx, &by, &bz, &pair_hist,
+                          &mass, &bx, &by, &bz, &pair_hist,
                           &pair_roll, &pair_out, &wall_hist, &wall_roll, &densities})
       add(*v);
-    for (const auto* v : {&id, &material, &index_of_id, &pair_begin, &pair_j, &pair_i, &rev_begin,
+    for (const auto* v : {&id, &material, &index_of_id, &pair_begin, &pair_j, &rev_begin,
                           &rev_slot, &wall_begin, &wall_elem, &cell_start, &global_elems, &elem_cell_begin,
                           &elem_cell_list})
       add(*v);
-    add(pair_touch), add(fsums), add(msums);
+    add(pair_touch), add(pair_owner), add(fsums), add(msums);
     for (const BatchScratch& sc : batch) {
       add(sc.ci), add(sc.cj), add(sc.cp), add(sc.sep);
       for (const auto& f : sc.f) add(f);
@@ -385,9 +388,9 @@ struct DemSystem::Impl {
       }
     });
     pair_begin.swap(new_begin);
-    pair_i.resize(npairs);
+    pair_owner.resize(npairs);
     for (uint32_t i = 0; i < n; ++i)
-      for (uint32_t p = pair_begin[i]; p < pair_begin[i + 1]; ++p) pair_i[p] = i;
+      for (uint32_t p = pair_begin[i]; p < pair_begin[i + 1]; ++p) pair_owner[p] = static_cast<uint8_t>(i % kBlockSize);
     pair_j.swap(new_j);
     pair_hist.swap(new_hist);
     pair_roll.swap(new_roll);
@@ -422,7 +425,7 @@ struct DemSystem::Impl {
       v.swap(out);
     };
     apply(px), apply(py), apply(pz), apply(vx), apply(vy), apply(vz);
-    apply(wx), apply(wy), apply(wz), apply(rad), apply(inv_rad), apply(mass);
+    apply(wx), apply(wy), apply(wz), apply(rad), apply(mass);
     apply(id), apply(material);
     for (uint32_t i = 0; i < n; ++i) index_of_id[id[i]] = i;
   }
@@ -468,7 +471,6 @@ struct DemSystem::Impl {
       const double* __restrict wy = this->wy.data();
       const double* __restrict wz = this->wz.data();
       const double* __restrict rad = this->rad.data();
-      const double* __restrict inv_rad = this->inv_rad.data();
       const double* __restrict mass = this->mass.data();
       const uint32_t* __restrict pair_begin = this->pair_begin.data();
       const uint32_t* __restrict pair_j = this->pair_j.data();
@@ -501,7 +503,7 @@ struct DemSystem::Impl {
         // one flat loop over the block's pairs: no per-particle loop exit to mispredict
         const uint32_t pb = pair_begin[begin], pe = pair_begin[end];
         uint32_t n_sep = 0;
-        n_batch = detail::compact_touching(pb, pe, this->pair_i.data(), pair_j, px, py, pz, rad,
+        n_batch = detail::compact_touching(pb, pe, begin, this->pair_owner.data(), pair_j, px, py, pz, rad,
                                            pair_touch, sc.ci.data(), sc.cj.data(), sc.cp.data(),
                                            sc.sep.data(), n_sep);
         for (uint32_t q = 0; q < n_sep; ++q) {
@@ -515,7 +517,7 @@ struct DemSystem::Impl {
         }
         // 2. all of them at once, branch-free (vectorised)
         const detail::PairBatchIn bi{sc.ci.data(), sc.cj.data(), sc.cp.data(), px, py, pz, vx, vy,
-                                     vz, wx, wy, wz, rad, inv_rad, mass, pair_hist};
+                                     vz, wx, wy, wz, rad, mass, pair_hist};
         bo = {sc.f[0].data(),  sc.f[1].data(),  sc.f[2].data(),  sc.f[3].data(),  sc.f[4].data(),
               sc.f[5].data(),  sc.f[6].data(),  sc.f[7].data(),  sc.f[8].data(),  sc.f[9].data(),
               sc.f[10].data(), sc.f[11].data(), sc.f[12].data(), sc.f[13].data(), sc.f[14].data(),
@@ -552,7 +554,7 @@ struct DemSystem::Impl {
         if constexpr (kBatch)
           if (wall_begin[i] == wall_begin[i + 1]) continue;
         double fxi = 0, fyi = 0, fzi = 0, txi = 0, tyi = 0, tzi = 0;
-        const double xi = px[i], yi = py[i], zi = pz[i], ri = rad[i], inv_ri = inv_rad[i];
+        const double xi = px[i], yi = py[i], zi = pz[i], ri = rad[i];
         double max_frac = 0.0, max_ov = 0.0;
         if constexpr (kBatch) fxi = fx[i], fyi = fy[i], fzi = fz[i], txi = tx[i], tyi = ty[i], tzi = tz[i];
         if constexpr (!kBatch)
@@ -595,7 +597,7 @@ struct DemSystem::Impl {
           s.elastic += nr.energy;
           s.damping += nr.damping_power * lp.dt;
           ++s.pair_contacts;
-          max_frac = std::max(max_frac, overlap * std::max(inv_ri, inv_rad[j]));
+          max_frac = std::max(max_frac, overlap / std::min(ri, rad[j]));
           max_ov = std::max(max_ov, overlap);
           double ffx = nr.fn * nrm[0], ffy = nr.fn * nrm[1], ffz = nr.fn * nrm[2];
           double tjx = 0, tjy = 0, tjz = 0;  // torque on j
@@ -685,7 +687,7 @@ struct DemSystem::Impl {
             s.elastic += nr.energy;
             s.damping += nr.damping_power * lp.dt;
             ++s.wall_contacts;
-            max_frac = std::max(max_frac, overlap * inv_ri);
+            max_frac = std::max(max_frac, overlap / ri);
             max_ov = std::max(max_ov, overlap);
             double ffx = nr.fn * nrm[0], ffy = nr.fn * nrm[1], ffz = nr.fn * nrm[2];
             if constexpr (kTangential) {
@@ -724,7 +726,6 @@ struct DemSystem::Impl {
         fx[i] = fxi, fy[i] = fyi, fz[i] = fzi;
         tx[i] = txi, ty[i] = tyi, tz[i] = tzi;
         if (max_frac > s.max_ov_frac) s.max_ov_frac = max_frac, s.max_ov_id = id[i];
-        (void)inv_ri;
         s.max_ov = std::max(s.max_ov, max_ov);
       }
       if constexpr (kBatch) s.pair_contacts += n_batch;
@@ -1071,7 +1072,6 @@ DemSystem::DemSystem(const Tank& tank, const ContactLaw& law, const DemSettings&
   else zeros(s.wx), zeros(s.wy), zeros(s.wz);
   zeros(s.fx), zeros(s.fy), zeros(s.fz), zeros(s.tx), zeros(s.ty), zeros(s.tz);
   s.rad = bed.radius;
-  s.inv_rad.resize(n);
   s.material = bed.material;
   s.mass.resize(n);
   s.id.resize(n), s.index_of_id.resize(n);
@@ -1090,7 +1090,6 @@ DemSystem::DemSystem(const Tank& tank, const ContactLaw& law, const DemSettings&
     if (!positive(rho)) throw Error(where, "density " + fmt(rho) + " kg/m^3", "> 0");
     const double r = s.rad[i];
     s.mass[i] = rho * 4.0 / 3.0 * kPi * r * r * r;
-    s.inv_rad[i] = 1.0 / r;
     s.id[i] = static_cast<uint32_t>(i);
     s.index_of_id[i] = static_cast<uint32_t>(i);
     min_mass = std::min(min_mass, s.mass[i]);
