@@ -1,4 +1,5 @@
-// Batched pair contacts for the linear spring-dashpot law (private to engine/dem).
+// Batched pair contacts for the linear spring-dashpot law (private to engine/dem): the
+// compaction of a block's touching pairs, the kernel, and the loops that add its results up.
 //
 // The scalar kernel in system.cpp walks each particle's Verlet list and branches on whether a
 // pair touches. Here the touching pairs of a block are first gathered into a compact list
@@ -54,10 +55,10 @@ struct PairBatchOut {
 };
 
 // The touching pairs among listed pairs [p0, p1) (owner base + owner[p], partner pair_j), in
-// list order, to ci, cj, cp; returns their count. touch[p] is set to 1 for a touching pair and 0 otherwise;
-// pairs that touched before and no longer do go to separated (n_sep of them), for the caller to
-// clear their history and reaction. No branch on the data; kept out of line so that the
-// caller's live values do not crowd its registers.
+// list order, to ci, cj, cp; returns their count. touch[p] becomes 1 for a touching pair and 0
+// otherwise; pairs that touched before and no longer do go to separated (n_sep of them), for
+// the caller to clear their history and reaction. No branch on the data; kept out of line so
+// that the caller's live values do not crowd its registers.
 [[gnu::noinline]] inline uint32_t compact_touching(
     uint32_t p0, uint32_t p1, uint32_t base, const uint8_t* __restrict owner,
     const uint32_t* __restrict pair_j,
