@@ -58,7 +58,18 @@ int run_bench_dem(const BenchOptions& o) {
     if (!loaded) {
       bed = dem::fill_tank(tank, fill);
       dem::DemSystem settling(tank, law, settings, bed);
-      dem::settle(settling, dem::SettleSpec{});
+      // a large bed takes minutes to settle: say how far it is, every 30 s, on stderr
+      dem::SettleSpec spec;
+      auto last_report = std::chrono::steady_clock::now();
+      spec.poll = [&] {
+        const auto now = std::chrono::steady_clock::now();
+        if (now - last_report < std::chrono::seconds(30)) return;
+        last_report = now;
+        std::cerr << "bench dem: settling " << settling.size() << " particles: " << settling.time()
+                  << " s simulated (gives up at " << spec.max_time_s << " s), "
+                  << std::chrono::duration<double>(now - t_setup).count() << " s wall" << std::endl;
+      };
+      dem::settle(settling, spec);
       bed = settling.bed();
       bed.seed = o.seed;
       bed.key = key;
