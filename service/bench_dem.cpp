@@ -34,11 +34,12 @@ int run_bench_dem(const BenchOptions& o) {
   tbb::task_arena arena(o.threads);
   nlohmann::json out;
   arena.execute([&] {
-    dem::Tank tank = dem::make_paper_tank(o.tank);
-    if (o.length > 0.0) {
-      tank = dem::make_box_tank(o.length, 2.0, 1.5, 1);
-      tank.name = "box-1-length-" + format_number(o.length, 6);
-    }
+    const dem::Tank tank = [&] {
+      if (!(o.length > 0.0)) return dem::make_paper_tank(o.tank);
+      dem::Tank box = dem::make_box_tank(o.length, 2.0, 1.5, 1);
+      box.name = "box-1-length-" + format_number(o.length, 6);
+      return box;
+    }();
     dem::ContactLaw law;  // the paper's: k = 1.12e5, c = 0.7, mu = 0.5, k_t = k_n, c_t = c_n
     dem::DemSettings settings;
     settings.dt = 1e-4;
