@@ -4,8 +4,13 @@
 #include <tbb/blocked_range.h>
 #include <tbb/enumerable_thread_specific.h>
 #include <tbb/parallel_for.h>
+#include <tbb/task_arena.h>
 
 #include <algorithm>
+#include <atomic>
+#include <chrono>
+#include <memory>
+#include <thread>
 #include <cmath>
 #include <limits>
 #include <numeric>
@@ -24,13 +29,116 @@ constexpr uint32_t kNone = std::numeric_limits<uint32_t>::max();
 
 std::string fmt(double v) { return format_number(v, 4); }
 
+// Blocks are handed to threads in contiguous runs ("chunks": blocks first[c] to first[c + 1]),
+// one per thread of the arena, and a thread takes the chunk with its own index when it is
+// free: the same particles go to the same core step after step. On this kind of machine a
+// cache line last written by the other core costs 3-5 times a local one (measured: a round
+// trip of one line between the two cores 0.5 us), and with blocks handed out dynamically
+// about half of every step's data changed cores. Which thread runs a block never changes a
+// result: each block writes only its own sums, added up in block order.
+struct Chunks {
+  std::vector<uint32_t> first;       // n_chunks + 1 block numbers
+  std::vector<uint32_t> moved_late;  // per chunk: its blocks first[c] .. moved_late[c] - 1 have
+                                     // pairs with earlier chunks' blocks (see DemSystem::sweep)
+  std::vector<double> seconds;       // time spent in each chunk's steps since the last split
+  std::vector<double> model;         // the cost model of each block at the last split
+
+  int count() const { return static_cast<int>(first.size()) - 1; }
+
+  // New chunks of about equal cost, one per thread of the current arena (at most 64, at most
+  // one per block), from a cost model of each block, corrected chunk by chunk by the time the
+  // blocks took since the last split (the model cannot see, say, how many listed pairs touch).
+  void split(std::vector<double> block_model) {
+    const uint32_t nb = static_cast<uint32_t>(block_model.size());
+    std::vector<double> cost = block_model;
+    const size_t old = seconds.size();
+    if (old >= 2 && model.size() == nb && first.size() == old + 1) {
+      std::vector<double> per_unit(old, 0.0);  // seconds per unit of model cost
+      double sum = 0.0;
+      int known = 0;
+      for (size_t c = 0; c < old; ++c) {
+        double m = 0.0;
+        for (uint32_t k = first[c]; k < first[c + 1]; ++k) m += model[k];
+        if (m > 0.0 && seconds[c] > 0.0) per_unit[c] = seconds[c] / m, sum += per_unit[c], ++known;
+      }
+      for (size_t c = 0; c < old && known > 0; ++c) {
+        const double u = per_unit[c] > 0.0 ? per_unit[c] : sum / known;
+        for (uint32_t k = first[c]; k < first[c + 1]; ++k) cost[k] = block_model[k] * u;
+      }
+    }
+    const int threads = std::max(1, tbb::this_task_arena::max_concurrency());
+    const uint32_t n_chunks = std::min<uint32_t>({uint32_t(threads), 64u, std::max(nb, 1u)});
+    first.assign(n_chunks + 1, nb);
+    first[0] = 0;
+    const double total = std::accumulate(cost.begin(), cost.end(), 0.0);
+    double sum = 0.0;
+    uint32_t c = 1;
+    for (uint32_t k = 0; k < nb && c < n_chunks; ++k) {
+      // chunk c - 1 ends before block k if that leaves it nearer its share than taking k
+      const double target = total * c / n_chunks;
+      if (sum + cost[k] - target > target - sum && k > first[c - 1]) first[c++] = k;
+      sum += cost[k];
+    }
+    model.swap(block_model);
+    seconds.assign(n_chunks, 0.0);
+    moved_late.assign(first.begin(), first.end() - 1);
+  }
+};
+
+// Which chunks the threads of one parallel run have taken: a thread takes the chunk with its
+// own index if it is still free, else the first free one.
+class ChunkClaims {
+ public:
+  explicit ChunkClaims(int n) : n_(n) {}
+  bool take(int c) {
+    const uint64_t bit = uint64_t(1) << c;
+    return (taken_.fetch_or(bit, std::memory_order_relaxed) & bit) == 0;
+  }
+  int take_own_or_any() {  // -1 when every chunk is taken
+    const int own = tbb::this_task_arena::current_thread_index();
+    if (own >= 0 && own < n_ && take(own)) return own;
+    for (int c = 0; c < n_; ++c)
+      if (take(c)) return c;
+    return -1;
+  }
+
+ private:
+  std::atomic<uint64_t> taken_{0};
+  int n_;
+};
+
+// One task per chunk; each runs run(c) for a chunk it takes (none left: nothing).
 template <class F>
-void for_blocks(uint32_t n_blocks, F&& f) {
-  tbb::parallel_for(tbb::blocked_range<uint32_t>(0, n_blocks, 1),
-                    [&](const tbb::blocked_range<uint32_t>& r) {
-                      for (uint32_t b = r.begin(); b != r.end(); ++b) f(b);
-                    },
-                    tbb::simple_partitioner());
+void run_chunk_tasks(int n_chunks, ChunkClaims& claims, F&& run) {
+  tbb::parallel_for(
+      tbb::blocked_range<int>(0, n_chunks, 1),
+      [&](const tbb::blocked_range<int>& r) {
+        for (int k = r.begin(); k != r.end(); ++k)
+          if (const int c = claims.take_own_or_any(); c >= 0) run(c);
+      },
+      tbb::simple_partitioner());
+}
+
+// f(b) for every block b of independent work, chunk by chunk.
+template <class F>
+void for_chunks(const Chunks& chunks, F&& f) {
+  const int n_chunks = chunks.count();
+  if (n_chunks <= 1) {
+    for (uint32_t b = 0; n_chunks == 1 && b < chunks.first[1]; ++b) f(b);
+    return;
+  }
+  ChunkClaims claims(n_chunks);
+  run_chunk_tasks(n_chunks, claims, [&](int c) {
+    for (uint32_t b = chunks.first[c]; b < chunks.first[c + 1]; ++b) f(b);
+  });
+}
+
+inline void cpu_relax() {
+#if defined(__x86_64__) || defined(__i386__)
+  __builtin_ia32_pause();
+#else
+  std::this_thread::yield();
+#endif
 }
 
 // Per-block partial results of the force pass.
@@ -162,6 +270,11 @@ struct DemSystem::Impl {
   double cell = 0.0;
   Vec3 grid_lo = Vec3::Zero();
   int nc[3] = {1, 1, 1};
+  // Cell order: the axis with the most cells varies slowest, the one with the fewest fastest.
+  // A block's neighbours then lie within one slab of cells across the tank's short section,
+  // so blocks far apart share no pairs, and the threads' chunks (runs of blocks) meet across
+  // the smallest face (on the paper's box: 2 x 0.5 m instead of the bed's 3 x 2 m top).
+  int ax[3] = {2, 1, 0};
   double inv_edge[3] = {1, 1, 1};
   std::vector<uint32_t> cell_start;               // particles sorted by cell
   std::vector<uint32_t> global_elems;             // Plane elements: checked for everyone
@@ -180,6 +293,7 @@ struct DemSystem::Impl {
   double settle_zeta = -1.0, drag_rate = 0.0;
 
   std::vector<ForceSums> fsums;
+  Chunks chunks;  // the threads' runs of blocks, set at each rebuild
   tbb::enumerable_thread_specific<BatchScratch> batch;
   std::vector<MoveSums> msums;
   tbb::enumerable_thread_specific<MoveScratch> move_scratch;  // per thread, as `batch`
@@ -220,6 +334,8 @@ struct DemSystem::Impl {
       while (static_cast<double>(nc[0]) * nc[1] * nc[2] > 4.0e7 && nc[d] > 1) nc[d] /= 2;
     }
     for (int d = 0; d < 3; ++d) inv_edge[d] = nc[d] / (hi[d] - lo[d]);  // edge >= cell
+    ax[0] = 0, ax[1] = 1, ax[2] = 2;
+    std::stable_sort(ax, ax + 3, [this](int a, int b) { return nc[a] > nc[b]; });
     // Bin finite wall elements into every cell their box (grown by r_max + skin) touches.
     const size_t ncells = static_cast<size_t>(nc[0]) * nc[1] * nc[2];
     std::vector<std::vector<uint32_t>> bins(ncells);
@@ -255,7 +371,8 @@ struct DemSystem::Impl {
     return static_cast<int>(f);
   }
   size_t cell_index(int i, int j, int k) const {
-    return (static_cast<size_t>(k) * nc[1] + j) * nc[0] + i;
+    const int c[3] = {i, j, k};
+    return (static_cast<size_t>(c[ax[0]]) * nc[ax[1]] + c[ax[1]]) * nc[ax[2]] + c[ax[2]];
   }
   size_t cell_of(uint32_t p) const {
     return cell_index(cell_coord(px[p], 0), cell_coord(py[p], 1), cell_coord(pz[p], 2));
@@ -265,6 +382,8 @@ struct DemSystem::Impl {
   // Sort particles by cell, rebuild pair and wall lists, carry contact history over.
   void rebuild() {
     const size_t ncells = static_cast<size_t>(nc[0]) * nc[1] * nc[2];
+    if (chunks.first.empty() || chunks.first.back() != n_blocks())  // first rebuild
+      chunks.split(std::vector<double>(n_blocks(), 1.0));
     // 1. counting sort by cell (stable, so the order is a pure function of the state)
     std::vector<uint32_t> cell_of_old(n);
     for (uint32_t p = 0; p < n; ++p) cell_of_old[p] = static_cast<uint32_t>(cell_of(p));
@@ -283,12 +402,14 @@ struct DemSystem::Impl {
     // Particles are sorted by cell, so a cell before i's own (in index order) holds only
     // particles before i: the scan visits i's own cell and the 13 after it (half shell).
     auto scan = [&](uint32_t i, auto&& visit) {
-      const int ci = cell_coord(px[i], 0), cj = cell_coord(py[i], 1), ck = cell_coord(pz[i], 2);
-      for (int k = ck; k <= std::min(nc[2] - 1, ck + 1); ++k)
-        for (int j = k == ck ? cj : std::max(0, cj - 1); j <= std::min(nc[1] - 1, cj + 1); ++j)
-          for (int ii = (k == ck && j == cj) ? ci : std::max(0, ci - 1); ii <= std::min(nc[0] - 1, ci + 1);
-               ++ii) {
-            const size_t c = cell_index(ii, j, k);
+      const int cc[3] = {cell_coord(px[i], 0), cell_coord(py[i], 1), cell_coord(pz[i], 2)};
+      const int a = ax[0], m = ax[1], f = ax[2];  // slowest to fastest in cell order
+      int g[3];
+      for (g[a] = cc[a]; g[a] <= std::min(nc[a] - 1, cc[a] + 1); ++g[a])
+        for (g[m] = g[a] == cc[a] ? cc[m] : std::max(0, cc[m] - 1); g[m] <= std::min(nc[m] - 1, cc[m] + 1); ++g[m])
+          for (g[f] = (g[a] == cc[a] && g[m] == cc[m]) ? cc[f] : std::max(0, cc[f] - 1);
+               g[f] <= std::min(nc[f] - 1, cc[f] + 1); ++g[f]) {
+            const size_t c = cell_index(g[0], g[1], g[2]);
             for (uint32_t q = std::max(cell_start[c], i + 1); q < cell_start[c + 1]; ++q) {
               const double dx = px[i] - px[q], dy = py[i] - py[q], dz = pz[i] - pz[q];
               const double cut = rad[i] + rad[q] + skin;
@@ -299,7 +420,7 @@ struct DemSystem::Impl {
     // one scan: each block's neighbours to its own buffer, copied into place after the counts
     const uint32_t nb = n_blocks();
     std::vector<std::vector<uint32_t>> block_j(nb);
-    for_blocks(nb, [&](uint32_t b) {
+    for_chunks(chunks, [&](uint32_t b) {
       const uint32_t end = std::min(n, (b + 1) * kBlockSize);
       std::vector<uint32_t>& found = block_j[b];
       for (uint32_t i = b * kBlockSize; i < end; ++i) {
@@ -317,7 +438,7 @@ struct DemSystem::Impl {
     std::vector<uint32_t> new_j(npairs);
     std::vector<double> new_hist(has_tangential ? 3 * size_t(npairs) : 0, 0.0);
     std::vector<double> new_roll(has_rolling ? 3 * size_t(npairs) : 0, 0.0);
-    for_blocks(nb, [&](uint32_t b) {
+    for_chunks(chunks, [&](uint32_t b) {
       const uint32_t begin = b * kBlockSize, end = std::min(n, (b + 1) * kBlockSize);
       std::copy(block_j[b].begin(), block_j[b].end(), new_j.begin() + new_begin[begin]);
       std::vector<uint32_t>().swap(block_j[b]);
@@ -354,7 +475,7 @@ struct DemSystem::Impl {
         if (wall_distance(tank.elements[e], c) < lim) visit(e);
       }
     };
-    for_blocks(nb, [&](uint32_t b) {
+    for_chunks(chunks, [&](uint32_t b) {
       const uint32_t end = std::min(n, (b + 1) * kBlockSize);
       for (uint32_t i = b * kBlockSize; i < end; ++i) {
         uint32_t c = 0;
@@ -367,7 +488,7 @@ struct DemSystem::Impl {
     std::vector<uint32_t> new_welem(nw);
     std::vector<double> new_whist(has_tangential ? 3 * size_t(nw) : 0, 0.0);
     std::vector<double> new_wroll(has_rolling ? 3 * size_t(nw) : 0, 0.0);
-    for_blocks(nb, [&](uint32_t b) {
+    for_chunks(chunks, [&](uint32_t b) {
       const uint32_t end = std::min(n, (b + 1) * kBlockSize);
       for (uint32_t i = b * kBlockSize; i < end; ++i) {
         uint32_t w = new_wbegin[i];
@@ -410,18 +531,46 @@ struct DemSystem::Impl {
     for (uint32_t i = 0; i < n; ++i)
       for (uint32_t p = pair_begin[i]; p < pair_begin[i + 1]; ++p) rev_slot[p] = rfill[pair_j[p]]++;
     // 5. remember where particles were
-    bx = px;
-    by = py;
-    bz = pz;
+    bx.resize(n), by.resize(n), bz.resize(n);
+    for_chunks(chunks, [&](uint32_t b) {
+      for (uint32_t i = b * kBlockSize; i < std::min(n, (b + 1) * kBlockSize); ++i) bx[i] = px[i], by[i] = py[i], bz[i] = pz[i];
+    });
+    // 6. the threads' chunks for the steps to the next rebuild
+    rechunk();
     ++rebuilds;
     need_rebuild = false;
+  }
+
+  // Chunks of equal cost from a model of each block's cost in TSC ticks (from profiles of the
+  // two passes: about 40 per particle, 33 per listed pair, 17 more for a particle with wall
+  // candidates), and each chunk's first blocks that have pairs with an earlier chunk's.
+  void rechunk() {
+    const uint32_t nb = n_blocks();
+    std::vector<double> model(nb, 0.0);
+    std::vector<uint32_t> lowest(nb);  // lowest block with a pair into each block
+    std::iota(lowest.begin(), lowest.end(), 0u);
+    for (uint32_t i = 0; i < n; ++i) {
+      const uint32_t bi = i / kBlockSize;
+      model[bi] += 40.0 + 33.0 * (pair_begin[i + 1] - pair_begin[i]) +
+                   (wall_begin[i + 1] != wall_begin[i] ? 17.0 : 0.0);
+      for (uint32_t p = pair_begin[i]; p < pair_begin[i + 1]; ++p) {
+        uint32_t& low = lowest[pair_j[p] / kBlockSize];
+        low = std::min(low, bi);
+      }
+    }
+    chunks.split(std::move(model));
+    for (int c = 0; c < chunks.count(); ++c)
+      for (uint32_t b = chunks.first[c]; b < chunks.first[c + 1]; ++b)
+        if (lowest[b] < chunks.first[c]) chunks.moved_late[c] = b + 1;
   }
 
   void permute_particles(const std::vector<uint32_t>& old_of_new) {
     auto apply = [&](auto& v) {
       using T = typename std::decay_t<decltype(v)>::value_type;
       std::vector<T> out(v.size());
-      for (uint32_t i = 0; i < n; ++i) out[i] = v[old_of_new[i]];
+      for_chunks(chunks, [&](uint32_t b) {  // each block by the thread that will run it
+        for (uint32_t i = b * kBlockSize; i < std::min(n, (b + 1) * kBlockSize); ++i) out[i] = v[old_of_new[i]];
+      });
       v.swap(out);
     };
     apply(px), apply(py), apply(pz), apply(vx), apply(vy), apply(vz);
@@ -453,11 +602,11 @@ struct DemSystem::Impl {
   }
 
   // ---------------------------------------------------------------------------------------
-  // Pass A: contact forces at x_n (velocities v_{n-1/2}). Each pair once, by its owner.
+  // Force part of block b: contact forces at x_n (velocities v_{n-1/2}), each pair once, by
+  // its owner (the pair's first particle); the reaction on the other particle to pair_out.
   template <NormalModel kModel, bool kTangential, bool kRolling>
-  void force_pass(const detail::LawParams& lp) {
-    const uint32_t nb = n_blocks();
-    for_blocks(nb, [&](uint32_t b) {
+  void force_block(uint32_t b, const detail::LawParams& lp) {
+    {
       // Raw restrict pointers, shadowing the members: with the vectors the compiler reloads
       // every array's base pointer after each store (measured: ~20 % of the loop's
       // instructions).
@@ -730,35 +879,26 @@ struct DemSystem::Impl {
       }
       if constexpr (kBatch) s.pair_contacts += n_batch;
       fsums[b] = s;
-    });
-  }
-
-  // Pass B: gather reactions, add body forces, finish v_n, kick to v_{n+1/2}, drift to x_{n+1}.
-  // Per block: (1) each particle's reactions from other owners added to its force (scalar:
-  // indirect loads), (2) the integration, branch-free and vectorised, each particle's
-  // contributions to the sums written to scratch, (3) the sums added up in particle order.
-  void move_pass(const FrameKinematics& fk) {
-    const bool rotating = fk.omega.squaredNorm() > 0.0 || fk.alpha.squaredNorm() > 0.0;
-    const bool drag = drag_rate > 0.0;
-    if (rotating) {
-      if (drag) move_pass_t<true, true>(fk);
-      else move_pass_t<true, false>(fk);
-    } else {
-      if (drag) move_pass_t<false, true>(fk);
-      else move_pass_t<false, false>(fk);
     }
   }
 
+  // The step's constants of the move part.
+  struct MoveConsts {
+    double dt, h, drag;
+    Vec3 g_eff, grav, om, al;
+    bool primed;
+  };
+
+  // Move part of block b: gather reactions, add body forces, finish v_n, kick to v_{n+1/2},
+  // drift to x_{n+1}: (1) each particle's reactions from other owners added to its force
+  // (scalar: indirect loads), (2) the integration, branch-free and vectorised, each particle's
+  // contributions to the sums written to scratch, (3) the sums added up in particle order.
   template <bool kRotating, bool kDrag>
-  void move_pass_t(const FrameKinematics& fk) {
-    const double dt = settings.dt, h = 0.5 * dt;
-    const Vec3 g_eff = fk.gravity - fk.accel_origin;
-    const Vec3 grav = fk.gravity;
-    const Vec3 om = fk.omega, al = fk.alpha;
-    const double drag = drag_rate;
-    const bool primed_now = primed;
-    const uint32_t nb = n_blocks();
-    for_blocks(nb, [&](uint32_t b) {
+  void move_block(uint32_t b, const MoveConsts& mc) {
+    {
+      const double dt = mc.dt, h = mc.h, drag = mc.drag;
+      const Vec3 g_eff = mc.g_eff, grav = mc.grav, om = mc.om, al = mc.al;
+      const bool primed_now = mc.primed;
       double* __restrict px = this->px.data();
       double* __restrict py = this->py.data();
       double* __restrict pz = this->pz.data();
@@ -890,18 +1030,85 @@ struct DemSystem::Impl {
         if (!std::isfinite(s_bad[q]) && s.bad_index == kNone) s.bad_index = begin + q;
       }
       msums[b] = s;
-    });
+    }
+  }
+
+  // One step's force and move parts, chunk by chunk, one sweep over each chunk's blocks: a
+  // block is moved right after its force part, since a block's force part reads only its own
+  // and later particles and its particles' reactions come from their own and earlier blocks.
+  // A chunk's first blocks with pairs from an earlier chunk's blocks (the chunks' common face)
+  // are moved last, once the earlier chunks have all their forces. A thread waiting for an
+  // earlier chunk that no thread has taken runs it itself, so the sweep finishes with any
+  // number of threads. The bits are those of force part then move part, block by block.
+  template <class Force, class Move>
+  void sweep(Force&& force, Move&& move) {
+    const int nc = chunks.count();
+    if (nc <= 1) {
+      for (uint32_t b = 0; b < n_blocks(); ++b) force(b), move(b);
+      return;
+    }
+    ChunkClaims claims(nc);
+    const std::unique_ptr<std::atomic<bool>[]> forces_done(new std::atomic<bool>[nc]);
+    for (int c = 0; c < nc; ++c) forces_done[c].store(false, std::memory_order_relaxed);
+    const auto run = [&](auto& self, int c) -> void {
+      using clock = std::chrono::steady_clock;
+      const uint32_t b0 = chunks.first[c], b1 = chunks.first[c + 1], late = chunks.moved_late[c];
+      auto t0 = clock::now();
+      for (uint32_t b = b0; b < b1; ++b) {
+        force(b);
+        if (b >= late) move(b);
+      }
+      forces_done[c].store(true, std::memory_order_release);
+      double seconds = std::chrono::duration<double>(clock::now() - t0).count();
+      if (late > b0) {
+        for (int k = 0; k < c; ++k)
+          while (!forces_done[k].load(std::memory_order_acquire)) {
+            if (claims.take(k)) self(self, k);
+            else cpu_relax();
+          }
+        t0 = clock::now();
+        for (uint32_t b = b0; b < late; ++b) move(b);
+        seconds += std::chrono::duration<double>(clock::now() - t0).count();
+      }
+      chunks.seconds[c] += seconds;
+    };
+    run_chunk_tasks(nc, claims, [&](int c) { run(run, c); });
+  }
+
+  template <NormalModel kModel, bool kTangential, bool kRolling, bool kRotating, bool kDrag>
+  void step_blocks(const detail::LawParams& lp, const MoveConsts& mc) {
+    sweep([&](uint32_t b) { force_block<kModel, kTangential, kRolling>(b, lp); },
+          [&](uint32_t b) { move_block<kRotating, kDrag>(b, mc); });
+  }
+  template <NormalModel kModel, bool kTangential, bool kRolling>
+  void step_blocks(const detail::LawParams& lp, const MoveConsts& mc) {
+    const bool rotating = mc.om.squaredNorm() > 0.0 || mc.al.squaredNorm() > 0.0;
+    if (rotating) {
+      if (mc.drag > 0.0) step_blocks<kModel, kTangential, kRolling, true, true>(lp, mc);
+      else step_blocks<kModel, kTangential, kRolling, true, false>(lp, mc);
+    } else {
+      if (mc.drag > 0.0) step_blocks<kModel, kTangential, kRolling, false, true>(lp, mc);
+      else step_blocks<kModel, kTangential, kRolling, false, false>(lp, mc);
+    }
+  }
+  template <NormalModel kModel>
+  void step_blocks(const detail::LawParams& lp, const MoveConsts& mc) {
+    if (has_tangential) {
+      if (has_rolling) step_blocks<kModel, true, true>(lp, mc);
+      else step_blocks<kModel, true, false>(lp, mc);
+    } else {
+      if (has_rolling) step_blocks<kModel, false, true>(lp, mc);
+      else step_blocks<kModel, false, false>(lp, mc);
+    }
   }
 
   StepOutput step(const FrameKinematics& fk) {
     if (need_rebuild) rebuild();
     const detail::LawParams lp = params();
-    if (law.model == NormalModel::Linear) {
-      dispatch<NormalModel::Linear>(lp);
-    } else {
-      dispatch<NormalModel::Hertz>(lp);
-    }
-    move_pass(fk);
+    const MoveConsts mc{settings.dt,  0.5 * settings.dt, drag_rate,  fk.gravity - fk.accel_origin,
+                        fk.gravity,   fk.omega,          fk.alpha,   primed};
+    if (law.model == NormalModel::Linear) step_blocks<NormalModel::Linear>(lp, mc);
+    else step_blocks<NormalModel::Hertz>(lp, mc);
     // fixed-order reductions
     StepOutput out;
     out.time = t;
@@ -959,17 +1166,6 @@ struct DemSystem::Impl {
     if (skin <= 0.0 || max_disp2 > 0.25 * skin * skin) need_rebuild = true;
     check_guards(out, bad, ov_id, t_now);
     return out;
-  }
-
-  template <NormalModel kModel>
-  void dispatch(const detail::LawParams& lp) {
-    if (has_tangential) {
-      if (has_rolling) force_pass<kModel, true, true>(lp);
-      else force_pass<kModel, true, false>(lp);
-    } else {
-      if (has_rolling) force_pass<kModel, false, true>(lp);
-      else force_pass<kModel, false, false>(lp);
-    }
   }
 
   void check_guards(const StepOutput& out, uint32_t bad, uint32_t ov_id, double t_now) {
