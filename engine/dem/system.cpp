@@ -386,14 +386,15 @@ struct DemSystem::Impl {
       chunks.split(std::vector<double>(n_blocks(), 1.0));
     // 1. counting sort by cell (stable, so the order is a pure function of the state)
     std::vector<uint32_t> cell_of_old(n);
-    for (uint32_t p = 0; p < n; ++p) cell_of_old[p] = static_cast<uint32_t>(cell_of(p));
+    for_chunks(chunks, [&](uint32_t b) {
+      for (uint32_t p = b * kBlockSize; p < std::min(n, (b + 1) * kBlockSize); ++p)
+        cell_of_old[p] = static_cast<uint32_t>(cell_of(p));
+    });
     cell_start.assign(ncells + 1, 0);
     for (uint32_t p = 0; p < n; ++p) ++cell_start[cell_of_old[p] + 1];
     for (size_t c = 0; c < ncells; ++c) cell_start[c + 1] += cell_start[c];
     std::vector<uint32_t> old_of_new(n), fill(cell_start.begin(), cell_start.end() - 1);
     for (uint32_t p = 0; p < n; ++p) old_of_new[fill[cell_of_old[p]]++] = p;
-    std::vector<uint32_t> new_of_old(n);
-    for (uint32_t i = 0; i < n; ++i) new_of_old[old_of_new[i]] = i;
     permute_particles(old_of_new);
 
     // 2. pair list: for each i, neighbours j > i within r_i + r_j + skin
@@ -401,21 +402,27 @@ struct DemSystem::Impl {
     std::vector<uint32_t> new_begin(n + 1, 0);
     // Particles are sorted by cell, so a cell before i's own (in index order) holds only
     // particles before i: the scan visits i's own cell and the 13 after it (half shell).
+    // The cells of a row along the fastest axis are adjacent in cell order, so their particles
+    // are one run: the half shell is five runs (the rest of i's row, the next row, and the
+    // three rows of the next slab).
     auto scan = [&](uint32_t i, auto&& visit) {
       const int cc[3] = {cell_coord(px[i], 0), cell_coord(py[i], 1), cell_coord(pz[i], 2)};
       const int a = ax[0], m = ax[1], f = ax[2];  // slowest to fastest in cell order
+      const double xi = px[i], yi = py[i], zi = pz[i], ri = rad[i];
       int g[3];
       for (g[a] = cc[a]; g[a] <= std::min(nc[a] - 1, cc[a] + 1); ++g[a])
-        for (g[m] = g[a] == cc[a] ? cc[m] : std::max(0, cc[m] - 1); g[m] <= std::min(nc[m] - 1, cc[m] + 1); ++g[m])
-          for (g[f] = (g[a] == cc[a] && g[m] == cc[m]) ? cc[f] : std::max(0, cc[f] - 1);
-               g[f] <= std::min(nc[f] - 1, cc[f] + 1); ++g[f]) {
-            const size_t c = cell_index(g[0], g[1], g[2]);
-            for (uint32_t q = std::max(cell_start[c], i + 1); q < cell_start[c + 1]; ++q) {
-              const double dx = px[i] - px[q], dy = py[i] - py[q], dz = pz[i] - pz[q];
-              const double cut = rad[i] + rad[q] + skin;
-              if (dx * dx + dy * dy + dz * dz < cut * cut) visit(q);
-            }
+        for (g[m] = g[a] == cc[a] ? cc[m] : std::max(0, cc[m] - 1); g[m] <= std::min(nc[m] - 1, cc[m] + 1);
+             ++g[m]) {
+          g[f] = (g[a] == cc[a] && g[m] == cc[m]) ? cc[f] : std::max(0, cc[f] - 1);
+          const size_t c_lo = cell_index(g[0], g[1], g[2]);
+          g[f] = std::min(nc[f] - 1, cc[f] + 1);
+          const size_t c_hi = cell_index(g[0], g[1], g[2]);
+          for (uint32_t q = std::max(cell_start[c_lo], i + 1); q < cell_start[c_hi + 1]; ++q) {
+            const double dx = xi - px[q], dy = yi - py[q], dz = zi - pz[q];
+            const double cut = ri + rad[q] + skin;
+            if (dx * dx + dy * dy + dz * dz < cut * cut) visit(q);
           }
+        }
     };
     // one scan: each block's neighbours to its own buffer, copied into place after the counts
     const uint32_t nb = n_blocks();
@@ -515,6 +522,9 @@ struct DemSystem::Impl {
     pair_j.swap(new_j);
     pair_hist.swap(new_hist);
     pair_roll.swap(new_roll);
+    // The list grows by a few pairs at most rebuilds (a bed settling, a cargo pressed forward):
+    // room for 1/8 more, or every such rebuild would get fresh pages from the system.
+    if (pair_out.capacity() < 6 * size_t(npairs)) pair_out.reserve(6 * (size_t(npairs) + npairs / 8));
     pair_out.assign(6 * size_t(npairs), 0.0);
     pair_touch.assign(npairs, 1);  // "may hold history": cleared on the first step apart
     wall_begin.swap(new_wbegin);
@@ -543,28 +553,30 @@ struct DemSystem::Impl {
 
   // Chunks of equal cost from a model of each block's cost in TSC ticks (from profiles of the
   // two passes: about 40 per particle, 33 per listed pair, 17 more for a particle with wall
-  // candidates), and each chunk's first blocks that have pairs with an earlier chunk's.
+  // candidates), and each chunk's first blocks that may have pairs from an earlier chunk's
+  // blocks: those up to the highest block an earlier block's pairs reach.
   void rechunk() {
     const uint32_t nb = n_blocks();
     std::vector<double> model(nb, 0.0);
-    std::vector<uint32_t> lowest(nb);  // lowest block with a pair into each block
-    std::iota(lowest.begin(), lowest.end(), 0u);
+    std::vector<uint32_t> reach(nb, 0);  // highest block a pair of each block reaches
     for (uint32_t i = 0; i < n; ++i) {
-      const uint32_t bi = i / kBlockSize;
-      model[bi] += 40.0 + 33.0 * (pair_begin[i + 1] - pair_begin[i]) +
-                   (wall_begin[i + 1] != wall_begin[i] ? 17.0 : 0.0);
-      for (uint32_t p = pair_begin[i]; p < pair_begin[i + 1]; ++p) {
-        uint32_t& low = lowest[pair_j[p] / kBlockSize];
-        low = std::min(low, bi);
-      }
+      const uint32_t bi = i / kBlockSize, listed = pair_begin[i + 1] - pair_begin[i];
+      model[bi] += 40.0 + 33.0 * listed + (wall_begin[i + 1] != wall_begin[i] ? 17.0 : 0.0);
+      // a particle's pairs are sorted by j: its last one reaches farthest
+      reach[bi] = std::max(reach[bi], listed ? pair_j[pair_begin[i + 1] - 1] / kBlockSize : bi);
     }
     chunks.split(std::move(model));
-    for (int c = 0; c < chunks.count(); ++c)
-      for (uint32_t b = chunks.first[c]; b < chunks.first[c + 1]; ++b)
-        if (lowest[b] < chunks.first[c]) chunks.moved_late[c] = b + 1;
+    uint32_t reached = 0;  // 1 + the highest block reached from the chunks before c
+    for (int c = 0; c < chunks.count(); ++c) {
+      const uint32_t b0 = chunks.first[c], b1 = chunks.first[c + 1];
+      chunks.moved_late[c] = std::clamp(reached, b0, b1);
+      for (uint32_t b = b0; b < b1; ++b) reached = std::max(reached, reach[b] + 1);
+    }
   }
 
   void permute_particles(const std::vector<uint32_t>& old_of_new) {
+    // one array at a time: the freed buffer of one is the next one's (measured: faster than
+    // one pass over all of them into thirteen new buffers)
     auto apply = [&](auto& v) {
       using T = typename std::decay_t<decltype(v)>::value_type;
       std::vector<T> out(v.size());
