@@ -19,16 +19,19 @@ struct PairBatchIn {
   const uint32_t* __restrict ci;  // first particle
   const uint32_t* __restrict cj;  // second particle
   const uint32_t* __restrict cp;  // pair index (history slot)
-  const double* __restrict px;
-  const double* __restrict py;
-  const double* __restrict pz;
+  // per contact k, contiguous (from compact_touching): x_i - x_j, the two radii
+  const double* __restrict dx;
+  const double* __restrict dy;
+  const double* __restrict dz;
+  const double* __restrict ri;
+  const double* __restrict rj;
+  // per particle
   const double* __restrict vx;
   const double* __restrict vy;
   const double* __restrict vz;
   const double* __restrict wx;
   const double* __restrict wy;
   const double* __restrict wz;
-  const double* __restrict rad;
   const double* __restrict mass;
   const double* __restrict hist;  // 3 per pair, read
 };
@@ -55,24 +58,29 @@ struct PairBatchOut {
 };
 
 // The touching pairs among listed pairs [p0, p1) (owner base + owner[p], partner pair_j), in
-// list order, to ci, cj, cp; returns their count. touch[p] becomes 1 for a touching pair and 0
-// otherwise; pairs that touched before and no longer do go to separated (n_sep of them), for
-// the caller to clear their history and reaction. No branch on the data; kept out of line so
-// that the caller's live values do not crowd its registers.
+// list order, to ci, cj, cp, with the geometry the test computed (x_i - x_j to gdx, gdy, gdz,
+// the radii to gri, grj: the kernel reads them in order instead of gathering them again);
+// returns their count. touch[p] becomes 1 for a touching pair and 0 otherwise; pairs that
+// touched before and no longer do go to separated (n_sep of them), for the caller to clear
+// their history and reaction. No branch on the data; kept out of line so that the caller's
+// live values do not crowd its registers.
 [[gnu::noinline]] inline uint32_t compact_touching(
     uint32_t p0, uint32_t p1, uint32_t base, const uint8_t* __restrict owner,
     const uint32_t* __restrict pair_j,
     const double* __restrict px, const double* __restrict py, const double* __restrict pz,
     const double* __restrict rad, uint8_t* __restrict touch, uint32_t* __restrict ci,
-    uint32_t* __restrict cj, uint32_t* __restrict cp, uint32_t* __restrict separated,
-    uint32_t& n_sep) {
+    uint32_t* __restrict cj, uint32_t* __restrict cp, double* __restrict gdx, double* __restrict gdy,
+    double* __restrict gdz, double* __restrict gri, double* __restrict grj,
+    uint32_t* __restrict separated, uint32_t& n_sep) {
   uint32_t n = 0, ns = 0;
   for (uint32_t p = p0; p < p1; ++p) {
     const uint32_t i = base + owner[p], j = pair_j[p];
     const double dx = px[i] - px[j], dy = py[i] - py[j], dz = pz[i] - pz[j];
-    const double rs = rad[i] + rad[j];
+    const double ri = rad[i], rj = rad[j];
+    const double rs = ri + rj;
     const uint32_t touching = dx * dx + dy * dy + dz * dz < rs * rs;
     ci[n] = i, cj[n] = j, cp[n] = p;
+    gdx[n] = dx, gdy[n] = dy, gdz[n] = dz, gri[n] = ri, grj[n] = rj;
     n += touching;
     separated[ns] = p;
     ns += (touching ^ 1u) & touch[p];
@@ -95,8 +103,8 @@ void linear_pair_batch(uint32_t count, const PairBatchIn& in, const PairBatchOut
 #pragma GCC ivdep
   for (uint32_t k = 0; k < count; ++k) {
     const uint32_t i = in.ci[k], j = in.cj[k];
-    const double dx = in.px[i] - in.px[j], dy = in.py[i] - in.py[j], dz = in.pz[i] - in.pz[j];
-    const double ri = in.rad[i], rj = in.rad[j];
+    const double dx = in.dx[k], dy = in.dy[k], dz = in.dz[k];
+    const double ri = in.ri[k], rj = in.rj[k];
     const double d2 = dx * dx + dy * dy + dz * dz;
     const double d = std::sqrt(d2);
     const bool apart = d > 0.0;

@@ -157,10 +157,12 @@ struct ForceSums {
 // change any result.
 struct BatchScratch {
   std::vector<uint32_t> ci, cj, cp, sep;
+  std::vector<double> g[5];  // geometry of each contact: x_i - x_j, r_i, r_j
   std::vector<double> f[17];
   void reserve(size_t n) {
     if (ci.size() >= n) return;
     ci.resize(n), cj.resize(n), cp.resize(n), sep.resize(n);
+    for (auto& v : g) v.resize(n);
     for (auto& v : f) v.resize(n);
   }
 };
@@ -315,6 +317,7 @@ struct DemSystem::Impl {
     add(pair_touch), add(pair_owner), add(fsums), add(msums);
     for (const BatchScratch& sc : batch) {
       add(sc.ci), add(sc.cj), add(sc.cp), add(sc.sep);
+      for (const auto& g : sc.g) add(g);
       for (const auto& f : sc.f) add(f);
     }
     b += move_scratch.size() * sizeof(MoveScratch);
@@ -666,7 +669,8 @@ struct DemSystem::Impl {
         uint32_t n_sep = 0;
         n_batch = detail::compact_touching(pb, pe, begin, this->pair_owner.data(), pair_j, px, py, pz, rad,
                                            pair_touch, sc.ci.data(), sc.cj.data(), sc.cp.data(),
-                                           sc.sep.data(), n_sep);
+                                           sc.g[0].data(), sc.g[1].data(), sc.g[2].data(), sc.g[3].data(),
+                                           sc.g[4].data(), sc.sep.data(), n_sep);
         for (uint32_t q = 0; q < n_sep; ++q) {
           const uint32_t p = sc.sep[q];
           double* o = &pair_out[6 * size_t(rev_slot[p])];
@@ -677,8 +681,10 @@ struct DemSystem::Impl {
           }
         }
         // 2. all of them at once, branch-free (vectorised)
-        const detail::PairBatchIn bi{sc.ci.data(), sc.cj.data(), sc.cp.data(), px, py, pz, vx, vy,
-                                     vz, wx, wy, wz, rad, mass, pair_hist};
+        const detail::PairBatchIn bi{sc.ci.data(),   sc.cj.data(),   sc.cp.data(),   sc.g[0].data(),
+                                     sc.g[1].data(),  sc.g[2].data(), sc.g[3].data(), sc.g[4].data(),
+                                     vx,              vy,             vz,             wx,
+                                     wy,              wz,             mass,           pair_hist};
         bo = {sc.f[0].data(),  sc.f[1].data(),  sc.f[2].data(),  sc.f[3].data(),  sc.f[4].data(),
               sc.f[5].data(),  sc.f[6].data(),  sc.f[7].data(),  sc.f[8].data(),  sc.f[9].data(),
               sc.f[10].data(), sc.f[11].data(), sc.f[12].data(), sc.f[13].data(), sc.f[14].data(),
