@@ -6,6 +6,7 @@
 
 #include <cmath>
 #include <filesystem>
+#include <memory>
 #include <utility>
 
 #include "dem/dem.hpp"
@@ -408,6 +409,36 @@ TEST(DemDeterminism, StateHashIsIdenticalOnOneAndTwoThreads) {
   const uint64_t h2 = hash_after_run(2);
   EXPECT_EQ(h1, h2);
   EXPECT_EQ(h1, hash_after_run(1));  // and run to run
+}
+
+// The threads' chunks are cut at each rebuild for the arena the rebuild runs in; steps may then
+// run in an arena with fewer (or more) threads than chunks, and a thread may take a later chunk
+// first and have to run an earlier one that nobody took. Every step here runs in the next of
+// four arenas (1, 4, 3 and 2 threads, at most 3 running at once): same bits as one thread, and
+// no hang.
+TEST(DemDeterminism, StateHashIsTheSameWhenStepsRunInArenasOfOtherSizes) {
+  const uint64_t h1 = [] {
+    tbb::global_control gc(tbb::global_control::max_allowed_parallelism, 2);
+    return hash_after_run(1);
+  }();
+  tbb::global_control gc(tbb::global_control::max_allowed_parallelism, 3);
+  tbb::task_arena arenas[] = {tbb::task_arena(1), tbb::task_arena(4), tbb::task_arena(3),
+                              tbb::task_arena(2)};
+  const Tank tank = make_paper_tank("box-2");
+  FillSpec fill;
+  fill.count = 1500;
+  fill.radius_m = 0.05;
+  fill.radius_spread = 0.1;
+  fill.seed = 11;
+  std::unique_ptr<DemSystem> sys;
+  arenas[0].execute([&] { sys = std::make_unique<DemSystem>(tank, ContactLaw{}, DemSettings{}, fill_tank(tank, fill)); });
+  FrameKinematics f;
+  for (int s = 0; s < 3000; ++s) {
+    f.accel_origin = Vec3(-4.0, 1.0 * std::sin(s * 1e-3), 0);
+    f.omega = Vec3(0.1, 0.05, 0.2);
+    arenas[s % 4].execute([&] { sys->step(f); });
+  }
+  EXPECT_EQ(sys->state_hash(), h1);
 }
 
 // --- guards ----------------------------------------------------------------------------

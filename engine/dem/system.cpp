@@ -526,8 +526,8 @@ struct DemSystem::Impl {
     pair_hist.swap(new_hist);
     pair_roll.swap(new_roll);
     // The list grows by a few pairs at most rebuilds (a bed settling, a cargo pressed forward):
-    // room for 1/8 more, or every such rebuild would get fresh pages from the system.
-    if (pair_out.capacity() < 6 * size_t(npairs)) pair_out.reserve(6 * (size_t(npairs) + npairs / 8));
+    // room for 1/32 more (about 40 such rebuilds), or each would get fresh pages from the system.
+    if (pair_out.capacity() < 6 * size_t(npairs)) pair_out.reserve(6 * (size_t(npairs) + npairs / 32));
     pair_out.assign(6 * size_t(npairs), 0.0);
     pair_touch.assign(npairs, 1);  // "may hold history": cleared on the first step apart
     wall_begin.swap(new_wbegin);
@@ -1068,6 +1068,7 @@ struct DemSystem::Impl {
     ChunkClaims claims(nc);
     const std::unique_ptr<std::atomic<bool>[]> forces_done(new std::atomic<bool>[nc]);
     for (int c = 0; c < nc; ++c) forces_done[c].store(false, std::memory_order_relaxed);
+    std::atomic<bool> failed{false};  // a chunk threw: nobody waits for forces that never come
     const auto run = [&](auto& self, int c) -> void {
       using clock = std::chrono::steady_clock;
       const uint32_t b0 = chunks.first[c], b1 = chunks.first[c + 1], late = chunks.moved_late[c];
@@ -1081,6 +1082,7 @@ struct DemSystem::Impl {
       if (late > b0) {
         for (int k = 0; k < c; ++k)
           while (!forces_done[k].load(std::memory_order_acquire)) {
+            if (failed.load(std::memory_order_relaxed)) return;
             if (claims.take(k)) self(self, k);
             else cpu_relax();
           }
@@ -1090,7 +1092,14 @@ struct DemSystem::Impl {
       }
       chunks.seconds[c] += seconds;
     };
-    run_chunk_tasks(nc, claims, [&](int c) { run(run, c); });
+    run_chunk_tasks(nc, claims, [&](int c) {
+      try {
+        run(run, c);
+      } catch (...) {
+        failed.store(true, std::memory_order_relaxed);
+        throw;
+      }
+    });
   }
 
   template <NormalModel kModel, bool kTangential, bool kRolling, bool kRotating, bool kDrag>
