@@ -40,7 +40,7 @@ struct Chunks {
   std::vector<uint32_t> first;       // n_chunks + 1 block numbers
   std::vector<uint32_t> moved_late;  // per chunk: its blocks first[c] .. moved_late[c] - 1 have
                                      // pairs with earlier chunks' blocks (see DemSystem::sweep)
-  std::vector<double> seconds;       // time spent in each chunk's steps since the last split
+  std::vector<double> seconds;       // time of each chunk's timed part since the last split
   std::vector<double> model;         // the cost model of each block at the last split
 
   int count() const { return static_cast<int>(first.size()) - 1; }
@@ -1078,7 +1078,9 @@ struct DemSystem::Impl {
         if (b >= late) move(b);
       }
       forces_done[c].store(true, std::memory_order_release);
-      double seconds = std::chrono::duration<double>(clock::now() - t0).count();
+      // Only this part is timed for the next cut: the late moves wait for the chunk before
+      // anyway, so the chunks are best cut to reach this point together.
+      chunks.seconds[c] += std::chrono::duration<double>(clock::now() - t0).count();
       if (late > b0) {
         for (int k = 0; k < c; ++k)
           while (!forces_done[k].load(std::memory_order_acquire)) {
@@ -1086,11 +1088,8 @@ struct DemSystem::Impl {
             if (claims.take(k)) self(self, k);
             else cpu_relax();
           }
-        t0 = clock::now();
         for (uint32_t b = b0; b < late; ++b) move(b);
-        seconds += std::chrono::duration<double>(clock::now() - t0).count();
       }
-      chunks.seconds[c] += seconds;
     };
     run_chunk_tasks(nc, claims, [&](int c) {
       try {
