@@ -380,24 +380,34 @@ TEST(DemTanks, NoParticleLeavesAnyPaperTankInASlosh) {
 // --- determinism -----------------------------------------------------------------------
 
 namespace {
+// The determinism scene: 1500 spheres of mixed size in the two-compartment box, 3000 steps of a
+// frame that brakes, sways and turns. run_steps(step) calls step(frame) for each step.
+std::unique_ptr<DemSystem> determinism_system() {
+  const Tank tank = make_paper_tank("box-2");
+  FillSpec fill;
+  fill.count = 1500;
+  fill.radius_m = 0.05;
+  fill.radius_spread = 0.1;
+  fill.seed = 11;
+  return std::make_unique<DemSystem>(tank, ContactLaw{}, DemSettings{}, fill_tank(tank, fill));
+}
+template <class Step>
+void run_steps(Step&& step) {
+  FrameKinematics f;
+  for (int s = 0; s < 3000; ++s) {
+    f.accel_origin = Vec3(-4.0, 1.0 * std::sin(s * 1e-3), 0);
+    f.omega = Vec3(0.1, 0.05, 0.2);
+    step(s, f);
+  }
+}
+
 uint64_t hash_after_run(int threads) {
   tbb::task_arena arena(threads);
   uint64_t h = 0;
   arena.execute([&] {
-    const Tank tank = make_paper_tank("box-2");
-    FillSpec fill;
-    fill.count = 1500;
-    fill.radius_m = 0.05;
-    fill.radius_spread = 0.1;
-    fill.seed = 11;
-    DemSystem sys(tank, ContactLaw{}, DemSettings{}, fill_tank(tank, fill));
-    FrameKinematics f;
-    for (int s = 0; s < 3000; ++s) {
-      f.accel_origin = Vec3(-4.0, 1.0 * std::sin(s * 1e-3), 0);
-      f.omega = Vec3(0.1, 0.05, 0.2);
-      sys.step(f);
-    }
-    h = sys.state_hash();
+    const std::unique_ptr<DemSystem> sys = determinism_system();
+    run_steps([&](int, const FrameKinematics& f) { sys->step(f); });
+    h = sys->state_hash();
   });
   return h;
 }
@@ -424,20 +434,9 @@ TEST(DemDeterminism, StateHashIsTheSameWhenStepsRunInArenasOfOtherSizes) {
   tbb::global_control gc(tbb::global_control::max_allowed_parallelism, 3);
   tbb::task_arena arenas[] = {tbb::task_arena(1), tbb::task_arena(4), tbb::task_arena(3),
                               tbb::task_arena(2)};
-  const Tank tank = make_paper_tank("box-2");
-  FillSpec fill;
-  fill.count = 1500;
-  fill.radius_m = 0.05;
-  fill.radius_spread = 0.1;
-  fill.seed = 11;
   std::unique_ptr<DemSystem> sys;
-  arenas[0].execute([&] { sys = std::make_unique<DemSystem>(tank, ContactLaw{}, DemSettings{}, fill_tank(tank, fill)); });
-  FrameKinematics f;
-  for (int s = 0; s < 3000; ++s) {
-    f.accel_origin = Vec3(-4.0, 1.0 * std::sin(s * 1e-3), 0);
-    f.omega = Vec3(0.1, 0.05, 0.2);
-    arenas[s % 4].execute([&] { sys->step(f); });
-  }
+  arenas[0].execute([&] { sys = determinism_system(); });
+  run_steps([&](int s, const FrameKinematics& f) { arenas[s % 4].execute([&] { sys->step(f); }); });
   EXPECT_EQ(sys->state_hash(), h1);
 }
 
