@@ -13,6 +13,11 @@
 #include <cmath>
 #include <cstdint>
 
+#if defined(__AVX512F__) && defined(__AVX512VL__) && defined(__AVX512BW__)
+#include <immintrin.h>
+#define SILODYN_COMPACT_AVX512 1
+#endif
+
 namespace silodyn::dem::detail {
 
 struct PairBatchIn {
@@ -63,7 +68,8 @@ struct PairBatchOut {
 // returns their count. touch[p] becomes 1 for a touching pair and 0 otherwise; pairs that
 // touched before and no longer do go to separated (n_sep of them), for the caller to clear
 // their history and reaction. No branch on the data; kept out of line so that the caller's
-// live values do not crowd its registers.
+// live values do not crowd its registers. The outputs need room for 8 more entries than
+// there are listed pairs.
 [[gnu::noinline]] inline uint32_t compact_touching(
     uint32_t p0, uint32_t p1, uint32_t base, const uint8_t* __restrict owner,
     const uint32_t* __restrict pair_j,
@@ -73,7 +79,45 @@ struct PairBatchOut {
     double* __restrict gdz, double* __restrict gri, double* __restrict grj,
     uint32_t* __restrict separated, uint32_t& n_sep) {
   uint32_t n = 0, ns = 0;
-  for (uint32_t p = p0; p < p1; ++p) {
+  uint32_t p = p0;
+#ifdef SILODYN_COMPACT_AVX512
+  // Eight pairs at a time: the same arithmetic as the loop below (the same fused multiply-adds
+  // in the same order, so the same pairs touch), results packed with compress. Each store
+  // writes eight lanes at the current end: the outputs need 8 entries of slack.
+  const __m256i vbase = _mm256_set1_epi32(static_cast<int>(base));
+  const __m256i lanes = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+  for (; p + 8 <= p1; p += 8) {
+    const __m256i vi = _mm256_add_epi32(
+        vbase, _mm256_cvtepu8_epi32(_mm_loadl_epi64(reinterpret_cast<const __m128i*>(owner + p))));
+    const __m256i vj = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(pair_j + p));
+    const __m512d dx = _mm512_sub_pd(_mm512_i32gather_pd(vi, px, 8), _mm512_i32gather_pd(vj, px, 8));
+    const __m512d dy = _mm512_sub_pd(_mm512_i32gather_pd(vi, py, 8), _mm512_i32gather_pd(vj, py, 8));
+    const __m512d dz = _mm512_sub_pd(_mm512_i32gather_pd(vi, pz, 8), _mm512_i32gather_pd(vj, pz, 8));
+    const __m512d ri = _mm512_i32gather_pd(vi, rad, 8), rj = _mm512_i32gather_pd(vj, rad, 8);
+    const __m512d rs = _mm512_add_pd(ri, rj);
+    __m512d d2 = _mm512_mul_pd(dy, dy);
+    d2 = _mm512_fmadd_pd(dx, dx, d2);
+    d2 = _mm512_fmadd_pd(dz, dz, d2);
+    const __mmask8 t = _mm512_cmp_pd_mask(d2, _mm512_mul_pd(rs, rs), _CMP_LT_OQ);
+    const __m128i old_touch = _mm_loadl_epi64(reinterpret_cast<const __m128i*>(touch + p));
+    const __mmask8 was = static_cast<__mmask8>(_mm_test_epi8_mask(old_touch, old_touch));
+    const __mmask8 sep = static_cast<__mmask8>(~t & was);
+    const __m256i vp = _mm256_add_epi32(_mm256_set1_epi32(static_cast<int>(p)), lanes);
+    _mm256_storeu_si256(reinterpret_cast<__m256i*>(ci + n), _mm256_maskz_compress_epi32(t, vi));
+    _mm256_storeu_si256(reinterpret_cast<__m256i*>(cj + n), _mm256_maskz_compress_epi32(t, vj));
+    _mm256_storeu_si256(reinterpret_cast<__m256i*>(cp + n), _mm256_maskz_compress_epi32(t, vp));
+    _mm512_storeu_pd(gdx + n, _mm512_maskz_compress_pd(t, dx));
+    _mm512_storeu_pd(gdy + n, _mm512_maskz_compress_pd(t, dy));
+    _mm512_storeu_pd(gdz + n, _mm512_maskz_compress_pd(t, dz));
+    _mm512_storeu_pd(gri + n, _mm512_maskz_compress_pd(t, ri));
+    _mm512_storeu_pd(grj + n, _mm512_maskz_compress_pd(t, rj));
+    _mm256_storeu_si256(reinterpret_cast<__m256i*>(separated + ns), _mm256_maskz_compress_epi32(sep, vp));
+    _mm_storel_epi64(reinterpret_cast<__m128i*>(touch + p), _mm_maskz_set1_epi8(t, 1));
+    n += static_cast<uint32_t>(__builtin_popcount(t));
+    ns += static_cast<uint32_t>(__builtin_popcount(sep));
+  }
+#endif
+  for (; p < p1; ++p) {
     const uint32_t i = base + owner[p], j = pair_j[p];
     const double dx = px[i] - px[j], dy = py[i] - py[j], dz = pz[i] - pz[j];
     const double ri = rad[i], rj = rad[j];

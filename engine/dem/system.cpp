@@ -663,7 +663,7 @@ struct DemSystem::Impl {
       detail::PairBatchOut bo{};
       if constexpr (kBatch) {
         // 1. compact list of the block's touching pairs; separating pairs lose their history
-        sc.reserve(pair_begin[end] - pair_begin[begin] + 1);
+        sc.reserve(pair_begin[end] - pair_begin[begin] + 8);  // compact_touching's slack
         // one flat loop over the block's pairs: no per-particle loop exit to mispredict
         const uint32_t pb = pair_begin[begin], pe = pair_begin[end];
         uint32_t n_sep = 0;
