@@ -7,8 +7,11 @@
 #include <cmath>
 #include <filesystem>
 #include <memory>
+#include <random>
 #include <utility>
+#include <vector>
 
+#include "dem/contact_batch.hpp"
 #include "dem/dem.hpp"
 
 using namespace silodyn;
@@ -381,7 +384,7 @@ TEST(DemTanks, NoParticleLeavesAnyPaperTankInASlosh) {
 
 namespace {
 // The determinism scene: 1500 spheres of mixed size in the two-compartment box, 3000 steps of a
-// frame that brakes, sways and turns. run_steps(step) calls step(frame) for each step.
+// frame that brakes, sways and turns. run_steps(step) calls step(s, frame) for each step s.
 std::unique_ptr<DemSystem> determinism_system() {
   const Tank tank = make_paper_tank("box-2");
   FillSpec fill;
@@ -438,6 +441,70 @@ TEST(DemDeterminism, StateHashIsTheSameWhenStepsRunInArenasOfOtherSizes) {
   arenas[0].execute([&] { sys = determinism_system(); });
   run_steps([&](int s, const FrameKinematics& f) { arenas[s % 4].execute([&] { sys->step(f); }); });
   EXPECT_EQ(sys->state_hash(), h1);
+}
+
+// --- compaction of touching pairs (contact_batch.hpp) -----------------------------------
+
+// compact_touching against a plain loop written here: which pairs touch (in list order), their
+// indices and geometry, the touch flags and the separated pairs. 203 listed pairs, so a native
+// build runs both its eight-at-a-time loop and the scalar tail; no pair lies within 1e-6 of
+// touching, so how a build contracts the distance test cannot decide a pair.
+TEST(DemCompaction, TouchingPairsIndicesGeometryAndSeparatedMatchAPlainLoop) {
+  std::mt19937 rng(5);
+  std::uniform_real_distribution<double> u(0.0, 1.0);
+  const uint32_t n = 64, base = 100, listed = 203;
+  std::vector<double> px(base + n + 64), py(px.size()), pz(px.size()), rad(px.size());
+  for (size_t k = 0; k < px.size(); ++k) px[k] = u(rng), py[k] = u(rng), pz[k] = u(rng), rad[k] = 0.2 + 0.2 * u(rng);
+  std::vector<uint8_t> owner(listed), touch(listed);
+  std::vector<uint32_t> pair_j(listed);
+  for (uint32_t p = 0; p < listed; ++p) {
+    owner[p] = static_cast<uint8_t>(p * n / listed);  // sorted by owner, as a block's list
+    for (;;) {
+      pair_j[p] = base + owner[p] + 1 + static_cast<uint32_t>(u(rng) * 63);
+      const uint32_t i = base + owner[p], j = pair_j[p];
+      const double d = std::sqrt(std::pow(px[i] - px[j], 2) + std::pow(py[i] - py[j], 2) + std::pow(pz[i] - pz[j], 2));
+      if (std::abs(d - (rad[i] + rad[j])) > 1e-6) break;
+      px[j] += 1e-3;  // too near the contact distance: move the partner
+    }
+    touch[p] = static_cast<uint8_t>(u(rng) < 0.5);
+  }
+  std::vector<uint32_t> ci(listed + 8), cj(listed + 8), cp(listed + 8), sep(listed + 8);
+  std::vector<double> gdx(listed + 8), gdy(listed + 8), gdz(listed + 8), gri(listed + 8), grj(listed + 8);
+  std::vector<uint8_t> touch_after = touch;
+  uint32_t n_sep = 0;
+  const uint32_t count = detail::compact_touching(0, listed, base, owner.data(), pair_j.data(), px.data(), py.data(),
+                                                  pz.data(), rad.data(), touch_after.data(), ci.data(), cj.data(),
+                                                  cp.data(), gdx.data(), gdy.data(), gdz.data(), gri.data(),
+                                                  grj.data(), sep.data(), n_sep);
+  uint32_t want = 0, want_sep = 0, touching_any = 0, separated_any = 0;
+  for (uint32_t p = 0; p < listed; ++p) {
+    const uint32_t i = base + owner[p], j = pair_j[p];
+    const double dx = px[i] - px[j], dy = py[i] - py[j], dz = pz[i] - pz[j];
+    const bool touching = std::sqrt(dx * dx + dy * dy + dz * dz) < rad[i] + rad[j];
+    EXPECT_EQ(touch_after[p], touching ? 1 : 0) << "pair " << p;
+    if (touching) {
+      ++touching_any;
+      ASSERT_LT(want, count) << "pair " << p;
+      EXPECT_EQ(ci[want], i) << "pair " << p;
+      EXPECT_EQ(cj[want], j) << "pair " << p;
+      EXPECT_EQ(cp[want], p);
+      EXPECT_EQ(gdx[want], dx);
+      EXPECT_EQ(gdy[want], dy);
+      EXPECT_EQ(gdz[want], dz);
+      EXPECT_EQ(gri[want], rad[i]);
+      EXPECT_EQ(grj[want], rad[j]);
+      ++want;
+    } else if (touch[p]) {
+      ++separated_any;
+      ASSERT_LT(want_sep, n_sep) << "pair " << p;
+      EXPECT_EQ(sep[want_sep], p);
+      ++want_sep;
+    }
+  }
+  EXPECT_EQ(count, want);
+  EXPECT_EQ(n_sep, want_sep);
+  EXPECT_GT(touching_any, 20u);  // the scene has both kinds in numbers
+  EXPECT_GT(separated_any, 10u);
 }
 
 // --- guards ----------------------------------------------------------------------------
