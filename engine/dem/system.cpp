@@ -382,6 +382,15 @@ struct DemSystem::Impl {
   }
 
   // ---------------------------------------------------------------------------------------
+  // f(i) for every particle, block by block in the threads' chunks (for_chunks): each
+  // particle's data written by the core that will use it.
+  template <class F>
+  void for_particles(F&& f) {
+    for_chunks(chunks, [&](uint32_t b) {
+      for (uint32_t i = b * kBlockSize, end = std::min(n, (b + 1) * kBlockSize); i < end; ++i) f(i);
+    });
+  }
+
   // Sort particles by cell, rebuild pair and wall lists, carry contact history over.
   void rebuild() {
     const size_t ncells = static_cast<size_t>(nc[0]) * nc[1] * nc[2];
@@ -389,10 +398,7 @@ struct DemSystem::Impl {
       chunks.split(std::vector<double>(n_blocks(), 1.0));
     // 1. counting sort by cell (stable, so the order is a pure function of the state)
     std::vector<uint32_t> cell_of_old(n);
-    for_chunks(chunks, [&](uint32_t b) {
-      for (uint32_t p = b * kBlockSize; p < std::min(n, (b + 1) * kBlockSize); ++p)
-        cell_of_old[p] = static_cast<uint32_t>(cell_of(p));
-    });
+    for_particles([&](uint32_t p) { cell_of_old[p] = static_cast<uint32_t>(cell_of(p)); });
     cell_start.assign(ncells + 1, 0);
     for (uint32_t p = 0; p < n; ++p) ++cell_start[cell_of_old[p] + 1];
     for (size_t c = 0; c < ncells; ++c) cell_start[c + 1] += cell_start[c];
@@ -545,9 +551,7 @@ struct DemSystem::Impl {
       for (uint32_t p = pair_begin[i]; p < pair_begin[i + 1]; ++p) rev_slot[p] = rfill[pair_j[p]]++;
     // 5. remember where particles were
     bx.resize(n), by.resize(n), bz.resize(n);
-    for_chunks(chunks, [&](uint32_t b) {
-      for (uint32_t i = b * kBlockSize; i < std::min(n, (b + 1) * kBlockSize); ++i) bx[i] = px[i], by[i] = py[i], bz[i] = pz[i];
-    });
+    for_particles([&](uint32_t i) { bx[i] = px[i], by[i] = py[i], bz[i] = pz[i]; });
     // 6. the threads' chunks for the steps to the next rebuild
     rechunk();
     ++rebuilds;
@@ -583,9 +587,7 @@ struct DemSystem::Impl {
     auto apply = [&](auto& v) {
       using T = typename std::decay_t<decltype(v)>::value_type;
       std::vector<T> out(v.size());
-      for_chunks(chunks, [&](uint32_t b) {  // each block by the thread that will run it
-        for (uint32_t i = b * kBlockSize; i < std::min(n, (b + 1) * kBlockSize); ++i) out[i] = v[old_of_new[i]];
-      });
+      for_particles([&](uint32_t i) { out[i] = v[old_of_new[i]]; });  // by the thread that will run i
       v.swap(out);
     };
     apply(px), apply(py), apply(pz), apply(vx), apply(vy), apply(vz);
@@ -621,283 +623,281 @@ struct DemSystem::Impl {
   // its owner (the pair's first particle); the reaction on the other particle to pair_out.
   template <NormalModel kModel, bool kTangential, bool kRolling>
   void force_block(uint32_t b, const detail::LawParams& lp) {
-    {
-      // Raw restrict pointers, shadowing the members: with the vectors the compiler reloads
-      // every array's base pointer after each store (measured: ~20 % of the loop's
-      // instructions).
-      const double* __restrict px = this->px.data();
-      const double* __restrict py = this->py.data();
-      const double* __restrict pz = this->pz.data();
-      const double* __restrict vx = this->vx.data();
-      const double* __restrict vy = this->vy.data();
-      const double* __restrict vz = this->vz.data();
-      const double* __restrict wx = this->wx.data();
-      const double* __restrict wy = this->wy.data();
-      const double* __restrict wz = this->wz.data();
-      const double* __restrict rad = this->rad.data();
-      const double* __restrict mass = this->mass.data();
-      const uint32_t* __restrict pair_begin = this->pair_begin.data();
-      const uint32_t* __restrict pair_j = this->pair_j.data();
-      const uint32_t* __restrict wall_begin = this->wall_begin.data();
-      const uint32_t* __restrict wall_elem = this->wall_elem.data();
-      const uint32_t* __restrict id = this->id.data();
-      uint8_t* __restrict pair_touch = this->pair_touch.data();
-      const uint32_t* __restrict rev_slot = this->rev_slot.data();
-      double* __restrict pair_out = this->pair_out.data();
-      double* __restrict pair_hist = this->pair_hist.data();
-      double* __restrict pair_roll = this->pair_roll.data();
-      double* __restrict wall_hist = this->wall_hist.data();
-      double* __restrict wall_roll = this->wall_roll.data();
-      double* __restrict fx = this->fx.data();
-      double* __restrict fy = this->fy.data();
-      double* __restrict fz = this->fz.data();
-      double* __restrict tx = this->tx.data();
-      double* __restrict ty = this->ty.data();
-      double* __restrict tz = this->tz.data();
-      const WallElement* __restrict elements = tank.elements.data();
-      ForceSums s;
-      const uint32_t begin = b * kBlockSize, end = std::min(n, (b + 1) * kBlockSize);
-      constexpr bool kBatch = kModel == NormalModel::Linear && !kRolling;
-      uint32_t n_batch = 0;
-      BatchScratch& sc = batch.local();
-      detail::PairBatchOut bo{};
-      if constexpr (kBatch) {
-        // 1. compact list of the block's touching pairs; separating pairs lose their history
-        sc.reserve(pair_begin[end] - pair_begin[begin] + 8);  // compact_touching's slack
-        // one flat loop over the block's pairs: no per-particle loop exit to mispredict
-        const uint32_t pb = pair_begin[begin], pe = pair_begin[end];
-        uint32_t n_sep = 0;
-        n_batch = detail::compact_touching(pb, pe, begin, this->pair_owner.data(), pair_j, px, py, pz, rad,
-                                           pair_touch, sc.ci.data(), sc.cj.data(), sc.cp.data(),
-                                           sc.g[0].data(), sc.g[1].data(), sc.g[2].data(), sc.g[3].data(),
-                                           sc.g[4].data(), sc.sep.data(), n_sep);
-        for (uint32_t q = 0; q < n_sep; ++q) {
-          const uint32_t p = sc.sep[q];
-          double* o = &pair_out[6 * size_t(rev_slot[p])];
-          o[0] = o[1] = o[2] = o[3] = o[4] = o[5] = 0.0;
-          if constexpr (kTangential) {
-            double* h = &pair_hist[3 * size_t(p)];
-            h[0] = h[1] = h[2] = 0.0;
+    // Raw restrict pointers, shadowing the members: with the vectors the compiler reloads
+    // every array's base pointer after each store (measured: ~20 % of the loop's
+    // instructions).
+    const double* __restrict px = this->px.data();
+    const double* __restrict py = this->py.data();
+    const double* __restrict pz = this->pz.data();
+    const double* __restrict vx = this->vx.data();
+    const double* __restrict vy = this->vy.data();
+    const double* __restrict vz = this->vz.data();
+    const double* __restrict wx = this->wx.data();
+    const double* __restrict wy = this->wy.data();
+    const double* __restrict wz = this->wz.data();
+    const double* __restrict rad = this->rad.data();
+    const double* __restrict mass = this->mass.data();
+    const uint32_t* __restrict pair_begin = this->pair_begin.data();
+    const uint32_t* __restrict pair_j = this->pair_j.data();
+    const uint32_t* __restrict wall_begin = this->wall_begin.data();
+    const uint32_t* __restrict wall_elem = this->wall_elem.data();
+    const uint32_t* __restrict id = this->id.data();
+    uint8_t* __restrict pair_touch = this->pair_touch.data();
+    const uint32_t* __restrict rev_slot = this->rev_slot.data();
+    double* __restrict pair_out = this->pair_out.data();
+    double* __restrict pair_hist = this->pair_hist.data();
+    double* __restrict pair_roll = this->pair_roll.data();
+    double* __restrict wall_hist = this->wall_hist.data();
+    double* __restrict wall_roll = this->wall_roll.data();
+    double* __restrict fx = this->fx.data();
+    double* __restrict fy = this->fy.data();
+    double* __restrict fz = this->fz.data();
+    double* __restrict tx = this->tx.data();
+    double* __restrict ty = this->ty.data();
+    double* __restrict tz = this->tz.data();
+    const WallElement* __restrict elements = tank.elements.data();
+    ForceSums s;
+    const uint32_t begin = b * kBlockSize, end = std::min(n, (b + 1) * kBlockSize);
+    constexpr bool kBatch = kModel == NormalModel::Linear && !kRolling;
+    uint32_t n_batch = 0;
+    BatchScratch& sc = batch.local();
+    detail::PairBatchOut bo{};
+    if constexpr (kBatch) {
+      // 1. compact list of the block's touching pairs; separating pairs lose their history
+      sc.reserve(pair_begin[end] - pair_begin[begin] + 8);  // compact_touching's slack
+      // one flat loop over the block's pairs: no per-particle loop exit to mispredict
+      const uint32_t pb = pair_begin[begin], pe = pair_begin[end];
+      uint32_t n_sep = 0;
+      n_batch = detail::compact_touching(pb, pe, begin, this->pair_owner.data(), pair_j, px, py, pz, rad,
+                                         pair_touch, sc.ci.data(), sc.cj.data(), sc.cp.data(),
+                                         sc.g[0].data(), sc.g[1].data(), sc.g[2].data(), sc.g[3].data(),
+                                         sc.g[4].data(), sc.sep.data(), n_sep);
+      for (uint32_t q = 0; q < n_sep; ++q) {
+        const uint32_t p = sc.sep[q];
+        double* o = &pair_out[6 * size_t(rev_slot[p])];
+        o[0] = o[1] = o[2] = o[3] = o[4] = o[5] = 0.0;
+        if constexpr (kTangential) {
+          double* h = &pair_hist[3 * size_t(p)];
+          h[0] = h[1] = h[2] = 0.0;
+        }
+      }
+      // 2. all of them at once, branch-free (vectorised)
+      const detail::PairBatchIn bi{sc.ci.data(),   sc.cj.data(),   sc.cp.data(),   sc.g[0].data(),
+                                   sc.g[1].data(),  sc.g[2].data(), sc.g[3].data(), sc.g[4].data(),
+                                   vx,              vy,             vz,             wx,
+                                   wy,              wz,             mass,           pair_hist};
+      bo = {sc.f[0].data(),  sc.f[1].data(),  sc.f[2].data(),  sc.f[3].data(),  sc.f[4].data(),
+            sc.f[5].data(),  sc.f[6].data(),  sc.f[7].data(),  sc.f[8].data(),  sc.f[9].data(),
+            sc.f[10].data(), sc.f[11].data(), sc.f[12].data(), sc.f[13].data(), sc.f[14].data(),
+            sc.f[15].data(), sc.f[16].data()};
+      if (lp.settle_zeta >= 0.0)
+        detail::linear_pair_batch<kTangential, true>(n_batch, bi, bo, lp.k_n, lp.c_n, lp.k_t,
+                                                     lp.c_t, lp.mu, lp.dt, lp.settle_zeta);
+      else
+        detail::linear_pair_batch<kTangential, false>(n_batch, bi, bo, lp.k_n, lp.c_n, lp.k_t,
+                                                      lp.c_t, lp.mu, lp.dt, lp.settle_zeta);
+      // 3. add up each particle's contacts in list order (one flat loop), store reactions
+      // and history
+      for (uint32_t i = begin; i < end; ++i) fx[i] = fy[i] = fz[i] = tx[i] = ty[i] = tz[i] = 0.0;
+      detail::add_pair_forces(n_batch, sc.ci.data(), bo, fx, fy, fz, tx, ty, tz);
+      detail::store_pair_results<kTangential>(n_batch, sc.cp.data(), rev_slot, bo, pair_out,
+                                              pair_hist);
+      // 4. the block's energy terms and largest overlaps: loops without a carried dependency
+      // through memory (lanes of fixed partial sums, added in lane order)
+      s.elastic += detail::lane_sum(bo.energy, n_batch);
+      s.damping += detail::lane_sum(bo.damping, n_batch);
+      if constexpr (kTangential) s.friction += detail::lane_sum(bo.friction, n_batch);
+      s.max_ov = detail::lane_max(bo.overlap, n_batch);
+      s.max_ov_frac = detail::lane_max(bo.frac, n_batch);
+      // which particle: looked up only when the guard will name it
+      if (s.max_ov_frac > settings.guards.max_overlap_fraction)
+        for (uint32_t k = 0; k < n_batch; ++k)
+          if (bo.frac[k] == s.max_ov_frac) {
+            s.max_ov_id = id[sc.ci[k]];
+            break;
+          }
+    }
+    for (uint32_t i = begin; i < end; ++i) {
+      // batched: the pair sums are in fx..tz already; only particles near a wall have more
+      if constexpr (kBatch)
+        if (wall_begin[i] == wall_begin[i + 1]) continue;
+      double fxi = 0, fyi = 0, fzi = 0, txi = 0, tyi = 0, tzi = 0;
+      const double xi = px[i], yi = py[i], zi = pz[i], ri = rad[i];
+      double max_frac = 0.0, max_ov = 0.0;
+      if constexpr (kBatch) fxi = fx[i], fyi = fy[i], fzi = fz[i], txi = tx[i], tyi = ty[i], tzi = tz[i];
+      if constexpr (!kBatch)
+      for (uint32_t p = pair_begin[i]; p < pair_begin[i + 1]; ++p) {
+        const uint32_t j = pair_j[p];
+        const double dx = xi - px[j], dy = yi - py[j], dz = zi - pz[j];
+        const double rs = ri + rad[j];
+        const double d2 = dx * dx + dy * dy + dz * dz;
+        if (d2 >= rs * rs) {
+          if (pair_touch[p]) {  // just separated: no reaction, no history
+            pair_touch[p] = 0;
+            double* out = &pair_out[6 * size_t(rev_slot[p])];
+            out[0] = out[1] = out[2] = out[3] = out[4] = out[5] = 0.0;
+            if constexpr (kTangential) {
+              double* h = &pair_hist[3 * size_t(p)];
+              h[0] = h[1] = h[2] = 0.0;
+            }
+            if constexpr (kRolling) {
+              double* h = &pair_roll[3 * size_t(p)];
+              h[0] = h[1] = h[2] = 0.0;
+            }
+          }
+          continue;
+        }
+        pair_touch[p] = 1;
+        double* out = &pair_out[6 * size_t(rev_slot[p])];
+        const double d = std::sqrt(d2);
+        const double inv_d = d > 0.0 ? 1.0 / d : 0.0;
+        const double nrm[3] = {d > 0.0 ? dx * inv_d : 0.0, d > 0.0 ? dy * inv_d : 0.0,
+                               d > 0.0 ? dz * inv_d : 1.0};
+        const double overlap = rs - d;
+        // R* and m* cost a division each: only when the law needs them
+        detail::ContactGeometry g{overlap, 0.0, 0.0};
+        if constexpr (kModel == NormalModel::Hertz || kRolling) g.r_eff = ri * rad[j] / rs;
+        if (kModel == NormalModel::Hertz || lp.settle_zeta >= 0.0)
+          g.m_eff = mass[i] * mass[j] / (mass[i] + mass[j]);
+        const double vrx = vx[i] - vx[j], vry = vy[i] - vy[j], vrz = vz[i] - vz[j];
+        const double v_n = vrx * nrm[0] + vry * nrm[1] + vrz * nrm[2];
+        const detail::NormalResult nr = detail::normal_force<kModel>(lp, g, v_n, false);
+        s.elastic += nr.energy;
+        s.damping += nr.damping_power * lp.dt;
+        ++s.pair_contacts;
+        max_frac = std::max(max_frac, overlap / std::min(ri, rad[j]));
+        max_ov = std::max(max_ov, overlap);
+        double ffx = nr.fn * nrm[0], ffy = nr.fn * nrm[1], ffz = nr.fn * nrm[2];
+        double tjx = 0, tjy = 0, tjz = 0;  // torque on j
+        if constexpr (kTangential) {
+          const double ai = ri - 0.5 * overlap, aj = rad[j] - 0.5 * overlap;
+          // relative surface velocity: v_r - (a_i w_i + a_j w_j) x n
+          const double sx = ai * wx[i] + aj * wx[j], sy = ai * wy[i] + aj * wy[j],
+                       sz = ai * wz[i] + aj * wz[j];
+          const double cx = sy * nrm[2] - sz * nrm[1], cy = sz * nrm[0] - sx * nrm[2],
+                       cz = sx * nrm[1] - sy * nrm[0];
+          const double vt[3] = {vrx - v_n * nrm[0] - cx, vry - v_n * nrm[1] - cy,
+                                vrz - v_n * nrm[2] - cz};
+          double ft[3];
+          detail::tangential_force(&pair_hist[3 * size_t(p)], nrm, vt, nr.k_t, nr.c_t, lp.mu,
+                                   nr.fn, lp.dt, ft, s.elastic, s.damping, s.friction);
+          ffx += ft[0], ffy += ft[1], ffz += ft[2];
+          // torque on i: -a_i n x F_t ; on j: -a_j n x F_t
+          const double nx_ft[3] = {nrm[1] * ft[2] - nrm[2] * ft[1], nrm[2] * ft[0] - nrm[0] * ft[2],
+                                   nrm[0] * ft[1] - nrm[1] * ft[0]};
+          txi -= ai * nx_ft[0], tyi -= ai * nx_ft[1], tzi -= ai * nx_ft[2];
+          tjx = -aj * nx_ft[0], tjy = -aj * nx_ft[1], tjz = -aj * nx_ft[2];
+        }
+        if constexpr (kRolling) {
+          const double w_r[3] = {wx[i] - wx[j], wy[i] - wy[j], wz[i] - wz[j]};
+          double tr[3];
+          detail::rolling_torque(&pair_roll[3 * size_t(p)], w_r, nr.k_n_now, g.r_eff,
+                                 lp.rolling_mu, nr.fn, lp.dt, tr, s.elastic, s.friction);
+          txi += tr[0], tyi += tr[1], tzi += tr[2];
+          tjx -= tr[0], tjy -= tr[1], tjz -= tr[2];
+        }
+        fxi += ffx, fyi += ffy, fzi += ffz;
+        out[0] = -ffx, out[1] = -ffy, out[2] = -ffz;
+        out[3] = tjx, out[4] = tjy, out[5] = tjz;
+      }
+      // walls
+      const uint32_t wb = wall_begin[i], we = wall_begin[i + 1];
+      if (wb != we) {
+        const Vec3 c(xi, yi, zi);
+        constexpr int kMaxHits = 32;
+        WallHit hits[kMaxHits];
+        uint32_t slot[kMaxHits];
+        int nh = 0;
+        for (uint32_t k = wb; k < we && nh < kMaxHits; ++k) {
+          const WallElement& w = elements[wall_elem[k]];
+          if (wall_hit(w, c, ri, hits[nh])) {
+            slot[nh++] = k;
+          } else {
+            if constexpr (kTangential) {
+              double* h = &wall_hist[3 * size_t(k)];
+              h[0] = h[1] = h[2] = 0.0;
+            }
+            if constexpr (kRolling) {
+              double* h = &wall_roll[3 * size_t(k)];
+              h[0] = h[1] = h[2] = 0.0;
+            }
           }
         }
-        // 2. all of them at once, branch-free (vectorised)
-        const detail::PairBatchIn bi{sc.ci.data(),   sc.cj.data(),   sc.cp.data(),   sc.g[0].data(),
-                                     sc.g[1].data(),  sc.g[2].data(), sc.g[3].data(), sc.g[4].data(),
-                                     vx,              vy,             vz,             wx,
-                                     wy,              wz,             mass,           pair_hist};
-        bo = {sc.f[0].data(),  sc.f[1].data(),  sc.f[2].data(),  sc.f[3].data(),  sc.f[4].data(),
-              sc.f[5].data(),  sc.f[6].data(),  sc.f[7].data(),  sc.f[8].data(),  sc.f[9].data(),
-              sc.f[10].data(), sc.f[11].data(), sc.f[12].data(), sc.f[13].data(), sc.f[14].data(),
-              sc.f[15].data(), sc.f[16].data()};
-        if (lp.settle_zeta >= 0.0)
-          detail::linear_pair_batch<kTangential, true>(n_batch, bi, bo, lp.k_n, lp.c_n, lp.k_t,
-                                                       lp.c_t, lp.mu, lp.dt, lp.settle_zeta);
-        else
-          detail::linear_pair_batch<kTangential, false>(n_batch, bi, bo, lp.k_n, lp.c_n, lp.k_t,
-                                                        lp.c_t, lp.mu, lp.dt, lp.settle_zeta);
-        // 3. add up each particle's contacts in list order (one flat loop), store reactions
-        // and history
-        for (uint32_t i = begin; i < end; ++i) fx[i] = fy[i] = fz[i] = tx[i] = ty[i] = tz[i] = 0.0;
-        detail::add_pair_forces(n_batch, sc.ci.data(), bo, fx, fy, fz, tx, ty, tz);
-        detail::store_pair_results<kTangential>(n_batch, sc.cp.data(), rev_slot, bo, pair_out,
-                                                pair_hist);
-        // 4. the block's energy terms and largest overlaps: loops without a carried dependency
-        // through memory (lanes of fixed partial sums, added in lane order)
-        s.elastic += detail::lane_sum(bo.energy, n_batch);
-        s.damping += detail::lane_sum(bo.damping, n_batch);
-        if constexpr (kTangential) s.friction += detail::lane_sum(bo.friction, n_batch);
-        s.max_ov = detail::lane_max(bo.overlap, n_batch);
-        s.max_ov_frac = detail::lane_max(bo.frac, n_batch);
-        // which particle: looked up only when the guard will name it
-        if (s.max_ov_frac > settings.guards.max_overlap_fraction)
-          for (uint32_t k = 0; k < n_batch; ++k)
-            if (bo.frac[k] == s.max_ov_frac) {
-              s.max_ov_id = id[sc.ci[k]];
-              break;
+        // Triangle meshes: an edge or vertex hit duplicates a face hit of the same wall (or
+        // another edge hit at the same point); keep the face hit only.
+        for (int h = 0; h < nh; ++h) {
+          const WallElement& w = elements[wall_elem[slot[h]]];
+          bool skip = false;
+          if (w.kind == WallKind::Triangle && !hits[h].face) {
+            for (int o = 0; o < nh && !skip; ++o) {
+              if (o == h) continue;
+              const WallElement& wo = elements[wall_elem[slot[o]]];
+              if (wo.wall != w.wall || wo.kind != WallKind::Triangle) continue;
+              if (hits[o].face) skip = true;
+              else if (o < h && (hits[o].point - hits[h].point).squaredNorm() < 1e-18 * ri * ri)
+                skip = true;
             }
-      }
-      for (uint32_t i = begin; i < end; ++i) {
-        // batched: the pair sums are in fx..tz already; only particles near a wall have more
-        if constexpr (kBatch)
-          if (wall_begin[i] == wall_begin[i + 1]) continue;
-        double fxi = 0, fyi = 0, fzi = 0, txi = 0, tyi = 0, tzi = 0;
-        const double xi = px[i], yi = py[i], zi = pz[i], ri = rad[i];
-        double max_frac = 0.0, max_ov = 0.0;
-        if constexpr (kBatch) fxi = fx[i], fyi = fy[i], fzi = fz[i], txi = tx[i], tyi = ty[i], tzi = tz[i];
-        if constexpr (!kBatch)
-        for (uint32_t p = pair_begin[i]; p < pair_begin[i + 1]; ++p) {
-          const uint32_t j = pair_j[p];
-          const double dx = xi - px[j], dy = yi - py[j], dz = zi - pz[j];
-          const double rs = ri + rad[j];
-          const double d2 = dx * dx + dy * dy + dz * dz;
-          if (d2 >= rs * rs) {
-            if (pair_touch[p]) {  // just separated: no reaction, no history
-              pair_touch[p] = 0;
-              double* out = &pair_out[6 * size_t(rev_slot[p])];
-              out[0] = out[1] = out[2] = out[3] = out[4] = out[5] = 0.0;
-              if constexpr (kTangential) {
-                double* h = &pair_hist[3 * size_t(p)];
-                h[0] = h[1] = h[2] = 0.0;
-              }
-              if constexpr (kRolling) {
-                double* h = &pair_roll[3 * size_t(p)];
-                h[0] = h[1] = h[2] = 0.0;
-              }
+          }
+          const uint32_t k = slot[h];
+          if (skip) {
+            if constexpr (kTangential) {
+              double* hh = &wall_hist[3 * size_t(k)];
+              hh[0] = hh[1] = hh[2] = 0.0;
             }
             continue;
           }
-          pair_touch[p] = 1;
-          double* out = &pair_out[6 * size_t(rev_slot[p])];
-          const double d = std::sqrt(d2);
-          const double inv_d = d > 0.0 ? 1.0 / d : 0.0;
-          const double nrm[3] = {d > 0.0 ? dx * inv_d : 0.0, d > 0.0 ? dy * inv_d : 0.0,
-                                 d > 0.0 ? dz * inv_d : 1.0};
-          const double overlap = rs - d;
-          // R* and m* cost a division each: only when the law needs them
-          detail::ContactGeometry g{overlap, 0.0, 0.0};
-          if constexpr (kModel == NormalModel::Hertz || kRolling) g.r_eff = ri * rad[j] / rs;
-          if (kModel == NormalModel::Hertz || lp.settle_zeta >= 0.0)
-            g.m_eff = mass[i] * mass[j] / (mass[i] + mass[j]);
-          const double vrx = vx[i] - vx[j], vry = vy[i] - vy[j], vrz = vz[i] - vz[j];
-          const double v_n = vrx * nrm[0] + vry * nrm[1] + vrz * nrm[2];
-          const detail::NormalResult nr = detail::normal_force<kModel>(lp, g, v_n, false);
+          const WallHit& hit = hits[h];
+          const double nrm[3] = {hit.normal[0], hit.normal[1], hit.normal[2]};
+          const double overlap = hit.overlap;
+          const detail::ContactGeometry g{overlap, ri, mass[i]};
+          const double v_n = vx[i] * nrm[0] + vy[i] * nrm[1] + vz[i] * nrm[2];
+          const detail::NormalResult nr = detail::normal_force<kModel>(lp, g, v_n, true);
           s.elastic += nr.energy;
           s.damping += nr.damping_power * lp.dt;
-          ++s.pair_contacts;
-          max_frac = std::max(max_frac, overlap / std::min(ri, rad[j]));
+          ++s.wall_contacts;
+          max_frac = std::max(max_frac, overlap / ri);
           max_ov = std::max(max_ov, overlap);
           double ffx = nr.fn * nrm[0], ffy = nr.fn * nrm[1], ffz = nr.fn * nrm[2];
-          double tjx = 0, tjy = 0, tjz = 0;  // torque on j
           if constexpr (kTangential) {
-            const double ai = ri - 0.5 * overlap, aj = rad[j] - 0.5 * overlap;
-            // relative surface velocity: v_r - (a_i w_i + a_j w_j) x n
-            const double sx = ai * wx[i] + aj * wx[j], sy = ai * wy[i] + aj * wy[j],
-                         sz = ai * wz[i] + aj * wz[j];
-            const double cx = sy * nrm[2] - sz * nrm[1], cy = sz * nrm[0] - sx * nrm[2],
-                         cz = sx * nrm[1] - sy * nrm[0];
-            const double vt[3] = {vrx - v_n * nrm[0] - cx, vry - v_n * nrm[1] - cy,
-                                  vrz - v_n * nrm[2] - cz};
+            const double a = ri - overlap;
+            const double cx = a * (wy[i] * nrm[2] - wz[i] * nrm[1]);
+            const double cy = a * (wz[i] * nrm[0] - wx[i] * nrm[2]);
+            const double cz = a * (wx[i] * nrm[1] - wy[i] * nrm[0]);
+            const double vt[3] = {vx[i] - v_n * nrm[0] - cx, vy[i] - v_n * nrm[1] - cy,
+                                  vz[i] - v_n * nrm[2] - cz};
             double ft[3];
-            detail::tangential_force(&pair_hist[3 * size_t(p)], nrm, vt, nr.k_t, nr.c_t, lp.mu,
-                                     nr.fn, lp.dt, ft, s.elastic, s.damping, s.friction);
+            detail::tangential_force(&wall_hist[3 * size_t(k)], nrm, vt, nr.k_t, nr.c_t,
+                                     lp.mu_wall, nr.fn, lp.dt, ft, s.elastic, s.damping, s.friction);
             ffx += ft[0], ffy += ft[1], ffz += ft[2];
-            // torque on i: -a_i n x F_t ; on j: -a_j n x F_t
-            const double nx_ft[3] = {nrm[1] * ft[2] - nrm[2] * ft[1], nrm[2] * ft[0] - nrm[0] * ft[2],
-                                     nrm[0] * ft[1] - nrm[1] * ft[0]};
-            txi -= ai * nx_ft[0], tyi -= ai * nx_ft[1], tzi -= ai * nx_ft[2];
-            tjx = -aj * nx_ft[0], tjy = -aj * nx_ft[1], tjz = -aj * nx_ft[2];
+            txi -= a * (nrm[1] * ft[2] - nrm[2] * ft[1]);
+            tyi -= a * (nrm[2] * ft[0] - nrm[0] * ft[2]);
+            tzi -= a * (nrm[0] * ft[1] - nrm[1] * ft[0]);
           }
           if constexpr (kRolling) {
-            const double w_r[3] = {wx[i] - wx[j], wy[i] - wy[j], wz[i] - wz[j]};
+            const double w_r[3] = {wx[i], wy[i], wz[i]};
             double tr[3];
-            detail::rolling_torque(&pair_roll[3 * size_t(p)], w_r, nr.k_n_now, g.r_eff,
+            detail::rolling_torque(&wall_roll[3 * size_t(k)], w_r, nr.k_n_now, ri,
                                    lp.rolling_mu, nr.fn, lp.dt, tr, s.elastic, s.friction);
             txi += tr[0], tyi += tr[1], tzi += tr[2];
-            tjx -= tr[0], tjy -= tr[1], tjz -= tr[2];
+            // the wall takes the opposite torque
+            s.wt[0] -= tr[0], s.wt[1] -= tr[1], s.wt[2] -= tr[2];
           }
           fxi += ffx, fyi += ffy, fzi += ffz;
-          out[0] = -ffx, out[1] = -ffy, out[2] = -ffz;
-          out[3] = tjx, out[4] = tjy, out[5] = tjz;
+          // reaction on the tank: -F at the contact point, torque about O
+          const Vec3& cp = hit.point;
+          s.wf[0] -= ffx, s.wf[1] -= ffy, s.wf[2] -= ffz;
+          s.wt[0] -= cp[1] * ffz - cp[2] * ffy;
+          s.wt[1] -= cp[2] * ffx - cp[0] * ffz;
+          s.wt[2] -= cp[0] * ffy - cp[1] * ffx;
         }
-        // walls
-        const uint32_t wb = wall_begin[i], we = wall_begin[i + 1];
-        if (wb != we) {
-          const Vec3 c(xi, yi, zi);
-          constexpr int kMaxHits = 32;
-          WallHit hits[kMaxHits];
-          uint32_t slot[kMaxHits];
-          int nh = 0;
-          for (uint32_t k = wb; k < we && nh < kMaxHits; ++k) {
-            const WallElement& w = elements[wall_elem[k]];
-            if (wall_hit(w, c, ri, hits[nh])) {
-              slot[nh++] = k;
-            } else {
-              if constexpr (kTangential) {
-                double* h = &wall_hist[3 * size_t(k)];
-                h[0] = h[1] = h[2] = 0.0;
-              }
-              if constexpr (kRolling) {
-                double* h = &wall_roll[3 * size_t(k)];
-                h[0] = h[1] = h[2] = 0.0;
-              }
-            }
-          }
-          // Triangle meshes: an edge or vertex hit duplicates a face hit of the same wall (or
-          // another edge hit at the same point); keep the face hit only.
-          for (int h = 0; h < nh; ++h) {
-            const WallElement& w = elements[wall_elem[slot[h]]];
-            bool skip = false;
-            if (w.kind == WallKind::Triangle && !hits[h].face) {
-              for (int o = 0; o < nh && !skip; ++o) {
-                if (o == h) continue;
-                const WallElement& wo = elements[wall_elem[slot[o]]];
-                if (wo.wall != w.wall || wo.kind != WallKind::Triangle) continue;
-                if (hits[o].face) skip = true;
-                else if (o < h && (hits[o].point - hits[h].point).squaredNorm() < 1e-18 * ri * ri)
-                  skip = true;
-              }
-            }
-            const uint32_t k = slot[h];
-            if (skip) {
-              if constexpr (kTangential) {
-                double* hh = &wall_hist[3 * size_t(k)];
-                hh[0] = hh[1] = hh[2] = 0.0;
-              }
-              continue;
-            }
-            const WallHit& hit = hits[h];
-            const double nrm[3] = {hit.normal[0], hit.normal[1], hit.normal[2]};
-            const double overlap = hit.overlap;
-            const detail::ContactGeometry g{overlap, ri, mass[i]};
-            const double v_n = vx[i] * nrm[0] + vy[i] * nrm[1] + vz[i] * nrm[2];
-            const detail::NormalResult nr = detail::normal_force<kModel>(lp, g, v_n, true);
-            s.elastic += nr.energy;
-            s.damping += nr.damping_power * lp.dt;
-            ++s.wall_contacts;
-            max_frac = std::max(max_frac, overlap / ri);
-            max_ov = std::max(max_ov, overlap);
-            double ffx = nr.fn * nrm[0], ffy = nr.fn * nrm[1], ffz = nr.fn * nrm[2];
-            if constexpr (kTangential) {
-              const double a = ri - overlap;
-              const double cx = a * (wy[i] * nrm[2] - wz[i] * nrm[1]);
-              const double cy = a * (wz[i] * nrm[0] - wx[i] * nrm[2]);
-              const double cz = a * (wx[i] * nrm[1] - wy[i] * nrm[0]);
-              const double vt[3] = {vx[i] - v_n * nrm[0] - cx, vy[i] - v_n * nrm[1] - cy,
-                                    vz[i] - v_n * nrm[2] - cz};
-              double ft[3];
-              detail::tangential_force(&wall_hist[3 * size_t(k)], nrm, vt, nr.k_t, nr.c_t,
-                                       lp.mu_wall, nr.fn, lp.dt, ft, s.elastic, s.damping, s.friction);
-              ffx += ft[0], ffy += ft[1], ffz += ft[2];
-              txi -= a * (nrm[1] * ft[2] - nrm[2] * ft[1]);
-              tyi -= a * (nrm[2] * ft[0] - nrm[0] * ft[2]);
-              tzi -= a * (nrm[0] * ft[1] - nrm[1] * ft[0]);
-            }
-            if constexpr (kRolling) {
-              const double w_r[3] = {wx[i], wy[i], wz[i]};
-              double tr[3];
-              detail::rolling_torque(&wall_roll[3 * size_t(k)], w_r, nr.k_n_now, ri,
-                                     lp.rolling_mu, nr.fn, lp.dt, tr, s.elastic, s.friction);
-              txi += tr[0], tyi += tr[1], tzi += tr[2];
-              // the wall takes the opposite torque
-              s.wt[0] -= tr[0], s.wt[1] -= tr[1], s.wt[2] -= tr[2];
-            }
-            fxi += ffx, fyi += ffy, fzi += ffz;
-            // reaction on the tank: -F at the contact point, torque about O
-            const Vec3& cp = hit.point;
-            s.wf[0] -= ffx, s.wf[1] -= ffy, s.wf[2] -= ffz;
-            s.wt[0] -= cp[1] * ffz - cp[2] * ffy;
-            s.wt[1] -= cp[2] * ffx - cp[0] * ffz;
-            s.wt[2] -= cp[0] * ffy - cp[1] * ffx;
-          }
-        }
-        fx[i] = fxi, fy[i] = fyi, fz[i] = fzi;
-        tx[i] = txi, ty[i] = tyi, tz[i] = tzi;
-        if (max_frac > s.max_ov_frac) s.max_ov_frac = max_frac, s.max_ov_id = id[i];
-        s.max_ov = std::max(s.max_ov, max_ov);
       }
-      if constexpr (kBatch) s.pair_contacts += n_batch;
-      fsums[b] = s;
+      fx[i] = fxi, fy[i] = fyi, fz[i] = fzi;
+      tx[i] = txi, ty[i] = tyi, tz[i] = tzi;
+      if (max_frac > s.max_ov_frac) s.max_ov_frac = max_frac, s.max_ov_id = id[i];
+      s.max_ov = std::max(s.max_ov, max_ov);
     }
+    if constexpr (kBatch) s.pair_contacts += n_batch;
+    fsums[b] = s;
   }
 
   // The step's constants of the move part.
@@ -913,142 +913,140 @@ struct DemSystem::Impl {
   // contributions to the sums written to scratch, (3) the sums added up in particle order.
   template <bool kRotating, bool kDrag>
   void move_block(uint32_t b, const MoveConsts& mc) {
-    {
-      const double dt = mc.dt, h = mc.h, drag = mc.drag;
-      const Vec3 g_eff = mc.g_eff, grav = mc.grav, om = mc.om, al = mc.al;
-      const bool primed_now = mc.primed;
-      double* __restrict px = this->px.data();
-      double* __restrict py = this->py.data();
-      double* __restrict pz = this->pz.data();
-      double* __restrict vx = this->vx.data();
-      double* __restrict vy = this->vy.data();
-      double* __restrict vz = this->vz.data();
-      double* __restrict wx = this->wx.data();
-      double* __restrict wy = this->wy.data();
-      double* __restrict wz = this->wz.data();
-      double* __restrict fx = this->fx.data();
-      double* __restrict fy = this->fy.data();
-      double* __restrict fz = this->fz.data();
-      double* __restrict tx = this->tx.data();
-      double* __restrict ty = this->ty.data();
-      double* __restrict tz = this->tz.data();
-      const double* __restrict bx = this->bx.data();
-      const double* __restrict by = this->by.data();
-      const double* __restrict bz = this->bz.data();
-      const double* __restrict mass = this->mass.data();
-      const double* __restrict rad = this->rad.data();
-      const uint32_t* __restrict rev_begin = this->rev_begin.data();
-      const double* __restrict pair_out = this->pair_out.data();
-      const uint32_t begin = b * kBlockSize, end = std::min(n, (b + 1) * kBlockSize);
-      // (1) reactions, in each particle's reverse-list order
-      for (uint32_t j = begin; j < end; ++j) {
-        double Fx = fx[j], Fy = fy[j], Fz = fz[j], Tx = tx[j], Ty = ty[j], Tz = tz[j];
-        for (uint32_t k = rev_begin[j]; k < rev_begin[j + 1]; ++k) {
-          const double* o = &pair_out[6 * size_t(k)];
-          Fx += o[0], Fy += o[1], Fz += o[2], Tx += o[3], Ty += o[4], Tz += o[5];
-        }
-        fx[j] = Fx, fy[j] = Fy, fz[j] = Fz, tx[j] = Tx, ty[j] = Ty, tz[j] = Tz;
+    const double dt = mc.dt, h = mc.h, drag = mc.drag;
+    const Vec3 g_eff = mc.g_eff, grav = mc.grav, om = mc.om, al = mc.al;
+    const bool primed_now = mc.primed;
+    double* __restrict px = this->px.data();
+    double* __restrict py = this->py.data();
+    double* __restrict pz = this->pz.data();
+    double* __restrict vx = this->vx.data();
+    double* __restrict vy = this->vy.data();
+    double* __restrict vz = this->vz.data();
+    double* __restrict wx = this->wx.data();
+    double* __restrict wy = this->wy.data();
+    double* __restrict wz = this->wz.data();
+    double* __restrict fx = this->fx.data();
+    double* __restrict fy = this->fy.data();
+    double* __restrict fz = this->fz.data();
+    double* __restrict tx = this->tx.data();
+    double* __restrict ty = this->ty.data();
+    double* __restrict tz = this->tz.data();
+    const double* __restrict bx = this->bx.data();
+    const double* __restrict by = this->by.data();
+    const double* __restrict bz = this->bz.data();
+    const double* __restrict mass = this->mass.data();
+    const double* __restrict rad = this->rad.data();
+    const uint32_t* __restrict rev_begin = this->rev_begin.data();
+    const double* __restrict pair_out = this->pair_out.data();
+    const uint32_t begin = b * kBlockSize, end = std::min(n, (b + 1) * kBlockSize);
+    // (1) reactions, in each particle's reverse-list order
+    for (uint32_t j = begin; j < end; ++j) {
+      double Fx = fx[j], Fy = fy[j], Fz = fz[j], Tx = tx[j], Ty = ty[j], Tz = tz[j];
+      for (uint32_t k = rev_begin[j]; k < rev_begin[j + 1]; ++k) {
+        const double* o = &pair_out[6 * size_t(k)];
+        Fx += o[0], Fy += o[1], Fz += o[2], Tx += o[3], Ty += o[4], Tz += o[5];
       }
-      // (2) integration; per-particle terms of the sums to scratch (their order stays fixed)
-      MoveScratch& ms = move_scratch.local();
-      double* __restrict s_ke = ms.ke;
-      double* __restrict s_work = ms.work;
-      double* __restrict s_abs = ms.work_abs;
-      double* __restrict s_grav = ms.work_gravity;
-      double* __restrict s_drag = ms.work_drag;
-      double* __restrict s_mx = ms.mx;
-      double* __restrict s_my = ms.my;
-      double* __restrict s_mz = ms.mz;
-      double* __restrict s_d2 = ms.disp2;
-      double* __restrict s_bad = ms.bad;
+      fx[j] = Fx, fy[j] = Fy, fz[j] = Fz, tx[j] = Tx, ty[j] = Ty, tz[j] = Tz;
+    }
+    // (2) integration; per-particle terms of the sums to scratch (their order stays fixed)
+    MoveScratch& ms = move_scratch.local();
+    double* __restrict s_ke = ms.ke;
+    double* __restrict s_work = ms.work;
+    double* __restrict s_abs = ms.work_abs;
+    double* __restrict s_grav = ms.work_gravity;
+    double* __restrict s_drag = ms.work_drag;
+    double* __restrict s_mx = ms.mx;
+    double* __restrict s_my = ms.my;
+    double* __restrict s_mz = ms.mz;
+    double* __restrict s_d2 = ms.disp2;
+    double* __restrict s_bad = ms.bad;
 #pragma GCC ivdep
-      for (uint32_t j = begin; j < end; ++j) {
-        const uint32_t q = j - begin;
-        const double Fx = fx[j], Fy = fy[j], Fz = fz[j], Tx = tx[j], Ty = ty[j], Tz = tz[j];
-        const double m = mass[j], r_j = rad[j];
-        const double im = 1.0 / m, I = 0.4 * m * r_j * r_j, iI = 1.0 / I;
-        // acceleration without velocity-dependent frame terms
-        double ax = Fx * im + g_eff[0], ay = Fy * im + g_eff[1], az = Fz * im + g_eff[2];
-        const double ux = vx[j], uy = vy[j], uz = vz[j];  // v_{n-1/2} (or v_0)
-        double aWx = Tx * iI, aWy = Ty * iI, aWz = Tz * iI;
-        const double w0x = wx[j], w0y = wy[j], w0z = wz[j];
-        if constexpr (kRotating) {
-          const double r[3] = {px[j], py[j], pz[j]};
-          // -alpha x r - omega x (omega x r)
-          const double axr[3] = {al[1] * r[2] - al[2] * r[1], al[2] * r[0] - al[0] * r[2],
-                                 al[0] * r[1] - al[1] * r[0]};
-          const double oxr[3] = {om[1] * r[2] - om[2] * r[1], om[2] * r[0] - om[0] * r[2],
-                                 om[0] * r[1] - om[1] * r[0]};
-          const double ooxr[3] = {om[1] * oxr[2] - om[2] * oxr[1], om[2] * oxr[0] - om[0] * oxr[2],
-                                  om[0] * oxr[1] - om[1] * oxr[0]};
-          ax -= axr[0] + ooxr[0], ay -= axr[1] + ooxr[1], az -= axr[2] + ooxr[2];
-          // Coriolis with v_n from the implicit half kick v_n + h 2 omega x v_n = b, solved
-          // exactly: v = (b + (c.b) c - c x b) / (1 + c.c), c = 2 h omega. A plain predictor
-          // would make the scheme first order in the Coriolis term.
-          double pvx = ux, pvy = uy, pvz = uz;
-          if (primed_now) {
-            const double b0 = ux + h * ax, b1 = uy + h * ay, b2 = uz + h * az;
-            const double c0 = 2 * h * om[0], c1 = 2 * h * om[1], c2 = 2 * h * om[2];
-            const double cb = c0 * b0 + c1 * b1 + c2 * b2;
-            const double inv = 1.0 / (1.0 + c0 * c0 + c1 * c1 + c2 * c2);
-            pvx = (b0 + cb * c0 - (c1 * b2 - c2 * b1)) * inv;
-            pvy = (b1 + cb * c1 - (c2 * b0 - c0 * b2)) * inv;
-            pvz = (b2 + cb * c2 - (c0 * b1 - c1 * b0)) * inv;
-          }
-          ax -= 2.0 * (om[1] * pvz - om[2] * pvy);
-          ay -= 2.0 * (om[2] * pvx - om[0] * pvz);
-          az -= 2.0 * (om[0] * pvy - om[1] * pvx);
-          // spin: -alpha - omega x w
-          aWx -= al[0] + (om[1] * w0z - om[2] * w0y);
-          aWy -= al[1] + (om[2] * w0x - om[0] * w0z);
-          aWz -= al[2] + (om[0] * w0y - om[1] * w0x);
-        }
-        if constexpr (kDrag) {
-          ax -= drag * ux, ay -= drag * uy, az -= drag * uz;
-          aWx -= drag * w0x, aWy -= drag * w0y, aWz -= drag * w0z;
-        }
-        // v_n
-        double vnx = ux, vny = uy, vnz = uz, wnx = w0x, wny = w0y, wnz = w0z;
+    for (uint32_t j = begin; j < end; ++j) {
+      const uint32_t q = j - begin;
+      const double Fx = fx[j], Fy = fy[j], Fz = fz[j], Tx = tx[j], Ty = ty[j], Tz = tz[j];
+      const double m = mass[j], r_j = rad[j];
+      const double im = 1.0 / m, I = 0.4 * m * r_j * r_j, iI = 1.0 / I;
+      // acceleration without velocity-dependent frame terms
+      double ax = Fx * im + g_eff[0], ay = Fy * im + g_eff[1], az = Fz * im + g_eff[2];
+      const double ux = vx[j], uy = vy[j], uz = vz[j];  // v_{n-1/2} (or v_0)
+      double aWx = Tx * iI, aWy = Ty * iI, aWz = Tz * iI;
+      const double w0x = wx[j], w0y = wy[j], w0z = wz[j];
+      if constexpr (kRotating) {
+        const double r[3] = {px[j], py[j], pz[j]};
+        // -alpha x r - omega x (omega x r)
+        const double axr[3] = {al[1] * r[2] - al[2] * r[1], al[2] * r[0] - al[0] * r[2],
+                               al[0] * r[1] - al[1] * r[0]};
+        const double oxr[3] = {om[1] * r[2] - om[2] * r[1], om[2] * r[0] - om[0] * r[2],
+                               om[0] * r[1] - om[1] * r[0]};
+        const double ooxr[3] = {om[1] * oxr[2] - om[2] * oxr[1], om[2] * oxr[0] - om[0] * oxr[2],
+                                om[0] * oxr[1] - om[1] * oxr[0]};
+        ax -= axr[0] + ooxr[0], ay -= axr[1] + ooxr[1], az -= axr[2] + ooxr[2];
+        // Coriolis with v_n from the implicit half kick v_n + h 2 omega x v_n = b, solved
+        // exactly: v = (b + (c.b) c - c x b) / (1 + c.c), c = 2 h omega. A plain predictor
+        // would make the scheme first order in the Coriolis term.
+        double pvx = ux, pvy = uy, pvz = uz;
         if (primed_now) {
-          vnx += h * ax, vny += h * ay, vnz += h * az;
-          wnx += h * aWx, wny += h * aWy, wnz += h * aWz;
+          const double b0 = ux + h * ax, b1 = uy + h * ay, b2 = uz + h * az;
+          const double c0 = 2 * h * om[0], c1 = 2 * h * om[1], c2 = 2 * h * om[2];
+          const double cb = c0 * b0 + c1 * b1 + c2 * b2;
+          const double inv = 1.0 / (1.0 + c0 * c0 + c1 * c1 + c2 * c2);
+          pvx = (b0 + cb * c0 - (c1 * b2 - c2 * b1)) * inv;
+          pvy = (b1 + cb * c1 - (c2 * b0 - c0 * b2)) * inv;
+          pvz = (b2 + cb * c2 - (c0 * b1 - c1 * b0)) * inv;
         }
-        s_ke[q] = 0.5 * m * (vnx * vnx + vny * vny + vnz * vnz) + 0.5 * I * (wnx * wnx + wny * wny + wnz * wnz);
-        // power of body forces = m (a - F/m) . v_n  (+ spin drag)
-        const double bfx = ax - Fx * im, bfy = ay - Fy * im, bfz = az - Fz * im;
-        double pw = m * (bfx * vnx + bfy * vny + bfz * vnz);
-        pw += I * ((aWx - Tx * iI) * wnx + (aWy - Ty * iI) * wny + (aWz - Tz * iI) * wnz);
-        s_work[q] = pw * dt;
-        s_abs[q] = std::abs(pw) * dt;
-        s_grav[q] = m * (grav[0] * vnx + grav[1] * vny + grav[2] * vnz) * dt;
-        if constexpr (kDrag)
-          s_drag[q] = -drag * (m * (ux * vnx + uy * vny + uz * vnz) + I * (w0x * wnx + w0y * wny + w0z * wnz)) * dt;
-        s_mx[q] = m * px[j], s_my[q] = m * py[j], s_mz[q] = m * pz[j];
-        // v_{n+1/2}, x_{n+1}
+        ax -= 2.0 * (om[1] * pvz - om[2] * pvy);
+        ay -= 2.0 * (om[2] * pvx - om[0] * pvz);
+        az -= 2.0 * (om[0] * pvy - om[1] * pvx);
+        // spin: -alpha - omega x w
+        aWx -= al[0] + (om[1] * w0z - om[2] * w0y);
+        aWy -= al[1] + (om[2] * w0x - om[0] * w0z);
+        aWz -= al[2] + (om[0] * w0y - om[1] * w0x);
+      }
+      if constexpr (kDrag) {
+        ax -= drag * ux, ay -= drag * uy, az -= drag * uz;
+        aWx -= drag * w0x, aWy -= drag * w0y, aWz -= drag * w0z;
+      }
+      // v_n
+      double vnx = ux, vny = uy, vnz = uz, wnx = w0x, wny = w0y, wnz = w0z;
+      if (primed_now) {
         vnx += h * ax, vny += h * ay, vnz += h * az;
         wnx += h * aWx, wny += h * aWy, wnz += h * aWz;
-        vx[j] = vnx, vy[j] = vny, vz[j] = vnz;
-        wx[j] = wnx, wy[j] = wny, wz[j] = wnz;
-        px[j] += dt * vnx, py[j] += dt * vny, pz[j] += dt * vnz;
-        const double ddx = px[j] - bx[j], ddy = py[j] - by[j], ddz = pz[j] - bz[j];
-        const double d2 = ddx * ddx + ddy * ddy + ddz * ddz;
-        s_d2[q] = d2;
-        s_bad[q] = d2 + vnx + vny + vnz + wnx + wny + wnz;  // non-finite if anything is
       }
-      // (3) the sums, in particle order
-      MoveSums s;
-      for (uint32_t q = 0; q < end - begin; ++q) {
-        s.ke += s_ke[q];
-        s.work += s_work[q];
-        s.work_abs += s_abs[q];
-        s.work_gravity += s_grav[q];
-        if constexpr (kDrag) s.work_drag += s_drag[q];
-        s.mx[0] += s_mx[q], s.mx[1] += s_my[q], s.mx[2] += s_mz[q];
-        s.max_disp2 = std::max(s.max_disp2, s_d2[q]);
-        if (!std::isfinite(s_bad[q]) && s.bad_index == kNone) s.bad_index = begin + q;
-      }
-      msums[b] = s;
+      s_ke[q] = 0.5 * m * (vnx * vnx + vny * vny + vnz * vnz) + 0.5 * I * (wnx * wnx + wny * wny + wnz * wnz);
+      // power of body forces = m (a - F/m) . v_n  (+ spin drag)
+      const double bfx = ax - Fx * im, bfy = ay - Fy * im, bfz = az - Fz * im;
+      double pw = m * (bfx * vnx + bfy * vny + bfz * vnz);
+      pw += I * ((aWx - Tx * iI) * wnx + (aWy - Ty * iI) * wny + (aWz - Tz * iI) * wnz);
+      s_work[q] = pw * dt;
+      s_abs[q] = std::abs(pw) * dt;
+      s_grav[q] = m * (grav[0] * vnx + grav[1] * vny + grav[2] * vnz) * dt;
+      if constexpr (kDrag)
+        s_drag[q] = -drag * (m * (ux * vnx + uy * vny + uz * vnz) + I * (w0x * wnx + w0y * wny + w0z * wnz)) * dt;
+      s_mx[q] = m * px[j], s_my[q] = m * py[j], s_mz[q] = m * pz[j];
+      // v_{n+1/2}, x_{n+1}
+      vnx += h * ax, vny += h * ay, vnz += h * az;
+      wnx += h * aWx, wny += h * aWy, wnz += h * aWz;
+      vx[j] = vnx, vy[j] = vny, vz[j] = vnz;
+      wx[j] = wnx, wy[j] = wny, wz[j] = wnz;
+      px[j] += dt * vnx, py[j] += dt * vny, pz[j] += dt * vnz;
+      const double ddx = px[j] - bx[j], ddy = py[j] - by[j], ddz = pz[j] - bz[j];
+      const double d2 = ddx * ddx + ddy * ddy + ddz * ddz;
+      s_d2[q] = d2;
+      s_bad[q] = d2 + vnx + vny + vnz + wnx + wny + wnz;  // non-finite if anything is
     }
+    // (3) the sums, in particle order
+    MoveSums s;
+    for (uint32_t q = 0; q < end - begin; ++q) {
+      s.ke += s_ke[q];
+      s.work += s_work[q];
+      s.work_abs += s_abs[q];
+      s.work_gravity += s_grav[q];
+      if constexpr (kDrag) s.work_drag += s_drag[q];
+      s.mx[0] += s_mx[q], s.mx[1] += s_my[q], s.mx[2] += s_mz[q];
+      s.max_disp2 = std::max(s.max_disp2, s_d2[q]);
+      if (!std::isfinite(s_bad[q]) && s.bad_index == kNone) s.bad_index = begin + q;
+    }
+    msums[b] = s;
   }
 
   // One step's force and move parts, chunk by chunk, one sweep over each chunk's blocks: a
