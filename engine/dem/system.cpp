@@ -33,7 +33,7 @@ std::string fmt(double v) { return format_number(v, 4); }
 // one per thread of the arena, and a thread takes the chunk with its own index when it is
 // free: the same particles go to the same core step after step. On this kind of machine a
 // cache line last written by the other core costs 3-5 times a local one (measured: a round
-// trip of one line between the two cores 0.5 us), and with blocks handed out dynamically
+// trip of one line between the two cores 0.5 us, tests/bench/core_lines.cpp), and with blocks handed out dynamically
 // about half of every step's data changed cores. Which thread runs a block never changes a
 // result: each block writes only its own sums, added up in block order.
 struct Chunks {
