@@ -38,8 +38,10 @@ std::string fmt(double v) { return format_number(v, 4); }
 // result: each block writes only its own sums, added up in block order.
 struct Chunks {
   std::vector<uint32_t> first;       // n_chunks + 1 block numbers
-  std::vector<uint32_t> moved_late;  // per chunk: its blocks first[c] .. moved_late[c] - 1 have
-                                     // pairs with earlier chunks' blocks (see DemSystem::sweep)
+  std::vector<uint32_t> moved_late;   // per chunk: its blocks first[c] .. moved_late[c] - 1 have
+                                      // pairs from earlier chunks' blocks (see DemSystem::sweep)
+  std::vector<uint32_t> forced_early;  // per chunk: its blocks forced_early[c] .. first[c + 1] - 1
+                                      // may have pairs into later chunks' blocks
   std::vector<double> seconds;       // time of each chunk's timed part since the last split
   std::vector<double> model;         // the cost model of each block at the last split
 
@@ -82,6 +84,7 @@ struct Chunks {
     model.swap(block_model);
     seconds.assign(n_chunks, 0.0);
     moved_late.assign(first.begin(), first.end() - 1);
+    forced_early.assign(first.begin() + 1, first.end());
   }
 };
 
@@ -560,8 +563,9 @@ struct DemSystem::Impl {
 
   // Chunks of equal cost from a model of each block's cost in TSC ticks (from profiles of the
   // two passes: about 40 per particle, 33 per listed pair, 17 more for a particle with wall
-  // candidates), and each chunk's first blocks that may have pairs from an earlier chunk's
-  // blocks: those up to the highest block an earlier block's pairs reach.
+  // candidates); each chunk's first blocks that may have pairs from an earlier chunk's
+  // blocks (those up to the highest block an earlier block's pairs reach) and its last blocks
+  // that may have pairs into a later chunk (from the first block whose pairs reach past it).
   void rechunk() {
     const uint32_t nb = n_blocks();
     std::vector<double> model(nb, 0.0);
@@ -577,6 +581,10 @@ struct DemSystem::Impl {
     for (int c = 0; c < chunks.count(); ++c) {
       const uint32_t b0 = chunks.first[c], b1 = chunks.first[c + 1];
       chunks.moved_late[c] = std::clamp(reached, b0, b1);
+      uint32_t early = b1;
+      for (uint32_t b = b1; b-- > b0;)
+        if (reach[b] >= b1) early = b;
+      chunks.forced_early[c] = early;
       for (uint32_t b = b0; b < b1; ++b) reached = std::max(reached, reach[b] + 1);
     }
   }
@@ -1052,8 +1060,11 @@ struct DemSystem::Impl {
   // One step's force and move parts, chunk by chunk, one sweep over each chunk's blocks: a
   // block is moved right after its force part, since a block's force part reads only its own
   // and later particles and its particles' reactions come from their own and earlier blocks.
-  // A chunk's first blocks with pairs from an earlier chunk's blocks (the chunks' common face)
-  // are moved last, once the earlier chunks have all their forces. A thread waiting for an
+  // Across chunks (their common face): a chunk first runs the force parts of its last blocks
+  // whose pairs reach into later chunks and says so (early_done), then its other blocks in
+  // order, then moves those last blocks. Its own first blocks with pairs from earlier chunks
+  // are moved as soon as the earlier chunks' early forces are in, which by then they nearly
+  // always are: no thread waits for another in the middle of a step. A thread waiting for an
   // earlier chunk that no thread has taken runs it itself, so the sweep finishes with any
   // number of threads. The bits are those of force part then move part, block by block.
   template <class Force, class Move>
@@ -1064,30 +1075,45 @@ struct DemSystem::Impl {
       return;
     }
     ChunkClaims claims(nc);
-    const std::unique_ptr<std::atomic<bool>[]> forces_done(new std::atomic<bool>[nc]);
-    for (int c = 0; c < nc; ++c) forces_done[c].store(false, std::memory_order_relaxed);
+    const std::unique_ptr<std::atomic<bool>[]> early_done(new std::atomic<bool>[nc]);
+    for (int c = 0; c < nc; ++c) early_done[c].store(false, std::memory_order_relaxed);
     std::atomic<bool> failed{false};  // a chunk threw: nobody waits for forces that never come
     const auto run = [&](auto& self, int c) -> void {
       using clock = std::chrono::steady_clock;
-      const uint32_t b0 = chunks.first[c], b1 = chunks.first[c + 1], late = chunks.moved_late[c];
-      auto t0 = clock::now();
-      for (uint32_t b = b0; b < b1; ++b) {
+      const uint32_t b0 = chunks.first[c], b1 = chunks.first[c + 1];
+      const uint32_t late = chunks.moved_late[c], early = chunks.forced_early[c];
+      const auto t0 = clock::now();
+      for (uint32_t b = early; b < b1; ++b) force(b);
+      early_done[c].store(true, std::memory_order_release);
+      uint32_t next_late = b0;  // the next of the blocks b0 .. late - 1 to move
+      int ready = 0;            // early_done seen for the chunks before this one
+      const auto earlier_ready = [&] {
+        while (ready < c && early_done[ready].load(std::memory_order_acquire)) ++ready;
+        return ready == c;
+      };
+      for (uint32_t b = b0; b < early; ++b) {
         force(b);
         if (b >= late) move(b);
+        else if (next_late < late && earlier_ready())
+          for (; next_late <= b; ++next_late) move(next_late);
       }
-      forces_done[c].store(true, std::memory_order_release);
-      // Only this part is timed for the next cut: the late moves wait for the chunk before
-      // anyway, so the chunks are best cut to reach this point together.
-      chunks.seconds[c] += std::chrono::duration<double>(clock::now() - t0).count();
-      if (late > b0) {
-        for (int k = 0; k < c; ++k)
-          while (!forces_done[k].load(std::memory_order_acquire)) {
+      // late blocks not yet moved, among them any early ones: wait for the earlier chunks
+      double waited = 0.0;
+      if (next_late < late && !earlier_ready()) {
+        const auto w0 = clock::now();
+        for (int k = ready; k < c; ++k)
+          while (!early_done[k].load(std::memory_order_acquire)) {
             if (failed.load(std::memory_order_relaxed)) return;
             if (claims.take(k)) self(self, k);
             else cpu_relax();
           }
-        for (uint32_t b = b0; b < late; ++b) move(b);
+        waited = std::chrono::duration<double>(clock::now() - w0).count();
       }
+      for (; next_late < late; ++next_late) move(next_late);
+      for (uint32_t b = std::max(early, late); b < b1; ++b) move(b);
+      // the cut balances each chunk's work, without the time spent waiting (or running a
+      // chunk no thread had taken)
+      chunks.seconds[c] += std::chrono::duration<double>(clock::now() - t0).count() - waited;
     };
     run_chunk_tasks(nc, claims, [&](int c) {
       try {
