@@ -4,6 +4,7 @@
 #include <tbb/global_control.h>
 #include <tbb/task_arena.h>
 
+#include <algorithm>
 #include <cmath>
 #include <filesystem>
 #include <memory>
@@ -441,6 +442,80 @@ TEST(DemDeterminism, StateHashIsTheSameWhenStepsRunInArenasOfOtherSizes) {
   arenas[0].execute([&] { sys = determinism_system(); });
   run_steps([&](int s, const FrameKinematics& f) { arenas[s % 4].execute([&] { sys->step(f); }); });
   EXPECT_EQ(sys->state_hash(), h1);
+}
+
+// Pair forces alone keep the total momentum: each pair's reaction is its force negated and
+// rounded to the fixed-point unit of the reaction sums (DemSystem::Impl::react), so the
+// momentum may move by at most half a unit per contact and step. A cloud of 1500 spheres
+// (six blocks, so two threads split them into two chunks and the reactions between the chunks
+// go through the cross lists) thrown together in empty space without gravity: the momentum
+// after 600 steps stays within that bound on one thread and on two, with the same bits. The
+// unit: 2^-44 of the next power of two above k_n r_max (engine/dem/README.md).
+TEST(DemConservation, PairForcesKeepTheMomentumToTheFixedPointUnitOnOneAndTwoThreads) {
+  const Tank box = make_box_tank(1.2, 1.2, 1.2, 1);
+  FillSpec fill;
+  fill.count = 1500;
+  fill.radius_m = 0.045;
+  fill.radius_spread = 0.2;
+  fill.seed = 5;
+  const Bed bed = fill_tank(box, fill);
+  const ContactLaw law;
+  const double r_max = *std::max_element(bed.radius.begin(), bed.radius.end());
+  const double unit = std::ldexp(1.0, std::ilogb(law.k_n * r_max) + 1 - 44);
+  tbb::global_control gc(tbb::global_control::max_allowed_parallelism, 2);
+  const auto run = [&](int threads, Vec3& p0, Vec3& p1, uint64_t& contacts, uint64_t& hash) {
+    tbb::task_arena arena(threads);
+    arena.execute([&] {
+      DemSystem sys(empty_space(), law, DemSettings{}, bed);
+      std::mt19937_64 rng(3);
+      std::uniform_real_distribution<double> u(-0.5, 0.5);
+      p0 = Vec3::Zero();
+      const Vec3 c = 0.5 * (box.lo + box.hi);
+      for (uint32_t i = 0; i < sys.size(); ++i) {  // inwards at up to 2 m/s, plus a random part
+        const Vec3 v = -3.0 * (sys.position(i) - c) + Vec3(u(rng), u(rng), u(rng));
+        sys.set_velocity(i, v);
+        p0 += sphere_mass(bed.radius[i], 2500) * v;
+      }
+      contacts = 0;
+      for (int s = 0; s < 600; ++s) contacts += sys.step(no_gravity()).pair_contacts;
+      p1 = Vec3::Zero();
+      for (uint32_t i = 0; i < sys.size(); ++i) p1 += sphere_mass(bed.radius[i], 2500) * sys.velocity(i);
+      hash = sys.state_hash();
+    });
+  };
+  Vec3 p0, p1, q0, q1;
+  uint64_t c1 = 0, c2 = 0, h1 = 0, h2 = 0;
+  run(1, p0, p1, c1, h1);
+  run(2, q0, q1, c2, h2);
+  ASSERT_GT(c1, 600u * 300u);  // in contact throughout: about 580 contacts a step
+  const double bound = 0.5 * unit * 1e-4 * double(c1) * std::sqrt(3.0);  // |dp| per contact-step
+  EXPECT_LT((p1 - p0).norm(), bound) << "unit " << unit << " N";
+  EXPECT_LT((q1 - q0).norm(), bound);
+  EXPECT_EQ(h1, h2);
+}
+
+// A contact's reaction beyond the range where the fixed-point sums are exact (2^52 units, 256
+// times the elastic force of an overlap of a whole radius) stops the run with the guard's
+// message rather than wrapping around: two spheres meeting at 10^7 m/s.
+TEST(DemGuards, AReactionBeyondTheFixedPointRangeStopsTheRun) {
+  Bed bed;
+  const double r = 0.0448;
+  bed.x = {0.0, 2 * r - 0.01 * r}, bed.y = {0.0, 0.0}, bed.z = {0.0, 0.0};
+  bed.radius = {r, r};
+  bed.material = {0, 0};
+  bed.densities = {2500};
+  DemSystem sys(empty_space(), ContactLaw{}, DemSettings{}, bed);
+  sys.set_velocity(0, Vec3(1e7, 0, 0));
+  sys.set_velocity(1, Vec3(-1e7, 0, 0));
+  try {
+    sys.step(no_gravity());
+    FAIL() << "a reaction of 1.4e7 N not caught";
+  } catch (const SimulationStopped& e) {
+    EXPECT_EQ(e.guard(), SimulationStopped::Guard::Force);
+    const std::string msg = e.what();
+    EXPECT_NE(msg.find("fixed-point"), std::string::npos) << msg;
+    EXPECT_NE(msg.find("t = 0 s"), std::string::npos) << msg;
+  }
 }
 
 // --- compaction of touching pairs (contact_batch.hpp) -----------------------------------

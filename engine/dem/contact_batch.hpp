@@ -12,6 +12,7 @@
 
 #include <cmath>
 #include <cstdint>
+#include <vector>
 
 #if defined(__AVX512F__) && defined(__AVX512VL__) && defined(__AVX512BW__)
 #include <immintrin.h>
@@ -49,9 +50,14 @@ struct PairBatchOut {
   double* __restrict tix;  // torque on i
   double* __restrict tiy;
   double* __restrict tiz;
-  double* __restrict tjx;  // torque on j
-  double* __restrict tjy;
-  double* __restrict tjz;
+  // the reaction on j (force -F, torque on j) in fixed-point units (to_units, below)
+  int64_t* __restrict r0;
+  int64_t* __restrict r1;
+  int64_t* __restrict r2;
+  int64_t* __restrict r3;
+  int64_t* __restrict r4;
+  int64_t* __restrict r5;
+  double* __restrict big;  // largest |component| of the reaction in units, before rounding
   double* __restrict h0;  // new history
   double* __restrict h1;
   double* __restrict h2;
@@ -134,13 +140,27 @@ struct PairBatchOut {
   return n;
 }
 
+// Reactions in fixed point. A contact's reaction on its second particle (force -F, torque on
+// j) is added to that particle's integer sums: 6 per particle, the force in units of
+// 1 / scale_f N and the torque in units of 1 / scale_t N m (powers of two). Integer sums do not
+// depend on the order of the additions, so any block on any thread may add to any particle
+// and the sums, and so the results, are the same for every thread count. Each value is
+// rounded to the nearest unit (half away from zero, so -x gives exactly -q(x)).
+inline constexpr double kReactionLimit = 4503599627370496.0;  // 2^52 units: exact, and
+// 2^11 such contacts on one particle still fit in 63 bits
+inline int64_t to_units(double x) {
+  x = x < kReactionLimit ? x : kReactionLimit;  // out of range (the run stops): no UB
+  x = x > -kReactionLimit ? x : -kReactionLimit;
+  return static_cast<int64_t>(x + std::copysign(0.5, x));
+}
+
 // k_n, c_n, k_t, c_t, mu: the law; while settling (kSettle, settle_zeta >= 0) c_n, c_t are
 // 2 zeta sqrt(k m*) instead. A template case: the masses, the division for m* and two square
 // roots are not computed in the maneuver.
 template <bool kTangential, bool kSettle>
 void linear_pair_batch(uint32_t count, const PairBatchIn& in, const PairBatchOut& out, double k_n,
                        double c_n_law, double k_t, double c_t_law, double mu, double dt,
-                       double settle_zeta) {
+                       double settle_zeta, double scale_f, double scale_t) {
   constexpr bool settling = kSettle;
   const double zeta2 = 2.0 * (settling ? settle_zeta : 0.0);
   const double inv_kt = kTangential ? 1.0 / k_t : 0.0;
@@ -214,7 +234,13 @@ void linear_pair_batch(uint32_t count, const PairBatchIn& in, const PairBatchOut
     }
     out.fx[k] = f0, out.fy[k] = f1, out.fz[k] = f2;
     out.tix[k] = tix, out.tiy[k] = tiy, out.tiz[k] = tiz;
-    out.tjx[k] = tjx, out.tjy[k] = tjy, out.tjz[k] = tjz;
+    const double q0 = -f0 * scale_f, q1 = -f1 * scale_f, q2 = -f2 * scale_f;
+    const double q3 = tjx * scale_t, q4 = tjy * scale_t, q5 = tjz * scale_t;
+    const auto larger = [](double a, double b) { return a > b ? a : b; };
+    out.big[k] = larger(larger(larger(std::fabs(q0), std::fabs(q1)), larger(std::fabs(q2), std::fabs(q3))),
+                        larger(std::fabs(q4), std::fabs(q5)));
+    out.r0[k] = to_units(q0), out.r1[k] = to_units(q1), out.r2[k] = to_units(q2);
+    out.r3[k] = to_units(q3), out.r4[k] = to_units(q4), out.r5[k] = to_units(q5);
     out.energy[k] = energy;
     out.damping[k] = damping;
   }
@@ -240,29 +266,41 @@ void linear_pair_batch(uint32_t count, const PairBatchIn& in, const PairBatchOut
   }
 }
 
-// Stores each contact's reaction on its second particle (force, torque: 6 values at slot
-// rev_slot[p] of pair_out) and, with friction, its new tangential history (3 at 3 p).
+// A reaction for a particle of another thread's chunk, added by that thread.
+struct CrossReaction {
+  uint32_t j;
+  int64_t q[6];
+};
+
+// Adds each contact's reaction (in units, from the kernel) to its second particle's
+// fixed-point sums (react, 6 per particle) or, when that particle is at or beyond `split`
+// (another chunk's), appends it to `far`; with friction, stores the new tangential history (3
+// at 3 p).
 template <bool kTangential>
-[[gnu::noinline]] void store_pair_results(uint32_t count, const uint32_t* __restrict cp,
-                                          const uint32_t* __restrict rev_slot,
-                                          const PairBatchOut& bo, double* __restrict pair_out,
+[[gnu::noinline]] void add_pair_reactions(uint32_t count, const uint32_t* __restrict cj,
+                                          const uint32_t* __restrict cp, const PairBatchOut& bo,
+                                          int64_t* __restrict react, uint32_t split,
+                                          std::vector<CrossReaction>& far,
                                           double* __restrict pair_hist) {
-  const double* __restrict bfx = bo.fx;
-  const double* __restrict bfy = bo.fy;
-  const double* __restrict bfz = bo.fz;
-  const double* __restrict btx = bo.tjx;
-  const double* __restrict bty = bo.tjy;
-  const double* __restrict btz = bo.tjz;
+  const int64_t* __restrict r0 = bo.r0;
+  const int64_t* __restrict r1 = bo.r1;
+  const int64_t* __restrict r2 = bo.r2;
+  const int64_t* __restrict r3 = bo.r3;
+  const int64_t* __restrict r4 = bo.r4;
+  const int64_t* __restrict r5 = bo.r5;
   const double* __restrict h0 = bo.h0;
   const double* __restrict h1 = bo.h1;
   const double* __restrict h2 = bo.h2;
   for (uint32_t k = 0; k < count; ++k) {
-    const uint32_t p = cp[k];
-    double* o = &pair_out[6 * size_t(rev_slot[p])];
-    o[0] = -bfx[k], o[1] = -bfy[k], o[2] = -bfz[k];
-    o[3] = btx[k], o[4] = bty[k], o[5] = btz[k];
+    const uint32_t j = cj[k];
+    if (j < split) [[likely]] {
+      int64_t* r = &react[6 * size_t(j)];
+      r[0] += r0[k], r[1] += r1[k], r[2] += r2[k], r[3] += r3[k], r[4] += r4[k], r[5] += r5[k];
+    } else {
+      far.push_back({j, {r0[k], r1[k], r2[k], r3[k], r4[k], r5[k]}});
+    }
     if constexpr (kTangential) {
-      double* h = &pair_hist[3 * size_t(p)];
+      double* h = &pair_hist[3 * size_t(cp[k])];
       h[0] = h0[k], h[1] = h1[k], h[2] = h2[k];
     }
   }

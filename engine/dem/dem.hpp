@@ -76,7 +76,7 @@ struct DemSettings {
 // the quantity.
 class SimulationStopped : public Error {
  public:
-  enum class Guard { NonFinite, Overlap, Energy };
+  enum class Guard { NonFinite, Overlap, Energy, Force };
   SimulationStopped(Guard guard, const std::string& where, const std::string& what, const std::string& allowed)
       : Error(where, what, allowed), guard_(guard) {}
   Guard guard() const { return guard_; }

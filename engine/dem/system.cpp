@@ -42,7 +42,8 @@ struct Chunks {
                                       // pairs from earlier chunks' blocks (see DemSystem::sweep)
   std::vector<uint32_t> forced_early;  // per chunk: its blocks forced_early[c] .. first[c + 1] - 1
                                       // may have pairs into later chunks' blocks
-  std::vector<double> seconds;       // time of each chunk's timed part since the last split
+  std::vector<uint32_t> of_block;     // the chunk of each block
+  std::vector<double> seconds;       // time of each chunk's work since the last split
   std::vector<double> model;         // the cost model of each block at the last split
 
   int count() const { return static_cast<int>(first.size()) - 1; }
@@ -85,6 +86,9 @@ struct Chunks {
     seconds.assign(n_chunks, 0.0);
     moved_late.assign(first.begin(), first.end() - 1);
     forced_early.assign(first.begin() + 1, first.end());
+    of_block.resize(nb);
+    for (uint32_t k = 0; k < n_chunks; ++k)
+      for (uint32_t b = first[k]; b < first[k + 1]; ++b) of_block[b] = k;
   }
 };
 
@@ -151,6 +155,7 @@ struct ForceSums {
   double elastic = 0.0;
   double damping = 0.0, friction = 0.0;  // J taken out of the relative motion this step
   double max_ov = 0.0, max_ov_frac = 0.0;
+  double max_reaction = 0.0;  // largest |reaction component| in fixed-point units
   uint32_t max_ov_id = kNone;
   uint32_t pair_contacts = 0, wall_contacts = 0;
 };
@@ -161,12 +166,14 @@ struct ForceSums {
 struct BatchScratch {
   std::vector<uint32_t> ci, cj, cp, sep;
   std::vector<double> g[5];  // geometry of each contact: x_i - x_j, r_i, r_j
-  std::vector<double> f[17];
+  std::vector<double> f[15];
+  std::vector<int64_t> r[6];  // each contact's reaction in fixed-point units
   void reserve(size_t n) {
     if (ci.size() >= n) return;
     ci.resize(n), cj.resize(n), cp.resize(n), sep.resize(n);
     for (auto& v : g) v.resize(n);
     for (auto& v : f) v.resize(n);
+    for (auto& v : r) v.resize(n);
   }
 };
 
@@ -259,15 +266,22 @@ struct DemSystem::Impl {
   // loops over a block's pairs
   std::vector<uint8_t> pair_owner;
   std::vector<double> pair_hist, pair_roll;  // 3 per pair each
-  // 6 per pair, force and torque on j, stored in the reverse lists' order (slot rev_slot[p]):
-  // the integration pass reads each particle's reactions contiguously.
-  std::vector<double> pair_out;
+  // Each particle's sums of the reactions of the pairs where it is the second particle (force
+  // and torque: 6 per particle), in fixed point (contact_batch.hpp, to_units): the force in
+  // units of react_unit_f N, the torque in react_unit_t N m. Integer sums do not depend on the
+  // order of the additions, so a block adds its pairs' reactions straight to the partners'
+  // sums (no per-pair reaction storage, no reverse lists) and the results stay the same for
+  // any thread count. Zero between steps: the move part reads and clears them.
+  std::vector<int64_t> react;
+  double react_scale_f = 1.0, react_scale_t = 1.0, react_unit_f = 1.0, react_unit_t = 1.0;
+  // per chunk: reactions for particles of later chunks (another thread's), from its last
+  // blocks; added by the receiving chunk before it moves its first blocks
+  std::vector<std::vector<detail::CrossReaction>> cross;
   uint32_t max_listed = 0;  // longest pair list of one particle
-  // 0: apart, and pair_out and history are zero. One byte: the loops that store it take restrict
+  // 0: apart, and the history is zero. One byte: the loops that store it take restrict
   // pointers (a char store may alias anything, and made the compiler reload every array pointer
   // of the inlined force loop).
   std::vector<uint8_t> pair_touch;
-  std::vector<uint32_t> rev_begin, rev_slot;
   std::vector<uint32_t> wall_begin, wall_elem;
   std::vector<double> wall_hist, wall_roll;  // 3 per wall candidate each
 
@@ -311,17 +325,19 @@ struct DemSystem::Impl {
     const auto add = [&b](const auto& v) { b += v.capacity() * sizeof(v[0]); };
     for (const auto* v : {&px, &py, &pz, &vx, &vy, &vz, &wx, &wy, &wz, &fx, &fy, &fz, &tx, &ty, &tz, &rad,
                           &mass, &bx, &by, &bz, &pair_hist,
-                          &pair_roll, &pair_out, &wall_hist, &wall_roll, &densities})
+                          &pair_roll, &wall_hist, &wall_roll, &densities})
       add(*v);
-    for (const auto* v : {&id, &material, &index_of_id, &pair_begin, &pair_j, &rev_begin,
-                          &rev_slot, &wall_begin, &wall_elem, &cell_start, &global_elems, &elem_cell_begin,
-                          &elem_cell_list})
+    for (const auto* v : {&id, &material, &index_of_id, &pair_begin, &pair_j, &wall_begin,
+                          &wall_elem, &cell_start, &global_elems, &elem_cell_begin, &elem_cell_list})
       add(*v);
+    add(react);
+    for (const auto& c : cross) add(c);
     add(pair_touch), add(pair_owner), add(fsums), add(msums);
     for (const BatchScratch& sc : batch) {
       add(sc.ci), add(sc.cj), add(sc.cp), add(sc.sep);
       for (const auto& g : sc.g) add(g);
       for (const auto& f : sc.f) add(f);
+      for (const auto& r : sc.r) add(r);
     }
     b += move_scratch.size() * sizeof(MoveScratch);
     return b;
@@ -397,8 +413,10 @@ struct DemSystem::Impl {
   // Sort particles by cell, rebuild pair and wall lists, carry contact history over.
   void rebuild() {
     const size_t ncells = static_cast<size_t>(nc[0]) * nc[1] * nc[2];
-    if (chunks.first.empty() || chunks.first.back() != n_blocks())  // first rebuild
+    if (chunks.first.empty() || chunks.first.back() != n_blocks()) {  // first rebuild
       chunks.split(std::vector<double>(n_blocks(), 1.0));
+      cross.resize(chunks.count());
+    }
     // 1. counting sort by cell (stable, so the order is a pure function of the state)
     std::vector<uint32_t> cell_of_old(n);
     for_particles([&](uint32_t p) { cell_of_old[p] = static_cast<uint32_t>(cell_of(p)); });
@@ -534,24 +552,14 @@ struct DemSystem::Impl {
     pair_j.swap(new_j);
     pair_hist.swap(new_hist);
     pair_roll.swap(new_roll);
-    // The list grows by a few pairs at most rebuilds (a bed settling, a cargo pressed forward):
-    // room for 1/32 more (about 40 such rebuilds), or each would get fresh pages from the system.
-    if (pair_out.capacity() < 6 * size_t(npairs)) pair_out.reserve(6 * (size_t(npairs) + npairs / 32));
-    pair_out.assign(6 * size_t(npairs), 0.0);
     pair_touch.assign(npairs, 1);  // "may hold history": cleared on the first step apart
     wall_begin.swap(new_wbegin);
     wall_elem.swap(new_welem);
     wall_hist.swap(new_whist);
     wall_roll.swap(new_wroll);
-    // 4. reverse lists: for each j, the pairs where it is the second particle, in pair order;
-    // rev_slot[p] is pair p's place in them (and in pair_out)
-    rev_begin.assign(n + 1, 0);
-    for (uint32_t p = 0; p < npairs; ++p) ++rev_begin[pair_j[p] + 1];
-    for (uint32_t i = 0; i < n; ++i) rev_begin[i + 1] += rev_begin[i];
-    rev_slot.resize(npairs);
-    std::vector<uint32_t> rfill(rev_begin.begin(), rev_begin.end() - 1);
-    for (uint32_t i = 0; i < n; ++i)
-      for (uint32_t p = pair_begin[i]; p < pair_begin[i + 1]; ++p) rev_slot[p] = rfill[pair_j[p]]++;
+    // 4. reaction sums (zero between steps; the scale may change with r_max)
+    react.assign(6 * size_t(n), 0);
+    set_reaction_scale();
     // 5. remember where particles were
     bx.resize(n), by.resize(n), bz.resize(n);
     for_particles([&](uint32_t i) { bx[i] = px[i], by[i] = py[i], bz[i] = pz[i]; });
@@ -577,6 +585,7 @@ struct DemSystem::Impl {
       reach[bi] = std::max(reach[bi], listed ? pair_j[pair_begin[i + 1] - 1] / kBlockSize : bi);
     }
     chunks.split(std::move(model));
+    cross.resize(chunks.count());
     uint32_t reached = 0;  // 1 + the highest block reached from the chunks before c
     for (int c = 0; c < chunks.count(); ++c) {
       const uint32_t b0 = chunks.first[c], b1 = chunks.first[c + 1];
@@ -587,6 +596,25 @@ struct DemSystem::Impl {
       chunks.forced_early[c] = early;
       for (uint32_t b = b0; b < b1; ++b) reached = std::max(reached, reach[b] + 1);
     }
+  }
+
+  // The fixed-point units of the reaction sums (powers of two): the elastic force of a contact
+  // overlapping by a whole r_max (the overlap guard stops runs at a fraction of that) is 2^44
+  // units, so a value reaches the exact range 2^52 only at 256 times that force; resolution on
+  // the paper's bed 3e-10 N (a sphere weighs 9 N).
+  void set_reaction_scale() {
+    const detail::LawParams lp = params();
+    double f_ref = 0.0;
+    if (law.model == NormalModel::Linear) {
+      f_ref = std::max(lp.k_n, lp.k_t) * r_max;
+    } else {  // Hertz at overlap r_max: 4/3 E* sqrt(R* d) d, wall (R* = r) the larger
+      f_ref = 4.0 / 3.0 * std::max(lp.e_star_pair, lp.e_star_wall) * r_max * r_max;
+    }
+    f_ref = std::max(f_ref, 1e-300);
+    const double t_ref = std::max(f_ref * r_max, 1e-300);
+    const int ef = std::ilogb(f_ref) + 1, et = std::ilogb(t_ref) + 1;  // 2^e > ref
+    react_scale_f = std::ldexp(1.0, 44 - ef), react_unit_f = std::ldexp(1.0, ef - 44);
+    react_scale_t = std::ldexp(1.0, 44 - et), react_unit_t = std::ldexp(1.0, et - 44);
   }
 
   void permute_particles(const std::vector<uint32_t>& old_of_new) {
@@ -628,7 +656,8 @@ struct DemSystem::Impl {
 
   // ---------------------------------------------------------------------------------------
   // Force part of block b: contact forces at x_n (velocities v_{n-1/2}), each pair once, by
-  // its owner (the pair's first particle); the reaction on the other particle to pair_out.
+  // its owner (the pair's first particle); the reaction on the other particle to its
+  // fixed-point sums (react) or, in another chunk, to this chunk's cross list.
   template <NormalModel kModel, bool kTangential, bool kRolling>
   void force_block(uint32_t b, const detail::LawParams& lp) {
     // Raw restrict pointers, shadowing the members: with the vectors the compiler reloads
@@ -651,8 +680,7 @@ struct DemSystem::Impl {
     const uint32_t* __restrict wall_elem = this->wall_elem.data();
     const uint32_t* __restrict id = this->id.data();
     uint8_t* __restrict pair_touch = this->pair_touch.data();
-    const uint32_t* __restrict rev_slot = this->rev_slot.data();
-    double* __restrict pair_out = this->pair_out.data();
+    int64_t* __restrict react = this->react.data();
     double* __restrict pair_hist = this->pair_hist.data();
     double* __restrict pair_roll = this->pair_roll.data();
     double* __restrict wall_hist = this->wall_hist.data();
@@ -666,6 +694,11 @@ struct DemSystem::Impl {
     const WallElement* __restrict elements = tank.elements.data();
     ForceSums s;
     const uint32_t begin = b * kBlockSize, end = std::min(n, (b + 1) * kBlockSize);
+    // particles at or beyond `split` belong to later chunks: their reactions go to `far`
+    const uint32_t chunk = chunks.of_block[b];
+    const uint32_t split = std::min(n, chunks.first[chunk + 1] * kBlockSize);
+    std::vector<detail::CrossReaction>& far = cross[chunk];
+    const double sf = react_scale_f, st = react_scale_t;
     constexpr bool kBatch = kModel == NormalModel::Linear && !kRolling;
     uint32_t n_batch = 0;
     BatchScratch& sc = batch.local();
@@ -680,36 +713,33 @@ struct DemSystem::Impl {
                                          pair_touch, sc.ci.data(), sc.cj.data(), sc.cp.data(),
                                          sc.g[0].data(), sc.g[1].data(), sc.g[2].data(), sc.g[3].data(),
                                          sc.g[4].data(), sc.sep.data(), n_sep);
-      for (uint32_t q = 0; q < n_sep; ++q) {
-        const uint32_t p = sc.sep[q];
-        double* o = &pair_out[6 * size_t(rev_slot[p])];
-        o[0] = o[1] = o[2] = o[3] = o[4] = o[5] = 0.0;
-        if constexpr (kTangential) {
-          double* h = &pair_hist[3 * size_t(p)];
+      if constexpr (kTangential)
+        for (uint32_t q = 0; q < n_sep; ++q) {
+          double* h = &pair_hist[3 * size_t(sc.sep[q])];
           h[0] = h[1] = h[2] = 0.0;
         }
-      }
       // 2. all of them at once, branch-free (vectorised)
       const detail::PairBatchIn bi{sc.ci.data(),   sc.cj.data(),   sc.cp.data(),   sc.g[0].data(),
                                    sc.g[1].data(),  sc.g[2].data(), sc.g[3].data(), sc.g[4].data(),
                                    vx,              vy,             vz,             wx,
                                    wy,              wz,             mass,           pair_hist};
       bo = {sc.f[0].data(),  sc.f[1].data(),  sc.f[2].data(),  sc.f[3].data(),  sc.f[4].data(),
-            sc.f[5].data(),  sc.f[6].data(),  sc.f[7].data(),  sc.f[8].data(),  sc.f[9].data(),
-            sc.f[10].data(), sc.f[11].data(), sc.f[12].data(), sc.f[13].data(), sc.f[14].data(),
-            sc.f[15].data(), sc.f[16].data()};
+            sc.f[5].data(),  sc.r[0].data(),  sc.r[1].data(),  sc.r[2].data(),  sc.r[3].data(),
+            sc.r[4].data(),  sc.r[5].data(),  sc.f[6].data(),  sc.f[7].data(),  sc.f[8].data(),
+            sc.f[9].data(),  sc.f[10].data(), sc.f[11].data(), sc.f[12].data(), sc.f[13].data(),
+            sc.f[14].data()};
       if (lp.settle_zeta >= 0.0)
         detail::linear_pair_batch<kTangential, true>(n_batch, bi, bo, lp.k_n, lp.c_n, lp.k_t,
-                                                     lp.c_t, lp.mu, lp.dt, lp.settle_zeta);
+                                                     lp.c_t, lp.mu, lp.dt, lp.settle_zeta, sf, st);
       else
         detail::linear_pair_batch<kTangential, false>(n_batch, bi, bo, lp.k_n, lp.c_n, lp.k_t,
-                                                      lp.c_t, lp.mu, lp.dt, lp.settle_zeta);
-      // 3. add up each particle's contacts in list order (one flat loop), store reactions
-      // and history
+                                                      lp.c_t, lp.mu, lp.dt, lp.settle_zeta, sf, st);
+      // 3. add up each particle's contacts in list order (one flat loop), add the reactions
+      // to the partners' sums, store the history
       for (uint32_t i = begin; i < end; ++i) fx[i] = fy[i] = fz[i] = tx[i] = ty[i] = tz[i] = 0.0;
       detail::add_pair_forces(n_batch, sc.ci.data(), bo, fx, fy, fz, tx, ty, tz);
-      detail::store_pair_results<kTangential>(n_batch, sc.cp.data(), rev_slot, bo, pair_out,
-                                              pair_hist);
+      detail::add_pair_reactions<kTangential>(n_batch, sc.cj.data(), sc.cp.data(), bo, react,
+                                              split, far, pair_hist);
       // 4. the block's energy terms and largest overlaps: loops without a carried dependency
       // through memory (lanes of fixed partial sums, added in lane order)
       s.elastic += detail::lane_sum(bo.energy, n_batch);
@@ -717,6 +747,7 @@ struct DemSystem::Impl {
       if constexpr (kTangential) s.friction += detail::lane_sum(bo.friction, n_batch);
       s.max_ov = detail::lane_max(bo.overlap, n_batch);
       s.max_ov_frac = detail::lane_max(bo.frac, n_batch);
+      s.max_reaction = detail::lane_max(bo.big, n_batch);
       // which particle: looked up only when the guard will name it
       if (s.max_ov_frac > settings.guards.max_overlap_fraction)
         for (uint32_t k = 0; k < n_batch; ++k)
@@ -740,10 +771,8 @@ struct DemSystem::Impl {
         const double rs = ri + rad[j];
         const double d2 = dx * dx + dy * dy + dz * dz;
         if (d2 >= rs * rs) {
-          if (pair_touch[p]) {  // just separated: no reaction, no history
+          if (pair_touch[p]) {  // just separated: no history
             pair_touch[p] = 0;
-            double* out = &pair_out[6 * size_t(rev_slot[p])];
-            out[0] = out[1] = out[2] = out[3] = out[4] = out[5] = 0.0;
             if constexpr (kTangential) {
               double* h = &pair_hist[3 * size_t(p)];
               h[0] = h[1] = h[2] = 0.0;
@@ -756,7 +785,6 @@ struct DemSystem::Impl {
           continue;
         }
         pair_touch[p] = 1;
-        double* out = &pair_out[6 * size_t(rev_slot[p])];
         const double d = std::sqrt(d2);
         const double inv_d = d > 0.0 ? 1.0 / d : 0.0;
         const double nrm[3] = {d > 0.0 ? dx * inv_d : 0.0, d > 0.0 ? dy * inv_d : 0.0,
@@ -805,8 +833,16 @@ struct DemSystem::Impl {
           tjx -= tr[0], tjy -= tr[1], tjz -= tr[2];
         }
         fxi += ffx, fyi += ffy, fzi += ffz;
-        out[0] = -ffx, out[1] = -ffy, out[2] = -ffz;
-        out[3] = tjx, out[4] = tjy, out[5] = tjz;
+        const double v[6] = {-ffx * sf, -ffy * sf, -ffz * sf, tjx * st, tjy * st, tjz * st};
+        for (double x : v) s.max_reaction = std::max(s.max_reaction, std::abs(x));
+        if (j < split) {
+          int64_t* r = &react[6 * size_t(j)];
+          for (int d6 = 0; d6 < 6; ++d6) r[d6] += detail::to_units(v[d6]);
+        } else {
+          detail::CrossReaction c{j, {}};
+          for (int d6 = 0; d6 < 6; ++d6) c.q[d6] = detail::to_units(v[d6]);
+          far.push_back(c);
+        }
       }
       // walls
       const uint32_t wb = wall_begin[i], we = wall_begin[i + 1];
@@ -944,17 +980,15 @@ struct DemSystem::Impl {
     const double* __restrict bz = this->bz.data();
     const double* __restrict mass = this->mass.data();
     const double* __restrict rad = this->rad.data();
-    const uint32_t* __restrict rev_begin = this->rev_begin.data();
-    const double* __restrict pair_out = this->pair_out.data();
+    int64_t* __restrict react = this->react.data();
+    const double uf = react_unit_f, ut = react_unit_t;
     const uint32_t begin = b * kBlockSize, end = std::min(n, (b + 1) * kBlockSize);
-    // (1) reactions, in each particle's reverse-list order
+    // (1) the reactions from the pairs where the particle is second, cleared for the next step
     for (uint32_t j = begin; j < end; ++j) {
-      double Fx = fx[j], Fy = fy[j], Fz = fz[j], Tx = tx[j], Ty = ty[j], Tz = tz[j];
-      for (uint32_t k = rev_begin[j]; k < rev_begin[j + 1]; ++k) {
-        const double* o = &pair_out[6 * size_t(k)];
-        Fx += o[0], Fy += o[1], Fz += o[2], Tx += o[3], Ty += o[4], Tz += o[5];
-      }
-      fx[j] = Fx, fy[j] = Fy, fz[j] = Fz, tx[j] = Tx, ty[j] = Ty, tz[j] = Tz;
+      int64_t* r = &react[6 * size_t(j)];
+      fx[j] += double(r[0]) * uf, fy[j] += double(r[1]) * uf, fz[j] += double(r[2]) * uf;
+      tx[j] += double(r[3]) * ut, ty[j] += double(r[4]) * ut, tz[j] += double(r[5]) * ut;
+      r[0] = r[1] = r[2] = r[3] = r[4] = r[5] = 0;
     }
     // (2) integration; per-particle terms of the sums to scratch (their order stays fixed)
     MoveScratch& ms = move_scratch.local();
@@ -1083,8 +1117,17 @@ struct DemSystem::Impl {
       const uint32_t b0 = chunks.first[c], b1 = chunks.first[c + 1];
       const uint32_t late = chunks.moved_late[c], early = chunks.forced_early[c];
       const auto t0 = clock::now();
-      for (uint32_t b = early; b < b1; ++b) force(b);
+      cross[c].clear();
+      for (uint32_t b = early; b < b1; ++b) force(b);  // the only blocks that add to cross[c]
       early_done[c].store(true, std::memory_order_release);
+      // the earlier chunks' reactions for this chunk's particles (all in blocks before late)
+      const auto absorb = [&] {
+        const uint32_t lo = b0 * kBlockSize, hi = std::min(n, b1 * kBlockSize);
+        for (int k = 0; k < c; ++k)
+          for (const detail::CrossReaction& e : cross[k])
+            if (e.j >= lo && e.j < hi)
+              for (int d = 0; d < 6; ++d) react[6 * size_t(e.j) + d] += e.q[d];
+      };
       uint32_t next_late = b0;  // the next of the blocks b0 .. late - 1 to move
       int ready = 0;            // early_done seen for the chunks before this one
       const auto earlier_ready = [&] {
@@ -1094,8 +1137,10 @@ struct DemSystem::Impl {
       for (uint32_t b = b0; b < early; ++b) {
         force(b);
         if (b >= late) move(b);
-        else if (next_late < late && earlier_ready())
+        else if (next_late < late && earlier_ready()) {
+          if (next_late == b0) absorb();
           for (; next_late <= b; ++next_late) move(next_late);
+        }
       }
       // late blocks not yet moved, among them any early ones: wait for the earlier chunks
       double waited = 0.0;
@@ -1109,6 +1154,7 @@ struct DemSystem::Impl {
           }
         waited = std::chrono::duration<double>(clock::now() - w0).count();
       }
+      if (next_late == b0 && late > b0) absorb();
       for (; next_late < late; ++next_late) move(next_late);
       for (uint32_t b = std::max(early, late); b < b1; ++b) move(b);
       // the cut balances each chunk's work, without the time spent waiting (or running a
@@ -1164,8 +1210,9 @@ struct DemSystem::Impl {
     out.time = t;
     double wf[3] = {0, 0, 0}, wt[3] = {0, 0, 0};
     uint32_t ov_id = kNone;
-    double damping = 0.0, friction = 0.0;
+    double damping = 0.0, friction = 0.0, max_reaction = 0.0;
     for (const ForceSums& s : fsums) {
+      max_reaction = std::max(max_reaction, s.max_reaction);
       for (int d = 0; d < 3; ++d) wf[d] += s.wf[d], wt[d] += s.wt[d];
       out.elastic_energy += s.elastic;
       damping += s.damping, friction += s.friction;
@@ -1214,11 +1261,12 @@ struct DemSystem::Impl {
     t += settings.dt;
     ++step_count;
     if (skin <= 0.0 || max_disp2 > 0.25 * skin * skin) need_rebuild = true;
-    check_guards(out, bad, ov_id, t_now);
+    check_guards(out, bad, ov_id, max_reaction, t_now);
     return out;
   }
 
-  void check_guards(const StepOutput& out, uint32_t bad, uint32_t ov_id, double t_now) {
+  void check_guards(const StepOutput& out, uint32_t bad, uint32_t ov_id, double max_reaction,
+                    double t_now) {
     const Guards& g = settings.guards;
     if (bad != kNone) {
       const uint32_t i = bad;
@@ -1229,6 +1277,16 @@ struct DemSystem::Impl {
                               "t = " + fmt(t_now) + " s, particle " + std::to_string(id[i]),
                               "non-finite " + what + " (NaN or infinity) after the step",
                               "finite values; check the input state, dt and the contact law");
+    }
+    if (!(max_reaction <= detail::kReactionLimit)) {
+      throw SimulationStopped(
+          SimulationStopped::Guard::Force, "t = " + fmt(t_now) + " s, whole bed",
+          "a contact's reaction beyond the range of the fixed-point reaction sums (" +
+              fmt(detail::kReactionLimit * react_unit_f) + " N, " +
+              fmt(detail::kReactionLimit * react_unit_t) + " N m)",
+          "contact forces below that (256 times the elastic force of an overlap of a whole "
+          "radius): such forces come only from a run that has gone unstable; lower dt or check "
+          "the input state");
     }
     if (out.max_overlap_fraction > g.max_overlap_fraction) {
       throw SimulationStopped(
