@@ -601,7 +601,7 @@ struct DemSystem::Impl {
   // The fixed-point units of the reaction sums (powers of two): the elastic force of a contact
   // overlapping by a whole r_max (the overlap guard stops runs at a fraction of that) is 2^44
   // units, so a value reaches the exact range 2^52 only at 256 times that force; resolution on
-  // the paper's bed 3e-10 N (a sphere weighs 9 N).
+  // the paper's bed 2^-31 N = 4.7e-10 N (a sphere weighs 9 N).
   void set_reaction_scale() {
     const detail::LawParams lp = params();
     double f_ref = 0.0;
