@@ -209,15 +209,16 @@ Tank closed_box(double half) {
 
 // Largest |E(t) - E(0)| / E(0) with E = KE + elastic + M g (cog_z - floor), over `steps` steps.
 // Spheres bounce vertically on the floor (and, in one column, on each other) without lateral
-// motion: regular, not chaotic, so runs at different dt stay comparable.
-double energy_drift(double dt, int steps) {
+// motion: regular, not chaotic, so runs at different dt stay comparable. `shift` lifts the
+// spheres of row i by (i + 1) shift.
+double energy_drift(double dt, int steps, double shift) {
   const Tank tank = closed_box(0.3);
   Bed bed;
   for (int i = 0; i < 3; ++i)
     for (int j = 0; j < 3; ++j) {
       bed.x.push_back(-0.2 + 0.2 * i);
       bed.y.push_back(-0.2 + 0.2 * j);
-      bed.z.push_back(-0.2 + 0.05 * (3 * i + j) / 8.0);
+      bed.z.push_back(-0.2 + 0.05 * (3 * i + j) / 8.0 + shift * (i + 1));
       bed.radius.push_back(0.05);
       bed.material.push_back(0);
     }
@@ -249,14 +250,23 @@ double energy_drift(double dt, int steps) {
 // Velocity Verlet is second order: without damping and friction the energy error stays
 // bounded (no drift) and shrinks as dt^2. The error at one dt also depends on where the steps
 // fall relative to contact onsets (measured ratios per halving: 3.2, 4.7, 4.3), so the order
-// is taken over an 8x refinement: dt = 1e-4 s vs 1.25e-5 s (measured: 2.0).
+// is taken over an 8x refinement: dt = 1e-4 s vs 1.25e-5 s. Even so one start gives an order
+// anywhere between 1.7 and 2.4 (measured for six starts 1 mm apart, with double and with
+// fixed-point force sums alike; a change in the last bits moves it as much), so the order is
+// the mean over six starts (row i lifted by (i + 1) x 0, 1, .. 5 mm): 2.04 (double sums 2.10).
 TEST(DemConservation, EnergyIsConservedToSecondOrderWithoutDissipation) {
-  const double drift = energy_drift(1e-4, 100000);          // 10 s
-  const double drift_fine = energy_drift(1.25e-5, 800000);  // the same 10 s
+  double log_ratio = 0.0, worst = 0.0;
+  const double shifts[] = {0.0, 1e-3, 2e-3, 3e-3, 4e-3, 5e-3};
+  for (double shift : shifts) {
+    const double drift = energy_drift(1e-4, 100000, shift);          // 10 s
+    const double drift_fine = energy_drift(1.25e-5, 800000, shift);  // the same 10 s
+    log_ratio += std::log2(drift / drift_fine);
+    worst = std::max(worst, drift);
+  }
   // Bound: (omega dt)^2 ~ (1240 * 1e-4)^2 = 1.5e-2 of the contact energy, itself a part of E.
-  EXPECT_LT(drift, 5e-3);
-  const double order = std::log2(drift / drift_fine) / 3.0;
-  EXPECT_GT(order, 1.8) << "drift " << drift << " -> " << drift_fine;
+  EXPECT_LT(worst, 5e-3);
+  const double order = log_ratio / std::size(shifts) / 3.0;
+  EXPECT_GT(order, 1.8);
   EXPECT_LT(order, 2.2);
 }
 
@@ -444,9 +454,10 @@ TEST(DemDeterminism, StateHashIsTheSameWhenStepsRunInArenasOfOtherSizes) {
   EXPECT_EQ(sys->state_hash(), h1);
 }
 
-// Pair forces alone keep the total momentum: each pair's reaction is its force negated and
-// rounded to the fixed-point unit of the reaction sums (DemSystem::Impl::react), so the
-// momentum may move by at most half a unit per contact and step. A cloud of 1500 spheres
+// Pair forces alone keep the total momentum: each pair's force is rounded to the fixed-point
+// unit of the force sums (DemSystem::Impl::force_q) and added to one particle and subtracted
+// from the other, so they cancel exactly; the bound allows half a unit per contact and step
+// (more than the integration's double rounding needs). A cloud of 1500 spheres
 // (six blocks, so two threads split them into two chunks and the reactions between the chunks
 // go through the cross lists) thrown together in empty space without gravity: the momentum
 // after 600 steps stays within that bound on one thread and on two, with the same bits. The
@@ -494,7 +505,7 @@ TEST(DemConservation, PairForcesKeepTheMomentumToTheFixedPointUnitOnOneAndTwoThr
   EXPECT_EQ(h1, h2);
 }
 
-// A contact's reaction beyond the range where the fixed-point sums are exact (2^52 units, 256
+// A contact's reaction beyond the range where the fixed-point sums are exact (2^51 units, 128
 // times the elastic force of an overlap of a whole radius) stops the run with the guard's
 // message rather than wrapping around: two spheres meeting at 10^7 m/s.
 TEST(DemGuards, AReactionBeyondTheFixedPointRangeStopsTheRun) {

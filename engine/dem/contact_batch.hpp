@@ -5,11 +5,12 @@
 // pair touches. Here the touching pairs of a block are first gathered into a compact list
 // (i, j, pair index); this loop then computes them all without a branch that depends on the
 // data, so the compiler vectorises it (AVX2 / AVX-512 gathers on a native build); the results
-// go to contiguous arrays that the caller adds up in a fixed order. Same equations as
+// go to contiguous arrays (forces in fixed-point units) that the caller adds to the particles. Same equations as
 // contact.hpp: normal F = max(0, k d - c v_n); tangential spring with history rotated into
 // the tangent plane (length kept) and a Coulomb cap.
 #pragma once
 
+#include <bit>
 #include <cmath>
 #include <cstdint>
 #include <vector>
@@ -43,21 +44,17 @@ struct PairBatchIn {
 };
 
 struct PairBatchOut {
-  // per contact k, contiguous
-  double* __restrict fx;  // force on i
-  double* __restrict fy;
-  double* __restrict fz;
-  double* __restrict tix;  // torque on i
-  double* __restrict tiy;
-  double* __restrict tiz;
-  // the reaction on j (force -F, torque on j) in fixed-point units (to_units, below)
-  int64_t* __restrict r0;
-  int64_t* __restrict r1;
-  int64_t* __restrict r2;
-  int64_t* __restrict r3;
-  int64_t* __restrict r4;
-  int64_t* __restrict r5;
-  double* __restrict big;  // largest |component| of the reaction in units, before rounding
+  // per contact k, contiguous, in the fixed-point units of the force sums (to_units, below):
+  int64_t* __restrict f0;  // force on i (on j: its negative)
+  int64_t* __restrict f1;
+  int64_t* __restrict f2;
+  int64_t* __restrict ti0;  // torque on i
+  int64_t* __restrict ti1;
+  int64_t* __restrict ti2;
+  int64_t* __restrict tj0;  // torque on j
+  int64_t* __restrict tj1;
+  int64_t* __restrict tj2;
+  double* __restrict fn;  // the normal force (N), for the range guard (kReactionLimit)
   double* __restrict h0;  // new history
   double* __restrict h1;
   double* __restrict h2;
@@ -140,18 +137,21 @@ struct PairBatchOut {
   return n;
 }
 
-// Reactions in fixed point. A contact's reaction on its second particle (force -F, torque on
-// j) is added to that particle's integer sums: 6 per particle, the force in units of
-// 1 / scale_f N and the torque in units of 1 / scale_t N m (powers of two). Integer sums do not
-// depend on the order of the additions, so any block on any thread may add to any particle
-// and the sums, and so the results, are the same for every thread count. Each value is
-// rounded to the nearest unit (half away from zero, so -x gives exactly -q(x)).
-inline constexpr double kReactionLimit = 4503599627370496.0;  // 2^52 units: exact, and
-// 2^11 such contacts on one particle still fit in 63 bits
+// Force sums in fixed point. A contact's force and torques are added to its particles' integer
+// sums: 6 per particle, the force in units of 1 / scale_f N and the torque in units of
+// 1 / scale_t N m (powers of two). Integer sums do not depend on the order of the additions,
+// so any block on any thread may add to any particle, and the sums, and so the results, are
+// the same for every thread count; a pair's force and reaction cancel exactly. Each value is
+// rounded to the nearest unit (to_units).
+inline constexpr double kReactionLimit = 2251799813685248.0;  // 2^51 units, where to_units is
+// exact; 2^12 such values on one particle still fit in 63 bits
+// x rounded to the nearest integer (ties to even, so -x gives exactly -q(x)) for |x| < 2^51:
+// x + 1.5 2^52 lies in [2^52, 2^53), whose doubles are the integers, and its bits less those of
+// 1.5 2^52 are that integer. Two operations, vectorised, and no undefined behaviour out of range
+// (a wrong value, which the range guard stops).
 inline int64_t to_units(double x) {
-  x = x < kReactionLimit ? x : kReactionLimit;  // out of range (the run stops): no UB
-  x = x > -kReactionLimit ? x : -kReactionLimit;
-  return static_cast<int64_t>(x + std::copysign(0.5, x));
+  constexpr double kMagic = 6755399441055744.0;  // 1.5 2^52
+  return std::bit_cast<int64_t>(x + kMagic) - std::bit_cast<int64_t>(kMagic);
 }
 
 // k_n, c_n, k_t, c_t, mu: the law; while settling (kSettle, settle_zeta >= 0) c_n, c_t are
@@ -232,37 +232,15 @@ void linear_pair_batch(uint32_t count, const PairBatchIn& in, const PairBatchOut
       tix = -ai * c0, tiy = -ai * c1, tiz = -ai * c2;
       tjx = -aj * c0, tjy = -aj * c1, tjz = -aj * c2;
     }
-    out.fx[k] = f0, out.fy[k] = f1, out.fz[k] = f2;
-    out.tix[k] = tix, out.tiy[k] = tiy, out.tiz[k] = tiz;
-    const double q0 = -f0 * scale_f, q1 = -f1 * scale_f, q2 = -f2 * scale_f;
-    const double q3 = tjx * scale_t, q4 = tjy * scale_t, q5 = tjz * scale_t;
-    const auto larger = [](double a, double b) { return a > b ? a : b; };
-    out.big[k] = larger(larger(larger(std::fabs(q0), std::fabs(q1)), larger(std::fabs(q2), std::fabs(q3))),
-                        larger(std::fabs(q4), std::fabs(q5)));
-    out.r0[k] = to_units(q0), out.r1[k] = to_units(q1), out.r2[k] = to_units(q2);
-    out.r3[k] = to_units(q3), out.r4[k] = to_units(q4), out.r5[k] = to_units(q5);
+    const double q0 = f0 * scale_f, q1 = f1 * scale_f, q2 = f2 * scale_f;
+    const double q3 = tix * scale_t, q4 = tiy * scale_t, q5 = tiz * scale_t;
+    const double q6 = tjx * scale_t, q7 = tjy * scale_t, q8 = tjz * scale_t;
+    out.fn[k] = fn;  // |force| <= (1 + mu) fn, |torque| <= r mu fn: the caller's range guard
+    out.f0[k] = to_units(q0), out.f1[k] = to_units(q1), out.f2[k] = to_units(q2);
+    out.ti0[k] = to_units(q3), out.ti1[k] = to_units(q4), out.ti2[k] = to_units(q5);
+    out.tj0[k] = to_units(q6), out.tj1[k] = to_units(q7), out.tj2[k] = to_units(q8);
     out.energy[k] = energy;
     out.damping[k] = damping;
-  }
-}
-
-// Adds each contact's force and torque on its first particle to that particle's sums, in list
-// order. Out of line, as the two functions below: alone, their array pointers stay in registers.
-[[gnu::noinline]] inline void add_pair_forces(uint32_t count, const uint32_t* __restrict ci,
-                                              const PairBatchOut& bo, double* __restrict fx,
-                                              double* __restrict fy, double* __restrict fz,
-                                              double* __restrict tx, double* __restrict ty,
-                                              double* __restrict tz) {
-  const double* __restrict bfx = bo.fx;
-  const double* __restrict bfy = bo.fy;
-  const double* __restrict bfz = bo.fz;
-  const double* __restrict btx = bo.tix;
-  const double* __restrict bty = bo.tiy;
-  const double* __restrict btz = bo.tiz;
-  for (uint32_t k = 0; k < count; ++k) {
-    const uint32_t i = ci[k];
-    fx[i] += bfx[k], fy[i] += bfy[k], fz[i] += bfz[k];
-    tx[i] += btx[k], ty[i] += bty[k], tz[i] += btz[k];
   }
 }
 
@@ -272,32 +250,38 @@ struct CrossReaction {
   int64_t q[6];
 };
 
-// Adds each contact's reaction (in units, from the kernel) to its second particle's
-// fixed-point sums (react, 6 per particle) or, when that particle is at or beyond `split`
-// (another chunk's), appends it to `far`; with friction, stores the new tangential history (3
-// at 3 p).
+// Adds each contact's force and torque (in units, from the kernel) to its two particles'
+// fixed-point sums (force_q, 6 per particle: force on i, its negative on j, each one's torque);
+// when j is at or beyond `split` (another chunk's) its part goes to `far` instead. With
+// friction, stores the new tangential history (3 at 3 p). Out of line: alone, its array
+// pointers stay in registers.
 template <bool kTangential>
-[[gnu::noinline]] void add_pair_reactions(uint32_t count, const uint32_t* __restrict cj,
-                                          const uint32_t* __restrict cp, const PairBatchOut& bo,
-                                          int64_t* __restrict react, uint32_t split,
-                                          std::vector<CrossReaction>& far,
-                                          double* __restrict pair_hist) {
-  const int64_t* __restrict r0 = bo.r0;
-  const int64_t* __restrict r1 = bo.r1;
-  const int64_t* __restrict r2 = bo.r2;
-  const int64_t* __restrict r3 = bo.r3;
-  const int64_t* __restrict r4 = bo.r4;
-  const int64_t* __restrict r5 = bo.r5;
+[[gnu::noinline]] void add_pair_results(uint32_t count, const uint32_t* __restrict ci,
+                                        const uint32_t* __restrict cj, const uint32_t* __restrict cp,
+                                        const PairBatchOut& bo, int64_t* __restrict force_q,
+                                        uint32_t split, std::vector<CrossReaction>& far,
+                                        double* __restrict pair_hist) {
+  const int64_t* __restrict f0 = bo.f0;
+  const int64_t* __restrict f1 = bo.f1;
+  const int64_t* __restrict f2 = bo.f2;
+  const int64_t* __restrict ti0 = bo.ti0;
+  const int64_t* __restrict ti1 = bo.ti1;
+  const int64_t* __restrict ti2 = bo.ti2;
+  const int64_t* __restrict tj0 = bo.tj0;
+  const int64_t* __restrict tj1 = bo.tj1;
+  const int64_t* __restrict tj2 = bo.tj2;
   const double* __restrict h0 = bo.h0;
   const double* __restrict h1 = bo.h1;
   const double* __restrict h2 = bo.h2;
   for (uint32_t k = 0; k < count; ++k) {
+    int64_t* a = &force_q[6 * size_t(ci[k])];
+    a[0] += f0[k], a[1] += f1[k], a[2] += f2[k], a[3] += ti0[k], a[4] += ti1[k], a[5] += ti2[k];
     const uint32_t j = cj[k];
     if (j < split) [[likely]] {
-      int64_t* r = &react[6 * size_t(j)];
-      r[0] += r0[k], r[1] += r1[k], r[2] += r2[k], r[3] += r3[k], r[4] += r4[k], r[5] += r5[k];
+      int64_t* r = &force_q[6 * size_t(j)];
+      r[0] -= f0[k], r[1] -= f1[k], r[2] -= f2[k], r[3] += tj0[k], r[4] += tj1[k], r[5] += tj2[k];
     } else {
-      far.push_back({j, {r0[k], r1[k], r2[k], r3[k], r4[k], r5[k]}});
+      far.push_back({j, {-f0[k], -f1[k], -f2[k], tj0[k], tj1[k], tj2[k]}});
     }
     if constexpr (kTangential) {
       double* h = &pair_hist[3 * size_t(cp[k])];

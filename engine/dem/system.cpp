@@ -155,7 +155,7 @@ struct ForceSums {
   double elastic = 0.0;
   double damping = 0.0, friction = 0.0;  // J taken out of the relative motion this step
   double max_ov = 0.0, max_ov_frac = 0.0;
-  double max_reaction = 0.0;  // largest |reaction component| in fixed-point units
+  double max_units = 0.0;  // largest |force or torque component| in fixed-point units (bound)
   uint32_t max_ov_id = kNone;
   uint32_t pair_contacts = 0, wall_contacts = 0;
 };
@@ -166,8 +166,8 @@ struct ForceSums {
 struct BatchScratch {
   std::vector<uint32_t> ci, cj, cp, sep;
   std::vector<double> g[5];  // geometry of each contact: x_i - x_j, r_i, r_j
-  std::vector<double> f[15];
-  std::vector<int64_t> r[6];  // each contact's reaction in fixed-point units
+  std::vector<double> f[9];
+  std::vector<int64_t> r[9];  // each contact's force and torques in fixed-point units
   void reserve(size_t n) {
     if (ci.size() >= n) return;
     ci.resize(n), cj.resize(n), cp.resize(n), sep.resize(n);
@@ -179,6 +179,7 @@ struct BatchScratch {
 
 // Scratch of the integration pass (per thread): each particle's terms of a block's sums.
 struct MoveScratch {
+  double fx[kBlockSize], fy[kBlockSize], fz[kBlockSize], tx[kBlockSize], ty[kBlockSize], tz[kBlockSize];
   double ke[kBlockSize], work[kBlockSize], work_abs[kBlockSize], work_gravity[kBlockSize],
       work_drag[kBlockSize], mx[kBlockSize], my[kBlockSize], mz[kBlockSize], disp2[kBlockSize],
       bad[kBlockSize];
@@ -255,7 +256,6 @@ struct DemSystem::Impl {
   // ---- particle state, SoA, in cell order ----
   uint32_t n = 0;
   std::vector<double> px, py, pz, vx, vy, vz, wx, wy, wz;
-  std::vector<double> fx, fy, fz, tx, ty, tz;
   std::vector<double> rad, mass;  // 1 / m, I = 0.4 m r^2 and 1 / I: computed where used
   std::vector<uint32_t> id, material, index_of_id;
   std::vector<double> bx, by, bz;  // positions at the last neighbour build
@@ -266,14 +266,14 @@ struct DemSystem::Impl {
   // loops over a block's pairs
   std::vector<uint8_t> pair_owner;
   std::vector<double> pair_hist, pair_roll;  // 3 per pair each
-  // Each particle's sums of the reactions of the pairs where it is the second particle (force
-  // and torque: 6 per particle), in fixed point (contact_batch.hpp, to_units): the force in
-  // units of react_unit_f N, the torque in react_unit_t N m. Integer sums do not depend on the
-  // order of the additions, so a block adds its pairs' reactions straight to the partners'
-  // sums (no per-pair reaction storage, no reverse lists) and the results stay the same for
-  // any thread count. Zero between steps: the move part reads and clears them.
-  std::vector<int64_t> react;
-  double react_scale_f = 1.0, react_scale_t = 1.0, react_unit_f = 1.0, react_unit_t = 1.0;
+  // Each particle's sums of its contact forces and torques (6 per particle), in fixed point
+  // (contact_batch.hpp, to_units): the force in units of fq_unit_f N, the torque in
+  // fq_unit_t N m. Integer sums do not depend on the order of the additions, so a block adds
+  // each pair's force to both particles wherever they lie (no per-pair reaction storage, no
+  // reverse lists) and the results stay the same for any thread count. Zero between steps:
+  // the move part reads and clears them.
+  std::vector<int64_t> force_q;
+  double fq_scale_f = 1.0, fq_scale_t = 1.0, fq_unit_f = 1.0, fq_unit_t = 1.0;
   // per chunk: reactions for particles of later chunks (another thread's), from its last
   // blocks; added by the receiving chunk before it moves its first blocks
   std::vector<std::vector<detail::CrossReaction>> cross;
@@ -323,14 +323,14 @@ struct DemSystem::Impl {
   size_t memory_bytes() const {
     size_t b = 0;
     const auto add = [&b](const auto& v) { b += v.capacity() * sizeof(v[0]); };
-    for (const auto* v : {&px, &py, &pz, &vx, &vy, &vz, &wx, &wy, &wz, &fx, &fy, &fz, &tx, &ty, &tz, &rad,
+    for (const auto* v : {&px, &py, &pz, &vx, &vy, &vz, &wx, &wy, &wz, &rad,
                           &mass, &bx, &by, &bz, &pair_hist,
                           &pair_roll, &wall_hist, &wall_roll, &densities})
       add(*v);
     for (const auto* v : {&id, &material, &index_of_id, &pair_begin, &pair_j, &wall_begin,
                           &wall_elem, &cell_start, &global_elems, &elem_cell_begin, &elem_cell_list})
       add(*v);
-    add(react);
+    add(force_q);
     for (const auto& c : cross) add(c);
     add(pair_touch), add(pair_owner), add(fsums), add(msums);
     for (const BatchScratch& sc : batch) {
@@ -557,9 +557,9 @@ struct DemSystem::Impl {
     wall_elem.swap(new_welem);
     wall_hist.swap(new_whist);
     wall_roll.swap(new_wroll);
-    // 4. reaction sums (zero between steps; the scale may change with r_max)
-    react.assign(6 * size_t(n), 0);
-    set_reaction_scale();
+    // 4. force sums (zero between steps; the scale may change with r_max)
+    force_q.assign(6 * size_t(n), 0);
+    set_force_units();
     // 5. remember where particles were
     bx.resize(n), by.resize(n), bz.resize(n);
     for_particles([&](uint32_t i) { bx[i] = px[i], by[i] = py[i], bz[i] = pz[i]; });
@@ -598,11 +598,11 @@ struct DemSystem::Impl {
     }
   }
 
-  // The fixed-point units of the reaction sums (powers of two): the elastic force of a contact
+  // The fixed-point units of the force sums (powers of two): the elastic force of a contact
   // overlapping by a whole r_max (the overlap guard stops runs at a fraction of that) is 2^44
-  // units, so a value reaches the exact range 2^52 only at 256 times that force; resolution on
+  // units, so a value leaves the exact range 2^51 only at 128 times that force; resolution on
   // the paper's bed 2^-31 N = 4.7e-10 N (a sphere weighs 9 N).
-  void set_reaction_scale() {
+  void set_force_units() {
     const detail::LawParams lp = params();
     double f_ref = 0.0;
     if (law.model == NormalModel::Linear) {
@@ -613,8 +613,8 @@ struct DemSystem::Impl {
     f_ref = std::max(f_ref, 1e-300);
     const double t_ref = std::max(f_ref * r_max, 1e-300);
     const int ef = std::ilogb(f_ref) + 1, et = std::ilogb(t_ref) + 1;  // 2^e > ref
-    react_scale_f = std::ldexp(1.0, 44 - ef), react_unit_f = std::ldexp(1.0, ef - 44);
-    react_scale_t = std::ldexp(1.0, 44 - et), react_unit_t = std::ldexp(1.0, et - 44);
+    fq_scale_f = std::ldexp(1.0, 44 - ef), fq_unit_f = std::ldexp(1.0, ef - 44);
+    fq_scale_t = std::ldexp(1.0, 44 - et), fq_unit_t = std::ldexp(1.0, et - 44);
   }
 
   void permute_particles(const std::vector<uint32_t>& old_of_new) {
@@ -656,8 +656,9 @@ struct DemSystem::Impl {
 
   // ---------------------------------------------------------------------------------------
   // Force part of block b: contact forces at x_n (velocities v_{n-1/2}), each pair once, by
-  // its owner (the pair's first particle); the reaction on the other particle to its
-  // fixed-point sums (react) or, in another chunk, to this chunk's cross list.
+  // its owner (the pair's first particle), added to both particles' fixed-point sums
+  // (force_q; the other particle's share, when it is in a later chunk, to this chunk's cross
+  // list); the wall contacts of its particles.
   template <NormalModel kModel, bool kTangential, bool kRolling>
   void force_block(uint32_t b, const detail::LawParams& lp) {
     // Raw restrict pointers, shadowing the members: with the vectors the compiler reloads
@@ -680,17 +681,11 @@ struct DemSystem::Impl {
     const uint32_t* __restrict wall_elem = this->wall_elem.data();
     const uint32_t* __restrict id = this->id.data();
     uint8_t* __restrict pair_touch = this->pair_touch.data();
-    int64_t* __restrict react = this->react.data();
+    int64_t* __restrict force_q = this->force_q.data();
     double* __restrict pair_hist = this->pair_hist.data();
     double* __restrict pair_roll = this->pair_roll.data();
     double* __restrict wall_hist = this->wall_hist.data();
     double* __restrict wall_roll = this->wall_roll.data();
-    double* __restrict fx = this->fx.data();
-    double* __restrict fy = this->fy.data();
-    double* __restrict fz = this->fz.data();
-    double* __restrict tx = this->tx.data();
-    double* __restrict ty = this->ty.data();
-    double* __restrict tz = this->tz.data();
     const WallElement* __restrict elements = tank.elements.data();
     ForceSums s;
     const uint32_t begin = b * kBlockSize, end = std::min(n, (b + 1) * kBlockSize);
@@ -698,7 +693,7 @@ struct DemSystem::Impl {
     const uint32_t chunk = chunks.of_block[b];
     const uint32_t split = std::min(n, chunks.first[chunk + 1] * kBlockSize);
     std::vector<detail::CrossReaction>& far = cross[chunk];
-    const double sf = react_scale_f, st = react_scale_t;
+    const double sf = fq_scale_f, st = fq_scale_t;
     constexpr bool kBatch = kModel == NormalModel::Linear && !kRolling;
     uint32_t n_batch = 0;
     BatchScratch& sc = batch.local();
@@ -723,23 +718,19 @@ struct DemSystem::Impl {
                                    sc.g[1].data(),  sc.g[2].data(), sc.g[3].data(), sc.g[4].data(),
                                    vx,              vy,             vz,             wx,
                                    wy,              wz,             mass,           pair_hist};
-      bo = {sc.f[0].data(),  sc.f[1].data(),  sc.f[2].data(),  sc.f[3].data(),  sc.f[4].data(),
-            sc.f[5].data(),  sc.r[0].data(),  sc.r[1].data(),  sc.r[2].data(),  sc.r[3].data(),
-            sc.r[4].data(),  sc.r[5].data(),  sc.f[6].data(),  sc.f[7].data(),  sc.f[8].data(),
-            sc.f[9].data(),  sc.f[10].data(), sc.f[11].data(), sc.f[12].data(), sc.f[13].data(),
-            sc.f[14].data()};
+      bo = {sc.r[0].data(), sc.r[1].data(), sc.r[2].data(), sc.r[3].data(), sc.r[4].data(),
+            sc.r[5].data(), sc.r[6].data(), sc.r[7].data(), sc.r[8].data(), sc.f[0].data(),
+            sc.f[1].data(), sc.f[2].data(), sc.f[3].data(), sc.f[4].data(), sc.f[5].data(),
+            sc.f[6].data(), sc.f[7].data(), sc.f[8].data()};
       if (lp.settle_zeta >= 0.0)
         detail::linear_pair_batch<kTangential, true>(n_batch, bi, bo, lp.k_n, lp.c_n, lp.k_t,
                                                      lp.c_t, lp.mu, lp.dt, lp.settle_zeta, sf, st);
       else
         detail::linear_pair_batch<kTangential, false>(n_batch, bi, bo, lp.k_n, lp.c_n, lp.k_t,
                                                       lp.c_t, lp.mu, lp.dt, lp.settle_zeta, sf, st);
-      // 3. add up each particle's contacts in list order (one flat loop), add the reactions
-      // to the partners' sums, store the history
-      for (uint32_t i = begin; i < end; ++i) fx[i] = fy[i] = fz[i] = tx[i] = ty[i] = tz[i] = 0.0;
-      detail::add_pair_forces(n_batch, sc.ci.data(), bo, fx, fy, fz, tx, ty, tz);
-      detail::add_pair_reactions<kTangential>(n_batch, sc.cj.data(), sc.cp.data(), bo, react,
-                                              split, far, pair_hist);
+      // 3. each contact's force to its two particles' sums (one flat loop), the history stored
+      detail::add_pair_results<kTangential>(n_batch, sc.ci.data(), sc.cj.data(), sc.cp.data(), bo,
+                                            force_q, split, far, pair_hist);
       // 4. the block's energy terms and largest overlaps: loops without a carried dependency
       // through memory (lanes of fixed partial sums, added in lane order)
       s.elastic += detail::lane_sum(bo.energy, n_batch);
@@ -747,7 +738,9 @@ struct DemSystem::Impl {
       if constexpr (kTangential) s.friction += detail::lane_sum(bo.friction, n_batch);
       s.max_ov = detail::lane_max(bo.overlap, n_batch);
       s.max_ov_frac = detail::lane_max(bo.frac, n_batch);
-      s.max_reaction = detail::lane_max(bo.big, n_batch);
+      // the largest value in units is at most the largest normal force times this
+      s.max_units = detail::lane_max(bo.fn, n_batch) *
+                       std::max((1.0 + lp.mu) * sf, lp.mu * r_max * st);
       // which particle: looked up only when the guard will name it
       if (s.max_ov_frac > settings.guards.max_overlap_fraction)
         for (uint32_t k = 0; k < n_batch; ++k)
@@ -757,13 +750,12 @@ struct DemSystem::Impl {
           }
     }
     for (uint32_t i = begin; i < end; ++i) {
-      // batched: the pair sums are in fx..tz already; only particles near a wall have more
+      // batched: the pair forces are in force_q already; only particles near a wall have more
       if constexpr (kBatch)
         if (wall_begin[i] == wall_begin[i + 1]) continue;
       double fxi = 0, fyi = 0, fzi = 0, txi = 0, tyi = 0, tzi = 0;
       const double xi = px[i], yi = py[i], zi = pz[i], ri = rad[i];
       double max_frac = 0.0, max_ov = 0.0;
-      if constexpr (kBatch) fxi = fx[i], fyi = fy[i], fzi = fz[i], txi = tx[i], tyi = ty[i], tzi = tz[i];
       if constexpr (!kBatch)
       for (uint32_t p = pair_begin[i]; p < pair_begin[i + 1]; ++p) {
         const uint32_t j = pair_j[p];
@@ -804,7 +796,7 @@ struct DemSystem::Impl {
         max_frac = std::max(max_frac, overlap / std::min(ri, rad[j]));
         max_ov = std::max(max_ov, overlap);
         double ffx = nr.fn * nrm[0], ffy = nr.fn * nrm[1], ffz = nr.fn * nrm[2];
-        double tjx = 0, tjy = 0, tjz = 0;  // torque on j
+        double tjx = 0, tjy = 0, tjz = 0, tix = 0, tiy = 0, tiz = 0;  // torques on j, i
         if constexpr (kTangential) {
           const double ai = ri - 0.5 * overlap, aj = rad[j] - 0.5 * overlap;
           // relative surface velocity: v_r - (a_i w_i + a_j w_j) x n
@@ -821,7 +813,7 @@ struct DemSystem::Impl {
           // torque on i: -a_i n x F_t ; on j: -a_j n x F_t
           const double nx_ft[3] = {nrm[1] * ft[2] - nrm[2] * ft[1], nrm[2] * ft[0] - nrm[0] * ft[2],
                                    nrm[0] * ft[1] - nrm[1] * ft[0]};
-          txi -= ai * nx_ft[0], tyi -= ai * nx_ft[1], tzi -= ai * nx_ft[2];
+          tix = -ai * nx_ft[0], tiy = -ai * nx_ft[1], tiz = -ai * nx_ft[2];
           tjx = -aj * nx_ft[0], tjy = -aj * nx_ft[1], tjz = -aj * nx_ft[2];
         }
         if constexpr (kRolling) {
@@ -829,19 +821,22 @@ struct DemSystem::Impl {
           double tr[3];
           detail::rolling_torque(&pair_roll[3 * size_t(p)], w_r, nr.k_n_now, g.r_eff,
                                  lp.rolling_mu, nr.fn, lp.dt, tr, s.elastic, s.friction);
-          txi += tr[0], tyi += tr[1], tzi += tr[2];
+          tix += tr[0], tiy += tr[1], tiz += tr[2];
           tjx -= tr[0], tjy -= tr[1], tjz -= tr[2];
         }
-        fxi += ffx, fyi += ffy, fzi += ffz;
-        const double v[6] = {-ffx * sf, -ffy * sf, -ffz * sf, tjx * st, tjy * st, tjz * st};
-        for (double x : v) s.max_reaction = std::max(s.max_reaction, std::abs(x));
+        // to the sums in units, as the batched kernel: the pair's force and reaction cancel
+        const double v[9] = {ffx * sf, ffy * sf, ffz * sf, tix * st, tiy * st,
+                             tiz * st, tjx * st, tjy * st, tjz * st};
+        int64_t q[9];
+        for (int d9 = 0; d9 < 9; ++d9)
+          s.max_units = std::max(s.max_units, std::abs(v[d9])), q[d9] = detail::to_units(v[d9]);
+        int64_t* a = &force_q[6 * size_t(i)];
+        for (int d3 = 0; d3 < 3; ++d3) a[d3] += q[d3], a[3 + d3] += q[3 + d3];
         if (j < split) {
-          int64_t* r = &react[6 * size_t(j)];
-          for (int d6 = 0; d6 < 6; ++d6) r[d6] += detail::to_units(v[d6]);
+          int64_t* r = &force_q[6 * size_t(j)];
+          for (int d3 = 0; d3 < 3; ++d3) r[d3] -= q[d3], r[3 + d3] += q[6 + d3];
         } else {
-          detail::CrossReaction c{j, {}};
-          for (int d6 = 0; d6 < 6; ++d6) c.q[d6] = detail::to_units(v[d6]);
-          far.push_back(c);
+          far.push_back({j, {-q[0], -q[1], -q[2], q[6], q[7], q[8]}});
         }
       }
       // walls
@@ -935,8 +930,13 @@ struct DemSystem::Impl {
           s.wt[2] -= cp[0] * ffy - cp[1] * ffx;
         }
       }
-      fx[i] = fxi, fy[i] = fyi, fz[i] = fzi;
-      tx[i] = txi, ty[i] = tyi, tz[i] = tzi;
+      // the wall forces (summed in wall order) to the sums
+      if (wb != we) {
+        const double v[6] = {fxi * sf, fyi * sf, fzi * sf, txi * st, tyi * st, tzi * st};
+        int64_t* a = &force_q[6 * size_t(i)];
+        for (int d6 = 0; d6 < 6; ++d6)
+          s.max_units = std::max(s.max_units, std::abs(v[d6])), a[d6] += detail::to_units(v[d6]);
+      }
       if (max_frac > s.max_ov_frac) s.max_ov_frac = max_frac, s.max_ov_id = id[i];
       s.max_ov = std::max(s.max_ov, max_ov);
     }
@@ -951,10 +951,10 @@ struct DemSystem::Impl {
     bool primed;
   };
 
-  // Move part of block b: gather reactions, add body forces, finish v_n, kick to v_{n+1/2},
-  // drift to x_{n+1}: (1) each particle's reactions from other owners added to its force
-  // (scalar: indirect loads), (2) the integration, branch-free and vectorised, each particle's
-  // contributions to the sums written to scratch, (3) the sums added up in particle order.
+  // Move part of block b: its particles' force sums (fixed point) to N and N m and cleared, body
+  // forces added, v_n finished, kicked to v_{n+1/2}, drifted to x_{n+1}: (1) the sums read, (2)
+  // the integration, branch-free and vectorised, each particle's contributions to the sums
+  // written to scratch, (3) the sums added up in particle order.
   template <bool kRotating, bool kDrag>
   void move_block(uint32_t b, const MoveConsts& mc) {
     const double dt = mc.dt, h = mc.h, drag = mc.drag;
@@ -969,29 +969,30 @@ struct DemSystem::Impl {
     double* __restrict wx = this->wx.data();
     double* __restrict wy = this->wy.data();
     double* __restrict wz = this->wz.data();
-    double* __restrict fx = this->fx.data();
-    double* __restrict fy = this->fy.data();
-    double* __restrict fz = this->fz.data();
-    double* __restrict tx = this->tx.data();
-    double* __restrict ty = this->ty.data();
-    double* __restrict tz = this->tz.data();
     const double* __restrict bx = this->bx.data();
     const double* __restrict by = this->by.data();
     const double* __restrict bz = this->bz.data();
     const double* __restrict mass = this->mass.data();
     const double* __restrict rad = this->rad.data();
-    int64_t* __restrict react = this->react.data();
-    const double uf = react_unit_f, ut = react_unit_t;
+    int64_t* __restrict force_q = this->force_q.data();
+    const double uf = fq_unit_f, ut = fq_unit_t;
     const uint32_t begin = b * kBlockSize, end = std::min(n, (b + 1) * kBlockSize);
-    // (1) the reactions from the pairs where the particle is second, cleared for the next step
+    MoveScratch& ms = move_scratch.local();
+    // (1) the force sums in N and N m, cleared for the next step
+    double* __restrict fx = ms.fx;
+    double* __restrict fy = ms.fy;
+    double* __restrict fz = ms.fz;
+    double* __restrict tx = ms.tx;
+    double* __restrict ty = ms.ty;
+    double* __restrict tz = ms.tz;
     for (uint32_t j = begin; j < end; ++j) {
-      int64_t* r = &react[6 * size_t(j)];
-      fx[j] += double(r[0]) * uf, fy[j] += double(r[1]) * uf, fz[j] += double(r[2]) * uf;
-      tx[j] += double(r[3]) * ut, ty[j] += double(r[4]) * ut, tz[j] += double(r[5]) * ut;
+      int64_t* r = &force_q[6 * size_t(j)];
+      const uint32_t q = j - begin;
+      fx[q] = double(r[0]) * uf, fy[q] = double(r[1]) * uf, fz[q] = double(r[2]) * uf;
+      tx[q] = double(r[3]) * ut, ty[q] = double(r[4]) * ut, tz[q] = double(r[5]) * ut;
       r[0] = r[1] = r[2] = r[3] = r[4] = r[5] = 0;
     }
     // (2) integration; per-particle terms of the sums to scratch (their order stays fixed)
-    MoveScratch& ms = move_scratch.local();
     double* __restrict s_ke = ms.ke;
     double* __restrict s_work = ms.work;
     double* __restrict s_abs = ms.work_abs;
@@ -1005,7 +1006,7 @@ struct DemSystem::Impl {
 #pragma GCC ivdep
     for (uint32_t j = begin; j < end; ++j) {
       const uint32_t q = j - begin;
-      const double Fx = fx[j], Fy = fy[j], Fz = fz[j], Tx = tx[j], Ty = ty[j], Tz = tz[j];
+      const double Fx = fx[q], Fy = fy[q], Fz = fz[q], Tx = tx[q], Ty = ty[q], Tz = tz[q];
       const double m = mass[j], r_j = rad[j];
       const double im = 1.0 / m, I = 0.4 * m * r_j * r_j, iI = 1.0 / I;
       // acceleration without velocity-dependent frame terms
@@ -1126,7 +1127,7 @@ struct DemSystem::Impl {
         for (int k = 0; k < c; ++k)
           for (const detail::CrossReaction& e : cross[k])
             if (e.j >= lo && e.j < hi)
-              for (int d = 0; d < 6; ++d) react[6 * size_t(e.j) + d] += e.q[d];
+              for (int d = 0; d < 6; ++d) force_q[6 * size_t(e.j) + d] += e.q[d];
       };
       uint32_t next_late = b0;  // the next of the blocks b0 .. late - 1 to move
       int ready = 0;            // early_done seen for the chunks before this one
@@ -1210,9 +1211,9 @@ struct DemSystem::Impl {
     out.time = t;
     double wf[3] = {0, 0, 0}, wt[3] = {0, 0, 0};
     uint32_t ov_id = kNone;
-    double damping = 0.0, friction = 0.0, max_reaction = 0.0;
+    double damping = 0.0, friction = 0.0, max_units = 0.0;
     for (const ForceSums& s : fsums) {
-      max_reaction = std::max(max_reaction, s.max_reaction);
+      max_units = std::max(max_units, s.max_units);
       for (int d = 0; d < 3; ++d) wf[d] += s.wf[d], wt[d] += s.wt[d];
       out.elastic_energy += s.elastic;
       damping += s.damping, friction += s.friction;
@@ -1261,11 +1262,11 @@ struct DemSystem::Impl {
     t += settings.dt;
     ++step_count;
     if (skin <= 0.0 || max_disp2 > 0.25 * skin * skin) need_rebuild = true;
-    check_guards(out, bad, ov_id, max_reaction, t_now);
+    check_guards(out, bad, ov_id, max_units, t_now);
     return out;
   }
 
-  void check_guards(const StepOutput& out, uint32_t bad, uint32_t ov_id, double max_reaction,
+  void check_guards(const StepOutput& out, uint32_t bad, uint32_t ov_id, double max_units,
                     double t_now) {
     const Guards& g = settings.guards;
     if (bad != kNone) {
@@ -1278,13 +1279,13 @@ struct DemSystem::Impl {
                               "non-finite " + what + " (NaN or infinity) after the step",
                               "finite values; check the input state, dt and the contact law");
     }
-    if (!(max_reaction <= detail::kReactionLimit)) {
+    if (!(max_units <= detail::kReactionLimit)) {
       throw SimulationStopped(
           SimulationStopped::Guard::Force, "t = " + fmt(t_now) + " s, whole bed",
-          "a contact's reaction beyond the range of the fixed-point reaction sums (" +
-              fmt(detail::kReactionLimit * react_unit_f) + " N, " +
-              fmt(detail::kReactionLimit * react_unit_t) + " N m)",
-          "contact forces below that (256 times the elastic force of an overlap of a whole "
+          "a contact force or torque beyond the range of the fixed-point force sums (" +
+              fmt(detail::kReactionLimit * fq_unit_f) + " N, " +
+              fmt(detail::kReactionLimit * fq_unit_t) + " N m)",
+          "contact forces below that (128 times the elastic force of an overlap of a whole "
           "radius): such forces come only from a run that has gone unstable; lower dt or check "
           "the input state");
     }
@@ -1374,7 +1375,6 @@ DemSystem::DemSystem(const Tank& tank, const ContactLaw& law, const DemSettings&
   else zeros(s.vx), zeros(s.vy), zeros(s.vz);
   if (has_w) s.wx = bed.wx, s.wy = bed.wy, s.wz = bed.wz;
   else zeros(s.wx), zeros(s.wy), zeros(s.wz);
-  zeros(s.fx), zeros(s.fy), zeros(s.fz), zeros(s.tx), zeros(s.ty), zeros(s.tz);
   s.rad = bed.radius;
   s.material = bed.material;
   s.mass.resize(n);
