@@ -15,6 +15,8 @@
 #include <cstdint>
 #include <vector>
 
+#include "core/core.hpp"
+
 #if defined(__AVX512F__) && defined(__AVX512VL__) && defined(__AVX512BW__)
 #include <immintrin.h>
 #define SILODYN_COMPACT_AVX512 1
@@ -39,7 +41,8 @@ struct PairBatchIn {
   const double* __restrict wx;
   const double* __restrict wy;
   const double* __restrict wz;
-  const double* __restrict mass;
+  const uint32_t* __restrict material;  // per particle, into density
+  const double* __restrict density;
   const double* __restrict hist;  // 3 per pair, read
 };
 
@@ -180,7 +183,9 @@ void linear_pair_batch(uint32_t count, const PairBatchIn& in, const PairBatchOut
     const double v_n = vrx * n0 + vry * n1 + vrz * n2;
     double m_eff = 0.0, c_n = c_n_law;
     if constexpr (settling) {
-      const double mi = in.mass[i], mj = in.mass[j];
+      // the masses as DemSystem computes them (sphere_mass)
+      const double mi = in.density[in.material[i]] * 4.0 / 3.0 * kPi * ri * ri * ri;
+      const double mj = in.density[in.material[j]] * 4.0 / 3.0 * kPi * rj * rj * rj;
       m_eff = mi * mj / (mi + mj);
       c_n = zeta2 * std::sqrt(k_n * m_eff);
     }

@@ -148,6 +148,9 @@ inline void cpu_relax() {
 #endif
 }
 
+// A sphere's mass: one expression for every place that needs it (the state holds no masses).
+inline double sphere_mass(double density, double r) { return density * 4.0 / 3.0 * kPi * r * r * r; }
+
 // Per-block partial results of the force pass.
 struct ForceSums {
   double wf[3] = {0, 0, 0};  // wall force on tank
@@ -168,12 +171,16 @@ struct BatchScratch {
   std::vector<double> g[5];  // geometry of each contact: x_i - x_j, r_i, r_j
   std::vector<double> f[9];
   std::vector<int64_t> r[9];  // each contact's force and torques in fixed-point units
+  // Room for n contacts (and 1/8 more, so that a block a little larger than the last does
+  // not grow them again), exactly: resize would double the capacity.
   void reserve(size_t n) {
     if (ci.size() >= n) return;
-    ci.resize(n), cj.resize(n), cp.resize(n), sep.resize(n);
-    for (auto& v : g) v.resize(n);
-    for (auto& v : f) v.resize(n);
-    for (auto& v : r) v.resize(n);
+    n += n / 8;
+    const auto exact = [n](auto& v) { std::decay_t<decltype(v)>(n).swap(v); };
+    exact(ci), exact(cj), exact(cp), exact(sep);
+    for (auto& v : g) exact(v);
+    for (auto& v : f) exact(v);
+    for (auto& v : r) exact(v);
   }
 };
 
@@ -256,9 +263,14 @@ struct DemSystem::Impl {
   // ---- particle state, SoA, in cell order ----
   uint32_t n = 0;
   std::vector<double> px, py, pz, vx, vy, vz, wx, wy, wz;
-  std::vector<double> rad, mass;  // 1 / m, I = 0.4 m r^2 and 1 / I: computed where used
+  // m (sphere_mass of the material's density and r), 1 / m, I = 0.4 m r^2 and 1 / I: computed
+  // where used, from the same expression, so always the same bits
+  std::vector<double> rad;
   std::vector<uint32_t> id, material, index_of_id;
-  std::vector<double> bx, by, bz;  // positions at the last neighbour build
+  // positions at the last neighbour build, rounded to float (relative error <= 2^-24: the
+  // rebuild test allows for it, `disp_margin`)
+  std::vector<float> bx, by, bz;
+  double disp_margin = 0.0;  // bound on |x - x_build| - |x - (float) x_build|
 
   // ---- neighbour lists (CSR) and histories ----
   std::vector<uint32_t> pair_begin, pair_j;
@@ -295,7 +307,6 @@ struct DemSystem::Impl {
   // the smallest face (on the paper's box: 2 x 0.5 m instead of the bed's 3 x 2 m top).
   int ax[3] = {2, 1, 0};
   double inv_edge[3] = {1, 1, 1};
-  std::vector<uint32_t> cell_start;               // particles sorted by cell
   std::vector<uint32_t> global_elems;             // Plane elements: checked for everyone
   std::vector<uint32_t> elem_cell_begin, elem_cell_list;  // finite elements binned in cells
 
@@ -318,19 +329,20 @@ struct DemSystem::Impl {
   tbb::enumerable_thread_specific<MoveScratch> move_scratch;  // per thread, as `batch`
 
   uint32_t n_blocks() const { return (n + kBlockSize - 1) / kBlockSize; }
+  double mass_of(uint32_t i) const { return sphere_mass(densities[material[i]], rad[i]); }
 
   // Bytes held by the state, the lists, the grid and the scratch (capacities, not sizes).
   size_t memory_bytes() const {
     size_t b = 0;
     const auto add = [&b](const auto& v) { b += v.capacity() * sizeof(v[0]); };
     for (const auto* v : {&px, &py, &pz, &vx, &vy, &vz, &wx, &wy, &wz, &rad,
-                          &mass, &bx, &by, &bz, &pair_hist,
+                          &pair_hist,
                           &pair_roll, &wall_hist, &wall_roll, &densities})
       add(*v);
     for (const auto* v : {&id, &material, &index_of_id, &pair_begin, &pair_j, &wall_begin,
-                          &wall_elem, &cell_start, &global_elems, &elem_cell_begin, &elem_cell_list})
+                          &wall_elem, &global_elems, &elem_cell_begin, &elem_cell_list})
       add(*v);
-    add(force_q);
+    add(force_q), add(bx), add(by), add(bz);
     for (const auto& c : cross) add(c);
     add(pair_touch), add(pair_owner), add(fsums), add(msums);
     for (const BatchScratch& sc : batch) {
@@ -420,7 +432,7 @@ struct DemSystem::Impl {
     // 1. counting sort by cell (stable, so the order is a pure function of the state)
     std::vector<uint32_t> cell_of_old(n);
     for_particles([&](uint32_t p) { cell_of_old[p] = static_cast<uint32_t>(cell_of(p)); });
-    cell_start.assign(ncells + 1, 0);
+    std::vector<uint32_t> cell_start(ncells + 1, 0);  // particles sorted by cell
     for (uint32_t p = 0; p < n; ++p) ++cell_start[cell_of_old[p] + 1];
     for (size_t c = 0; c < ncells; ++c) cell_start[c + 1] += cell_start[c];
     std::vector<uint32_t> old_of_new(n), fill(cell_start.begin(), cell_start.end() - 1);
@@ -562,7 +574,13 @@ struct DemSystem::Impl {
     set_force_units();
     // 5. remember where particles were
     bx.resize(n), by.resize(n), bz.resize(n);
-    for_particles([&](uint32_t i) { bx[i] = px[i], by[i] = py[i], bz[i] = pz[i]; });
+    double far = 0.0;  // largest |coordinate|
+    for (uint32_t i = 0; i < n; ++i)
+      far = std::max({far, std::abs(px[i]), std::abs(py[i]), std::abs(pz[i])});
+    disp_margin = std::sqrt(3.0) * far * 0x1p-24;
+    for_particles([&](uint32_t i) {
+      bx[i] = static_cast<float>(px[i]), by[i] = static_cast<float>(py[i]), bz[i] = static_cast<float>(pz[i]);
+    });
     // 6. the threads' chunks for the steps to the next rebuild
     rechunk();
     ++rebuilds;
@@ -627,7 +645,7 @@ struct DemSystem::Impl {
       v.swap(out);
     };
     apply(px), apply(py), apply(pz), apply(vx), apply(vy), apply(vz);
-    apply(wx), apply(wy), apply(wz), apply(rad), apply(mass);
+    apply(wx), apply(wy), apply(wz), apply(rad);
     apply(id), apply(material);
     for (uint32_t i = 0; i < n; ++i) index_of_id[id[i]] = i;
   }
@@ -674,7 +692,9 @@ struct DemSystem::Impl {
     const double* __restrict wy = this->wy.data();
     const double* __restrict wz = this->wz.data();
     const double* __restrict rad = this->rad.data();
-    const double* __restrict mass = this->mass.data();
+    const uint32_t* __restrict material = this->material.data();
+    const double* __restrict density = this->densities.data();
+    const auto mass = [&](uint32_t i) { return sphere_mass(density[material[i]], rad[i]); };
     const uint32_t* __restrict pair_begin = this->pair_begin.data();
     const uint32_t* __restrict pair_j = this->pair_j.data();
     const uint32_t* __restrict wall_begin = this->wall_begin.data();
@@ -717,7 +737,8 @@ struct DemSystem::Impl {
       const detail::PairBatchIn bi{sc.ci.data(),   sc.cj.data(),   sc.cp.data(),   sc.g[0].data(),
                                    sc.g[1].data(),  sc.g[2].data(), sc.g[3].data(), sc.g[4].data(),
                                    vx,              vy,             vz,             wx,
-                                   wy,              wz,             mass,           pair_hist};
+                                   wy,              wz,             material,       density,
+                                   pair_hist};
       bo = {sc.r[0].data(), sc.r[1].data(), sc.r[2].data(), sc.r[3].data(), sc.r[4].data(),
             sc.r[5].data(), sc.r[6].data(), sc.r[7].data(), sc.r[8].data(), sc.f[0].data(),
             sc.f[1].data(), sc.f[2].data(), sc.f[3].data(), sc.f[4].data(), sc.f[5].data(),
@@ -786,7 +807,7 @@ struct DemSystem::Impl {
         detail::ContactGeometry g{overlap, 0.0, 0.0};
         if constexpr (kModel == NormalModel::Hertz || kRolling) g.r_eff = ri * rad[j] / rs;
         if (kModel == NormalModel::Hertz || lp.settle_zeta >= 0.0)
-          g.m_eff = mass[i] * mass[j] / (mass[i] + mass[j]);
+          g.m_eff = mass(i) * mass(j) / (mass(i) + mass(j));
         const double vrx = vx[i] - vx[j], vry = vy[i] - vy[j], vrz = vz[i] - vz[j];
         const double v_n = vrx * nrm[0] + vry * nrm[1] + vrz * nrm[2];
         const detail::NormalResult nr = detail::normal_force<kModel>(lp, g, v_n, false);
@@ -888,7 +909,7 @@ struct DemSystem::Impl {
           const WallHit& hit = hits[h];
           const double nrm[3] = {hit.normal[0], hit.normal[1], hit.normal[2]};
           const double overlap = hit.overlap;
-          const detail::ContactGeometry g{overlap, ri, mass[i]};
+          const detail::ContactGeometry g{overlap, ri, mass(i)};
           const double v_n = vx[i] * nrm[0] + vy[i] * nrm[1] + vz[i] * nrm[2];
           const detail::NormalResult nr = detail::normal_force<kModel>(lp, g, v_n, true);
           s.elastic += nr.energy;
@@ -969,11 +990,12 @@ struct DemSystem::Impl {
     double* __restrict wx = this->wx.data();
     double* __restrict wy = this->wy.data();
     double* __restrict wz = this->wz.data();
-    const double* __restrict bx = this->bx.data();
-    const double* __restrict by = this->by.data();
-    const double* __restrict bz = this->bz.data();
-    const double* __restrict mass = this->mass.data();
+    const float* __restrict bx = this->bx.data();
+    const float* __restrict by = this->by.data();
+    const float* __restrict bz = this->bz.data();
     const double* __restrict rad = this->rad.data();
+    const uint32_t* __restrict material = this->material.data();
+    const double* __restrict density = this->densities.data();
     int64_t* __restrict force_q = this->force_q.data();
     const double uf = fq_unit_f, ut = fq_unit_t;
     const uint32_t begin = b * kBlockSize, end = std::min(n, (b + 1) * kBlockSize);
@@ -1007,7 +1029,7 @@ struct DemSystem::Impl {
     for (uint32_t j = begin; j < end; ++j) {
       const uint32_t q = j - begin;
       const double Fx = fx[q], Fy = fy[q], Fz = fz[q], Tx = tx[q], Ty = ty[q], Tz = tz[q];
-      const double m = mass[j], r_j = rad[j];
+      const double r_j = rad[j], m = sphere_mass(density[material[j]], r_j);
       const double im = 1.0 / m, I = 0.4 * m * r_j * r_j, iI = 1.0 / I;
       // acceleration without velocity-dependent frame terms
       double ax = Fx * im + g_eff[0], ay = Fy * im + g_eff[1], az = Fz * im + g_eff[2];
@@ -1261,7 +1283,10 @@ struct DemSystem::Impl {
     const double t_now = t;
     t += settings.dt;
     ++step_count;
-    if (skin <= 0.0 || max_disp2 > 0.25 * skin * skin) need_rebuild = true;
+    // rebuild once a particle may have moved half the skin (the float build positions' error
+    // counted against it)
+    const double half_skin = 0.5 * skin - disp_margin;
+    if (half_skin <= 0.0 || max_disp2 > half_skin * half_skin) need_rebuild = true;
     check_guards(out, bad, ov_id, max_units, t_now);
     return out;
   }
@@ -1377,7 +1402,6 @@ DemSystem::DemSystem(const Tank& tank, const ContactLaw& law, const DemSettings&
   else zeros(s.wx), zeros(s.wy), zeros(s.wz);
   s.rad = bed.radius;
   s.material = bed.material;
-  s.mass.resize(n);
   s.id.resize(n), s.index_of_id.resize(n);
   double min_mass = std::numeric_limits<double>::infinity(), min_r = min_mass, sum_r = 0.0;
   for (size_t i = 0; i < n; ++i) {
@@ -1393,14 +1417,14 @@ DemSystem::DemSystem(const Tank& tank, const ContactLaw& law, const DemSettings&
     const double rho = s.densities[s.material[i]];
     if (!positive(rho)) throw Error(where, "density " + fmt(rho) + " kg/m^3", "> 0");
     const double r = s.rad[i];
-    s.mass[i] = rho * 4.0 / 3.0 * kPi * r * r * r;
+    const double mass_i = sphere_mass(rho, r);
     s.id[i] = static_cast<uint32_t>(i);
     s.index_of_id[i] = static_cast<uint32_t>(i);
-    min_mass = std::min(min_mass, s.mass[i]);
+    min_mass = std::min(min_mass, mass_i);
     min_r = std::min(min_r, r);
     s.r_max = std::max(s.r_max, r);
     sum_r += r;
-    s.total_mass += s.mass[i];
+    s.total_mass += mass_i;
   }
   s.r_mean = n ? sum_r / n : 0.0;
   if (n == 0) min_mass = 1.0, min_r = 1.0, s.r_max = 0.01;
@@ -1490,16 +1514,18 @@ MassProperties DemSystem::mass_properties() const {
   Vec3 mx = Vec3::Zero();
   for (uint32_t k = 0; k < s.n; ++k) {
     const uint32_t i = s.index_of_id[k];
-    mp.mass += s.mass[i];
-    mx += s.mass[i] * Vec3(s.px[i], s.py[i], s.pz[i]);
+    const double m = s.mass_of(i);
+    mp.mass += m;
+    mx += m * Vec3(s.px[i], s.py[i], s.pz[i]);
   }
   if (mp.mass <= 0.0) return mp;
   mp.cog = mx / mp.mass;
   for (uint32_t k = 0; k < s.n; ++k) {
     const uint32_t i = s.index_of_id[k];
     const Vec3 r = Vec3(s.px[i], s.py[i], s.pz[i]) - mp.cog;
-    const double own = 0.4 * s.mass[i] * s.rad[i] * s.rad[i];
-    mp.inertia_cog += s.mass[i] * (r.squaredNorm() * Mat3::Identity() - r * r.transpose()) +
+    const double m = s.mass_of(i);
+    const double own = 0.4 * m * s.rad[i] * s.rad[i];
+    mp.inertia_cog += m * (r.squaredNorm() * Mat3::Identity() - r * r.transpose()) +
                       own * Mat3::Identity();
   }
   return mp;
