@@ -187,7 +187,7 @@ Error in_scene_terms(const Error& e, const scene::Scene& s, Phase phase, size_t 
     }
     return Error(where, e.problem(), fix);
   }
-  if (stop)  // non-finite state or energy growth: the step
+  if (stop)  // non-finite state, energy growth or a contact force beyond range: the step
     return Error(where, e.problem(),
                  "a stable step: lower " + step + "; \"auto\" takes half the stability limit of the contact law");
   if (e.where() == "fill") {
