@@ -576,6 +576,13 @@ class Run:
         self.stdout = ""
         self.thread = threading.Thread(target=self._read, daemon=True)
         self.thread.start()
+        # stdout on a thread of its own: communicate() would also read stderr and take the last
+        # lines (the ones saying "cancelled") from under _read
+        self.out_thread = threading.Thread(target=self._read_stdout, daemon=True)
+        self.out_thread.start()
+
+    def _read_stdout(self):
+        self.stdout = self.p.stdout.read()
 
     def _read(self):
         for line in self.p.stderr:
@@ -604,12 +611,13 @@ class Run:
 
     def finish(self, timeout):
         try:
-            self.stdout, _ = self.p.communicate(timeout=timeout)
+            self.p.wait(timeout=timeout)
         except subprocess.TimeoutExpired:
             self.p.kill()
-            self.p.communicate()
+            self.p.wait()
             raise
         self.thread.join(5)
+        self.out_thread.join(5)
         return self.p.returncode
 
 
