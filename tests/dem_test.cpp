@@ -396,14 +396,14 @@ TEST(DemTanks, NoParticleLeavesAnyPaperTankInASlosh) {
 namespace {
 // The determinism scene: 1500 spheres of mixed size in the two-compartment box, 3000 steps of a
 // frame that brakes, sways and turns. run_steps(step) calls step(s, frame) for each step s.
-std::unique_ptr<DemSystem> determinism_system() {
+std::unique_ptr<DemSystem> determinism_system(const ContactLaw& law = ContactLaw{}) {
   const Tank tank = make_paper_tank("box-2");
   FillSpec fill;
   fill.count = 1500;
   fill.radius_m = 0.05;
   fill.radius_spread = 0.1;
   fill.seed = 11;
-  return std::make_unique<DemSystem>(tank, ContactLaw{}, DemSettings{}, fill_tank(tank, fill));
+  return std::make_unique<DemSystem>(tank, law, DemSettings{}, fill_tank(tank, fill));
 }
 template <class Step>
 void run_steps(Step&& step) {
@@ -415,11 +415,11 @@ void run_steps(Step&& step) {
   }
 }
 
-uint64_t hash_after_run(int threads) {
+uint64_t hash_after_run(int threads, const ContactLaw& law = ContactLaw{}) {
   tbb::task_arena arena(threads);
   uint64_t h = 0;
   arena.execute([&] {
-    const std::unique_ptr<DemSystem> sys = determinism_system();
+    const std::unique_ptr<DemSystem> sys = determinism_system(law);
     run_steps([&](int, const FrameKinematics& f) { sys->step(f); });
     h = sys->state_hash();
   });
@@ -433,6 +433,18 @@ TEST(DemDeterminism, StateHashIsIdenticalOnOneAndTwoThreads) {
   const uint64_t h2 = hash_after_run(2);
   EXPECT_EQ(h1, h2);
   EXPECT_EQ(h1, hash_after_run(1));  // and run to run
+}
+
+// The scalar kernel (Hertz, rolling resistance) adds its pairs' forces to the fixed-point sums
+// and the other chunk's list itself: the same bits on one and two threads too.
+TEST(DemDeterminism, HertzWithRollingResistanceIsIdenticalOnOneAndTwoThreads) {
+  tbb::global_control gc(tbb::global_control::max_allowed_parallelism, 2);
+  ContactLaw law;
+  law.model = NormalModel::Hertz;
+  law.youngs_modulus = 5e7;  // stiff enough for the fill's drop under this frame
+  law.rolling_mu = 0.05;
+  EXPECT_EQ(hash_after_run(1, law), hash_after_run(2, law));
+  EXPECT_NE(hash_after_run(1, law), hash_after_run(1));  // the law changed the run
 }
 
 // The threads' chunks are cut at each rebuild for the arena the rebuild runs in; steps may then
