@@ -73,7 +73,7 @@ struct PairBatchOut {
 // the radii to gri, grj: the kernel reads them in order instead of gathering them again);
 // returns their count. touch[p] becomes 1 for a touching pair and 0 otherwise; pairs that
 // touched before and no longer do go to separated (n_sep of them), for the caller to clear
-// their history and reaction. No branch on the data; kept out of line so that the caller's
+// their history. No branch on the data; kept out of line so that the caller's
 // live values do not crowd its registers. The outputs need room for 8 more entries than
 // there are listed pairs.
 [[gnu::noinline]] inline uint32_t compact_touching(
