@@ -255,6 +255,22 @@ struct CrossReaction {
   int64_t q[6];
 };
 
+// One contact in units (q: force on i, torque on i, torque on j) to its particles' sums: the
+// force to i and its negative to j, each one's torque; j's share to `far` when j is at or
+// beyond `split` (another chunk's). Used by the batched loop below and the scalar kernel.
+inline void add_contact_units(int64_t* __restrict force_q, uint32_t i, uint32_t j,
+                              const int64_t (&q)[9], uint32_t split,
+                              std::vector<CrossReaction>& far) {
+  int64_t* a = &force_q[6 * size_t(i)];
+  a[0] += q[0], a[1] += q[1], a[2] += q[2], a[3] += q[3], a[4] += q[4], a[5] += q[5];
+  if (j < split) [[likely]] {
+    int64_t* r = &force_q[6 * size_t(j)];
+    r[0] -= q[0], r[1] -= q[1], r[2] -= q[2], r[3] += q[6], r[4] += q[7], r[5] += q[8];
+  } else {
+    far.push_back({j, {-q[0], -q[1], -q[2], q[6], q[7], q[8]}});
+  }
+}
+
 // Adds each contact's force and torque (in units, from the kernel) to its two particles'
 // fixed-point sums (force_q, 6 per particle: force on i, its negative on j, each one's torque);
 // when j is at or beyond `split` (another chunk's) its part goes to `far` instead. With
@@ -279,15 +295,8 @@ template <bool kTangential>
   const double* __restrict h1 = bo.h1;
   const double* __restrict h2 = bo.h2;
   for (uint32_t k = 0; k < count; ++k) {
-    int64_t* a = &force_q[6 * size_t(ci[k])];
-    a[0] += f0[k], a[1] += f1[k], a[2] += f2[k], a[3] += ti0[k], a[4] += ti1[k], a[5] += ti2[k];
-    const uint32_t j = cj[k];
-    if (j < split) [[likely]] {
-      int64_t* r = &force_q[6 * size_t(j)];
-      r[0] -= f0[k], r[1] -= f1[k], r[2] -= f2[k], r[3] += tj0[k], r[4] += tj1[k], r[5] += tj2[k];
-    } else {
-      far.push_back({j, {-f0[k], -f1[k], -f2[k], tj0[k], tj1[k], tj2[k]}});
-    }
+    const int64_t q[9] = {f0[k], f1[k], f2[k], ti0[k], ti1[k], ti2[k], tj0[k], tj1[k], tj2[k]};
+    add_contact_units(force_q, ci[k], cj[k], q, split, far);
     if constexpr (kTangential) {
       double* h = &pair_hist[3 * size_t(cp[k])];
       h[0] = h0[k], h[1] = h1[k], h[2] = h2[k];

@@ -851,14 +851,7 @@ struct DemSystem::Impl {
         int64_t q[9];
         for (int d9 = 0; d9 < 9; ++d9)
           s.max_units = std::max(s.max_units, std::abs(v[d9])), q[d9] = detail::to_units(v[d9]);
-        int64_t* a = &force_q[6 * size_t(i)];
-        for (int d3 = 0; d3 < 3; ++d3) a[d3] += q[d3], a[3 + d3] += q[3 + d3];
-        if (j < split) {
-          int64_t* r = &force_q[6 * size_t(j)];
-          for (int d3 = 0; d3 < 3; ++d3) r[d3] -= q[d3], r[3 + d3] += q[6 + d3];
-        } else {
-          far.push_back({j, {-q[0], -q[1], -q[2], q[6], q[7], q[8]}});
-        }
+        detail::add_contact_units(force_q, i, j, q, split, far);
       }
       // walls
       const uint32_t wb = wall_begin[i], we = wall_begin[i + 1];
