@@ -6,6 +6,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdio>
 #include <filesystem>
 #include <memory>
 #include <random>
@@ -261,6 +262,9 @@ TEST(DemConservation, EnergyIsConservedToSecondOrderWithoutDissipation) {
     const double drift = energy_drift(1e-4, 100000, shift);          // 10 s
     const double drift_fine = energy_drift(1.25e-5, 800000, shift);  // the same 10 s
     log_ratio += std::log2(drift / drift_fine);
+    // each start's own order, the spread the comment above quotes
+    std::fprintf(stderr, "[start +%g m: drift %.3g -> %.3g, order %.2f]\n", shift, drift, drift_fine,
+                 std::log2(drift / drift_fine) / 3.0);
     worst = std::max(worst, drift);
   }
   // Bound: (omega dt)^2 ~ (1240 * 1e-4)^2 = 1.5e-2 of the contact energy, itself a part of E.
@@ -443,8 +447,9 @@ TEST(DemDeterminism, HertzWithRollingResistanceIsIdenticalOnOneAndTwoThreads) {
   law.model = NormalModel::Hertz;
   law.youngs_modulus = 5e7;  // stiff enough for the fill's drop under this frame
   law.rolling_mu = 0.05;
-  EXPECT_EQ(hash_after_run(1, law), hash_after_run(2, law));
-  EXPECT_NE(hash_after_run(1, law), hash_after_run(1));  // the law changed the run
+  const uint64_t h1 = hash_after_run(1, law);
+  EXPECT_EQ(h1, hash_after_run(2, law));
+  EXPECT_NE(h1, hash_after_run(1));  // the law changed the run
 }
 
 // The threads' chunks are cut at each rebuild for the arena the rebuild runs in; steps may then
