@@ -30,3 +30,9 @@ foreach(py ${SILODYN_PY_TESTS})
   set_tests_properties(py_${name} PROPERTIES ENVIRONMENT
     "SILODYN_BIN=${CMAKE_BINARY_DIR}/bin/silodyn;SILODYN_SOURCE_DIR=${PROJECT_SOURCE_DIR}" TIMEOUT 900)
 endforeach()
+
+# Google Benchmark cases (not tests: nothing here runs under ctest): build/bin/dem_micro,
+# tests/bench/README.md.
+find_package(benchmark REQUIRED)
+add_executable(dem_micro ${CMAKE_CURRENT_SOURCE_DIR}/bench/dem_micro.cpp)
+target_link_libraries(dem_micro PRIVATE silodyn_study benchmark::benchmark)

@@ -158,6 +158,11 @@ class DemSystem {
   void set_settle_damping(double zeta, double drag_rate);
   void clear_settle_damping();
 
+  // Sorts the particles by cell and rebuilds the neighbour and wall lists now, as step() does
+  // on its own once a particle may have moved half the skin (for benchmarks and tests: the
+  // trajectory's last bits may change, as with another skin).
+  void rebuild_neighbors();
+
   double time() const;
   double dt() const;
   size_t size() const;

@@ -447,36 +447,87 @@ struct DemSystem::Impl {
     // The cells of a row along the fastest axis are adjacent in cell order, so their particles
     // are one run: the half shell is five runs (the rest of i's row, the next row, and the
     // three rows of the next slab).
-    auto scan = [&](uint32_t i, auto&& visit) {
-      const int cc[3] = {cell_coord(px[i], 0), cell_coord(py[i], 1), cell_coord(pz[i], 2)};
-      const int a = ax[0], m = ax[1], f = ax[2];  // slowest to fastest in cell order
-      const double xi = px[i], yi = py[i], zi = pz[i], ri = rad[i];
-      int g[3];
-      for (g[a] = cc[a]; g[a] <= std::min(nc[a] - 1, cc[a] + 1); ++g[a])
-        for (g[m] = g[a] == cc[a] ? cc[m] : std::max(0, cc[m] - 1); g[m] <= std::min(nc[m] - 1, cc[m] + 1);
-             ++g[m]) {
-          g[f] = (g[a] == cc[a] && g[m] == cc[m]) ? cc[f] : std::max(0, cc[f] - 1);
-          const size_t c_lo = cell_index(g[0], g[1], g[2]);
-          g[f] = std::min(nc[f] - 1, cc[f] + 1);
-          const size_t c_hi = cell_index(g[0], g[1], g[2]);
-          for (uint32_t q = std::max(cell_start[c_lo], i + 1); q < cell_start[c_hi + 1]; ++q) {
-            const double dx = xi - px[q], dy = yi - py[q], dz = zi - pz[q];
-            const double cut = ri + rad[q] + skin;
-            if (dx * dx + dy * dy + dz * dz < cut * cut) visit(q);
-          }
-        }
+    // The runs of i's half shell (up to five: [lo, hi) of particle indices, lo > i) and the
+    // number of candidates in them.
+    struct Runs {
+      uint32_t lo[5], hi[5];
+      int count = 0;
+      uint32_t candidates = 0;
     };
-    // one scan: each block's neighbours to its own buffer, copied into place after the counts
+    const auto half_shell = [&](uint32_t i) {
+      Runs r;
+      const int cc[3] = {cell_coord(px[i], 0), cell_coord(py[i], 1), cell_coord(pz[i], 2)};
+      // cell coordinates along the slowest (a), middle (m) and fastest (f) axis of cell order;
+      // plain integers, not an array indexed by axis (its stores and wider reloads stalled)
+      const int ca = cc[ax[0]], cm = cc[ax[1]], cf = cc[ax[2]];
+      const int na = nc[ax[0]], nm = nc[ax[1]], nf = nc[ax[2]];
+      const int f_hi = std::min(nf - 1, cf + 1);
+      for (int ga = ca; ga <= std::min(na - 1, ca + 1); ++ga)
+        for (int gm = ga == ca ? cm : std::max(0, cm - 1); gm <= std::min(nm - 1, cm + 1); ++gm) {
+          const int f_lo = (ga == ca && gm == cm) ? cf : std::max(0, cf - 1);
+          const size_t row = (static_cast<size_t>(ga) * nm + gm) * nf;
+          const uint32_t lo = std::max(cell_start[row + f_lo], i + 1), hi = cell_start[row + f_hi + 1];
+          if (lo >= hi) continue;
+          r.lo[r.count] = lo, r.hi[r.count] = hi, ++r.count;
+          r.candidates += hi - lo;
+        }
+      return r;
+    };
+    // one scan: each block's neighbours to its own buffer, copied into place after the counts.
+    // Each candidate is written and the end moved on only if it is near (no branch on the
+    // distance: about one candidate in six is a neighbour).
     const uint32_t nb = n_blocks();
     std::vector<std::vector<uint32_t>> block_j(nb);
+    const double* __restrict sx = px.data();
+    const double* __restrict sy = py.data();
+    const double* __restrict sz = pz.data();
+    const double* __restrict sr = rad.data();
+    const double skin_now = skin;
     for_chunks(chunks, [&](uint32_t b) {
       const uint32_t end = std::min(n, (b + 1) * kBlockSize);
       std::vector<uint32_t>& found = block_j[b];
+      size_t m = 0;
       for (uint32_t i = b * kBlockSize; i < end; ++i) {
-        const size_t before = found.size();
-        scan(i, [&](uint32_t q) { found.push_back(q); });
-        count[i] = static_cast<uint32_t>(found.size() - before);
+        const Runs r = half_shell(i);
+        if (found.size() < m + r.candidates + 8)  // 8: the vector loop's stores
+          found.resize(std::max(2 * found.size(), m + r.candidates + 256));
+        uint32_t* __restrict out = found.data();
+        const size_t before = m;
+        const double xi = sx[i], yi = sy[i], zi = sz[i], ri = sr[i];
+#ifdef SILODYN_COMPACT_AVX512
+        // eight candidates at a time (the lanes past the run's end masked off), the same
+        // arithmetic as the loop below; the near ones packed with compress
+        const __m512d vxi = _mm512_set1_pd(xi), vyi = _mm512_set1_pd(yi), vzi = _mm512_set1_pd(zi);
+        const __m512d vri = _mm512_set1_pd(ri), vskin = _mm512_set1_pd(skin_now);
+        const __m256i lanes = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+        for (int k = 0; k < r.count; ++k)
+          for (uint32_t q0 = r.lo[k]; q0 < r.hi[k]; q0 += 8) {
+            const uint32_t left = r.hi[k] - q0;
+            const __mmask8 in = left >= 8 ? __mmask8(0xff) : __mmask8((1u << left) - 1u);
+            const __m512d dx = _mm512_sub_pd(vxi, _mm512_maskz_loadu_pd(in, sx + q0));
+            const __m512d dy = _mm512_sub_pd(vyi, _mm512_maskz_loadu_pd(in, sy + q0));
+            const __m512d dz = _mm512_sub_pd(vzi, _mm512_maskz_loadu_pd(in, sz + q0));
+            const __m512d cut = _mm512_add_pd(_mm512_add_pd(vri, _mm512_maskz_loadu_pd(in, sr + q0)), vskin);
+            __m512d d2 = _mm512_mul_pd(dy, dy);
+            d2 = _mm512_fmadd_pd(dx, dx, d2);
+            d2 = _mm512_fmadd_pd(dz, dz, d2);
+            const __mmask8 near = _mm512_mask_cmp_pd_mask(in, d2, _mm512_mul_pd(cut, cut), _CMP_LT_OQ);
+            const __m256i vq = _mm256_add_epi32(_mm256_set1_epi32(static_cast<int>(q0)), lanes);
+            _mm256_storeu_si256(reinterpret_cast<__m256i*>(out + m), _mm256_maskz_compress_epi32(near, vq));
+            m += static_cast<uint32_t>(__builtin_popcount(near));
+          }
+#else
+        for (int k = 0; k < r.count; ++k)
+          for (uint32_t q = r.lo[k]; q < r.hi[k]; ++q) {
+            const double dx = xi - sx[q], dy = yi - sy[q], dz = zi - sz[q];
+            const double cut = ri + sr[q] + skin_now;
+            out[m] = q;
+            m += dx * dx + dy * dy + dz * dz < cut * cut;
+          }
+#endif
+        count[i] = static_cast<uint32_t>(m - before);
       }
+      found.resize(m);
     });
     max_listed = 0;
     for (uint32_t i = 0; i < n; ++i) {
@@ -487,12 +538,15 @@ struct DemSystem::Impl {
     std::vector<uint32_t> new_j(npairs);
     std::vector<double> new_hist(has_tangential ? 3 * size_t(npairs) : 0, 0.0);
     std::vector<double> new_roll(has_rolling ? 3 * size_t(npairs) : 0, 0.0);
+    pair_owner.resize(npairs);
     for_chunks(chunks, [&](uint32_t b) {
       const uint32_t begin = b * kBlockSize, end = std::min(n, (b + 1) * kBlockSize);
       std::copy(block_j[b].begin(), block_j[b].end(), new_j.begin() + new_begin[begin]);
-      std::vector<uint32_t>().swap(block_j[b]);
+      block_j[b].clear();  // (its capacity serves the wall scan below)
       for (uint32_t i = begin; i < end; ++i) {
-        std::sort(new_j.begin() + new_begin[i], new_j.begin() + new_begin[i + 1]);
+        std::fill(pair_owner.begin() + new_begin[i], pair_owner.begin() + new_begin[i + 1],
+                  static_cast<uint8_t>(i % kBlockSize));
+        // (the scan visits the half shell's runs in index order: already sorted)
         if (!has_tangential && !has_rolling) continue;
         // carry history over from the old list (old indices)
         for (uint32_t p = new_begin[i]; p < new_begin[i + 1]; ++p) {
@@ -511,25 +565,26 @@ struct DemSystem::Impl {
         }
       }
     });
-    // 3. wall candidates
-    std::vector<uint32_t> wcount(n, 0), new_wbegin(n + 1, 0);
-    auto scan_walls = [&](uint32_t i, auto&& visit) {
+    // 3. wall candidates: one scan into each block's buffer (as the pairs), then in place
+    const auto scan_walls = [&](uint32_t i, std::vector<uint32_t>& found) {
       const Vec3 c(px[i], py[i], pz[i]);
       const double lim = rad[i] + skin;
       for (uint32_t e : global_elems)
-        if (wall_distance(tank.elements[e], c) < lim) visit(e);
+        if (wall_distance(tank.elements[e], c) < lim) found.push_back(e);
       const size_t cc = cell_of(i);
       for (uint32_t k = elem_cell_begin[cc]; k < elem_cell_begin[cc + 1]; ++k) {
         const uint32_t e = elem_cell_list[k];
-        if (wall_distance(tank.elements[e], c) < lim) visit(e);
+        if (wall_distance(tank.elements[e], c) < lim) found.push_back(e);
       }
     };
+    std::vector<uint32_t> wcount(n, 0), new_wbegin(n + 1, 0);
     for_chunks(chunks, [&](uint32_t b) {
       const uint32_t end = std::min(n, (b + 1) * kBlockSize);
+      std::vector<uint32_t>& found = block_j[b];  // emptied by the pair copy above
       for (uint32_t i = b * kBlockSize; i < end; ++i) {
-        uint32_t c = 0;
-        scan_walls(i, [&](uint32_t) { ++c; });
-        wcount[i] = c;
+        const size_t before = found.size();
+        scan_walls(i, found);
+        wcount[i] = static_cast<uint32_t>(found.size() - before);
       }
     });
     for (uint32_t i = 0; i < n; ++i) new_wbegin[i + 1] = new_wbegin[i] + wcount[i];
@@ -538,10 +593,10 @@ struct DemSystem::Impl {
     std::vector<double> new_whist(has_tangential ? 3 * size_t(nw) : 0, 0.0);
     std::vector<double> new_wroll(has_rolling ? 3 * size_t(nw) : 0, 0.0);
     for_chunks(chunks, [&](uint32_t b) {
-      const uint32_t end = std::min(n, (b + 1) * kBlockSize);
-      for (uint32_t i = b * kBlockSize; i < end; ++i) {
-        uint32_t w = new_wbegin[i];
-        scan_walls(i, [&](uint32_t e) { new_welem[w++] = e; });
+      const uint32_t begin = b * kBlockSize, end = std::min(n, (b + 1) * kBlockSize);
+      std::copy(block_j[b].begin(), block_j[b].end(), new_welem.begin() + new_wbegin[begin]);
+      std::vector<uint32_t>().swap(block_j[b]);
+      for (uint32_t i = begin; i < end; ++i) {
         std::sort(new_welem.begin() + new_wbegin[i], new_welem.begin() + new_wbegin[i + 1]);
         if ((!has_tangential && !has_rolling) || wall_begin.size() != size_t(n) + 1) continue;
         const uint32_t oi = old_of_new[i];
@@ -558,9 +613,6 @@ struct DemSystem::Impl {
       }
     });
     pair_begin.swap(new_begin);
-    pair_owner.resize(npairs);
-    for (uint32_t i = 0; i < n; ++i)
-      for (uint32_t p = pair_begin[i]; p < pair_begin[i + 1]; ++p) pair_owner[p] = static_cast<uint8_t>(i % kBlockSize);
     pair_j.swap(new_j);
     pair_hist.swap(new_hist);
     pair_roll.swap(new_roll);
@@ -1455,6 +1507,7 @@ void DemSystem::clear_settle_damping() {
   impl_->ledger_started = false;
 }
 
+void DemSystem::rebuild_neighbors() { impl_->rebuild(); }
 double DemSystem::time() const { return impl_->t; }
 double DemSystem::dt() const { return impl_->settings.dt; }
 size_t DemSystem::size() const { return impl_->n; }
