@@ -5,6 +5,10 @@
 #include <tbb/task_arena.h>
 
 #include <algorithm>
+#include <chrono>
+#include <thread>
+#include <stdexcept>
+#include <atomic>
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
@@ -14,6 +18,7 @@
 #include <vector>
 
 #include "dem/contact_batch.hpp"
+#include "dem/crew.hpp"
 #include "dem/dem.hpp"
 
 using namespace silodyn;
@@ -469,6 +474,71 @@ TEST(DemDeterminism, StateHashIsTheSameWhenStepsRunInArenasOfOtherSizes) {
   arenas[0].execute([&] { sys = determinism_system(); });
   run_steps([&](int s, const FrameKinematics& f) { arenas[s % 4].execute([&] { sys->step(f); }); });
   EXPECT_EQ(sys->state_hash(), h1);
+}
+
+// The crew that runs the sweeps (crew.hpp): a job's body runs on the caller and on at most
+// width - 1 helpers, and every call has returned when run() returns (the bodies here count
+// their calls in and out); a helper's exception reaches the caller. The main thread's body
+// waits (up to 50 ms) for a second call, so the helper, spinning since the job before, joins
+// nearly every job; the test asks for at least one of 200.
+TEST(DemCrew, EveryCallReturnsBeforeRunDoesAndAHelpersExceptionReachesTheCaller) {
+  tbb::global_control gc(tbb::global_control::max_allowed_parallelism, 2);
+  tbb::task_arena arena(2);
+  arena.execute([] {
+    dem::detail::ChunkCrew crew;
+    const std::thread::id caller = std::this_thread::get_id();
+    int joined = 0;
+    for (int job = 0; job < 200; ++job) {
+      std::atomic<int> in{0}, out{0};
+      crew.run(2, [&] {
+        const int k = in.fetch_add(1);
+        if (std::this_thread::get_id() == caller) {
+          const auto t0 = std::chrono::steady_clock::now();
+          while (in.load() < 2 && std::chrono::steady_clock::now() - t0 < std::chrono::milliseconds(50))
+            dem::detail::cpu_relax();
+        }
+        EXPECT_LT(k, 2);
+        out.fetch_add(1);
+      });
+      EXPECT_EQ(in.load(), out.load());
+      joined += in.load() == 2;
+    }
+    EXPECT_GT(joined, 0);
+    bool caught = false;
+    for (int job = 0; job < 200 && !caught; ++job) {
+      std::atomic<int> in{0};
+      try {
+        crew.run(2, [&] {
+          in.fetch_add(1);
+          if (std::this_thread::get_id() != caller) throw std::runtime_error("helper failed");
+          const auto t0 = std::chrono::steady_clock::now();
+          while (in.load() < 2 && std::chrono::steady_clock::now() - t0 < std::chrono::milliseconds(50))
+            dem::detail::cpu_relax();
+        });
+      } catch (const std::runtime_error& e) {
+        caught = std::string(e.what()) == "helper failed";
+      }
+    }
+    EXPECT_TRUE(caught);
+  });
+}
+
+// An arena of two threads with no worker to give it (the process limited to one thread): the
+// helper task never starts; the caller does the whole job, and the crew's destructor (inside
+// the arena and outside it) runs the waiting task itself instead of hanging.
+TEST(DemCrew, NoWorkerForTheHelperNeitherBlocksAJobNorTheDestructor) {
+  tbb::global_control gc(tbb::global_control::max_allowed_parallelism, 1);
+  tbb::task_arena arena(2);
+  int calls = 0;
+  arena.execute([&] {
+    dem::detail::ChunkCrew crew;
+    for (int job = 0; job < 10; ++job) crew.run(2, [&] { ++calls; });
+  });
+  EXPECT_EQ(calls, 10);
+  auto outside = std::make_unique<dem::detail::ChunkCrew>();
+  arena.execute([&] { outside->run(2, [&] { ++calls; }); });
+  outside.reset();  // destroyed outside the arena
+  EXPECT_EQ(calls, 11);
 }
 
 // Pair forces alone keep the total momentum: each pair's force is rounded to the fixed-point

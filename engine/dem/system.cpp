@@ -1,9 +1,7 @@
 // DemSystem: particle state (structure of arrays, sorted by cell), the Verlet neighbour lists
 // for pairs and walls with contact history that survives rebuilds, the two-pass
 // deterministic force loop, the integrator and the runtime guards.
-#include <tbb/blocked_range.h>
 #include <tbb/enumerable_thread_specific.h>
-#include <tbb/parallel_for.h>
 #include <tbb/task_arena.h>
 
 #include <algorithm>
@@ -17,6 +15,7 @@
 
 #include "dem/contact.hpp"
 #include "dem/contact_batch.hpp"
+#include "dem/crew.hpp"
 #include "dem/dem.hpp"
 
 namespace silodyn::dem {
@@ -114,39 +113,30 @@ class ChunkClaims {
   int n_;
 };
 
-// One task per chunk; each runs run(c) for a chunk it takes (none left: nothing).
+// run(c) for every chunk c, on the crew: each thread takes chunks (its own first) until none
+// is left.
 template <class F>
-void run_chunk_tasks(int n_chunks, ChunkClaims& claims, F&& run) {
-  tbb::parallel_for(
-      tbb::blocked_range<int>(0, n_chunks, 1),
-      [&](const tbb::blocked_range<int>& r) {
-        for (int k = r.begin(); k != r.end(); ++k)
-          if (const int c = claims.take_own_or_any(); c >= 0) run(c);
-      },
-      tbb::simple_partitioner());
+void run_chunk_tasks(detail::ChunkCrew& crew, int n_chunks, ChunkClaims& claims, F&& run) {
+  crew.run(n_chunks, [&] {
+    for (int c; (c = claims.take_own_or_any()) >= 0;) run(c);
+  });
 }
 
 // f(b) for every block b of independent work, chunk by chunk.
 template <class F>
-void for_chunks(const Chunks& chunks, F&& f) {
+void for_chunks(detail::ChunkCrew& crew, const Chunks& chunks, F&& f) {
   const int n_chunks = chunks.count();
   if (n_chunks <= 1) {
     for (uint32_t b = 0; n_chunks == 1 && b < chunks.first[1]; ++b) f(b);
     return;
   }
   ChunkClaims claims(n_chunks);
-  run_chunk_tasks(n_chunks, claims, [&](int c) {
+  run_chunk_tasks(crew, n_chunks, claims, [&](int c) {
     for (uint32_t b = chunks.first[c]; b < chunks.first[c + 1]; ++b) f(b);
   });
 }
 
-inline void cpu_relax() {
-#if defined(__x86_64__) || defined(__i386__)
-  __builtin_ia32_pause();
-#else
-  std::this_thread::yield();
-#endif
-}
+using detail::cpu_relax;
 
 // A sphere's mass: one expression for every place that needs it (the state holds no masses).
 inline double sphere_mass(double density, double r) { return density * 4.0 / 3.0 * kPi * r * r * r; }
@@ -327,6 +317,8 @@ struct DemSystem::Impl {
   tbb::enumerable_thread_specific<BatchScratch> batch;
   std::vector<MoveSums> msums;
   tbb::enumerable_thread_specific<MoveScratch> move_scratch;  // per thread, as `batch`
+  // the threads of the parallel loops (last: its helpers stop before anything else goes)
+  detail::ChunkCrew crew;
 
   uint32_t n_blocks() const { return (n + kBlockSize - 1) / kBlockSize; }
   double mass_of(uint32_t i) const { return sphere_mass(densities[material[i]], rad[i]); }
@@ -417,7 +409,7 @@ struct DemSystem::Impl {
   // particle's data written by the core that will use it.
   template <class F>
   void for_particles(F&& f) {
-    for_chunks(chunks, [&](uint32_t b) {
+    for_chunks(crew, chunks, [&](uint32_t b) {
       for (uint32_t i = b * kBlockSize, end = std::min(n, (b + 1) * kBlockSize); i < end; ++i) f(i);
     });
   }
@@ -483,7 +475,7 @@ struct DemSystem::Impl {
     const double* __restrict sz = pz.data();
     const double* __restrict sr = rad.data();
     const double skin_now = skin;
-    for_chunks(chunks, [&](uint32_t b) {
+    for_chunks(crew, chunks, [&](uint32_t b) {
       const uint32_t end = std::min(n, (b + 1) * kBlockSize);
       std::vector<uint32_t>& found = block_j[b];
       size_t m = 0;
@@ -539,7 +531,7 @@ struct DemSystem::Impl {
     std::vector<double> new_hist(has_tangential ? 3 * size_t(npairs) : 0, 0.0);
     std::vector<double> new_roll(has_rolling ? 3 * size_t(npairs) : 0, 0.0);
     pair_owner.resize(npairs);
-    for_chunks(chunks, [&](uint32_t b) {
+    for_chunks(crew, chunks, [&](uint32_t b) {
       const uint32_t begin = b * kBlockSize, end = std::min(n, (b + 1) * kBlockSize);
       std::copy(block_j[b].begin(), block_j[b].end(), new_j.begin() + new_begin[begin]);
       block_j[b].clear();  // (its capacity serves the wall scan below)
@@ -578,7 +570,7 @@ struct DemSystem::Impl {
       }
     };
     std::vector<uint32_t> wcount(n, 0), new_wbegin(n + 1, 0);
-    for_chunks(chunks, [&](uint32_t b) {
+    for_chunks(crew, chunks, [&](uint32_t b) {
       const uint32_t end = std::min(n, (b + 1) * kBlockSize);
       std::vector<uint32_t>& found = block_j[b];  // emptied by the pair copy above
       for (uint32_t i = b * kBlockSize; i < end; ++i) {
@@ -592,7 +584,7 @@ struct DemSystem::Impl {
     std::vector<uint32_t> new_welem(nw);
     std::vector<double> new_whist(has_tangential ? 3 * size_t(nw) : 0, 0.0);
     std::vector<double> new_wroll(has_rolling ? 3 * size_t(nw) : 0, 0.0);
-    for_chunks(chunks, [&](uint32_t b) {
+    for_chunks(crew, chunks, [&](uint32_t b) {
       const uint32_t begin = b * kBlockSize, end = std::min(n, (b + 1) * kBlockSize);
       std::copy(block_j[b].begin(), block_j[b].end(), new_welem.begin() + new_wbegin[begin]);
       std::vector<uint32_t>().swap(block_j[b]);
@@ -1229,7 +1221,7 @@ struct DemSystem::Impl {
       // chunk no thread had taken)
       chunks.seconds[c] += std::chrono::duration<double>(clock::now() - t0).count() - waited;
     };
-    run_chunk_tasks(nc, claims, [&](int c) {
+    run_chunk_tasks(crew, nc, claims, [&](int c) {
       try {
         run(run, c);
       } catch (...) {

@@ -1,0 +1,139 @@
+// ChunkCrew (private to engine/dem): runs one parallel job on the calling thread and on the
+// task arena's workers, and keeps those workers waiting, spinning, for a short while after
+// it, so that the next job (the next step's sweep, a few microseconds later) starts on them
+// at once.
+//
+// Why: with a plain tbb::parallel_for per step, the worker often fell asleep in the gap
+// between two steps (the truck's step, the reductions, a rebuild's serial parts) and then
+// started its chunk 1 to 9 us late on average (per-step timers on the paper's bed on two
+// threads), out of a sweep of about 150 us, and its chunk finished that much later.
+//
+// A job is a body called once on each of up to `width` threads; the body shares out the work
+// itself (ChunkClaims in system.cpp), so the result never depends on how many threads came.
+// The helpers are ordinary TBB tasks of the caller's arena: nothing runs beyond the arena's
+// concurrency, and an arena of one thread never has a helper.
+#pragma once
+
+#include <tbb/task_arena.h>
+#include <tbb/task_group.h>
+
+#include <atomic>
+#include <chrono>
+#include <exception>
+#include <optional>
+#include <thread>
+
+namespace silodyn::dem::detail {
+
+inline void cpu_relax() {
+#if defined(__x86_64__) || defined(__i386__)
+  __builtin_ia32_pause();
+#else
+  std::this_thread::yield();
+#endif
+}
+
+class ChunkCrew {
+ public:
+  // How long a helper waits, spinning, for the next job before it returns to TBB.
+  static constexpr std::chrono::microseconds kLinger{500};
+
+  ChunkCrew() = default;
+  ChunkCrew(const ChunkCrew&) = delete;
+  ChunkCrew& operator=(const ChunkCrew&) = delete;
+  // Stops the helpers and waits for them, in their arena: a helper task that no worker has
+  // started yet is run there by this thread (and returns at once).
+  ~ChunkCrew() {
+    stop_.store(true, std::memory_order_relaxed);
+    if (arena_) arena_->execute([this] { group_.wait(); });
+    else group_.wait();
+  }
+
+  // body() on this thread and on up to width - 1 helpers (at most the arena's concurrency);
+  // returns when every call has returned. The first exception of any call is rethrown here.
+  template <class F>
+  void run(int width, F&& body) {
+    width = std::min(width, tbb::this_task_arena::max_concurrency());
+    if (width <= 1) {
+      body();
+      return;
+    }
+    Job job;
+    job.call = [](void* ctx) { (*static_cast<std::remove_reference_t<F>*>(ctx))(); };
+    job.ctx = &body;
+    job.seats = width - 1;
+    job.seq = seq_.load(std::memory_order_relaxed) + 1;
+    job_.store(&job, std::memory_order_seq_cst);
+    seq_.store(job.seq, std::memory_order_release);
+    for (int k = helpers_.load(std::memory_order_acquire); k < width - 1; ++k) {
+      if (!arena_) arena_.emplace(tbb::task_arena::attach{});
+      helpers_.fetch_add(1, std::memory_order_acq_rel);
+      group_.run([this, s = job.seq] { helper(s); });
+    }
+    std::exception_ptr own;
+    try {
+      body();
+    } catch (...) {
+      own = std::current_exception();
+    }
+    // no helper joins after this; those that did are done once in_job_ is 0 (seq_cst: a helper
+    // that raised in_job_ before this store sees the job, one that raises it later sees null)
+    job_.store(nullptr, std::memory_order_seq_cst);
+    while (in_job_.load(std::memory_order_seq_cst) != 0) cpu_relax();
+    if (own) std::rethrow_exception(own);
+    if (job.error) std::rethrow_exception(job.error);
+  }
+
+ private:
+  struct Job {
+    void (*call)(void*) = nullptr;
+    void* ctx = nullptr;
+    uint64_t seq = 0;
+    int seats = 0;                    // helpers that may join
+    std::atomic<int> joined{0};
+    std::atomic<bool> has_error{false};
+    std::exception_ptr error;         // the first helper's exception
+  };
+
+  // A helper: joins the job numbered `first` (if it is still on), then each later one, until
+  // no job comes for kLinger or the crew stops.
+  void helper(uint64_t first) {
+    uint64_t next = first;
+    auto idle_since = std::chrono::steady_clock::now();
+    int polls = 0;
+    while (!stop_.load(std::memory_order_relaxed)) {
+      if (seq_.load(std::memory_order_acquire) >= next) {
+        in_job_.fetch_add(1, std::memory_order_seq_cst);
+        Job* j = job_.load(std::memory_order_seq_cst);
+        if (j != nullptr && j->seq >= next) {
+          next = j->seq + 1;
+          if (j->joined.fetch_add(1, std::memory_order_relaxed) < j->seats) {
+            try {
+              j->call(j->ctx);
+            } catch (...) {
+              if (!j->has_error.exchange(true)) j->error = std::current_exception();
+            }
+          }
+        } else {
+          next = seq_.load(std::memory_order_acquire) + 1;  // missed it: wait for the next
+        }
+        in_job_.fetch_sub(1, std::memory_order_seq_cst);
+        idle_since = std::chrono::steady_clock::now();
+        continue;
+      }
+      cpu_relax();
+      if (++polls % 64 == 0 && std::chrono::steady_clock::now() - idle_since > kLinger) break;
+    }
+    helpers_.fetch_sub(1, std::memory_order_acq_rel);
+  }
+
+  std::atomic<Job*> job_{nullptr};
+  std::atomic<uint64_t> seq_{0};
+  std::atomic<int> in_job_{0};
+  std::atomic<int> helpers_{0};
+  std::atomic<bool> stop_{false};
+  std::optional<tbb::task_arena> arena_;  // where the helpers run (set at the first spawn)
+  tbb::task_group group_;
+};
+
+}  // namespace silodyn::dem::detail
