@@ -1018,24 +1018,28 @@ struct DemSystem::Impl {
     const double dt = mc.dt, h = mc.h, drag = mc.drag;
     const Vec3 g_eff = mc.g_eff, grav = mc.grav, om = mc.om, al = mc.al;
     const bool primed_now = mc.primed;
-    double* __restrict px = this->px.data();
-    double* __restrict py = this->py.data();
-    double* __restrict pz = this->pz.data();
-    double* __restrict vx = this->vx.data();
-    double* __restrict vy = this->vy.data();
-    double* __restrict vz = this->vz.data();
-    double* __restrict wx = this->wx.data();
-    double* __restrict wy = this->wy.data();
-    double* __restrict wz = this->wz.data();
-    const float* __restrict bx = this->bx.data();
-    const float* __restrict by = this->by.data();
-    const float* __restrict bz = this->bz.data();
-    const double* __restrict rad = this->rad.data();
-    const uint32_t* __restrict material = this->material.data();
-    const double* __restrict density = this->densities.data();
-    int64_t* __restrict force_q = this->force_q.data();
-    const double uf = fq_unit_f, ut = fq_unit_t;
+    // the block's particles from index 0: loops over a size_t index from 0 load and store whole
+    // vectors (a uint32_t index from `begin`, which may wrap as far as the compiler knows, made
+    // them gathers and scatters)
     const uint32_t begin = b * kBlockSize, end = std::min(n, (b + 1) * kBlockSize);
+    const size_t count = end - begin;
+    double* __restrict px = this->px.data() + begin;
+    double* __restrict py = this->py.data() + begin;
+    double* __restrict pz = this->pz.data() + begin;
+    double* __restrict vx = this->vx.data() + begin;
+    double* __restrict vy = this->vy.data() + begin;
+    double* __restrict vz = this->vz.data() + begin;
+    double* __restrict wx = this->wx.data() + begin;
+    double* __restrict wy = this->wy.data() + begin;
+    double* __restrict wz = this->wz.data() + begin;
+    const float* __restrict bx = this->bx.data() + begin;
+    const float* __restrict by = this->by.data() + begin;
+    const float* __restrict bz = this->bz.data() + begin;
+    const double* __restrict rad = this->rad.data() + begin;
+    const uint32_t* __restrict material = this->material.data() + begin;
+    const double* __restrict density = this->densities.data();
+    int64_t* __restrict force_q = this->force_q.data() + 6 * size_t(begin);
+    const double uf = fq_unit_f, ut = fq_unit_t;
     MoveScratch& ms = move_scratch.local();
     // (1) the force sums in N and N m, cleared for the next step
     double* __restrict fx = ms.fx;
@@ -1044,9 +1048,8 @@ struct DemSystem::Impl {
     double* __restrict tx = ms.tx;
     double* __restrict ty = ms.ty;
     double* __restrict tz = ms.tz;
-    for (uint32_t j = begin; j < end; ++j) {
-      int64_t* r = &force_q[6 * size_t(j)];
-      const uint32_t q = j - begin;
+    for (size_t q = 0; q < count; ++q) {
+      int64_t* r = &force_q[6 * q];
       fx[q] = double(r[0]) * uf, fy[q] = double(r[1]) * uf, fz[q] = double(r[2]) * uf;
       tx[q] = double(r[3]) * ut, ty[q] = double(r[4]) * ut, tz[q] = double(r[5]) * ut;
       r[0] = r[1] = r[2] = r[3] = r[4] = r[5] = 0;
@@ -1063,8 +1066,8 @@ struct DemSystem::Impl {
     double* __restrict s_d2 = ms.disp2;
     double* __restrict s_bad = ms.bad;
 #pragma GCC ivdep
-    for (uint32_t j = begin; j < end; ++j) {
-      const uint32_t q = j - begin;
+    for (size_t q = 0; q < count; ++q) {
+      const size_t j = q;
       const double Fx = fx[q], Fy = fy[q], Fz = fz[q], Tx = tx[q], Ty = ty[q], Tz = tz[q];
       const double r_j = rad[j], m = sphere_mass(density[material[j]], r_j);
       const double im = 1.0 / m, I = 0.4 * m * r_j * r_j, iI = 1.0 / I;
@@ -1138,7 +1141,7 @@ struct DemSystem::Impl {
     }
     // (3) the sums, in particle order
     MoveSums s;
-    for (uint32_t q = 0; q < end - begin; ++q) {
+    for (size_t q = 0; q < count; ++q) {
       s.ke += s_ke[q];
       s.work += s_work[q];
       s.work_abs += s_abs[q];
@@ -1146,7 +1149,7 @@ struct DemSystem::Impl {
       if constexpr (kDrag) s.work_drag += s_drag[q];
       s.mx[0] += s_mx[q], s.mx[1] += s_my[q], s.mx[2] += s_mz[q];
       s.max_disp2 = std::max(s.max_disp2, s_d2[q]);
-      if (!std::isfinite(s_bad[q]) && s.bad_index == kNone) s.bad_index = begin + q;
+      if (!std::isfinite(s_bad[q]) && s.bad_index == kNone) s.bad_index = begin + static_cast<uint32_t>(q);
     }
     msums[b] = s;
   }
