@@ -294,7 +294,64 @@ template <bool kTangential>
   const double* __restrict h0 = bo.h0;
   const double* __restrict h1 = bo.h1;
   const double* __restrict h2 = bo.h2;
-  for (uint32_t k = 0; k < count; ++k) {
+  uint32_t k = 0;
+#ifdef SILODYN_COMPACT_AVX512
+  // Eight contacts at a time: their values (f, ti, two of tj: eight arrays) transposed into one
+  // row per contact (24 shuffles), so each particle's six sums take one masked load, add and
+  // store instead of six scalar ones built from nine arrays. The same integer additions as the
+  // loop below, so the same sums.
+  const __m512i zero = _mm512_setzero_si512();
+  // lanes 0-5 of v to a[0..5]: a 256-bit and a 128-bit load, add and store (masked 512-bit
+  // ones were 9 % slower: a masked store does not forward to the next contact's load)
+  const auto add_row = [](int64_t* a, __m512i v) {
+    __m256i* lo = reinterpret_cast<__m256i*>(a);
+    __m128i* hi = reinterpret_cast<__m128i*>(a + 4);
+    _mm256_storeu_si256(lo, _mm256_add_epi64(_mm256_loadu_si256(lo), _mm512_castsi512_si256(v)));
+    _mm_storeu_si128(hi, _mm_add_epi64(_mm_loadu_si128(hi), _mm512_extracti64x2_epi64(v, 2)));
+  };
+  for (; k + 8 <= count; k += 8) {
+    const __m512i a0 = _mm512_loadu_si512(f0 + k), a1 = _mm512_loadu_si512(f1 + k);
+    const __m512i a2 = _mm512_loadu_si512(f2 + k), a3 = _mm512_loadu_si512(ti0 + k);
+    const __m512i a4 = _mm512_loadu_si512(ti1 + k), a5 = _mm512_loadu_si512(ti2 + k);
+    const __m512i a6 = _mm512_loadu_si512(tj0 + k), a7 = _mm512_loadu_si512(tj1 + k);
+    const __m512i last = _mm512_loadu_si512(tj2 + k);
+    // 8 x 8 transpose: row[c] = (f0 f1 f2 ti0 ti1 ti2 tj0 tj1) of contact k + c
+    const __m512i t0 = _mm512_unpacklo_epi64(a0, a1), t1 = _mm512_unpackhi_epi64(a0, a1);
+    const __m512i t2 = _mm512_unpacklo_epi64(a2, a3), t3 = _mm512_unpackhi_epi64(a2, a3);
+    const __m512i t4 = _mm512_unpacklo_epi64(a4, a5), t5 = _mm512_unpackhi_epi64(a4, a5);
+    const __m512i t6 = _mm512_unpacklo_epi64(a6, a7), t7 = _mm512_unpackhi_epi64(a6, a7);
+    const __m512i u0 = _mm512_shuffle_i64x2(t0, t2, 0x88), u1 = _mm512_shuffle_i64x2(t0, t2, 0xdd);
+    const __m512i u2 = _mm512_shuffle_i64x2(t1, t3, 0x88), u3 = _mm512_shuffle_i64x2(t1, t3, 0xdd);
+    const __m512i u4 = _mm512_shuffle_i64x2(t4, t6, 0x88), u5 = _mm512_shuffle_i64x2(t4, t6, 0xdd);
+    const __m512i u6 = _mm512_shuffle_i64x2(t5, t7, 0x88), u7 = _mm512_shuffle_i64x2(t5, t7, 0xdd);
+    const __m512i row[8] = {_mm512_shuffle_i64x2(u0, u4, 0x88), _mm512_shuffle_i64x2(u2, u6, 0x88),
+                            _mm512_shuffle_i64x2(u1, u5, 0x88), _mm512_shuffle_i64x2(u3, u7, 0x88),
+                            _mm512_shuffle_i64x2(u0, u4, 0xdd), _mm512_shuffle_i64x2(u2, u6, 0xdd),
+                            _mm512_shuffle_i64x2(u1, u5, 0xdd), _mm512_shuffle_i64x2(u3, u7, 0xdd)};
+#pragma GCC unroll 8
+    for (int c = 0; c < 8; ++c) {
+      const uint32_t i = ci[k + c], j = cj[k + c];
+      add_row(force_q + 6 * size_t(i), row[c]);
+      // j's row (-f0 -f1 -f2 tj0 tj1 tj2): lanes 0-2 and 6-7 of the row, lane c of `last`
+      const __m512i pick = _mm512_setr_epi64(0, 1, 2, 6, 7, 8 + c, 0, 0);
+      __m512i jr = _mm512_permutex2var_epi64(row[c], pick, last);
+      jr = _mm512_mask_sub_epi64(jr, 0x07, zero, jr);
+      if (j < split) [[likely]] {
+        add_row(force_q + 6 * size_t(j), jr);
+      } else {
+        CrossReaction e;
+        e.j = j;
+        _mm512_mask_storeu_epi64(e.q, 0x3f, jr);
+        far.push_back(e);
+      }
+      if constexpr (kTangential) {
+        double* h = &pair_hist[3 * size_t(cp[k + c])];
+        h[0] = h0[k + c], h[1] = h1[k + c], h[2] = h2[k + c];
+      }
+    }
+  }
+#endif
+  for (; k < count; ++k) {
     const int64_t q[9] = {f0[k], f1[k], f2[k], ti0[k], ti1[k], ti2[k], tj0[k], tj1[k], tj2[k]};
     add_contact_units(force_q, ci[k], cj[k], q, split, far);
     if constexpr (kTangential) {
