@@ -628,10 +628,17 @@ TEST(DemCompaction, TouchingPairsIndicesGeometryAndSeparatedMatchAPlainLoop) {
   const uint32_t n = 64, base = 100, listed = 203;
   std::vector<double> px(base + n + 64), py(px.size()), pz(px.size()), rad(px.size());
   for (size_t k = 0; k < px.size(); ++k) px[k] = u(rng), py[k] = u(rng), pz[k] = u(rng), rad[k] = 0.2 + 0.2 * u(rng);
+  std::vector<double> vel[6];  // v and w, the first particle's copied with each contact
+  for (auto& v : vel) {
+    v.resize(px.size());
+    for (double& x : v) x = u(rng) - 0.5;
+  }
   std::vector<uint8_t> owner(listed), touch(listed);
   std::vector<uint32_t> pair_j(listed);
   for (uint32_t p = 0; p < listed; ++p) {
-    owner[p] = static_cast<uint8_t>(p * n / listed);  // sorted by owner, as a block's list
+    // sorted by owner, as a block's list; eight pairs of most groups have owners within eight
+    // particles (one load and a permute on AVX-512), those from 100 to 109 do not (a gather)
+    owner[p] = static_cast<uint8_t>(p < 100 ? p * 30 / 100 : p < 110 ? 30 + (p - 100) * 3 : 60 + (p - 110) * 3 / 93);
     for (;;) {
       pair_j[p] = base + owner[p] + 1 + static_cast<uint32_t>(u(rng) * 63);
       const uint32_t i = base + owner[p], j = pair_j[p];
@@ -643,12 +650,16 @@ TEST(DemCompaction, TouchingPairsIndicesGeometryAndSeparatedMatchAPlainLoop) {
   }
   std::vector<uint32_t> ci(listed + 8), cj(listed + 8), cp(listed + 8), sep(listed + 8);
   std::vector<double> gdx(listed + 8), gdy(listed + 8), gdz(listed + 8), gri(listed + 8), grj(listed + 8);
+  std::vector<double> gvel[6];
+  for (auto& v : gvel) v.resize(listed + 8);
   std::vector<uint8_t> touch_after = touch;
   uint32_t n_sep = 0;
-  const uint32_t count = detail::compact_touching(0, listed, base, owner.data(), pair_j.data(), px.data(), py.data(),
-                                                  pz.data(), rad.data(), touch_after.data(), ci.data(), cj.data(),
-                                                  cp.data(), gdx.data(), gdy.data(), gdz.data(), gri.data(),
-                                                  grj.data(), sep.data(), n_sep);
+  const uint32_t count = detail::compact_touching(
+      0, listed, base, owner.data(), pair_j.data(), px.data(), py.data(), pz.data(), rad.data(),
+      vel[0].data(), vel[1].data(), vel[2].data(), vel[3].data(), vel[4].data(), vel[5].data(),
+      touch_after.data(), ci.data(), cj.data(), cp.data(), gdx.data(), gdy.data(), gdz.data(),
+      gri.data(), grj.data(), gvel[0].data(), gvel[1].data(), gvel[2].data(), gvel[3].data(),
+      gvel[4].data(), gvel[5].data(), sep.data(), n_sep);
   uint32_t want = 0, want_sep = 0, touching_any = 0, separated_any = 0;
   for (uint32_t p = 0; p < listed; ++p) {
     const uint32_t i = base + owner[p], j = pair_j[p];
@@ -666,6 +677,7 @@ TEST(DemCompaction, TouchingPairsIndicesGeometryAndSeparatedMatchAPlainLoop) {
       EXPECT_EQ(gdz[want], dz);
       EXPECT_EQ(gri[want], rad[i]);
       EXPECT_EQ(grj[want], rad[j]);
+      for (int d = 0; d < 6; ++d) EXPECT_EQ(gvel[d][want], vel[d][i]) << "pair " << p << ", component " << d;
       ++want;
     } else if (touch[p]) {
       ++separated_any;

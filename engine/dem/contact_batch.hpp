@@ -34,7 +34,15 @@ struct PairBatchIn {
   const double* __restrict dz;
   const double* __restrict ri;
   const double* __restrict rj;
-  // per particle
+  // per contact k, contiguous: the first particle's velocity and spin (compact_touching reads
+  // them with its position: one load and a permute for eight contacts, not a gather each)
+  const double* __restrict vix;
+  const double* __restrict viy;
+  const double* __restrict viz;
+  const double* __restrict wix;
+  const double* __restrict wiy;
+  const double* __restrict wiz;
+  // per particle (the second one's, gathered)
   const double* __restrict vx;
   const double* __restrict vy;
   const double* __restrict vz;
@@ -70,7 +78,8 @@ struct PairBatchOut {
 
 // The touching pairs among listed pairs [p0, p1) (owner base + owner[p], partner pair_j), in
 // list order, to ci, cj, cp, with the geometry the test computed (x_i - x_j to gdx, gdy, gdz,
-// the radii to gri, grj: the kernel reads them in order instead of gathering them again);
+// the radii to gri, grj: the kernel reads them in order instead of gathering them again) and
+// the first particle's velocity and spin (gvx .. gwz);
 // returns their count. touch[p] becomes 1 for a touching pair and 0 otherwise; pairs that
 // touched before and no longer do go to separated (n_sep of them), for the caller to clear
 // their history. No branch on the data; kept out of line so that the caller's
@@ -80,9 +89,13 @@ struct PairBatchOut {
     uint32_t p0, uint32_t p1, uint32_t base, const uint8_t* __restrict owner,
     const uint32_t* __restrict pair_j,
     const double* __restrict px, const double* __restrict py, const double* __restrict pz,
-    const double* __restrict rad, uint8_t* __restrict touch, uint32_t* __restrict ci,
+    const double* __restrict rad, const double* __restrict vx, const double* __restrict vy,
+    const double* __restrict vz, const double* __restrict wx, const double* __restrict wy,
+    const double* __restrict wz, uint8_t* __restrict touch, uint32_t* __restrict ci,
     uint32_t* __restrict cj, uint32_t* __restrict cp, double* __restrict gdx, double* __restrict gdy,
     double* __restrict gdz, double* __restrict gri, double* __restrict grj,
+    double* __restrict gvx, double* __restrict gvy, double* __restrict gvz,
+    double* __restrict gwx, double* __restrict gwy, double* __restrict gwz,
     uint32_t* __restrict separated, uint32_t& n_sep) {
   uint32_t n = 0, ns = 0;
   uint32_t p = p0;
@@ -99,7 +112,7 @@ struct PairBatchOut {
     // The eight owners are non-decreasing (a block's pairs in list order) and nearly always
     // span fewer than eight particles: then their data is one load from the first of them,
     // permuted, instead of a gather (a quarter fewer cycles in this loop); the same values.
-    __m512d xi, yi, zi, ri;
+    __m512d xi, yi, zi, ri, uxi, uyi, uzi, oxi, oyi, ozi;
     const uint32_t o0 = owner[p], span = uint32_t(owner[p + 7]) - o0;
     if (span < 8) [[likely]] {
       const __m512i rel = _mm512_sub_epi64(
@@ -111,9 +124,18 @@ struct PairBatchOut {
       yi = _mm512_permutexvar_pd(rel, _mm512_maskz_loadu_pd(need, py + f));
       zi = _mm512_permutexvar_pd(rel, _mm512_maskz_loadu_pd(need, pz + f));
       ri = _mm512_permutexvar_pd(rel, _mm512_maskz_loadu_pd(need, rad + f));
+      uxi = _mm512_permutexvar_pd(rel, _mm512_maskz_loadu_pd(need, vx + f));
+      uyi = _mm512_permutexvar_pd(rel, _mm512_maskz_loadu_pd(need, vy + f));
+      uzi = _mm512_permutexvar_pd(rel, _mm512_maskz_loadu_pd(need, vz + f));
+      oxi = _mm512_permutexvar_pd(rel, _mm512_maskz_loadu_pd(need, wx + f));
+      oyi = _mm512_permutexvar_pd(rel, _mm512_maskz_loadu_pd(need, wy + f));
+      ozi = _mm512_permutexvar_pd(rel, _mm512_maskz_loadu_pd(need, wz + f));
     } else {
       xi = _mm512_i32gather_pd(vi, px, 8), yi = _mm512_i32gather_pd(vi, py, 8);
       zi = _mm512_i32gather_pd(vi, pz, 8), ri = _mm512_i32gather_pd(vi, rad, 8);
+      uxi = _mm512_i32gather_pd(vi, vx, 8), uyi = _mm512_i32gather_pd(vi, vy, 8);
+      uzi = _mm512_i32gather_pd(vi, vz, 8), oxi = _mm512_i32gather_pd(vi, wx, 8);
+      oyi = _mm512_i32gather_pd(vi, wy, 8), ozi = _mm512_i32gather_pd(vi, wz, 8);
     }
     const __m512d dx = _mm512_sub_pd(xi, _mm512_i32gather_pd(vj, px, 8));
     const __m512d dy = _mm512_sub_pd(yi, _mm512_i32gather_pd(vj, py, 8));
@@ -136,6 +158,12 @@ struct PairBatchOut {
     _mm512_storeu_pd(gdz + n, _mm512_maskz_compress_pd(t, dz));
     _mm512_storeu_pd(gri + n, _mm512_maskz_compress_pd(t, ri));
     _mm512_storeu_pd(grj + n, _mm512_maskz_compress_pd(t, rj));
+    _mm512_storeu_pd(gvx + n, _mm512_maskz_compress_pd(t, uxi));
+    _mm512_storeu_pd(gvy + n, _mm512_maskz_compress_pd(t, uyi));
+    _mm512_storeu_pd(gvz + n, _mm512_maskz_compress_pd(t, uzi));
+    _mm512_storeu_pd(gwx + n, _mm512_maskz_compress_pd(t, oxi));
+    _mm512_storeu_pd(gwy + n, _mm512_maskz_compress_pd(t, oyi));
+    _mm512_storeu_pd(gwz + n, _mm512_maskz_compress_pd(t, ozi));
     _mm256_storeu_si256(reinterpret_cast<__m256i*>(separated + ns), _mm256_maskz_compress_epi32(sep, vp));
     _mm_storel_epi64(reinterpret_cast<__m128i*>(touch + p), _mm_maskz_set1_epi8(t, 1));
     n += static_cast<uint32_t>(__builtin_popcount(t));
@@ -150,6 +178,7 @@ struct PairBatchOut {
     const uint32_t touching = dx * dx + dy * dy + dz * dz < rs * rs;
     ci[n] = i, cj[n] = j, cp[n] = p;
     gdx[n] = dx, gdy[n] = dy, gdz[n] = dz, gri[n] = ri, grj[n] = rj;
+    gvx[n] = vx[i], gvy[n] = vy[i], gvz[n] = vz[i], gwx[n] = wx[i], gwy[n] = wy[i], gwz[n] = wz[i];
     n += touching;
     separated[ns] = p;
     ns += (touching ^ 1u) & touch[p];
@@ -198,7 +227,7 @@ void linear_pair_batch(uint32_t count, const PairBatchIn& in, const PairBatchOut
     const double n0 = apart ? dx * inv_d : 0.0, n1 = apart ? dy * inv_d : 0.0,
                  n2 = apart ? dz * inv_d : 1.0;
     const double ov = ri + rj - d;
-    const double vrx = in.vx[i] - in.vx[j], vry = in.vy[i] - in.vy[j], vrz = in.vz[i] - in.vz[j];
+    const double vrx = in.vix[k] - in.vx[j], vry = in.viy[k] - in.vy[j], vrz = in.viz[k] - in.vz[j];
     const double v_n = vrx * n0 + vry * n1 + vrz * n2;
     double m_eff = 0.0, c_n = c_n_law;
     if constexpr (settling) {
@@ -220,8 +249,8 @@ void linear_pair_batch(uint32_t count, const PairBatchIn& in, const PairBatchOut
       double c_t = c_t_law;
       if constexpr (settling) c_t = zeta2 * std::sqrt(k_t * m_eff);
       const double ai = ri - 0.5 * ov, aj = rj - 0.5 * ov;
-      const double sx = ai * in.wx[i] + aj * in.wx[j], sy = ai * in.wy[i] + aj * in.wy[j],
-                   sz = ai * in.wz[i] + aj * in.wz[j];
+      const double sx = ai * in.wix[k] + aj * in.wx[j], sy = ai * in.wiy[k] + aj * in.wy[j],
+                   sz = ai * in.wiz[k] + aj * in.wz[j];
       const double vt0 = vrx - v_n * n0 - (sy * n2 - sz * n1);
       const double vt1 = vry - v_n * n1 - (sz * n0 - sx * n2);
       const double vt2 = vrz - v_n * n2 - (sx * n1 - sy * n0);

@@ -158,7 +158,7 @@ struct ForceSums {
 // change any result.
 struct BatchScratch {
   std::vector<uint32_t> ci, cj, cp, sep;
-  std::vector<double> g[5];  // geometry of each contact: x_i - x_j, r_i, r_j
+  std::vector<double> g[11];  // of each contact: x_i - x_j, r_i, r_j, v_i, w_i
   std::vector<double> f[9];
   std::vector<int64_t> r[9];  // each contact's force and torques in fixed-point units
   // Room for n contacts (and 1/8 more, so that a block a little larger than the last does
@@ -769,20 +769,23 @@ struct DemSystem::Impl {
       const uint32_t pb = pair_begin[begin], pe = pair_begin[end];
       uint32_t n_sep = 0;
       n_batch = detail::compact_touching(pb, pe, begin, this->pair_owner.data(), pair_j, px, py, pz, rad,
-                                         pair_touch, sc.ci.data(), sc.cj.data(), sc.cp.data(),
-                                         sc.g[0].data(), sc.g[1].data(), sc.g[2].data(), sc.g[3].data(),
-                                         sc.g[4].data(), sc.sep.data(), n_sep);
+                                         vx, vy, vz, wx, wy, wz, pair_touch, sc.ci.data(), sc.cj.data(),
+                                         sc.cp.data(), sc.g[0].data(), sc.g[1].data(), sc.g[2].data(),
+                                         sc.g[3].data(), sc.g[4].data(), sc.g[5].data(), sc.g[6].data(),
+                                         sc.g[7].data(), sc.g[8].data(), sc.g[9].data(), sc.g[10].data(),
+                                         sc.sep.data(), n_sep);
       if constexpr (kTangential)
         for (uint32_t q = 0; q < n_sep; ++q) {
           double* h = &pair_hist[3 * size_t(sc.sep[q])];
           h[0] = h[1] = h[2] = 0.0;
         }
       // 2. all of them at once, branch-free (vectorised)
-      const detail::PairBatchIn bi{sc.ci.data(),   sc.cj.data(),   sc.cp.data(),   sc.g[0].data(),
-                                   sc.g[1].data(),  sc.g[2].data(), sc.g[3].data(), sc.g[4].data(),
-                                   vx,              vy,             vz,             wx,
-                                   wy,              wz,             material,       density,
-                                   pair_hist};
+      const detail::PairBatchIn bi{sc.ci.data(),   sc.cj.data(),    sc.cp.data(),   sc.g[0].data(),
+                                   sc.g[1].data(),  sc.g[2].data(),  sc.g[3].data(), sc.g[4].data(),
+                                   sc.g[5].data(),  sc.g[6].data(),  sc.g[7].data(), sc.g[8].data(),
+                                   sc.g[9].data(),  sc.g[10].data(), vx,             vy,
+                                   vz,              wx,              wy,             wz,
+                                   material,        density,         pair_hist};
       bo = {sc.r[0].data(), sc.r[1].data(), sc.r[2].data(), sc.r[3].data(), sc.r[4].data(),
             sc.r[5].data(), sc.r[6].data(), sc.r[7].data(), sc.r[8].data(), sc.f[0].data(),
             sc.f[1].data(), sc.f[2].data(), sc.f[3].data(), sc.f[4].data(), sc.f[5].data(),
