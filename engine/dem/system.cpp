@@ -1052,11 +1052,11 @@ struct DemSystem::Impl {
     double* __restrict ty = ms.ty;
     double* __restrict tz = ms.tz;
     for (size_t q = 0; q < count; ++q) {
-      int64_t* r = &force_q[6 * q];
+      const int64_t* r = &force_q[6 * q];
       fx[q] = double(r[0]) * uf, fy[q] = double(r[1]) * uf, fz[q] = double(r[2]) * uf;
       tx[q] = double(r[3]) * ut, ty[q] = double(r[4]) * ut, tz[q] = double(r[5]) * ut;
-      r[0] = r[1] = r[2] = r[3] = r[4] = r[5] = 0;
     }
+    std::fill(force_q, force_q + 6 * count, int64_t(0));
     // (2) integration; per-particle terms of the sums to scratch (their order stays fixed)
     double* __restrict s_ke = ms.ke;
     double* __restrict s_work = ms.work;
