@@ -46,35 +46,37 @@ const PaperScene& scene() {
   return s;
 }
 
-// One step of the maneuver (rebuilds included, at their own rate), on state.range(0) threads.
-void DemStep(benchmark::State& state) {
+// The paper bed's system, `warm_up` steps into the maneuver, on state.range(0) threads: `body`
+// times what it does to it; `counter` is the rate of particles times iterations.
+template <class Body>
+void on_paper_bed(benchmark::State& state, int warm_up, const char* counter, Body&& body) {
   const int threads = static_cast<int>(state.range(0));
   tbb::global_control limit(tbb::global_control::max_allowed_parallelism, threads);
   tbb::task_arena arena(threads);
   const PaperScene& s = scene();
   arena.execute([&] {
     dem::DemSystem sys(s.tank, s.law, s.settings, s.bed);
-    for (int k = 0; k < 200; ++k) sys.step(s.frame);  // past the first rebuild and re-cut
+    for (int k = 0; k < warm_up; ++k) sys.step(s.frame);
+    body(sys, s);
+    state.counters[counter] = benchmark::Counter(double(sys.size()) * double(state.iterations()),
+                                                 benchmark::Counter::kIsRate);
+  });
+}
+
+// One step of the maneuver (rebuilds included, at their own rate), after the first rebuild
+// and re-cut.
+void DemStep(benchmark::State& state) {
+  on_paper_bed(state, 200, "particle_steps_per_s", [&](dem::DemSystem& sys, const PaperScene& s) {
     for (auto _ : state) benchmark::DoNotOptimize(sys.step(s.frame));
-    state.counters["particle_steps_per_s"] = benchmark::Counter(
-        double(sys.size()) * double(state.iterations()), benchmark::Counter::kIsRate);
   });
 }
 BENCHMARK(DemStep)->Arg(1)->Arg(2)->UseRealTime()->Unit(benchmark::kMicrosecond);
 
 // One neighbour rebuild (sort by cell, pair and wall lists, history carried over) of the bed
-// 0.05 s into the maneuver, on state.range(0) threads.
+// 0.05 s into the maneuver.
 void Rebuild(benchmark::State& state) {
-  const int threads = static_cast<int>(state.range(0));
-  tbb::global_control limit(tbb::global_control::max_allowed_parallelism, threads);
-  tbb::task_arena arena(threads);
-  const PaperScene& s = scene();
-  arena.execute([&] {
-    dem::DemSystem sys(s.tank, s.law, s.settings, s.bed);
-    for (int k = 0; k < 500; ++k) sys.step(s.frame);
+  on_paper_bed(state, 500, "particles_per_s", [&](dem::DemSystem& sys, const PaperScene&) {
     for (auto _ : state) sys.rebuild_neighbors();
-    state.counters["particles_per_s"] = benchmark::Counter(
-        double(sys.size()) * double(state.iterations()), benchmark::Counter::kIsRate);
   });
 }
 BENCHMARK(Rebuild)->Arg(1)->Arg(2)->UseRealTime()->Unit(benchmark::kMicrosecond);
