@@ -6,6 +6,7 @@ option(SILODYN_NATIVE "Optimise for this machine's CPU (-march=native); OFF give
 option(SILODYN_WERROR "Treat warnings as errors (CI)" OFF)
 set(SILODYN_SANITIZE "" CACHE STRING "Sanitizers: '' | address | undefined | address,undefined | thread")
 option(SILODYN_BUILD_TESTS "Build the GoogleTest suites" ON)
+option(SILODYN_STEP_TIMERS "Diagnostic build: time every DEM block, chunk and sweep, summary on stderr (engine/dem/step_timers.hpp)" OFF)
 
 set(CMAKE_CXX_STANDARD 20)
 set(CMAKE_CXX_STANDARD_REQUIRED ON)
@@ -28,6 +29,9 @@ if(SILODYN_WERROR)
 endif()
 if(SILODYN_NATIVE)
   target_compile_options(silodyn_options INTERFACE -march=native)
+endif()
+if(SILODYN_STEP_TIMERS)
+  target_compile_definitions(silodyn_options INTERFACE SILODYN_STEP_TIMERS)
 endif()
 # sqrt never sets errno here (we never read it): lets the compiler vectorise loops with sqrt.
 target_compile_options(silodyn_options INTERFACE -fno-math-errno)

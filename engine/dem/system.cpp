@@ -17,6 +17,9 @@
 #include "dem/contact_batch.hpp"
 #include "dem/crew.hpp"
 #include "dem/dem.hpp"
+#ifdef SILODYN_STEP_TIMERS
+#include "dem/step_timers.hpp"
+#endif
 
 namespace silodyn::dem {
 
@@ -317,6 +320,9 @@ struct DemSystem::Impl {
   tbb::enumerable_thread_specific<BatchScratch> batch;
   std::vector<MoveSums> msums;
   tbb::enumerable_thread_specific<MoveScratch> move_scratch;  // per thread, as `batch`
+#ifdef SILODYN_STEP_TIMERS
+  detail::StepTimers timers;  // step_timers.hpp: a diagnostic build only
+#endif
   // the threads of the parallel loops (last: its helpers stop before anything else goes)
   detail::ChunkCrew crew;
 
@@ -1168,8 +1174,20 @@ struct DemSystem::Impl {
   // earlier chunk that no thread has taken runs it itself, so the sweep finishes with any
   // number of threads. The bits are those of force part then move part, block by block.
   template <class Force, class Move>
-  void sweep(Force&& force, Move&& move) {
+  void sweep(Force&& force_part, Move&& move_part) {
     const int nc = chunks.count();
+#ifdef SILODYN_STEP_TIMERS
+    timers.begin_sweep(n_blocks(), nc);
+    const struct End {
+      detail::StepTimers& t;
+      ~End() { t.end_sweep(); }
+    } end_sweep{timers};
+    const auto force = [&](uint32_t b) { timers.block(b, [&] { force_part(b); }); };
+    const auto move = [&](uint32_t b) { timers.block(b, [&] { move_part(b); }); };
+#else
+    Force& force = force_part;
+    Move& move = move_part;
+#endif
     if (nc <= 1) {
       for (uint32_t b = 0; b < n_blocks(); ++b) force(b), move(b);
       return;
@@ -1229,7 +1247,13 @@ struct DemSystem::Impl {
     };
     run_chunk_tasks(crew, nc, claims, [&](int c) {
       try {
+#ifdef SILODYN_STEP_TIMERS
+        const auto start = detail::StepTimers::clock::now();
         run(run, c);
+        timers.chunk(c, start, detail::StepTimers::clock::now());
+#else
+        run(run, c);
+#endif
       } catch (...) {
         failed.store(true, std::memory_order_relaxed);
         throw;

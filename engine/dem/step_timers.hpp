@@ -1,0 +1,94 @@
+// StepTimers (private to engine/dem): where a DEM step's time goes, per block, per chunk and
+// between steps. Compiled in only with the CMake option SILODYN_STEP_TIMERS (two clock reads
+// per block part; never in a normal build); the system prints the summary on stderr when it is
+// destroyed:
+//
+//   cmake -S . -B build-timers -DSILODYN_STEP_TIMERS=ON && cmake --build build-timers -j2 --target silodyn
+//   build-timers/bin/silodyn bench dem --threads 2 --time 1.0 --bed B.h5
+//
+// Figures of engine/dem/README.md ("Session 8": the chunks' start, their work, the time
+// between sweeps, each block's force and move parts) come from it.
+#pragma once
+
+#include <algorithm>
+#include <chrono>
+#include <cstdint>
+#include <cstdio>
+#include <vector>
+
+namespace silodyn::dem::detail {
+
+class StepTimers {
+ public:
+  using clock = std::chrono::steady_clock;
+
+  StepTimers() = default;
+  StepTimers(const StepTimers&) = delete;
+  StepTimers& operator=(const StepTimers&) = delete;
+  ~StepTimers() { report(); }
+
+  // A sweep over nb blocks in nc chunks begins (the block means restart when nb changes).
+  void begin_sweep(uint32_t nb, int nc) {
+    t0_ = clock::now();
+    if (!sweep_us_.empty()) gap_us_.push_back(us(last_end_, t0_));
+    if (block_us_.size() != nb) block_us_.assign(nb, 0.0), block_sweeps_ = 0;
+    ++block_sweeps_;
+    if (chunk_start_us_.size() < size_t(nc)) chunk_start_us_.resize(nc), chunk_us_.resize(nc);
+  }
+  void end_sweep() {
+    last_end_ = clock::now();
+    sweep_us_.push_back(us(t0_, last_end_));
+  }
+  // f() timed as part of block b (each block is run by one thread at a time)
+  template <class F>
+  void block(uint32_t b, F&& f) {
+    const auto t = clock::now();
+    f();
+    block_us_[b] += us(t, clock::now());
+  }
+  // chunk c of this sweep ran from start to end (each chunk by one thread per sweep)
+  void chunk(int c, clock::time_point start, clock::time_point end) {
+    chunk_start_us_[size_t(c)].push_back(us(t0_, start));
+    chunk_us_[size_t(c)].push_back(us(start, end));
+  }
+
+ private:
+  static float us(clock::time_point a, clock::time_point b) {
+    return std::chrono::duration<float, std::micro>(b - a).count();
+  }
+  static void stats(const char* what, std::vector<float> v) {
+    if (v.empty()) return;
+    double sum = 0.0;
+    for (float x : v) sum += x;
+    std::sort(v.begin(), v.end());
+    std::fprintf(stderr, "  %s: mean %.1f us, median %.1f, p90 %.1f, p99 %.1f (%zu)\n", what,
+                 sum / double(v.size()), v[v.size() / 2], v[v.size() * 9 / 10],
+                 v[v.size() * 99 / 100], v.size());
+  }
+  void report() const {
+    if (sweep_us_.empty()) return;
+    std::fprintf(stderr, "step timers (SILODYN_STEP_TIMERS):\n");
+    stats("sweep", sweep_us_);
+    stats("between sweeps", gap_us_);
+    for (size_t c = 0; c < chunk_us_.size(); ++c) {
+      char name[64];
+      std::snprintf(name, sizeof name, "chunk %zu start", c);
+      stats(name, chunk_start_us_[c]);
+      std::snprintf(name, sizeof name, "chunk %zu work", c);
+      stats(name, chunk_us_[c]);
+    }
+    std::fprintf(stderr, "  per block, force and move parts, mean us over the last %ld sweeps:",
+                 block_sweeps_);
+    for (size_t b = 0; b < block_us_.size(); ++b)
+      std::fprintf(stderr, " %zu:%.1f", b, block_us_[b] / double(block_sweeps_));
+    std::fprintf(stderr, "\n");
+  }
+
+  clock::time_point t0_, last_end_;
+  std::vector<float> sweep_us_, gap_us_;
+  std::vector<std::vector<float>> chunk_start_us_, chunk_us_;
+  std::vector<double> block_us_;
+  long block_sweeps_ = 0;
+};
+
+}  // namespace silodyn::dem::detail
