@@ -27,6 +27,7 @@ struct BenchOptions {
   std::string bed_file;  // load if it exists, else settle and save
   uint64_t seed = 1;
   double skin_fraction = dem::DemSettings{}.skin_fraction;
+  uint32_t kernel_batch_pairs = dem::DemSettings{}.kernel_batch_pairs;
 };
 
 int run_bench_dem(const BenchOptions& o) {
@@ -79,6 +80,7 @@ int run_bench_dem(const BenchOptions& o) {
     const double setup_s =
         std::chrono::duration<double>(std::chrono::steady_clock::now() - t_setup).count();
     settings.skin_fraction = skin;  // (settling above used the default skin: same bed key)
+    settings.kernel_batch_pairs = o.kernel_batch_pairs;
     dem::DemSystem sys(tank, law, settings, bed);
     FrameKinematics frame;
     frame.accel_origin = Vec3(-o.decel_g * kStandardGravity, 0.0, 0.0);
@@ -139,6 +141,10 @@ void register_bench_dem(CLI::App& bench) {
   cmd->add_option("--seed", opts->seed, "fill seed");
   cmd->add_option("--skin", opts->skin_fraction, "Verlet skin as a fraction of the largest radius")
       ->check(CLI::Range(0.0, 10.0));
+  cmd->add_option("--kernel-batch-pairs", opts->kernel_batch_pairs,
+                  "listed pairs per batch of the contact kernel (bounds each thread's scratch; "
+                  "results do not depend on it)")
+      ->check(CLI::Range(1u, 1u << 30));
   cmd->callback([opts] { exit_code = run_bench_dem(*opts); });
 }
 

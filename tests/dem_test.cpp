@@ -11,6 +11,7 @@
 #include <atomic>
 #include <cmath>
 #include <cstdio>
+#include <cstring>
 #include <filesystem>
 #include <memory>
 #include <random>
@@ -405,14 +406,15 @@ TEST(DemTanks, NoParticleLeavesAnyPaperTankInASlosh) {
 namespace {
 // The determinism scene: 1500 spheres of mixed size in the two-compartment box, 3000 steps of a
 // frame that brakes, sways and turns. run_steps(step) calls step(s, frame) for each step s.
-std::unique_ptr<DemSystem> determinism_system(const ContactLaw& law = ContactLaw{}) {
+std::unique_ptr<DemSystem> determinism_system(const ContactLaw& law = ContactLaw{},
+                                              const DemSettings& settings = DemSettings{}) {
   const Tank tank = make_paper_tank("box-2");
   FillSpec fill;
   fill.count = 1500;
   fill.radius_m = 0.05;
   fill.radius_spread = 0.1;
   fill.seed = 11;
-  return std::make_unique<DemSystem>(tank, law, DemSettings{}, fill_tank(tank, fill));
+  return std::make_unique<DemSystem>(tank, law, settings, fill_tank(tank, fill));
 }
 template <class Step>
 void run_steps(Step&& step) {
@@ -442,6 +444,40 @@ TEST(DemDeterminism, StateHashIsIdenticalOnOneAndTwoThreads) {
   const uint64_t h2 = hash_after_run(2);
   EXPECT_EQ(h1, h2);
   EXPECT_EQ(h1, hash_after_run(1));  // and run to run
+}
+
+// A block's pairs go through the contact kernel in batches of at most kernel_batch_pairs
+// listed pairs (to bound the scratch): the state and the energy sums must be the same bits
+// whatever the batch (one batch per block, the default, and batches of 29 and 8 pairs, which
+// leave a rest of fewer than eight contacts to carry over nearly every time).
+TEST(DemDeterminism, ResultsDoNotDependOnTheKernelBatch) {
+  struct Run {
+    uint64_t hash;
+    double elastic, kinetic, damping, friction;
+  };
+  const auto run = [](uint32_t batch) {
+    DemSettings st;
+    st.kernel_batch_pairs = batch;
+    const std::unique_ptr<DemSystem> sys = determinism_system(ContactLaw{}, st);
+    StepOutput out;
+    run_steps([&](int, const FrameKinematics& f) { out = sys->step(f); });
+    return Run{sys->state_hash(), out.elastic_energy, out.kinetic_energy, out.energy.damping,
+               out.energy.friction};
+  };
+  const Run one = run(1u << 30);
+  EXPECT_GT(one.elastic, 0.0);
+  EXPECT_GT(one.friction, 0.0);
+  for (const uint32_t batch : {512u, 29u, 8u}) {
+    const Run r = run(batch);
+    EXPECT_EQ(r.hash, one.hash) << "batch " << batch;
+    EXPECT_EQ(std::memcmp(&r.elastic, &one.elastic, sizeof(double)), 0) << "batch " << batch;
+    EXPECT_EQ(std::memcmp(&r.kinetic, &one.kinetic, sizeof(double)), 0) << "batch " << batch;
+    EXPECT_EQ(std::memcmp(&r.damping, &one.damping, sizeof(double)), 0) << "batch " << batch;
+    EXPECT_EQ(std::memcmp(&r.friction, &one.friction, sizeof(double)), 0) << "batch " << batch;
+  }
+  DemSettings bad;
+  bad.kernel_batch_pairs = 0;
+  EXPECT_THROW(determinism_system(ContactLaw{}, bad), Error);
 }
 
 // The scalar kernel (Hertz, rolling resistance) adds its pairs' forces to the fixed-point sums
@@ -690,6 +726,78 @@ TEST(DemCompaction, TouchingPairsIndicesGeometryAndSeparatedMatchAPlainLoop) {
   EXPECT_EQ(n_sep, want_sep);
   EXPECT_GT(touching_any, 20u);  // the scene has both kinds in numbers
   EXPECT_GT(separated_any, 10u);
+}
+
+// A block's contacts go through the kernel in sub-batches whose counts are multiples of eight
+// but for the last (force_block), and the bits must be those of one batch: a contact's result
+// must not depend on where in the vector loop it stands. (The loop's remainder is other code,
+// and can differ in the last bit: a contact alone in a batch of three had another damping.)
+TEST(DemKernel, ContactResultsDoNotDependOnTheirPlaceInTheVectorLoop) {
+  std::mt19937 rng(11);
+  std::uniform_real_distribution<double> u(0.0, 1.0);
+  const uint32_t n = 61, parts = 40;  // contacts; particles
+  std::vector<uint32_t> ci(n), cj(n), cp(n), material(parts, 0);
+  std::vector<double> in[11], vel[6], hist(3 * n), density{2500.0};
+  for (auto& v : in) v.resize(n);
+  for (auto& v : vel) {
+    v.resize(parts);
+    for (double& x : v) x = u(rng) - 0.5;
+  }
+  for (uint32_t k = 0; k < n; ++k) {
+    ci[k] = k % parts, cj[k] = (k * 7 + 3) % parts, cp[k] = k;
+    const double ri = 0.04 + 0.01 * u(rng), rj = 0.04 + 0.01 * u(rng);
+    // directions all round; overlaps up to 5 % of the radii (a few with the Coulomb cap hit)
+    const double th = 3.14159 * u(rng), ph = 6.28318 * u(rng), d = (ri + rj) * (0.95 + 0.05 * u(rng));
+    in[0][k] = d * std::sin(th) * std::cos(ph), in[1][k] = d * std::sin(th) * std::sin(ph);
+    in[2][k] = d * std::cos(th), in[3][k] = ri, in[4][k] = rj;
+    for (int c = 0; c < 6; ++c) in[5 + c][k] = u(rng) - 0.5;
+    for (int c = 0; c < 3; ++c) hist[3 * k + c] = (u(rng) - 0.5) * (k % 3 == 0 ? 1e-2 : 1e-5);
+  }
+  struct Out {
+    std::vector<int64_t> r[9];
+    std::vector<double> f[9];
+    explicit Out(uint32_t m) {
+      for (auto& v : r) v.assign(m, 0);
+      for (auto& v : f) v.assign(m, 0.0);
+    }
+  };
+  // contacts [k0, k1) through the kernel, into out at the same places
+  const auto run = [&](Out& o, uint32_t k0, uint32_t k1, bool settle) {
+    const detail::PairBatchIn bi{ci.data() + k0, cj.data() + k0, cp.data() + k0,
+                                 in[0].data() + k0, in[1].data() + k0, in[2].data() + k0,
+                                 in[3].data() + k0, in[4].data() + k0, in[5].data() + k0,
+                                 in[6].data() + k0, in[7].data() + k0, in[8].data() + k0,
+                                 in[9].data() + k0, in[10].data() + k0, vel[0].data(),
+                                 vel[1].data(), vel[2].data(), vel[3].data(), vel[4].data(),
+                                 vel[5].data(), material.data(), density.data(), hist.data()};
+    const detail::PairBatchOut bo{o.r[0].data() + k0, o.r[1].data() + k0, o.r[2].data() + k0,
+                                  o.r[3].data() + k0, o.r[4].data() + k0, o.r[5].data() + k0,
+                                  o.r[6].data() + k0, o.r[7].data() + k0, o.r[8].data() + k0,
+                                  o.f[0].data() + k0, o.f[1].data() + k0, o.f[2].data() + k0,
+                                  o.f[3].data() + k0, o.f[4].data() + k0, o.f[5].data() + k0,
+                                  o.f[6].data() + k0, o.f[7].data() + k0, o.f[8].data() + k0};
+    const double k_n = 1.12e5, c_n = 0.7, mu = 0.5, dt = 1e-4, sf = 0x1p31, st = 0x1p33;
+    if (settle) detail::linear_pair_batch<true, true>(k1 - k0, bi, bo, k_n, c_n, k_n, c_n, mu, dt, 0.3, sf, st);
+    else detail::linear_pair_batch<true, false>(k1 - k0, bi, bo, k_n, c_n, k_n, c_n, mu, dt, -1.0, sf, st);
+  };
+  for (const bool settle : {false, true}) {
+    Out whole(n);
+    run(whole, 0, n, settle);
+    // the same contacts in two pieces, the first a multiple of eight: the same remainder
+    for (const uint32_t cut : {8u, 16u, 24u, 40u, 56u}) {
+      Out pieces(n);
+      run(pieces, 0, cut, settle);
+      run(pieces, cut, n, settle);
+      for (uint32_t k = 0; k < n; ++k) {
+        for (int c = 0; c < 9; ++c)
+          ASSERT_EQ(pieces.r[c][k], whole.r[c][k]) << "contact " << k << ", units " << c << ", cut " << cut;
+        for (int c = 0; c < 9; ++c)
+          ASSERT_EQ(std::memcmp(&pieces.f[c][k], &whole.f[c][k], sizeof(double)), 0)
+              << "contact " << k << ", output " << c << ": " << pieces.f[c][k] << " against "
+              << whole.f[c][k] << ", cut " << cut << (settle ? ", settling" : "");
+      }
+    }
+  }
 }
 
 // --- guards ----------------------------------------------------------------------------

@@ -13,6 +13,7 @@
 #include <bit>
 #include <cmath>
 #include <cstdint>
+#include <cstring>
 #include <vector>
 
 #include "core/core.hpp"
@@ -409,17 +410,42 @@ template <bool kTangential>
   }
 }
 
-// Sum of v[0..n) in 8 lanes (v[k] to lane k % 8), the lanes added in order: a fixed order, so
-// deterministic, and a loop the compiler vectorises.
+// A sum in 8 lanes (the k-th value added goes to lane k % 8), the lanes added in order at the
+// end: a fixed order, so deterministic, and a loop the compiler vectorises. Values may come in
+// several calls of add(): the lanes carry over, so the sum has the same bits as one call over
+// all of them (a block's contacts are handled in sub-batches).
+class LaneSum {
+ public:
+  void add(const double* __restrict v, uint32_t n) {
+    uint32_t k = 0;
+    for (; k < n && next_ != 0; ++k) lane_[next_] += v[k], next_ = (next_ + 1) % 8;
+    if (k + 8 <= n) {
+      // the lanes in one vector (GCC's vector extension: eight lane-wise adds, the same bits as
+      // eight scalar ones), so that they stay in a register through the loop
+      typedef double Lanes __attribute__((vector_size(64)));
+      Lanes acc, x;
+      std::memcpy(&acc, lane_, sizeof acc);
+      for (; k + 8 <= n; k += 8) std::memcpy(&x, v + k, sizeof x), acc += x;
+      std::memcpy(lane_, &acc, sizeof acc);
+    }
+    for (; k < n; ++k) lane_[next_++] += v[k];
+  }
+  double total() const {
+    double s = 0.0;
+    for (double x : lane_) s += x;
+    return s;
+  }
+
+ private:
+  double lane_[8] = {0, 0, 0, 0, 0, 0, 0, 0};
+  uint32_t next_ = 0;  // the lane of the next value
+};
+
+// Sum of v[0..n) in 8 lanes (LaneSum).
 inline double lane_sum(const double* __restrict v, uint32_t n) {
-  double lane[8] = {0, 0, 0, 0, 0, 0, 0, 0};
-  uint32_t k = 0;
-  for (; k + 8 <= n; k += 8)
-    for (int l = 0; l < 8; ++l) lane[l] += v[k + l];
-  for (int l = 0; k < n; ++k, ++l) lane[l] += v[k];
-  double s = 0.0;
-  for (double x : lane) s += x;
-  return s;
+  LaneSum s;
+  s.add(v, n);
+  return s.total();
 }
 
 // Largest of v[0..n) and 0, in 8 lanes as lane_sum.

@@ -69,6 +69,10 @@ struct Guards {
 struct DemSettings {
   double dt = 1e-4;             // s
   double skin_fraction = 0.25;  // Verlet skin as a fraction of the largest radius
+  // Listed pairs per batch of the linear contact kernel (a block's pairs go through it in
+  // batches of at most this many): bounds each thread's kernel scratch (about 250 bytes per
+  // pair). Results do not depend on it, only memory and speed do.
+  uint32_t kernel_batch_pairs = 512;
   Guards guards;
 };
 

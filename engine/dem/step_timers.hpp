@@ -6,6 +6,10 @@
 //   cmake -S . -B build-timers -DSILODYN_STEP_TIMERS=ON && cmake --build build-timers -j2 --target silodyn
 //   build-timers/bin/silodyn bench dem --threads 2 --time 1.0 --bed B.h5
 //
+// With SILODYN_STEP_TIMERS_CSV=FILE set, every sweep's figures are also written to FILE, one
+// row per sweep (sweep, gap before it, then each chunk's start and work in microseconds and
+// the CPU it ended on).
+//
 // Figures of engine/dem/README.md ("Session 8": the chunks' start, their work, the time
 // between sweeps, each block's force and move parts) come from it.
 #pragma once
@@ -14,6 +18,8 @@
 #include <chrono>
 #include <cstdint>
 #include <cstdio>
+#include <cstdlib>
+#include <sched.h>
 #include <vector>
 
 namespace silodyn::dem::detail {
@@ -33,7 +39,8 @@ class StepTimers {
     if (!sweep_us_.empty()) gap_us_.push_back(us(last_end_, t0_));
     if (block_us_.size() != nb) block_us_.assign(nb, 0.0), block_sweeps_ = 0;
     ++block_sweeps_;
-    if (chunk_start_us_.size() < size_t(nc)) chunk_start_us_.resize(nc), chunk_us_.resize(nc);
+    if (chunk_start_us_.size() < size_t(nc))
+      chunk_start_us_.resize(nc), chunk_us_.resize(nc), chunk_cpu_.resize(nc);
   }
   void end_sweep() {
     last_end_ = clock::now();
@@ -50,6 +57,7 @@ class StepTimers {
   void chunk(int c, clock::time_point start, clock::time_point end) {
     chunk_start_us_[size_t(c)].push_back(us(t0_, start));
     chunk_us_[size_t(c)].push_back(us(start, end));
+    chunk_cpu_[size_t(c)].push_back(static_cast<int16_t>(sched_getcpu()));
   }
 
  private:
@@ -61,9 +69,9 @@ class StepTimers {
     double sum = 0.0;
     for (float x : v) sum += x;
     std::sort(v.begin(), v.end());
-    std::fprintf(stderr, "  %s: mean %.1f us, median %.1f, p90 %.1f, p99 %.1f (%zu)\n", what,
-                 sum / double(v.size()), v[v.size() / 2], v[v.size() * 9 / 10],
-                 v[v.size() * 99 / 100], v.size());
+    std::fprintf(stderr, "  %s: mean %.1f us, median %.1f, p90 %.1f, p99 %.1f, max %.1f (%zu)\n",
+                 what, sum / double(v.size()), v[v.size() / 2], v[v.size() * 9 / 10],
+                 v[v.size() * 99 / 100], v.back(), v.size());
   }
   void report() const {
     if (sweep_us_.empty()) return;
@@ -82,11 +90,33 @@ class StepTimers {
     for (size_t b = 0; b < block_us_.size(); ++b)
       std::fprintf(stderr, " %zu:%.1f", b, block_us_[b] / double(block_sweeps_));
     std::fprintf(stderr, "\n");
+    write_csv();
+  }
+  void write_csv() const {
+    const char* path = std::getenv("SILODYN_STEP_TIMERS_CSV");
+    if (path == nullptr || *path == 0) return;
+    std::FILE* f = std::fopen(path, "w");
+    if (f == nullptr) {
+      std::fprintf(stderr, "step timers: cannot write %s\n", path);
+      return;
+    }
+    std::fprintf(f, "sweep_us,gap_us");
+    for (size_t c = 0; c < chunk_us_.size(); ++c) std::fprintf(f, ",start%zu_us,work%zu_us,cpu%zu", c, c, c);
+    std::fprintf(f, "\n");
+    for (size_t k = 0; k < sweep_us_.size(); ++k) {
+      std::fprintf(f, "%.2f,%.2f", sweep_us_[k], k == 0 ? 0.0f : gap_us_[k - 1]);
+      for (size_t c = 0; c < chunk_us_.size(); ++c)
+        if (k < chunk_us_[c].size()) std::fprintf(f, ",%.2f,%.2f,%d", chunk_start_us_[c][k], chunk_us_[c][k], chunk_cpu_[c][k]);
+        else std::fprintf(f, ",,,");
+      std::fprintf(f, "\n");
+    }
+    std::fclose(f);
   }
 
   clock::time_point t0_, last_end_;
   std::vector<float> sweep_us_, gap_us_;
   std::vector<std::vector<float>> chunk_start_us_, chunk_us_;
+  std::vector<std::vector<int16_t>> chunk_cpu_;  // the CPU each chunk ended on
   std::vector<double> block_us_;
   long block_sweeps_ = 0;
 };

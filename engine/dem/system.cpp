@@ -769,59 +769,89 @@ struct DemSystem::Impl {
     BatchScratch& sc = batch.local();
     detail::PairBatchOut bo{};
     if constexpr (kBatch) {
-      // 1. compact list of the block's touching pairs; separating pairs lose their history
-      sc.reserve(pair_begin[end] - pair_begin[begin] + 8);  // compact_touching's slack
-      // one flat loop over the block's pairs: no per-particle loop exit to mispredict
+      // The block's listed pairs in sub-batches of at most kernel_batch_pairs (the scratch then has a
+      // fixed size, whatever the block's pair count), with the bits of one batch: the kernel
+      // takes a multiple of eight contacts at a time (its vector loop, where a contact's place
+      // does not change its result; the remainder's code can) and the rest waits at the front
+      // of the scratch for the next sub-batch; the last takes all. The sums carry over
+      // (LaneSum).
+      detail::LaneSum elastic, damping, friction;
+      double max_fn = 0.0;
       const uint32_t pb = pair_begin[begin], pe = pair_begin[end];
-      uint32_t n_sep = 0;
-      n_batch = detail::compact_touching(pb, pe, begin, this->pair_owner.data(), pair_j, px, py, pz, rad,
-                                         vx, vy, vz, wx, wy, wz, pair_touch, sc.ci.data(), sc.cj.data(),
-                                         sc.cp.data(), sc.g[0].data(), sc.g[1].data(), sc.g[2].data(),
-                                         sc.g[3].data(), sc.g[4].data(), sc.g[5].data(), sc.g[6].data(),
-                                         sc.g[7].data(), sc.g[8].data(), sc.g[9].data(), sc.g[10].data(),
-                                         sc.sep.data(), n_sep);
-      if constexpr (kTangential)
-        for (uint32_t q = 0; q < n_sep; ++q) {
-          double* h = &pair_hist[3 * size_t(sc.sep[q])];
-          h[0] = h[1] = h[2] = 0.0;
-        }
-      // 2. all of them at once, branch-free (vectorised)
-      const detail::PairBatchIn bi{sc.ci.data(),   sc.cj.data(),    sc.cp.data(),   sc.g[0].data(),
-                                   sc.g[1].data(),  sc.g[2].data(),  sc.g[3].data(), sc.g[4].data(),
-                                   sc.g[5].data(),  sc.g[6].data(),  sc.g[7].data(), sc.g[8].data(),
-                                   sc.g[9].data(),  sc.g[10].data(), vx,             vy,
-                                   vz,              wx,              wy,             wz,
-                                   material,        density,         pair_hist};
-      bo = {sc.r[0].data(), sc.r[1].data(), sc.r[2].data(), sc.r[3].data(), sc.r[4].data(),
-            sc.r[5].data(), sc.r[6].data(), sc.r[7].data(), sc.r[8].data(), sc.f[0].data(),
-            sc.f[1].data(), sc.f[2].data(), sc.f[3].data(), sc.f[4].data(), sc.f[5].data(),
-            sc.f[6].data(), sc.f[7].data(), sc.f[8].data()};
-      if (lp.settle_zeta >= 0.0)
-        detail::linear_pair_batch<kTangential, true>(n_batch, bi, bo, lp.k_n, lp.c_n, lp.k_t,
-                                                     lp.c_t, lp.mu, lp.dt, lp.settle_zeta, sf, st);
-      else
-        detail::linear_pair_batch<kTangential, false>(n_batch, bi, bo, lp.k_n, lp.c_n, lp.k_t,
-                                                      lp.c_t, lp.mu, lp.dt, lp.settle_zeta, sf, st);
-      // 3. each contact's force to its two particles' sums (one flat loop), the history stored
-      detail::add_pair_results<kTangential>(n_batch, sc.ci.data(), sc.cj.data(), sc.cp.data(), bo,
-                                            force_q, split, far, pair_hist);
-      // 4. the block's energy terms and largest overlaps: loops without a carried dependency
-      // through memory (lanes of fixed partial sums, added in lane order)
-      s.elastic += detail::lane_sum(bo.energy, n_batch);
-      s.damping += detail::lane_sum(bo.damping, n_batch);
-      if constexpr (kTangential) s.friction += detail::lane_sum(bo.friction, n_batch);
-      s.max_ov = detail::lane_max(bo.overlap, n_batch);
-      s.max_ov_frac = detail::lane_max(bo.frac, n_batch);
-      // the largest value in units is at most the largest normal force times this
-      s.max_units = detail::lane_max(bo.fn, n_batch) *
-                       std::max((1.0 + lp.mu) * sf, lp.mu * r_max * st);
-      // which particle: looked up only when the guard will name it
-      if (s.max_ov_frac > settings.guards.max_overlap_fraction)
-        for (uint32_t k = 0; k < n_batch; ++k)
-          if (bo.frac[k] == s.max_ov_frac) {
-            s.max_ov_id = id[sc.ci[k]];
-            break;
+      const uint32_t sub = settings.kernel_batch_pairs;
+      sc.reserve(std::min(pe - pb, sub) + 7 + 8);  // the carried rest; compact_touching's slack
+      uint32_t carry = 0;
+      uint32_t* const cidx[3] = {sc.ci.data(), sc.cj.data(), sc.cp.data()};
+      for (uint32_t p0 = pb; p0 < pe; p0 += sub) {
+        const uint32_t p1 = pe - p0 > sub ? p0 + sub : pe;
+        // 1. compact list of the touching pairs (after the carried ones); separating pairs lose
+        // their history. One flat loop over the pairs: no per-particle loop exit to mispredict.
+        uint32_t n_sep = 0;
+        const uint32_t c = carry;
+        const uint32_t have = c + detail::compact_touching(
+            p0, p1, begin, this->pair_owner.data(), pair_j, px, py, pz, rad, vx, vy, vz, wx, wy,
+            wz, pair_touch, cidx[0] + c, cidx[1] + c, cidx[2] + c, sc.g[0].data() + c,
+            sc.g[1].data() + c, sc.g[2].data() + c, sc.g[3].data() + c, sc.g[4].data() + c,
+            sc.g[5].data() + c, sc.g[6].data() + c, sc.g[7].data() + c, sc.g[8].data() + c,
+            sc.g[9].data() + c, sc.g[10].data() + c, sc.sep.data(), n_sep);
+        if constexpr (kTangential)
+          for (uint32_t q = 0; q < n_sep; ++q) {
+            double* h = &pair_hist[3 * size_t(sc.sep[q])];
+            h[0] = h[1] = h[2] = 0.0;
           }
+        const uint32_t nb = p1 == pe ? have : have / 8 * 8;
+        // 2. all of them at once, branch-free (vectorised)
+        const detail::PairBatchIn bi{sc.ci.data(),   sc.cj.data(),    sc.cp.data(),   sc.g[0].data(),
+                                     sc.g[1].data(),  sc.g[2].data(),  sc.g[3].data(), sc.g[4].data(),
+                                     sc.g[5].data(),  sc.g[6].data(),  sc.g[7].data(), sc.g[8].data(),
+                                     sc.g[9].data(),  sc.g[10].data(), vx,             vy,
+                                     vz,              wx,              wy,             wz,
+                                     material,        density,         pair_hist};
+        bo = {sc.r[0].data(), sc.r[1].data(), sc.r[2].data(), sc.r[3].data(), sc.r[4].data(),
+              sc.r[5].data(), sc.r[6].data(), sc.r[7].data(), sc.r[8].data(), sc.f[0].data(),
+              sc.f[1].data(), sc.f[2].data(), sc.f[3].data(), sc.f[4].data(), sc.f[5].data(),
+              sc.f[6].data(), sc.f[7].data(), sc.f[8].data()};
+        if (lp.settle_zeta >= 0.0)
+          detail::linear_pair_batch<kTangential, true>(nb, bi, bo, lp.k_n, lp.c_n, lp.k_t, lp.c_t,
+                                                       lp.mu, lp.dt, lp.settle_zeta, sf, st);
+        else
+          detail::linear_pair_batch<kTangential, false>(nb, bi, bo, lp.k_n, lp.c_n, lp.k_t, lp.c_t,
+                                                        lp.mu, lp.dt, lp.settle_zeta, sf, st);
+        // 3. each contact's force to its two particles' sums (one flat loop), the history stored
+        detail::add_pair_results<kTangential>(nb, sc.ci.data(), sc.cj.data(), sc.cp.data(), bo,
+                                              force_q, split, far, pair_hist);
+        // 4. the energy terms and largest overlaps: loops without a carried dependency through
+        // memory (lanes of fixed partial sums, added in lane order at the end)
+        elastic.add(bo.energy, nb);
+        damping.add(bo.damping, nb);
+        if constexpr (kTangential) friction.add(bo.friction, nb);
+        s.max_ov = std::max(s.max_ov, detail::lane_max(bo.overlap, nb));
+        max_fn = std::max(max_fn, detail::lane_max(bo.fn, nb));
+        // the first contact of the block with the largest overlap fraction: looked up only when
+        // the guard will name it
+        const double frac = detail::lane_max(bo.frac, nb);
+        if (frac > s.max_ov_frac) {
+          s.max_ov_frac = frac;
+          if (frac > settings.guards.max_overlap_fraction)
+            for (uint32_t k = 0; k < nb; ++k)
+              if (bo.frac[k] == frac) {
+                s.max_ov_id = id[sc.ci[k]];
+                break;
+              }
+        }
+        n_batch += nb;
+        // 5. the rest (fewer than eight) to the front for the next sub-batch
+        carry = have - nb;
+        if (carry > 0 && nb > 0) {
+          for (uint32_t* a : cidx) std::copy(a + nb, a + have, a);
+          for (auto& g : sc.g) std::copy(g.data() + nb, g.data() + have, g.data());
+        }
+      }
+      s.elastic += elastic.total();
+      s.damping += damping.total();
+      if constexpr (kTangential) s.friction += friction.total();
+      // the largest value in units is at most the largest normal force times this
+      s.max_units = max_fn * std::max((1.0 + lp.mu) * sf, lp.mu * r_max * st);
     }
     for (uint32_t i = begin; i < end; ++i) {
       // batched: the pair forces are in force_q already; only particles near a wall have more
@@ -1424,6 +1454,8 @@ DemSystem::DemSystem(const Tank& tank, const ContactLaw& law, const DemSettings&
   if (!positive(settings.dt)) throw Error("dem.dt", "found " + fmt(settings.dt) + " s", "a positive time step");
   if (!nonneg(settings.skin_fraction))
     throw Error("dem.skin_fraction", "found " + fmt(settings.skin_fraction), ">= 0");
+  if (settings.kernel_batch_pairs == 0)
+    throw Error("dem.kernel_batch_pairs", "found 0", "at least 1 listed pair per kernel batch");
   if (law.model == NormalModel::Linear) {
     if (!positive(law.k_n)) throw Error("contact.k_n", "found " + fmt(law.k_n) + " N/m", "> 0");
     if (!nonneg(law.c_n)) throw Error("contact.c_n", "found " + fmt(law.c_n) + " N s/m", ">= 0");
