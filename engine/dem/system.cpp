@@ -31,6 +31,32 @@ constexpr uint32_t kNone = std::numeric_limits<uint32_t>::max();
 
 std::string fmt(double v) { return format_number(v, 4); }
 
+// An allocator whose value-initialisation (vector(n), resize(n)) leaves the elements
+// uninitialised: the rebuild's new arrays are filled in full by the parallel loops, by the
+// thread that will use them, instead of being zeroed first by one thread (measured on the
+// paper's bed: a fifth of a two-thread rebuild went to zeroing new arrays).
+template <class T>
+struct UninitAllocator : std::allocator<T> {
+  using value_type = T;
+  template <class U>
+  struct rebind {
+    using other = UninitAllocator<U>;
+  };
+  UninitAllocator() = default;
+  template <class U>
+  UninitAllocator(const UninitAllocator<U>&) noexcept {}
+  template <class U>
+  void construct(U* p) noexcept {
+    ::new (static_cast<void*>(p)) U;
+  }
+  template <class U, class... A>
+  void construct(U* p, A&&... a) {
+    ::new (static_cast<void*>(p)) U(std::forward<A>(a)...);
+  }
+};
+template <class T>
+using Buffer = std::vector<T, UninitAllocator<T>>;
+
 // Blocks are handed to threads in contiguous runs ("chunks": blocks first[c] to first[c + 1]),
 // one per thread of the arena, and a thread takes the chunk with its own index when it is
 // free: the same particles go to the same core step after step. On this kind of machine a
@@ -255,29 +281,29 @@ struct DemSystem::Impl {
 
   // ---- particle state, SoA, in cell order ----
   uint32_t n = 0;
-  std::vector<double> px, py, pz, vx, vy, vz, wx, wy, wz;
+  Buffer<double> px, py, pz, vx, vy, vz, wx, wy, wz;
   // m (sphere_mass of the material's density and r), 1 / m, I = 0.4 m r^2 and 1 / I: computed
   // where used, from the same expression, so always the same bits
-  std::vector<double> rad;
-  std::vector<uint32_t> id, material, index_of_id;
+  Buffer<double> rad;
+  Buffer<uint32_t> id, material, index_of_id;
   // positions at the last neighbour build, rounded to float (relative error <= 2^-24: the
   // rebuild test allows for it, `disp_margin`)
   std::vector<float> bx, by, bz;
   double disp_margin = 0.0;  // bound on |x - x_build| - |x - (float) x_build|
 
   // ---- neighbour lists (CSR) and histories ----
-  std::vector<uint32_t> pair_begin, pair_j;
+  Buffer<uint32_t> pair_begin, pair_j;
   // owner of each pair less its block's first particle (a block has 256: one byte); for flat
   // loops over a block's pairs
-  std::vector<uint8_t> pair_owner;
-  std::vector<double> pair_hist, pair_roll;  // 3 per pair each
+  Buffer<uint8_t> pair_owner;
+  Buffer<double> pair_hist, pair_roll;  // 3 per pair each
   // Each particle's sums of its contact forces and torques (6 per particle), in fixed point
   // (contact_batch.hpp, to_units): the force in units of fq_unit_f N, the torque in
   // fq_unit_t N m. Integer sums do not depend on the order of the additions, so a block adds
   // each pair's force to both particles wherever they lie (no per-pair reaction storage, no
   // reverse lists) and the results stay the same for any thread count. Zero between steps:
   // the move part reads and clears them.
-  std::vector<int64_t> force_q;
+  Buffer<int64_t> force_q;
   double fq_scale_f = 1.0, fq_scale_t = 1.0, fq_unit_f = 1.0, fq_unit_t = 1.0;
   // per chunk: reactions for particles of later chunks (another thread's), from its last
   // blocks; added by the receiving chunk before it moves its first blocks
@@ -286,9 +312,9 @@ struct DemSystem::Impl {
   // 0: apart, and the history is zero. One byte: the loops that store it take restrict
   // pointers (a char store may alias anything, and made the compiler reload every array pointer
   // of the inlined force loop).
-  std::vector<uint8_t> pair_touch;
-  std::vector<uint32_t> wall_begin, wall_elem;
-  std::vector<double> wall_hist, wall_roll;  // 3 per wall candidate each
+  Buffer<uint8_t> pair_touch;
+  Buffer<uint32_t> wall_begin, wall_elem;
+  Buffer<double> wall_hist, wall_roll;  // 3 per wall candidate each
 
   // ---- grid fixed to the tank ----
   double cell = 0.0;
@@ -333,13 +359,13 @@ struct DemSystem::Impl {
   size_t memory_bytes() const {
     size_t b = 0;
     const auto add = [&b](const auto& v) { b += v.capacity() * sizeof(v[0]); };
-    for (const auto* v : {&px, &py, &pz, &vx, &vy, &vz, &wx, &wy, &wz, &rad,
-                          &pair_hist,
-                          &pair_roll, &wall_hist, &wall_roll, &densities})
+    for (const auto* v : {&px, &py, &pz, &vx, &vy, &vz, &wx, &wy, &wz, &rad, &pair_hist,
+                          &pair_roll, &wall_hist, &wall_roll})
       add(*v);
-    for (const auto* v : {&id, &material, &index_of_id, &pair_begin, &pair_j, &wall_begin,
-                          &wall_elem, &global_elems, &elem_cell_begin, &elem_cell_list})
+    add(densities);
+    for (const auto* v : {&id, &material, &index_of_id, &pair_begin, &pair_j, &wall_begin, &wall_elem})
       add(*v);
+    add(global_elems), add(elem_cell_begin), add(elem_cell_list);
     add(force_q), add(bx), add(by), add(bz);
     for (const auto& c : cross) add(c);
     add(pair_touch), add(pair_owner), add(fsums), add(msums);
@@ -439,7 +465,8 @@ struct DemSystem::Impl {
 
     // 2. pair list: for each i, neighbours j > i within r_i + r_j + skin
     std::vector<uint32_t> count(n + 1, 0);
-    std::vector<uint32_t> new_begin(n + 1, 0);
+    Buffer<uint32_t> new_begin(n + 1);
+    new_begin[0] = 0;
     // Particles are sorted by cell, so a cell before i's own (in index order) holds only
     // particles before i: the scan visits i's own cell and the 13 after it (half shell).
     // The cells of a row along the fastest axis are adjacent in cell order, so their particles
@@ -533,32 +560,43 @@ struct DemSystem::Impl {
       max_listed = std::max(max_listed, count[i]);
     }
     const uint32_t npairs = new_begin[n];
-    std::vector<uint32_t> new_j(npairs);
-    std::vector<double> new_hist(has_tangential ? 3 * size_t(npairs) : 0, 0.0);
-    std::vector<double> new_roll(has_rolling ? 3 * size_t(npairs) : 0, 0.0);
+    // (all filled in full by the loop below, in parallel)
+    Buffer<uint32_t> new_j(npairs);
+    Buffer<double> new_hist(has_tangential ? 3 * size_t(npairs) : 0);
+    Buffer<double> new_roll(has_rolling ? 3 * size_t(npairs) : 0);
+    Buffer<uint8_t> new_touch(npairs);
     pair_owner.resize(npairs);
+    const bool had_pairs = pair_begin.size() == size_t(n) + 1;
     for_chunks(crew, chunks, [&](uint32_t b) {
       const uint32_t begin = b * kBlockSize, end = std::min(n, (b + 1) * kBlockSize);
       std::copy(block_j[b].begin(), block_j[b].end(), new_j.begin() + new_begin[begin]);
       block_j[b].clear();  // (its capacity serves the wall scan below)
+      // "may hold history": cleared on the first step apart
+      std::fill(new_touch.begin() + new_begin[begin], new_touch.begin() + new_begin[end], uint8_t(1));
       for (uint32_t i = begin; i < end; ++i) {
         std::fill(pair_owner.begin() + new_begin[i], pair_owner.begin() + new_begin[i + 1],
                   static_cast<uint8_t>(i % kBlockSize));
         // (the scan visits the half shell's runs in index order: already sorted)
         if (!has_tangential && !has_rolling) continue;
-        // carry history over from the old list (old indices)
+        // carry history over from the old list (old indices); none: zero
         for (uint32_t p = new_begin[i]; p < new_begin[i + 1]; ++p) {
-          const uint32_t oi = old_of_new[i], oj = old_of_new[new_j[p]];
-          const uint32_t owner = std::min(oi, oj), other = std::max(oi, oj);
-          const double sign = oi < oj ? 1.0 : -1.0;
-          if (pair_begin.size() != size_t(n) + 1) continue;
-          for (uint32_t op = pair_begin[owner]; op < pair_begin[owner + 1]; ++op) {
-            if (pair_j[op] != other) continue;
-            for (int d = 0; d < 3; ++d) {
-              if (has_tangential) new_hist[3 * size_t(p) + d] = sign * pair_hist[3 * size_t(op) + d];
-              if (has_rolling) new_roll[3 * size_t(p) + d] = sign * pair_roll[3 * size_t(op) + d];
+          double h[3] = {0, 0, 0}, hr[3] = {0, 0, 0};
+          if (had_pairs) {
+            const uint32_t oi = old_of_new[i], oj = old_of_new[new_j[p]];
+            const uint32_t owner = std::min(oi, oj), other = std::max(oi, oj);
+            const double sign = oi < oj ? 1.0 : -1.0;
+            for (uint32_t op = pair_begin[owner]; op < pair_begin[owner + 1]; ++op) {
+              if (pair_j[op] != other) continue;
+              for (int d = 0; d < 3; ++d) {
+                if (has_tangential) h[d] = sign * pair_hist[3 * size_t(op) + d];
+                if (has_rolling) hr[d] = sign * pair_roll[3 * size_t(op) + d];
+              }
+              break;
             }
-            break;
+          }
+          for (int d = 0; d < 3; ++d) {
+            if (has_tangential) new_hist[3 * size_t(p) + d] = h[d];
+            if (has_rolling) new_roll[3 * size_t(p) + d] = hr[d];
           }
         }
       }
@@ -567,15 +605,19 @@ struct DemSystem::Impl {
     const auto scan_walls = [&](uint32_t i, std::vector<uint32_t>& found) {
       const Vec3 c(px[i], py[i], pz[i]);
       const double lim = rad[i] + skin;
-      for (uint32_t e : global_elems)
-        if (wall_distance(tank.elements[e], c) < lim) found.push_back(e);
+      for (uint32_t e : global_elems) {  // planes (wall_distance's formula, without the call)
+        const WallElement& w = tank.elements[e];
+        if ((c - w.origin).dot(w.n) < lim) found.push_back(e);
+      }
       const size_t cc = cell_of(i);
       for (uint32_t k = elem_cell_begin[cc]; k < elem_cell_begin[cc + 1]; ++k) {
         const uint32_t e = elem_cell_list[k];
         if (wall_distance(tank.elements[e], c) < lim) found.push_back(e);
       }
     };
-    std::vector<uint32_t> wcount(n, 0), new_wbegin(n + 1, 0);
+    std::vector<uint32_t> wcount(n, 0);
+    Buffer<uint32_t> new_wbegin(n + 1);
+    new_wbegin[0] = 0;
     for_chunks(crew, chunks, [&](uint32_t b) {
       const uint32_t end = std::min(n, (b + 1) * kBlockSize);
       std::vector<uint32_t>& found = block_j[b];  // emptied by the pair copy above
@@ -587,25 +629,32 @@ struct DemSystem::Impl {
     });
     for (uint32_t i = 0; i < n; ++i) new_wbegin[i + 1] = new_wbegin[i] + wcount[i];
     const uint32_t nw = new_wbegin[n];
-    std::vector<uint32_t> new_welem(nw);
-    std::vector<double> new_whist(has_tangential ? 3 * size_t(nw) : 0, 0.0);
-    std::vector<double> new_wroll(has_rolling ? 3 * size_t(nw) : 0, 0.0);
+    // (all filled in full by the loop below, in parallel)
+    Buffer<uint32_t> new_welem(nw);
+    Buffer<double> new_whist(has_tangential ? 3 * size_t(nw) : 0);
+    Buffer<double> new_wroll(has_rolling ? 3 * size_t(nw) : 0);
+    const bool had_walls = wall_begin.size() == size_t(n) + 1;
     for_chunks(crew, chunks, [&](uint32_t b) {
       const uint32_t begin = b * kBlockSize, end = std::min(n, (b + 1) * kBlockSize);
       std::copy(block_j[b].begin(), block_j[b].end(), new_welem.begin() + new_wbegin[begin]);
       std::vector<uint32_t>().swap(block_j[b]);
       for (uint32_t i = begin; i < end; ++i) {
         std::sort(new_welem.begin() + new_wbegin[i], new_welem.begin() + new_wbegin[i + 1]);
-        if ((!has_tangential && !has_rolling) || wall_begin.size() != size_t(n) + 1) continue;
+        if (!has_tangential && !has_rolling) continue;
         const uint32_t oi = old_of_new[i];
         for (uint32_t p = new_wbegin[i]; p < new_wbegin[i + 1]; ++p) {
-          for (uint32_t op = wall_begin[oi]; op < wall_begin[oi + 1]; ++op) {
+          double h[3] = {0, 0, 0}, hr[3] = {0, 0, 0};  // none carried over: zero
+          for (uint32_t op = had_walls ? wall_begin[oi] : 0; had_walls && op < wall_begin[oi + 1]; ++op) {
             if (wall_elem[op] != new_welem[p]) continue;
             for (int d = 0; d < 3; ++d) {
-              if (has_tangential) new_whist[3 * size_t(p) + d] = wall_hist[3 * size_t(op) + d];
-              if (has_rolling) new_wroll[3 * size_t(p) + d] = wall_roll[3 * size_t(op) + d];
+              if (has_tangential) h[d] = wall_hist[3 * size_t(op) + d];
+              if (has_rolling) hr[d] = wall_roll[3 * size_t(op) + d];
             }
             break;
+          }
+          for (int d = 0; d < 3; ++d) {
+            if (has_tangential) new_whist[3 * size_t(p) + d] = h[d];
+            if (has_rolling) new_wroll[3 * size_t(p) + d] = hr[d];
           }
         }
       }
@@ -614,23 +663,30 @@ struct DemSystem::Impl {
     pair_j.swap(new_j);
     pair_hist.swap(new_hist);
     pair_roll.swap(new_roll);
-    pair_touch.assign(npairs, 1);  // "may hold history": cleared on the first step apart
+    pair_touch.swap(new_touch);
     wall_begin.swap(new_wbegin);
     wall_elem.swap(new_welem);
     wall_hist.swap(new_whist);
     wall_roll.swap(new_wroll);
     // 4. force sums (zero between steps; the scale may change with r_max)
-    force_q.assign(6 * size_t(n), 0);
+    force_q.resize(6 * size_t(n));
     set_force_units();
-    // 5. remember where particles were
+    // 5. remember where particles were (and the force sums zeroed, by the thread that will use
+    // them)
     bx.resize(n), by.resize(n), bz.resize(n);
-    double far = 0.0;  // largest |coordinate|
-    for (uint32_t i = 0; i < n; ++i)
-      far = std::max({far, std::abs(px[i]), std::abs(py[i]), std::abs(pz[i])});
-    disp_margin = std::sqrt(3.0) * far * 0x1p-24;
-    for_particles([&](uint32_t i) {
-      bx[i] = static_cast<float>(px[i]), by[i] = static_cast<float>(py[i]), bz[i] = static_cast<float>(pz[i]);
+    std::vector<double> far_of_block(nb, 0.0);  // largest |coordinate|
+    for_chunks(crew, chunks, [&](uint32_t b) {
+      const uint32_t begin = b * kBlockSize, end = std::min(n, (b + 1) * kBlockSize);
+      double far = 0.0;
+      for (uint32_t i = begin; i < end; ++i) {
+        far = std::max({far, std::abs(px[i]), std::abs(py[i]), std::abs(pz[i])});
+        bx[i] = static_cast<float>(px[i]), by[i] = static_cast<float>(py[i]), bz[i] = static_cast<float>(pz[i]);
+      }
+      std::fill(force_q.begin() + 6 * size_t(begin), force_q.begin() + 6 * size_t(end), int64_t(0));
+      far_of_block[b] = far;
     });
+    const double far = *std::max_element(far_of_block.begin(), far_of_block.end());
+    disp_margin = std::sqrt(3.0) * far * 0x1p-24;
     // 6. the threads' chunks for the steps to the next rebuild
     rechunk();
     ++rebuilds;
@@ -646,12 +702,17 @@ struct DemSystem::Impl {
     const uint32_t nb = n_blocks();
     std::vector<double> model(nb, 0.0);
     std::vector<uint32_t> reach(nb, 0);  // highest block a pair of each block reaches
-    for (uint32_t i = 0; i < n; ++i) {
-      const uint32_t bi = i / kBlockSize, listed = pair_begin[i + 1] - pair_begin[i];
-      model[bi] += 40.0 + 33.0 * listed + (wall_begin[i + 1] != wall_begin[i] ? 17.0 : 0.0);
-      // a particle's pairs are sorted by j: its last one reaches farthest
-      reach[bi] = std::max(reach[bi], listed ? pair_j[pair_begin[i + 1] - 1] / kBlockSize : bi);
-    }
+    for_chunks(crew, chunks, [&](uint32_t b) {
+      double m = 0.0;
+      uint32_t r = 0;
+      for (uint32_t i = b * kBlockSize, end = std::min(n, (b + 1) * kBlockSize); i < end; ++i) {
+        const uint32_t listed = pair_begin[i + 1] - pair_begin[i];
+        m += 40.0 + 33.0 * listed + (wall_begin[i + 1] != wall_begin[i] ? 17.0 : 0.0);
+        // a particle's pairs are sorted by j: its last one reaches farthest
+        r = std::max(r, listed ? pair_j[pair_begin[i + 1] - 1] / kBlockSize : b);
+      }
+      model[b] = m, reach[b] = r;
+    });
     chunks.split(std::move(model));
     cross.resize(chunks.count());
     uint32_t reached = 0;  // 1 + the highest block reached from the chunks before c
@@ -689,15 +750,14 @@ struct DemSystem::Impl {
     // one array at a time: the freed buffer of one is the next one's (measured: faster than
     // one pass over all of them into thirteen new buffers)
     auto apply = [&](auto& v) {
-      using T = typename std::decay_t<decltype(v)>::value_type;
-      std::vector<T> out(v.size());
+      std::decay_t<decltype(v)> out(v.size());  // (a Buffer: not zeroed first)
       for_particles([&](uint32_t i) { out[i] = v[old_of_new[i]]; });  // by the thread that will run i
       v.swap(out);
     };
     apply(px), apply(py), apply(pz), apply(vx), apply(vy), apply(vz);
     apply(wx), apply(wy), apply(wz), apply(rad);
     apply(id), apply(material);
-    for (uint32_t i = 0; i < n; ++i) index_of_id[id[i]] = i;
+    for_particles([&](uint32_t i) { index_of_id[id[i]] = i; });  // ids are distinct
   }
 
   detail::LawParams params() const {
@@ -1493,14 +1553,15 @@ DemSystem::DemSystem(const Tank& tank, const ContactLaw& law, const DemSettings&
   if (n >= std::numeric_limits<uint32_t>::max() / 8) throw Error("bed", "too many particles", "< 5e8");
   s.n = static_cast<uint32_t>(n);
   s.densities = bed.densities;
-  auto zeros = [&](std::vector<double>& v) { v.assign(n, 0.0); };
-  s.px = bed.x, s.py = bed.y, s.pz = bed.z;
-  if (has_v) s.vx = bed.vx, s.vy = bed.vy, s.vz = bed.vz;
+  auto zeros = [&](Buffer<double>& v) { v.assign(n, 0.0); };
+  auto copy = [](auto& dst, const auto& src) { dst.assign(src.begin(), src.end()); };
+  copy(s.px, bed.x), copy(s.py, bed.y), copy(s.pz, bed.z);
+  if (has_v) copy(s.vx, bed.vx), copy(s.vy, bed.vy), copy(s.vz, bed.vz);
   else zeros(s.vx), zeros(s.vy), zeros(s.vz);
-  if (has_w) s.wx = bed.wx, s.wy = bed.wy, s.wz = bed.wz;
+  if (has_w) copy(s.wx, bed.wx), copy(s.wy, bed.wy), copy(s.wz, bed.wz);
   else zeros(s.wx), zeros(s.wy), zeros(s.wz);
-  s.rad = bed.radius;
-  s.material = bed.material;
+  copy(s.rad, bed.radius);
+  copy(s.material, bed.material);
   s.id.resize(n), s.index_of_id.resize(n);
   double min_mass = std::numeric_limits<double>::infinity(), min_r = min_mass, sum_r = 0.0;
   for (size_t i = 0; i < n; ++i) {
@@ -1597,7 +1658,7 @@ Bed DemSystem::bed() const {
   Bed b;
   b.densities = s.densities;
   b.tank_name = s.tank.name;
-  auto out = [&](std::vector<double>& dst, const std::vector<double>& src) {
+  auto out = [&](std::vector<double>& dst, const Buffer<double>& src) {
     dst.resize(s.n);
     for (uint32_t k = 0; k < s.n; ++k) dst[k] = src[s.index_of_id[k]];
   };
