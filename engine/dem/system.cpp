@@ -685,7 +685,8 @@ struct DemSystem::Impl {
       std::fill(force_q.begin() + 6 * size_t(begin), force_q.begin() + 6 * size_t(end), int64_t(0));
       far_of_block[b] = far;
     });
-    const double far = *std::max_element(far_of_block.begin(), far_of_block.end());
+    const double far =  // (no blocks: an empty cargo)
+        far_of_block.empty() ? 0.0 : *std::max_element(far_of_block.begin(), far_of_block.end());
     disp_margin = std::sqrt(3.0) * far * 0x1p-24;
     // 6. the threads' chunks for the steps to the next rebuild
     rechunk();
