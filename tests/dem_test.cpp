@@ -18,6 +18,7 @@
 #include <utility>
 #include <vector>
 
+#include "dem/contact.hpp"
 #include "dem/contact_batch.hpp"
 #include "dem/crew.hpp"
 #include "dem/dem.hpp"
@@ -797,6 +798,88 @@ TEST(DemKernel, ContactResultsDoNotDependOnTheirPlaceInTheVectorLoop) {
               << whole.f[c][k] << ", cut " << cut << (settle ? ", settling" : "");
       }
     }
+  }
+}
+
+// The batched wall contacts (linear law, linear_wall_batch) against the scalar kernel's
+// functions (contact.hpp: normal_force, tangential_force), contact by contact: the same force,
+// torque, history and energy terms to 1e-12 relative (the batch is written branch-free and
+// the compiler may fuse its multiply-adds differently), sticking and sliding contacts both,
+// with and without the settling damping.
+TEST(DemKernel, BatchedWallContactsMatchTheScalarContactLaw) {
+  std::mt19937 rng(7);
+  std::uniform_real_distribution<double> u(0.0, 1.0);
+  const uint32_t n = 53, parts = 20;
+  std::vector<uint32_t> ci(n), ck(n), material(parts, 0);
+  std::vector<double> nrm[3], ov(n), vel[6], rad(parts), hist(3 * n), density{2500.0};
+  for (auto& v : nrm) v.resize(n);
+  for (auto& v : vel) {
+    v.resize(parts);
+    for (double& x : v) x = 2.0 * (u(rng) - 0.5);
+  }
+  for (double& r : rad) r = 0.04 + 0.01 * u(rng);
+  for (uint32_t k = 0; k < n; ++k) {
+    ci[k] = (k * 3) % parts, ck[k] = k;
+    const double th = 3.14159 * u(rng), ph = 6.28318 * u(rng);
+    nrm[0][k] = std::sin(th) * std::cos(ph), nrm[1][k] = std::sin(th) * std::sin(ph), nrm[2][k] = std::cos(th);
+    ov[k] = 0.004 * u(rng);
+    // a tangential history in the plane (or not quite: it is rotated into it), some near the cap
+    for (int c = 0; c < 3; ++c) hist[3 * k + c] = (u(rng) - 0.5) * (k % 4 == 0 ? 2e-3 : 1e-5);
+  }
+  detail::LawParams lp{};
+  lp.k_n = 1.12e5, lp.c_n = 0.7, lp.k_t = 1.12e5, lp.c_t = 0.7, lp.mu = lp.mu_wall = 0.5, lp.dt = 1e-4;
+  for (const double zeta : {-1.0, 0.3}) {
+    lp.settle_zeta = zeta;
+    std::vector<double> o[13];
+    for (auto& v : o) v.assign(n, 0.0);
+    const detail::WallBatchIn in{ci.data(),     ck.data(),     nrm[0].data(),   nrm[1].data(),
+                                 nrm[2].data(), ov.data(),     vel[0].data(),   vel[1].data(),
+                                 vel[2].data(), vel[3].data(), vel[4].data(),   vel[5].data(),
+                                 rad.data(),    material.data(), density.data(), hist.data()};
+    const detail::WallBatchOut out{o[0].data(), o[1].data(), o[2].data(),  o[3].data(),  o[4].data(),
+                                   o[5].data(), o[6].data(), o[7].data(),  o[8].data(),  o[9].data(),
+                                   o[10].data(), o[11].data(), o[12].data()};
+    if (zeta >= 0.0)
+      detail::linear_wall_batch<true, true>(n, in, out, lp.k_n, lp.c_n, lp.k_t, lp.c_t, lp.mu_wall, lp.dt, zeta);
+    else
+      detail::linear_wall_batch<true, false>(n, in, out, lp.k_n, lp.c_n, lp.k_t, lp.c_t, lp.mu_wall, lp.dt, zeta);
+    int slid = 0, stuck = 0;
+    for (uint32_t k = 0; k < n; ++k) {
+      const uint32_t i = ci[k];
+      const double r = rad[i], m = 2500.0 * 4.0 / 3.0 * 3.141592653589793 * r * r * r;
+      const double nk[3] = {nrm[0][k], nrm[1][k], nrm[2][k]};
+      const double v[3] = {vel[0][i], vel[1][i], vel[2][i]}, w[3] = {vel[3][i], vel[4][i], vel[5][i]};
+      const double v_n = v[0] * nk[0] + v[1] * nk[1] + v[2] * nk[2];
+      const detail::NormalResult nr =
+          detail::normal_force<NormalModel::Linear>(lp, detail::ContactGeometry{ov[k], r, m}, v_n, true);
+      const double a = r - ov[k];
+      const double vt[3] = {v[0] - v_n * nk[0] - a * (w[1] * nk[2] - w[2] * nk[1]),
+                            v[1] - v_n * nk[1] - a * (w[2] * nk[0] - w[0] * nk[2]),
+                            v[2] - v_n * nk[2] - a * (w[0] * nk[1] - w[1] * nk[0])};
+      double xi[3] = {hist[3 * k], hist[3 * k + 1], hist[3 * k + 2]}, ft[3];
+      double energy = nr.energy, damping = nr.damping_power * lp.dt, friction = 0.0;
+      detail::tangential_force(xi, nk, vt, nr.k_t, nr.c_t, lp.mu_wall, nr.fn, lp.dt, ft, energy,
+                               damping, friction);
+      (friction != 0.0 ? slid : stuck) += 1;
+      const double f[3] = {nr.fn * nk[0] + ft[0], nr.fn * nk[1] + ft[1], nr.fn * nk[2] + ft[2]};
+      const double t[3] = {-a * (nk[1] * ft[2] - nk[2] * ft[1]), -a * (nk[2] * ft[0] - nk[0] * ft[2]),
+                           -a * (nk[0] * ft[1] - nk[1] * ft[0])};
+      const auto near = [](double got, double want, double scale) {
+        return std::abs(got - want) <= 1e-12 * scale;
+      };
+      const double fs = std::abs(nr.fn) + 1e-30, ts = r * fs, hs = std::sqrt(xi[0] * xi[0] + xi[1] * xi[1] + xi[2] * xi[2]) + 1e-30;
+      for (int c = 0; c < 3; ++c) {
+        EXPECT_TRUE(near(o[c][k], f[c], fs)) << "contact " << k << " force " << c << ": " << o[c][k] << " against " << f[c];
+        EXPECT_TRUE(near(o[3 + c][k], t[c], ts)) << "contact " << k << " torque " << c;
+        EXPECT_TRUE(near(o[6 + c][k], xi[c], hs)) << "contact " << k << " history " << c;
+      }
+      EXPECT_TRUE(near(o[9][k], nr.fn, fs)) << "contact " << k << " normal force";
+      EXPECT_TRUE(near(o[10][k], energy, energy + 1e-30)) << "contact " << k << " energy";
+      EXPECT_TRUE(near(o[11][k], damping, std::abs(damping) + 1e-30)) << "contact " << k << " damping";
+      EXPECT_TRUE(near(o[12][k], friction, std::abs(friction) + 1e-30)) << "contact " << k << " friction";
+    }
+    EXPECT_GT(slid, 5) << "zeta " << zeta;  // both regimes in numbers
+    EXPECT_GT(stuck, 5) << "zeta " << zeta;
   }
 }
 

@@ -298,6 +298,121 @@ void linear_pair_batch(uint32_t count, const PairBatchIn& in, const PairBatchOut
   }
 }
 
+// The wall contacts of a block (linear law), batched as the pair contacts: per contact k, the
+// particle, its wall candidate slot (history at 3 ck[k]) and where it touches (the unit normal
+// along which the wall pushes, the overlap), found by wall_hit.
+struct WallBatchIn {
+  const uint32_t* __restrict ci;  // particle
+  const uint32_t* __restrict ck;  // wall candidate slot
+  const double* __restrict n0;    // unit normal
+  const double* __restrict n1;
+  const double* __restrict n2;
+  const double* __restrict ov;  // overlap
+  // per particle (gathered)
+  const double* __restrict vx;
+  const double* __restrict vy;
+  const double* __restrict vz;
+  const double* __restrict wx;
+  const double* __restrict wy;
+  const double* __restrict wz;
+  const double* __restrict rad;
+  const uint32_t* __restrict material;  // into density
+  const double* __restrict density;
+  const double* __restrict hist;  // 3 per wall candidate, read
+};
+
+struct WallBatchOut {
+  double* __restrict f0;  // force on the particle (the wall takes its negative)
+  double* __restrict f1;
+  double* __restrict f2;
+  double* __restrict t0;  // torque on the particle
+  double* __restrict t1;
+  double* __restrict t2;
+  double* __restrict h0;  // new history
+  double* __restrict h1;
+  double* __restrict h2;
+  double* __restrict fn;      // normal force (N), for the range guard
+  double* __restrict energy;  // elastic energy of the normal and tangential springs (J)
+  double* __restrict damping;   // J taken by the dashpots this step
+  double* __restrict friction;  // J taken by sliding this step (written only with friction)
+};
+
+// The linear law's wall contacts: normal_force and tangential_force of contact.hpp (the scalar
+// kernel's), with the wall's lever arm r - overlap, written branch-free so that the compiler
+// vectorises the loop over contacts (the scalar loop was bound by the latency of its square
+// roots and divisions, one contact after the other). settle_zeta >= 0 (kSettle): c_n, c_t are
+// 2 zeta sqrt(k m) with the particle's mass.
+template <bool kTangential, bool kSettle>
+void linear_wall_batch(uint32_t count, const WallBatchIn& in, const WallBatchOut& out, double k_n,
+                       double c_n_law, double k_t, double c_t_law, double mu, double dt,
+                       double settle_zeta) {
+  const double zeta2 = 2.0 * (kSettle ? settle_zeta : 0.0);
+  const double inv_kt = kTangential ? 1.0 / k_t : 0.0;
+#pragma GCC ivdep
+  for (uint32_t k = 0; k < count; ++k) {
+    const uint32_t i = in.ci[k];
+    const double n0 = in.n0[k], n1 = in.n1[k], n2 = in.n2[k], ov = in.ov[k];
+    const double vx = in.vx[i], vy = in.vy[i], vz = in.vz[i];
+    const double v_n = vx * n0 + vy * n1 + vz * n2;
+    double c_n = c_n_law, c_t = c_t_law;
+    if constexpr (kSettle) {
+      const double ri = in.rad[i];
+      const double m = in.density[in.material[i]] * 4.0 / 3.0 * kPi * ri * ri * ri;
+      c_n = zeta2 * std::sqrt(k_n * m);
+      c_t = zeta2 * std::sqrt(k_t * m);
+    }
+    const double elastic_n = k_n * ov;
+    double fn = elastic_n - c_n * v_n;
+    fn = fn > 0.0 ? fn : 0.0;
+    double damping = (elastic_n - fn) * v_n * dt;
+    double energy = 0.5 * k_n * ov * ov;
+    double f0 = fn * n0, f1 = fn * n1, f2 = fn * n2;
+    double t0 = 0.0, t1 = 0.0, t2 = 0.0;
+    if constexpr (kTangential) {
+      const double a = in.rad[i] - ov;
+      const double wx = in.wx[i], wy = in.wy[i], wz = in.wz[i];
+      const double vt0 = vx - v_n * n0 - a * (wy * n2 - wz * n1);
+      const double vt1 = vy - v_n * n1 - a * (wz * n0 - wx * n2);
+      const double vt2 = vz - v_n * n2 - a * (wx * n1 - wy * n0);
+      const uint32_t q = in.ck[k];
+      const double x0 = in.hist[3 * q], x1 = in.hist[3 * q + 1], x2 = in.hist[3 * q + 2];
+      const double xn = x0 * n0 + x1 * n1 + x2 * n2;
+      const double old2 = x0 * x0 + x1 * x1 + x2 * x2;
+      double p0 = x0 - xn * n0, p1 = x1 - xn * n1, p2 = x2 - xn * n2;
+      const double new2 = p0 * p0 + p1 * p1 + p2 * p2;
+      const double scale = new2 > 0.0 ? std::sqrt(old2 / (new2 > 0.0 ? new2 : 1.0)) : 1.0;
+      p0 = p0 * scale + vt0 * dt;
+      p1 = p1 * scale + vt1 * dt;
+      p2 = p2 * scale + vt2 * dt;
+      double g0 = -k_t * p0 - c_t * vt0, g1 = -k_t * p1 - c_t * vt1, g2 = -k_t * p2 - c_t * vt2;
+      const double ft2 = g0 * g0 + g1 * g1 + g2 * g2;
+      const double cap = mu * fn;
+      const bool slide = ft2 > cap * cap;
+      const double s = slide ? cap / std::sqrt(slide ? ft2 : 1.0) : 1.0;
+      g0 *= s, g1 *= s, g2 *= s;
+      p0 = slide ? -(g0 + c_t * vt0) * inv_kt : p0;
+      p1 = slide ? -(g1 + c_t * vt1) * inv_kt : p1;
+      p2 = slide ? -(g2 + c_t * vt2) * inv_kt : p2;
+      const double lost_slide = -(g0 * vt0 + g1 * vt1 + g2 * vt2) * dt -
+                                0.5 * k_t * (p0 * p0 + p1 * p1 + p2 * p2 - old2);
+      damping += slide ? 0.0 : c_t * (vt0 * vt0 + vt1 * vt1 + vt2 * vt2) * dt;
+      out.friction[k] = slide ? lost_slide : 0.0;
+      out.h0[k] = p0, out.h1[k] = p1, out.h2[k] = p2;
+      energy += 0.5 * k_t * (p0 * p0 + p1 * p1 + p2 * p2);
+      f0 += g0, f1 += g1, f2 += g2;
+      // torque on the particle: -a n x F_t
+      t0 = -a * (n1 * g2 - n2 * g1);
+      t1 = -a * (n2 * g0 - n0 * g2);
+      t2 = -a * (n0 * g1 - n1 * g0);
+    }
+    out.f0[k] = f0, out.f1[k] = f1, out.f2[k] = f2;
+    out.t0[k] = t0, out.t1[k] = t1, out.t2[k] = t2;
+    out.fn[k] = fn;
+    out.energy[k] = energy;
+    out.damping[k] = damping;
+  }
+}
+
 // A reaction for a particle of another thread's chunk, added by that thread.
 struct CrossReaction {
   uint32_t j;

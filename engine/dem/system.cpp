@@ -784,6 +784,147 @@ struct DemSystem::Impl {
   }
 
   // ---------------------------------------------------------------------------------------
+  // The wall contacts of particles begin .. end - 1 for the batched (linear) force part: (1)
+  // each particle's candidates tested (wall_hit, as the scalar kernel: a triangle's edge or
+  // vertex hit that duplicates a face hit of the same wall dropped) and the hits listed in
+  // the scratch, the others' history cleared; (2) their forces at once (linear_wall_batch);
+  // (3) added up in particle and wall order: each particle's to its fixed-point sums, their
+  // reactions to the block's wrench on the tank, and the energy terms. A particle's hits stay
+  // in one batch.
+  template <bool kTangential>
+  void wall_batch(uint32_t begin, uint32_t end, const detail::LawParams& lp, ForceSums& s,
+                  BatchScratch& sc) {
+    constexpr int kMaxHits = 32;
+    const WallElement* __restrict elements = tank.elements.data();
+    const uint32_t* __restrict wall_begin = this->wall_begin.data();
+    const uint32_t* __restrict wall_elem = this->wall_elem.data();
+    double* __restrict wall_hist = this->wall_hist.data();
+    if (sc.ci.size() < kMaxHits + 8) sc.reserve(kMaxHits + 8);
+    const uint32_t room = static_cast<uint32_t>(sc.ci.size()) - 8;
+    uint32_t* __restrict hi = sc.ci.data();
+    uint32_t* __restrict hk = sc.cp.data();
+    double* __restrict hn[3] = {sc.g[0].data(), sc.g[1].data(), sc.g[2].data()};
+    double* __restrict hov = sc.g[3].data();
+    double* __restrict hpt[3] = {sc.g[4].data(), sc.g[5].data(), sc.g[6].data()};
+    const detail::WallBatchIn in{hi,        hk,        hn[0],    hn[1],    hn[2],
+                                 hov,       vx.data(), vy.data(), vz.data(), wx.data(),
+                                 wy.data(), wz.data(), rad.data(), material.data(), densities.data(),
+                                 wall_hist};
+    const detail::WallBatchOut out{sc.f[0].data(), sc.f[1].data(), sc.f[2].data(), sc.f[3].data(),
+                                   sc.f[4].data(), sc.f[5].data(), sc.g[7].data(), sc.g[8].data(),
+                                   sc.g[9].data(), sc.g[10].data(), sc.f[6].data(), sc.f[7].data(),
+                                   sc.f[8].data()};
+    const double sf = fq_scale_f, st = fq_scale_t;
+    int64_t* __restrict force_q = this->force_q.data();
+    // (3) for the batch's m hits
+    const auto add_up = [&](uint32_t m) {
+      if (lp.settle_zeta >= 0.0)
+        detail::linear_wall_batch<kTangential, true>(m, in, out, lp.k_n, lp.c_n, lp.k_t, lp.c_t,
+                                                     lp.mu_wall, lp.dt, lp.settle_zeta);
+      else
+        detail::linear_wall_batch<kTangential, false>(m, in, out, lp.k_n, lp.c_n, lp.k_t, lp.c_t,
+                                                      lp.mu_wall, lp.dt, lp.settle_zeta);
+      // the block's sums in registers through the loop (the same additions in the same order)
+      double wf[3] = {s.wf[0], s.wf[1], s.wf[2]}, wt[3] = {s.wt[0], s.wt[1], s.wt[2]};
+      double elastic = s.elastic, damping = s.damping, friction = s.friction, max_units = s.max_units;
+      for (uint32_t h = 0; h < m;) {
+        const uint32_t i = hi[h];
+        double f[6] = {0, 0, 0, 0, 0, 0}, max_ov = 0.0;
+        for (; h < m && hi[h] == i; ++h) {
+          const double ff[3] = {out.f0[h], out.f1[h], out.f2[h]};
+          f[0] += ff[0], f[1] += ff[1], f[2] += ff[2];
+          f[3] += out.t0[h], f[4] += out.t1[h], f[5] += out.t2[h];
+          // reaction on the tank: -F at the contact point, torque about O
+          const double cp[3] = {hpt[0][h], hpt[1][h], hpt[2][h]};
+          wf[0] -= ff[0], wf[1] -= ff[1], wf[2] -= ff[2];
+          wt[0] -= cp[1] * ff[2] - cp[2] * ff[1];
+          wt[1] -= cp[2] * ff[0] - cp[0] * ff[2];
+          wt[2] -= cp[0] * ff[1] - cp[1] * ff[0];
+          elastic += out.energy[h];
+          damping += out.damping[h];
+          if constexpr (kTangential) {
+            friction += out.friction[h];
+            double* x = &wall_hist[3 * size_t(hk[h])];
+            x[0] = out.h0[h], x[1] = out.h1[h], x[2] = out.h2[h];
+          }
+          max_ov = std::max(max_ov, hov[h]);
+          ++s.wall_contacts;
+        }
+        const double v[6] = {f[0] * sf, f[1] * sf, f[2] * sf, f[3] * st, f[4] * st, f[5] * st};
+        int64_t* a = &force_q[6 * size_t(i)];
+        for (int d = 0; d < 6; ++d)
+          max_units = std::max(max_units, std::abs(v[d])), a[d] += detail::to_units(v[d]);
+        // the largest overlap over the radius (one division: r > 0, so the largest overlap
+        // gives it)
+        const double max_frac = max_ov / rad[i];
+        if (max_frac > s.max_ov_frac) s.max_ov_frac = max_frac, s.max_ov_id = id[i];
+        s.max_ov = std::max(s.max_ov, max_ov);
+      }
+      for (int d = 0; d < 3; ++d) s.wf[d] = wf[d], s.wt[d] = wt[d];
+      s.elastic = elastic, s.damping = damping, s.friction = friction, s.max_units = max_units;
+    };
+    uint32_t m = 0;  // hits listed
+    for (uint32_t i = begin; i < end; ++i) {
+      const uint32_t wb = wall_begin[i], we = wall_begin[i + 1];
+      if (wb == we) continue;
+      const Vec3 c(px[i], py[i], pz[i]);
+      const double ri = rad[i];
+      if (m + std::min<uint32_t>(we - wb, kMaxHits) > room) add_up(m), m = 0;
+      // planes (the box tanks' walls) tested here, as wall_hit does, straight into the list;
+      // the other kinds through wall_hit, with the triangles' duplicates dropped below
+      WallHit hits[kMaxHits];
+      uint32_t slot[kMaxHits];
+      int nh = 0, listed = 0;
+      for (uint32_t k = wb; k < we && listed + nh < kMaxHits; ++k) {
+        const WallElement& w = elements[wall_elem[k]];
+        if (w.kind == WallKind::Plane) {
+          const double height = (c - w.origin).dot(w.n);
+          if (height < ri) {
+            hi[m] = i, hk[m] = k;
+            for (int d = 0; d < 3; ++d) hn[d][m] = w.n[d], hpt[d][m] = c[d] - height * w.n[d];
+            hov[m] = ri - height;
+            ++m, ++listed;
+            continue;
+          }
+        } else if (wall_hit(w, c, ri, hits[nh])) {
+          slot[nh++] = k;
+          continue;
+        }
+        if constexpr (kTangential) {
+          double* h = &wall_hist[3 * size_t(k)];
+          h[0] = h[1] = h[2] = 0.0;
+        }
+      }
+      for (int h = 0; h < nh; ++h) {
+        const WallElement& w = elements[wall_elem[slot[h]]];
+        bool skip = false;
+        if (w.kind == WallKind::Triangle && !hits[h].face) {
+          for (int o = 0; o < nh && !skip; ++o) {
+            if (o == h) continue;
+            const WallElement& wo = elements[wall_elem[slot[o]]];
+            if (wo.wall != w.wall || wo.kind != WallKind::Triangle) continue;
+            if (hits[o].face) skip = true;
+            else if (o < h && (hits[o].point - hits[h].point).squaredNorm() < 1e-18 * ri * ri)
+              skip = true;
+          }
+        }
+        if (skip) {
+          if constexpr (kTangential) {
+            double* x = &wall_hist[3 * size_t(slot[h])];
+            x[0] = x[1] = x[2] = 0.0;
+          }
+          continue;
+        }
+        hi[m] = i, hk[m] = slot[h];
+        for (int d = 0; d < 3; ++d) hn[d][m] = hits[h].normal[d], hpt[d][m] = hits[h].point[d];
+        hov[m] = hits[h].overlap;
+        ++m;
+      }
+    }
+    if (m > 0) add_up(m);
+  }
+
+  // ---------------------------------------------------------------------------------------
   // Force part of block b: contact forces at x_n (velocities v_{n-1/2}), each pair once, by
   // its owner (the pair's first particle), added to both particles' fixed-point sums
   // (force_q; the other particle's share, when it is in a later chunk, to this chunk's cross
@@ -913,11 +1054,12 @@ struct DemSystem::Impl {
       if constexpr (kTangential) s.friction += friction.total();
       // the largest value in units is at most the largest normal force times this
       s.max_units = max_fn * std::max((1.0 + lp.mu) * sf, lp.mu * r_max * st);
+      // 5. the wall contacts, batched too
+      wall_batch<kTangential>(begin, end, lp, s, sc);
     }
+    // the scalar kernel: each particle's pairs, then its walls
+    if constexpr (!kBatch)
     for (uint32_t i = begin; i < end; ++i) {
-      // batched: the pair forces are in force_q already; only particles near a wall have more
-      if constexpr (kBatch)
-        if (wall_begin[i] == wall_begin[i + 1]) continue;
       double fxi = 0, fyi = 0, fzi = 0, txi = 0, tyi = 0, tzi = 0;
       const double xi = px[i], yi = py[i], zi = pz[i], ri = rad[i];
       double max_frac = 0.0, max_ov = 0.0;
