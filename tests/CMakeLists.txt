@@ -36,3 +36,8 @@ endforeach()
 find_package(benchmark REQUIRED)
 add_executable(dem_micro ${CMAKE_CURRENT_SOURCE_DIR}/bench/dem_micro.cpp)
 target_link_libraries(dem_micro PRIVATE silodyn_study benchmark::benchmark)
+# The cost of a cache line between the two cores (tests/bench/core_lines.cpp): build/bin/core_lines;
+# tests/bench/dem_threads.sh runs it before and after its rounds.
+find_package(Threads REQUIRED)
+add_executable(core_lines ${CMAKE_CURRENT_SOURCE_DIR}/bench/core_lines.cpp)
+target_link_libraries(core_lines PRIVATE silodyn_options Threads::Threads)

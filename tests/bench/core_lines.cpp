@@ -1,8 +1,8 @@
 // core_lines.cpp -- what it costs one core to use data the other core last wrote (the reason the
 // DEM keeps each thread's particles on one core; engine/dem/README.md, "Session 6").
 //
-// Build and run (not part of the CMake build; needs two cores):
-//   g++ -O3 -march=native -pthread tests/bench/core_lines.cpp -o /tmp/core_lines && /tmp/core_lines
+// Built with the rest as build/bin/core_lines (tests/CMakeLists.txt; not a test; needs two
+// cores); tests/bench/dem_threads.sh runs it before and after its rounds.
 // Prints one JSON line: round_trip_ns (one cache line bounced between cores 0 and 1), and for a
 // 1 MB buffer read by core 0 in order and at random lines, the time after core 1 wrote it and
 // after core 0 itself wrote it (microseconds, medians of 5).

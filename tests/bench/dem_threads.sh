@@ -6,12 +6,17 @@
 # Each round runs, in turn: one 1-thread run alone; one 2-thread run; two 1-thread runs at the
 # same time (their throughputs added). Rounds alternate so that a drift of the machine's speed
 # hits all three alike; the ratios are taken round by round and their medians printed.
-# Environment: SILODYN (default build/bin/silodyn under the repository root).
+# Before the first round and after the last, build/bin/core_lines (tests/bench/core_lines.cpp)
+# measures a cache line's round trip between the two cores: on a VM it depends on where the host
+# put the two vCPUs, and the two-thread figure follows it (engine/dem/README.md, "Session 9").
+# Environment: SILODYN (default build/bin/silodyn under the repository root), CORE_LINES
+# (default build/bin/core_lines; skipped when missing).
 # stdout: one JSON line; exit 0 ok, 1 a run failed, 2 bad usage.
 set -euo pipefail
 
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
 silodyn="${SILODYN:-$root/build/bin/silodyn}"
+core_lines="${CORE_LINES:-$root/build/bin/core_lines}"
 repeat=5
 bed=""
 extra=()
@@ -39,8 +44,16 @@ run() {  # run THREADS OUT
   "$silodyn" "${args[@]}" --threads "$1" > "$2" || { echo "dem_threads: run failed: $silodyn ${args[*]} --threads $1" >&2; exit 1; }
 }
 
+round_trip() {  # the cores' round trip in ns, or null without core_lines
+  if [[ -x "$core_lines" ]]; then
+    "$core_lines" | grep -o '"round_trip_ns": *[0-9.]*' | sed 's/.*: *//' || echo null
+  else
+    echo null
+  fi
+}
 echo "dem_threads: settling or loading the bed ($bed) ..." >&2
 run 1 "$tmp/warm.json"
+rt_before="$(round_trip)"
 one=(); two=(); pair=()
 for r in $(seq "$repeat"); do
   echo "dem_threads: round $r/$repeat" >&2
@@ -53,9 +66,11 @@ for r in $(seq "$repeat"); do
   two+=("$(rate "$tmp/two.json")")
   pair+=("$(/usr/bin/python3 -c "print($(rate "$tmp/pa.json") + $(rate "$tmp/pb.json"))")")
 done
-/usr/bin/python3 - "${one[*]}" "${two[*]}" "${pair[*]}" <<'PY'
+rt_after="$(round_trip)"
+/usr/bin/python3 - "${one[*]}" "${two[*]}" "${pair[*]}" "$rt_before" "$rt_after" <<'PY'
 import json, statistics as st, sys
 one, two, pair = ([float(x) for x in a.split()] for a in sys.argv[1:4])
+rt = [None if x == "null" else float(x) for x in sys.argv[4:6]]
 s2 = [b / a for a, b in zip(one, two)]
 ceil = [c / a for a, c in zip(one, pair)]
 frac = [b / c for b, c in zip(two, pair)]
@@ -69,5 +84,6 @@ print(json.dumps({
     "two_process_ceiling": ceil,
     "two_process_ceiling_median": st.median(ceil),
     "two_threads_of_ceiling_median": st.median(frac),
+    "core_round_trip_ns_before_after": rt,
 }))
 PY
