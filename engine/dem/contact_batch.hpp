@@ -206,6 +206,45 @@ inline int64_t to_units(double x) {
   return std::bit_cast<int64_t>(x + kMagic) - std::bit_cast<int64_t>(kMagic);
 }
 
+// The tangential spring-dashpot with Coulomb cap of contact.hpp (tangential_force), branch-free
+// for the batched kernels (pairs and walls): the history x rotated into the plane normal to n
+// (keeping its length) and stepped by vt dt, the force g = -k_t p - c_t vt capped at mu fn
+// (sliding, the spring then holds what the cap allows). Adds the dashpot's loss (sticking) to
+// `damping` and the spring's energy to `energy`; `friction` is the sliding loss (0 sticking).
+struct TangentialSpring {
+  double g0, g1, g2;  // force
+  double p0, p1, p2;  // new history
+  double friction;
+};
+inline TangentialSpring tangential_spring(double x0, double x1, double x2, double n0, double n1,
+                                          double n2, double vt0, double vt1, double vt2, double k_t,
+                                          double c_t, double inv_kt, double mu, double fn, double dt,
+                                          double& damping, double& energy) {
+  const double xn = x0 * n0 + x1 * n1 + x2 * n2;
+  const double old2 = x0 * x0 + x1 * x1 + x2 * x2;
+  double p0 = x0 - xn * n0, p1 = x1 - xn * n1, p2 = x2 - xn * n2;
+  const double new2 = p0 * p0 + p1 * p1 + p2 * p2;
+  const double scale = new2 > 0.0 ? std::sqrt(old2 / (new2 > 0.0 ? new2 : 1.0)) : 1.0;
+  p0 = p0 * scale + vt0 * dt;
+  p1 = p1 * scale + vt1 * dt;
+  p2 = p2 * scale + vt2 * dt;
+  double g0 = -k_t * p0 - c_t * vt0, g1 = -k_t * p1 - c_t * vt1, g2 = -k_t * p2 - c_t * vt2;
+  const double ft2 = g0 * g0 + g1 * g1 + g2 * g2;
+  const double cap = mu * fn;
+  const bool slide = ft2 > cap * cap;
+  const double s = slide ? cap / std::sqrt(slide ? ft2 : 1.0) : 1.0;
+  g0 *= s, g1 *= s, g2 *= s;
+  p0 = slide ? -(g0 + c_t * vt0) * inv_kt : p0;
+  p1 = slide ? -(g1 + c_t * vt1) * inv_kt : p1;
+  p2 = slide ? -(g2 + c_t * vt2) * inv_kt : p2;
+  // the losses as in contact.hpp: sticking the dashpot's, sliding the capped force's
+  const double lost_slide = -(g0 * vt0 + g1 * vt1 + g2 * vt2) * dt -
+                            0.5 * k_t * (p0 * p0 + p1 * p1 + p2 * p2 - old2);
+  damping += slide ? 0.0 : c_t * (vt0 * vt0 + vt1 * vt1 + vt2 * vt2) * dt;
+  energy += 0.5 * k_t * (p0 * p0 + p1 * p1 + p2 * p2);
+  return {g0, g1, g2, p0, p1, p2, slide ? lost_slide : 0.0};
+}
+
 // k_n, c_n, k_t, c_t, mu: the law; while settling (kSettle, settle_zeta >= 0) c_n, c_t are
 // 2 zeta sqrt(k m*) instead. A template case: the masses, the division for m* and two square
 // roots are not computed in the maneuver.
@@ -256,31 +295,12 @@ void linear_pair_batch(uint32_t count, const PairBatchIn& in, const PairBatchOut
       const double vt1 = vry - v_n * n1 - (sz * n0 - sx * n2);
       const double vt2 = vrz - v_n * n2 - (sx * n1 - sy * n0);
       const uint32_t p = in.cp[k];
-      const double x0 = in.hist[3 * p], x1 = in.hist[3 * p + 1], x2 = in.hist[3 * p + 2];
-      const double xn = x0 * n0 + x1 * n1 + x2 * n2;
-      const double old2 = x0 * x0 + x1 * x1 + x2 * x2;
-      double p0 = x0 - xn * n0, p1 = x1 - xn * n1, p2 = x2 - xn * n2;
-      const double new2 = p0 * p0 + p1 * p1 + p2 * p2;
-      const double scale = new2 > 0.0 ? std::sqrt(old2 / (new2 > 0.0 ? new2 : 1.0)) : 1.0;
-      p0 = p0 * scale + vt0 * dt;
-      p1 = p1 * scale + vt1 * dt;
-      p2 = p2 * scale + vt2 * dt;
-      double g0 = -k_t * p0 - c_t * vt0, g1 = -k_t * p1 - c_t * vt1, g2 = -k_t * p2 - c_t * vt2;
-      const double ft2 = g0 * g0 + g1 * g1 + g2 * g2;
-      const double cap = mu * fn;
-      const bool slide = ft2 > cap * cap;
-      const double s = slide ? cap / std::sqrt(slide ? ft2 : 1.0) : 1.0;
-      g0 *= s, g1 *= s, g2 *= s;
-      p0 = slide ? -(g0 + c_t * vt0) * inv_kt : p0;
-      p1 = slide ? -(g1 + c_t * vt1) * inv_kt : p1;
-      p2 = slide ? -(g2 + c_t * vt2) * inv_kt : p2;
-      // the losses as in contact.hpp: sticking the dashpot's, sliding the capped force's
-      const double lost_slide = -(g0 * vt0 + g1 * vt1 + g2 * vt2) * dt -
-                                0.5 * k_t * (p0 * p0 + p1 * p1 + p2 * p2 - old2);
-      damping += slide ? 0.0 : c_t * (vt0 * vt0 + vt1 * vt1 + vt2 * vt2) * dt;
-      out.friction[k] = slide ? lost_slide : 0.0;
-      out.h0[k] = p0, out.h1[k] = p1, out.h2[k] = p2;
-      energy += 0.5 * k_t * (p0 * p0 + p1 * p1 + p2 * p2);
+      const TangentialSpring t = tangential_spring(in.hist[3 * p], in.hist[3 * p + 1], in.hist[3 * p + 2],
+                                                   n0, n1, n2, vt0, vt1, vt2, k_t, c_t, inv_kt, mu, fn,
+                                                   dt, damping, energy);
+      out.friction[k] = t.friction;
+      out.h0[k] = t.p0, out.h1[k] = t.p1, out.h2[k] = t.p2;
+      const double g0 = t.g0, g1 = t.g1, g2 = t.g2;
       f0 += g0, f1 += g1, f2 += g2;
       const double c0 = n1 * g2 - n2 * g1, c1 = n2 * g0 - n0 * g2, c2 = n0 * g1 - n1 * g0;
       tix = -ai * c0, tiy = -ai * c1, tiz = -ai * c2;
@@ -375,30 +395,12 @@ void linear_wall_batch(uint32_t count, const WallBatchIn& in, const WallBatchOut
       const double vt1 = vy - v_n * n1 - a * (wz * n0 - wx * n2);
       const double vt2 = vz - v_n * n2 - a * (wx * n1 - wy * n0);
       const uint32_t q = in.ck[k];
-      const double x0 = in.hist[3 * q], x1 = in.hist[3 * q + 1], x2 = in.hist[3 * q + 2];
-      const double xn = x0 * n0 + x1 * n1 + x2 * n2;
-      const double old2 = x0 * x0 + x1 * x1 + x2 * x2;
-      double p0 = x0 - xn * n0, p1 = x1 - xn * n1, p2 = x2 - xn * n2;
-      const double new2 = p0 * p0 + p1 * p1 + p2 * p2;
-      const double scale = new2 > 0.0 ? std::sqrt(old2 / (new2 > 0.0 ? new2 : 1.0)) : 1.0;
-      p0 = p0 * scale + vt0 * dt;
-      p1 = p1 * scale + vt1 * dt;
-      p2 = p2 * scale + vt2 * dt;
-      double g0 = -k_t * p0 - c_t * vt0, g1 = -k_t * p1 - c_t * vt1, g2 = -k_t * p2 - c_t * vt2;
-      const double ft2 = g0 * g0 + g1 * g1 + g2 * g2;
-      const double cap = mu * fn;
-      const bool slide = ft2 > cap * cap;
-      const double s = slide ? cap / std::sqrt(slide ? ft2 : 1.0) : 1.0;
-      g0 *= s, g1 *= s, g2 *= s;
-      p0 = slide ? -(g0 + c_t * vt0) * inv_kt : p0;
-      p1 = slide ? -(g1 + c_t * vt1) * inv_kt : p1;
-      p2 = slide ? -(g2 + c_t * vt2) * inv_kt : p2;
-      const double lost_slide = -(g0 * vt0 + g1 * vt1 + g2 * vt2) * dt -
-                                0.5 * k_t * (p0 * p0 + p1 * p1 + p2 * p2 - old2);
-      damping += slide ? 0.0 : c_t * (vt0 * vt0 + vt1 * vt1 + vt2 * vt2) * dt;
-      out.friction[k] = slide ? lost_slide : 0.0;
-      out.h0[k] = p0, out.h1[k] = p1, out.h2[k] = p2;
-      energy += 0.5 * k_t * (p0 * p0 + p1 * p1 + p2 * p2);
+      const TangentialSpring t = tangential_spring(in.hist[3 * q], in.hist[3 * q + 1], in.hist[3 * q + 2],
+                                                   n0, n1, n2, vt0, vt1, vt2, k_t, c_t, inv_kt, mu, fn,
+                                                   dt, damping, energy);
+      out.friction[k] = t.friction;
+      out.h0[k] = t.p0, out.h1[k] = t.p1, out.h2[k] = t.p2;
+      const double g0 = t.g0, g1 = t.g1, g2 = t.g2;
       f0 += g0, f1 += g1, f2 += g2;
       // torque on the particle: -a n x F_t
       t0 = -a * (n1 * g2 - n2 * g1);

@@ -167,6 +167,23 @@ void for_chunks(detail::ChunkCrew& crew, const Chunks& chunks, F&& f) {
 
 using detail::cpu_relax;
 
+// Triangle meshes: an edge or vertex hit duplicates a face hit of the same wall (or another
+// edge hit at the same point). True when hit h of a particle's nh hits (on candidate slots
+// `slot`) is such a duplicate: only the face hit (or the first at that point) is kept.
+bool duplicate_triangle_hit(const WallElement* elements, const uint32_t* wall_elem,
+                            const uint32_t* slot, const WallHit* hits, int nh, int h, double ri) {
+  const WallElement& w = elements[wall_elem[slot[h]]];
+  if (w.kind != WallKind::Triangle || hits[h].face) return false;
+  for (int o = 0; o < nh; ++o) {
+    if (o == h) continue;
+    const WallElement& wo = elements[wall_elem[slot[o]]];
+    if (wo.wall != w.wall || wo.kind != WallKind::Triangle) continue;
+    if (hits[o].face) return true;
+    if (o < h && (hits[o].point - hits[h].point).squaredNorm() < 1e-18 * ri * ri) return true;
+  }
+  return false;
+}
+
 // A sphere's mass: one expression for every place that needs it (the state holds no masses).
 inline double sphere_mass(double density, double r) { return density * 4.0 / 3.0 * kPi * r * r * r; }
 
@@ -896,19 +913,7 @@ struct DemSystem::Impl {
         }
       }
       for (int h = 0; h < nh; ++h) {
-        const WallElement& w = elements[wall_elem[slot[h]]];
-        bool skip = false;
-        if (w.kind == WallKind::Triangle && !hits[h].face) {
-          for (int o = 0; o < nh && !skip; ++o) {
-            if (o == h) continue;
-            const WallElement& wo = elements[wall_elem[slot[o]]];
-            if (wo.wall != w.wall || wo.kind != WallKind::Triangle) continue;
-            if (hits[o].face) skip = true;
-            else if (o < h && (hits[o].point - hits[h].point).squaredNorm() < 1e-18 * ri * ri)
-              skip = true;
-          }
-        }
-        if (skip) {
+        if (duplicate_triangle_hit(elements, wall_elem, slot, hits, nh, h, ri)) {
           if constexpr (kTangential) {
             double* x = &wall_hist[3 * size_t(slot[h])];
             x[0] = x[1] = x[2] = 0.0;
@@ -1162,23 +1167,10 @@ struct DemSystem::Impl {
             }
           }
         }
-        // Triangle meshes: an edge or vertex hit duplicates a face hit of the same wall (or
-        // another edge hit at the same point); keep the face hit only.
+        // (a triangle's duplicate edge or vertex hits dropped)
         for (int h = 0; h < nh; ++h) {
-          const WallElement& w = elements[wall_elem[slot[h]]];
-          bool skip = false;
-          if (w.kind == WallKind::Triangle && !hits[h].face) {
-            for (int o = 0; o < nh && !skip; ++o) {
-              if (o == h) continue;
-              const WallElement& wo = elements[wall_elem[slot[o]]];
-              if (wo.wall != w.wall || wo.kind != WallKind::Triangle) continue;
-              if (hits[o].face) skip = true;
-              else if (o < h && (hits[o].point - hits[h].point).squaredNorm() < 1e-18 * ri * ri)
-                skip = true;
-            }
-          }
           const uint32_t k = slot[h];
-          if (skip) {
+          if (duplicate_triangle_hit(elements, wall_elem, slot, hits, nh, h, ri)) {
             if constexpr (kTangential) {
               double* hh = &wall_hist[3 * size_t(k)];
               hh[0] = hh[1] = hh[2] = 0.0;
