@@ -28,6 +28,7 @@ namespace {
 constexpr uint32_t kBlockSize = 256;  // particles per task; fixed so reductions are deterministic
 static_assert(kBlockSize <= 256, "pair_owner holds a particle's place in its block in one byte");
 constexpr uint32_t kNone = std::numeric_limits<uint32_t>::max();
+constexpr int kMaxHits = 32;  // wall contacts of one particle at most (more are not computed)
 
 std::string fmt(double v) { return format_number(v, 4); }
 
@@ -661,7 +662,8 @@ struct DemSystem::Impl {
         const uint32_t oi = old_of_new[i];
         for (uint32_t p = new_wbegin[i]; p < new_wbegin[i + 1]; ++p) {
           double h[3] = {0, 0, 0}, hr[3] = {0, 0, 0};  // none carried over: zero
-          for (uint32_t op = had_walls ? wall_begin[oi] : 0; had_walls && op < wall_begin[oi + 1]; ++op) {
+          const uint32_t ob = had_walls ? wall_begin[oi] : 0, oe = had_walls ? wall_begin[oi + 1] : 0;
+          for (uint32_t op = ob; op < oe; ++op) {
             if (wall_elem[op] != new_welem[p]) continue;
             for (int d = 0; d < 3; ++d) {
               if (has_tangential) h[d] = wall_hist[3 * size_t(op) + d];
@@ -811,7 +813,6 @@ struct DemSystem::Impl {
   template <bool kTangential>
   void wall_batch(uint32_t begin, uint32_t end, const detail::LawParams& lp, ForceSums& s,
                   BatchScratch& sc) {
-    constexpr int kMaxHits = 32;
     const WallElement* __restrict elements = tank.elements.data();
     const uint32_t* __restrict wall_begin = this->wall_begin.data();
     const uint32_t* __restrict wall_elem = this->wall_elem.data();
@@ -1068,7 +1069,6 @@ struct DemSystem::Impl {
       double fxi = 0, fyi = 0, fzi = 0, txi = 0, tyi = 0, tzi = 0;
       const double xi = px[i], yi = py[i], zi = pz[i], ri = rad[i];
       double max_frac = 0.0, max_ov = 0.0;
-      if constexpr (!kBatch)
       for (uint32_t p = pair_begin[i]; p < pair_begin[i + 1]; ++p) {
         const uint32_t j = pair_j[p];
         const double dx = xi - px[j], dy = yi - py[j], dz = zi - pz[j];
@@ -1148,7 +1148,6 @@ struct DemSystem::Impl {
       const uint32_t wb = wall_begin[i], we = wall_begin[i + 1];
       if (wb != we) {
         const Vec3 c(xi, yi, zi);
-        constexpr int kMaxHits = 32;
         WallHit hits[kMaxHits];
         uint32_t slot[kMaxHits];
         int nh = 0;
