@@ -558,14 +558,7 @@ class LaneSum {
   uint32_t next_ = 0;  // the lane of the next value
 };
 
-// Sum of v[0..n) in 8 lanes (LaneSum).
-inline double lane_sum(const double* __restrict v, uint32_t n) {
-  LaneSum s;
-  s.add(v, n);
-  return s.total();
-}
-
-// Largest of v[0..n) and 0, in 8 lanes as lane_sum.
+// Largest of v[0..n) and 0, in 8 lanes as LaneSum.
 inline double lane_max(const double* __restrict v, uint32_t n) {
   double lane[8] = {0, 0, 0, 0, 0, 0, 0, 0};
   uint32_t k = 0;
