@@ -37,7 +37,7 @@ class StepTimers {
   void begin_sweep(uint32_t nb, int nc) {
     t0_ = clock::now();
     if (!sweep_us_.empty()) gap_us_.push_back(us(last_end_, t0_));
-    if (block_us_.size() != nb) block_us_.assign(nb, 0.0), block_sweeps_ = 0;
+    if (block_us_.size() != nb) block_us_.assign(nb, BlockTimes{}), block_sweeps_ = 0;
     ++block_sweeps_;
     if (chunk_start_us_.size() < size_t(nc))
       chunk_start_us_.resize(nc), chunk_us_.resize(nc), chunk_cpu_.resize(nc);
@@ -46,12 +46,13 @@ class StepTimers {
     last_end_ = clock::now();
     sweep_us_.push_back(us(t0_, last_end_));
   }
-  // f() timed as part of block b (each block is run by one thread at a time)
+  // f() timed as block b's force (part 0) or move part (1); each block is run by one thread
+  // at a time
   template <class F>
-  void block(uint32_t b, F&& f) {
+  void block(uint32_t b, int part, F&& f) {
     const auto t = clock::now();
     f();
-    block_us_[b] += us(t, clock::now());
+    block_us_[b].us[part] += us(t, clock::now());
   }
   // chunk c of this sweep ran from start to end (each chunk by one thread per sweep)
   void chunk(int c, clock::time_point start, clock::time_point end) {
@@ -85,11 +86,16 @@ class StepTimers {
       std::snprintf(name, sizeof name, "chunk %zu work", c);
       stats(name, chunk_us_[c]);
     }
-    std::fprintf(stderr, "  per block, force and move parts, mean us over the last %ld sweeps:",
-                 block_sweeps_);
-    for (size_t b = 0; b < block_us_.size(); ++b)
-      std::fprintf(stderr, " %zu:%.1f", b, block_us_[b] / double(block_sweeps_));
-    std::fprintf(stderr, "\n");
+    const char* what[3] = {"force and move parts", "force part", "move part"};
+    for (int k = 0; k < 3; ++k) {
+      std::fprintf(stderr, "  per block, %s, mean us over the last %ld sweeps:", what[k], block_sweeps_);
+      for (size_t b = 0; b < block_us_.size(); ++b) {
+        const BlockTimes& t = block_us_[b];
+        const double v = k == 0 ? t.us[0] + t.us[1] : t.us[k - 1];
+        std::fprintf(stderr, " %zu:%.2f", b, v / double(block_sweeps_));
+      }
+      std::fprintf(stderr, "\n");
+    }
     write_csv();
   }
   void write_csv() const {
@@ -117,7 +123,13 @@ class StepTimers {
   std::vector<float> sweep_us_, gap_us_;
   std::vector<std::vector<float>> chunk_start_us_, chunk_us_;
   std::vector<std::vector<int16_t>> chunk_cpu_;  // the CPU each chunk ended on
-  std::vector<double> block_us_;
+  // each block's in a cache line of its own: as one array of doubles, the blocks at the
+  // chunks' common face shared lines written by both threads, which slowed those blocks by a
+  // cross-core round trip per timing
+  struct alignas(64) BlockTimes {
+    double us[2] = {0.0, 0.0};
+  };
+  std::vector<BlockTimes> block_us_;
   long block_sweeps_ = 0;
 };
 

@@ -1406,8 +1406,8 @@ struct DemSystem::Impl {
       detail::StepTimers& t;
       ~End() { t.end_sweep(); }
     } end_sweep{timers};
-    const auto force = [&](uint32_t b) { timers.block(b, [&] { force_part(b); }); };
-    const auto move = [&](uint32_t b) { timers.block(b, [&] { move_part(b); }); };
+    const auto force = [&](uint32_t b) { timers.block(b, 0, [&] { force_part(b); }); };
+    const auto move = [&](uint32_t b) { timers.block(b, 1, [&] { move_part(b); }); };
 #else
     Force& force = force_part;
     Move& move = move_part;
