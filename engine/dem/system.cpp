@@ -54,6 +54,12 @@ struct UninitAllocator : std::allocator<T> {
   void construct(U* p, A&&... a) {
     ::new (static_cast<void*>(p)) U(std::forward<A>(a)...);
   }
+  // on cache-line boundaries: a block's run of an array (256 elements) then starts a line,
+  // and the arrays' offsets from each other do not change with the allocator's mood
+  T* allocate(size_t count) {
+    return static_cast<T*>(::operator new(count * sizeof(T), std::align_val_t(64)));
+  }
+  void deallocate(T* p, size_t) noexcept { ::operator delete(p, std::align_val_t(64)); }
 };
 template <class T>
 using Buffer = std::vector<T, UninitAllocator<T>>;
@@ -168,6 +174,16 @@ void for_chunks(detail::ChunkCrew& crew, const Chunks& chunks, F&& f) {
 
 using detail::cpu_relax;
 
+// Asks for the cache lines of [p, p + bytes) for writing, ahead of the stores. After each
+// sweep the caller's thread reads every block's sums, so the lines of another thread's blocks
+// sit in that core's cache, and a store to them waits for the line to come back (0.1 to 0.9 us
+// on this kind of VM: build/bin/core_lines); the stores after it queue behind. Asked for when
+// a block starts, the lines are here by the time its sums are stored.
+inline void claim_lines(const void* p, size_t bytes) {
+  const char* c = static_cast<const char*>(p);
+  for (size_t o = 0; o < bytes; o += 64) __builtin_prefetch(c + o, 1, 3);
+}
+
 // Triangle meshes: an edge or vertex hit duplicates a face hit of the same wall (or another
 // edge hit at the same point). True when hit h of a particle's nh hits (on candidate slots
 // `slot`) is such a duplicate: only the face hit (or the first at that point) is kept.
@@ -188,8 +204,8 @@ bool duplicate_triangle_hit(const WallElement* elements, const uint32_t* wall_el
 // A sphere's mass: one expression for every place that needs it (the state holds no masses).
 inline double sphere_mass(double density, double r) { return density * 4.0 / 3.0 * kPi * r * r * r; }
 
-// Per-block partial results of the force pass.
-struct ForceSums {
+// Per-block partial results of the force pass, in cache lines of their own (claim_lines).
+struct alignas(64) ForceSums {
   double wf[3] = {0, 0, 0};  // wall force on tank
   double wt[3] = {0, 0, 0};  // wall torque on tank about O
   double elastic = 0.0;
@@ -222,15 +238,26 @@ struct BatchScratch {
 };
 
 // Scratch of the integration pass (per thread): each particle's terms of a block's sums.
-struct MoveScratch {
-  double fx[kBlockSize], fy[kBlockSize], fz[kBlockSize], tx[kBlockSize], ty[kBlockSize], tz[kBlockSize];
-  double ke[kBlockSize], work[kBlockSize], work_abs[kBlockSize], work_gravity[kBlockSize],
-      work_drag[kBlockSize], mx[kBlockSize], my[kBlockSize], mz[kBlockSize], disp2[kBlockSize],
-      bad[kBlockSize];
+// Page-aligned, its arrays 2240 bytes apart (not 2048: every other one would share its offset
+// in the page), so each thread's copy lies the same way against the particle arrays. Where the
+// allocator happened to put it had made the force sums' conversion loop 1.5 times slower on
+// one of two threads (stores to scratch, loads of force_q a multiple of 4 KiB apart, which
+// the core takes for a dependency).
+constexpr size_t kMoveLane = kBlockSize + 24;
+struct alignas(4096) MoveScratch {
+  double fx[kMoveLane], fy[kMoveLane], fz[kMoveLane], tx[kMoveLane], ty[kMoveLane], tz[kMoveLane];
+  double ke[kMoveLane], work[kMoveLane], work_abs[kMoveLane], work_gravity[kMoveLane],
+      work_drag[kMoveLane], mx[kMoveLane], my[kMoveLane], mz[kMoveLane], disp2[kMoveLane],
+      bad[kMoveLane];
+};
+// One thread's MoveScratch: allocated with its alignment (a thread-specific container
+// aligns only to cache lines).
+struct MoveScratchSlot {
+  std::unique_ptr<MoveScratch> p = std::make_unique<MoveScratch>();
 };
 
-// Per-block partial results of the integration pass.
-struct MoveSums {
+// Per-block partial results of the integration pass, as ForceSums.
+struct alignas(64) MoveSums {
   double ke = 0.0;
   double work = 0.0;  // of every body force (gravity, frame, drag)
   double work_abs = 0.0;
@@ -363,7 +390,7 @@ struct DemSystem::Impl {
   Chunks chunks;  // the threads' runs of blocks, set at each rebuild
   tbb::enumerable_thread_specific<BatchScratch> batch;
   std::vector<MoveSums> msums;
-  tbb::enumerable_thread_specific<MoveScratch> move_scratch;  // per thread, as `batch`
+  tbb::enumerable_thread_specific<MoveScratchSlot> move_scratch;  // per thread, as `batch`
 #ifdef SILODYN_STEP_TIMERS
   detail::StepTimers timers;  // step_timers.hpp: a diagnostic build only
 #endif
@@ -937,6 +964,8 @@ struct DemSystem::Impl {
   // list); the wall contacts of its particles.
   template <NormalModel kModel, bool kTangential, bool kRolling>
   void force_block(uint32_t b, const detail::LawParams& lp) {
+    claim_lines(&fsums[b], sizeof(ForceSums));
+    claim_lines(&msums[b], sizeof(MoveSums));
     // Raw restrict pointers, shadowing the members: with the vectors the compiler reloads
     // every array's base pointer after each store (measured: ~20 % of the loop's
     // instructions).
@@ -1273,7 +1302,7 @@ struct DemSystem::Impl {
     const double* __restrict density = this->densities.data();
     int64_t* __restrict force_q = this->force_q.data() + 6 * size_t(begin);
     const double uf = fq_unit_f, ut = fq_unit_t;
-    MoveScratch& ms = move_scratch.local();
+    MoveScratch& ms = *move_scratch.local().p;
     // (1) the force sums in N and N m, cleared for the next step
     double* __restrict fx = ms.fx;
     double* __restrict fy = ms.fy;
