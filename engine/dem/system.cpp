@@ -220,21 +220,48 @@ struct alignas(64) ForceSums {
 // fills them and reads them back before it ends, so which thread's buffer it uses does not
 // change any result.
 struct BatchScratch {
-  std::vector<uint32_t> ci, cj, cp, sep;
-  std::vector<double> g[11];  // of each contact: x_i - x_j, r_i, r_j, v_i, w_i
-  std::vector<double> f[9];
-  std::vector<int64_t> r[9];  // each contact's force and torques in fixed-point units
+  // One array of the scratch: a view into the arena.
+  template <class T>
+  struct Lane {
+    T* p = nullptr;
+    size_t n = 0;
+    T* data() const { return p; }
+    size_t size() const { return n; }
+    T& operator[](size_t k) const { return p[k]; }
+  };
+  Lane<uint32_t> ci, cj, cp, sep;
+  Lane<double> g[11];  // of each contact: x_i - x_j, r_i, r_j, v_i, w_i
+  Lane<double> f[9];
+  Lane<int64_t> r[9];  // each contact's force and torques in fixed-point units
+  size_t bytes = 0;    // of the arena
   // Room for n contacts (and 1/8 more, so that a block a little larger than the last does
-  // not grow them again), exactly: resize would double the capacity.
+  // not grow them again). The arrays lie in one page-aligned arena, each an odd number of
+  // cache lines after the last, so no two of the 33 start at the same offset in a page (a
+  // load and an earlier store whose addresses differ by a multiple of 4 KiB wait for each
+  // other: with one allocation per array, where they fell was up to the allocator).
   void reserve(size_t n) {
-    if (ci.size() >= n) return;
+    if (ci.n >= n) return;
     n += n / 8;
-    const auto exact = [n](auto& v) { std::decay_t<decltype(v)>(n).swap(v); };
-    exact(ci), exact(cj), exact(cp), exact(sep);
-    for (auto& v : g) exact(v);
-    for (auto& v : f) exact(v);
-    for (auto& v : r) exact(v);
+    size_t stride = (n * 8 + 63) / 64 * 64;
+    if ((stride / 64) % 2 == 0) stride += 64;
+    bytes = 33 * stride;
+    arena.reset(static_cast<std::byte*>(::operator new(bytes, std::align_val_t(4096))));
+    size_t k = 0;
+    const auto place = [&](auto& lane) {
+      lane.p = reinterpret_cast<std::remove_reference_t<decltype(*lane.p)>*>(arena.get() + stride * k++);
+      lane.n = n;
+    };
+    place(ci), place(cj), place(cp), place(sep);
+    for (auto& v : g) place(v);
+    for (auto& v : f) place(v);
+    for (auto& v : r) place(v);
   }
+
+ private:
+  struct Free {
+    void operator()(std::byte* p) const { ::operator delete(p, std::align_val_t(4096)); }
+  };
+  std::unique_ptr<std::byte[], Free> arena;
 };
 
 // Scratch of the integration pass (per thread): each particle's terms of a block's sums.
@@ -414,12 +441,7 @@ struct DemSystem::Impl {
     add(force_q), add(bx), add(by), add(bz);
     for (const auto& c : cross) add(c);
     add(pair_touch), add(pair_owner), add(fsums), add(msums);
-    for (const BatchScratch& sc : batch) {
-      add(sc.ci), add(sc.cj), add(sc.cp), add(sc.sep);
-      for (const auto& g : sc.g) add(g);
-      for (const auto& f : sc.f) add(f);
-      for (const auto& r : sc.r) add(r);
-    }
+    for (const BatchScratch& sc : batch) b += sc.bytes;
     b += move_scratch.size() * sizeof(MoveScratch);
     return b;
   }
