@@ -18,6 +18,11 @@
 #include <tbb/task_group.h>
 
 #include <atomic>
+#ifdef SILODYN_STEP_TIMERS
+#include <cstdlib>
+#include <pthread.h>
+#include <sched.h>
+#endif
 #include <chrono>
 #include <exception>
 #include <optional>
@@ -58,6 +63,10 @@ class ChunkCrew {
       body();
       return;
     }
+#ifdef SILODYN_STEP_TIMERS
+    static thread_local const bool pinned = pin_from_env("SILODYN_PIN_CALLER");
+    (void)pinned;
+#endif
     Job job;
     job.call = [](void* ctx) { (*static_cast<std::remove_reference_t<F>*>(ctx))(); };
     job.ctx = &body;
@@ -98,6 +107,9 @@ class ChunkCrew {
   // A helper: joins the job numbered `first` (if it is still on), then each later one, until
   // no job comes for kLinger or the crew stops.
   void helper(uint64_t first) {
+#ifdef SILODYN_STEP_TIMERS
+    pin_from_env("SILODYN_PIN_HELPERS");
+#endif
     uint64_t next = first;
     auto idle_since = std::chrono::steady_clock::now();
     int polls = 0;
@@ -126,6 +138,18 @@ class ChunkCrew {
     }
     helpers_.fetch_sub(1, std::memory_order_acq_rel);
   }
+
+#ifdef SILODYN_STEP_TIMERS
+  // the diagnostic build's pinning (step_timers.hpp): this thread to the CPU in `var`, if set
+  static bool pin_from_env(const char* var) {
+    const char* v = std::getenv(var);
+    if (v == nullptr) return false;
+    cpu_set_t set;
+    CPU_ZERO(&set);
+    CPU_SET(std::atoi(v), &set);
+    return pthread_setaffinity_np(pthread_self(), sizeof set, &set) == 0;
+  }
+#endif
 
   std::atomic<Job*> job_{nullptr};
   std::atomic<uint64_t> seq_{0};

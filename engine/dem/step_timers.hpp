@@ -8,7 +8,9 @@
 //
 // With SILODYN_STEP_TIMERS_CSV=FILE set, every sweep's figures are also written to FILE, one
 // row per sweep (sweep, gap before it, then each chunk's start and work in microseconds and
-// the CPU it ended on).
+// the CPU it ended on). With SILODYN_PIN_CALLER=C and SILODYN_PIN_HELPERS=C (this build only)
+// the caller's thread and the crew's helpers are pinned to CPU C (crew.hpp): two runs with
+// the two swapped tell a thread's cost from its core's speed (tests/bench/block_timers.py).
 //
 // Figures of engine/dem/README.md ("Session 8": the chunks' start, their work, the time
 // between sweeps, each block's force and move parts) come from it.
@@ -34,8 +36,10 @@ class StepTimers {
   ~StepTimers() { report(); }
 
   // A sweep over nb blocks in nc chunks begins (the block means restart when nb changes).
-  void begin_sweep(uint32_t nb, int nc) {
+  // (first: the chunks' first blocks and the end, as Chunks::first)
+  void begin_sweep(uint32_t nb, int nc, const std::vector<uint32_t>& first) {
     t0_ = clock::now();
+    first_ = first;
     if (!sweep_us_.empty()) gap_us_.push_back(us(last_end_, t0_));
     if (block_us_.size() != nb) block_us_.assign(nb, BlockTimes{}), block_sweeps_ = 0;
     ++block_sweeps_;
@@ -86,6 +90,9 @@ class StepTimers {
       std::snprintf(name, sizeof name, "chunk %zu work", c);
       stats(name, chunk_us_[c]);
     }
+    std::fprintf(stderr, "  chunks of the last sweep, their first blocks and the end:");
+    for (uint32_t f : first_) std::fprintf(stderr, " %u", f);
+    std::fprintf(stderr, "\n");
     const char* what[3] = {"force and move parts", "force part", "move part"};
     for (int k = 0; k < 3; ++k) {
       std::fprintf(stderr, "  per block, %s, mean us over the last %ld sweeps:", what[k], block_sweeps_);
@@ -120,6 +127,7 @@ class StepTimers {
   }
 
   clock::time_point t0_, last_end_;
+  std::vector<uint32_t> first_;
   std::vector<float> sweep_us_, gap_us_;
   std::vector<std::vector<float>> chunk_start_us_, chunk_us_;
   std::vector<std::vector<int16_t>> chunk_cpu_;  // the CPU each chunk ended on

@@ -1452,7 +1452,7 @@ struct DemSystem::Impl {
   void sweep(Force&& force_part, Move&& move_part) {
     const int nc = chunks.count();
 #ifdef SILODYN_STEP_TIMERS
-    timers.begin_sweep(n_blocks(), nc);
+    timers.begin_sweep(n_blocks(), nc, chunks.first);
     const struct End {
       detail::StepTimers& t;
       ~End() { t.end_sweep(); }

@@ -1,0 +1,95 @@
+#!/usr/bin/env python3
+"""block_timers.py -- read the stderr summaries of the SILODYN_STEP_TIMERS build.
+
+Usage:
+  tests/bench/block_timers.py RUN.err [RUN.err ...]
+      each run: its chunks, each chunk's mean force and move part per block away from the
+      chunks' common faces (two blocks from each end of a chunk left out), and the face
+      blocks' extra time over that mean
+  tests/bench/block_timers.py --swapped A.err B.err
+      two two-thread runs with the threads' cores swapped (SILODYN_PIN_CALLER=0
+      SILODYN_PIN_HELPERS=1, then 1 and 0): the helper's interior blocks over the caller's,
+      per part, as the geometric mean of the two runs, in which the cores' speeds cancel
+  tests/bench/block_timers.py --base ONE.err RUN.err
+      per block, RUN's force and move parts over ONE's (say a one-thread run)
+
+The summary is what `build-timers/bin/silodyn bench dem ... 2> RUN.err` prints
+(engine/dem/step_timers.hpp; tests/bench/README.md, "Where a step's time goes").
+Exit 0 ok, 2 bad usage or a file without the summary.
+"""
+import math
+import sys
+
+
+def parse(path):
+    parts, first = {}, None
+    with open(path) as f:
+        for line in f:
+            line = line.strip()
+            if line.startswith("chunks of the last sweep"):
+                first = [int(x) for x in line.split(":", 1)[1].split()]
+            for key, name in (("per block, force part,", "force"), ("per block, move part,", "move")):
+                if line.startswith(key):
+                    parts[name] = [float(x.split(":")[1]) for x in line.split("sweeps:", 1)[1].split()]
+    if first is None or len(parts) != 2:
+        sys.exit(f"block_timers: {path} has no step-timers summary (the SILODYN_STEP_TIMERS build's stderr)")
+    return first, parts
+
+
+def interior(first, c):
+    b0, b1 = first[c], first[c + 1]
+    inner = list(range(b0 + 2, b1 - 2))
+    return inner if inner else list(range(b0, b1))
+
+
+def mean(v, idx):
+    return sum(v[k] for k in idx) / len(idx)
+
+
+def summary(path):
+    first, parts = parse(path)
+    nc = len(first) - 1
+    print(f"{path}: {nc} chunk(s), first blocks {first[:-1]}, {first[-1]} blocks")
+    for c in range(nc):
+        idx = interior(first, c)
+        f, m = mean(parts["force"], idx), mean(parts["move"], idx)
+        print(f"  chunk {c}: interior force {f:.2f} us, move {m:.2f} us per block ({len(idx)} blocks)")
+    for c in range(1, nc):
+        face = range(max(0, first[c] - 2), min(first[-1], first[c] + 2))
+        extra = 0.0
+        for k in face:
+            own = next(q for q in range(nc) if first[q] <= k < first[q + 1])
+            idx = interior(first, own)
+            extra += parts["force"][k] + parts["move"][k] - mean(parts["force"], idx) - mean(parts["move"], idx)
+        print(f"  face {c - 1}|{c}: blocks {face.start}-{face.stop - 1} take {extra:.1f} us per sweep over their chunks' interior")
+
+
+def helper_over_caller(path):
+    first, parts = parse(path)
+    if len(first) != 3:
+        sys.exit(f"block_timers: {path} is not a two-chunk run")
+    return {p: mean(parts[p], interior(first, 1)) / mean(parts[p], interior(first, 0)) for p in parts}
+
+
+def main(argv):
+    if len(argv) == 3 and argv[0] == "--swapped":
+        a, b = helper_over_caller(argv[1]), helper_over_caller(argv[2])
+        for p in ("force", "move"):
+            print(f"{p} part: helper / caller {math.sqrt(a[p] * b[p]):.3f} (runs: {a[p]:.3f}, {b[p]:.3f})")
+        return 0
+    if len(argv) == 3 and argv[0] == "--base":
+        _, base = parse(argv[1])
+        first, run = parse(argv[2])
+        for k in range(min(len(base["force"]), len(run["force"]))):
+            print(f"  block {k}: force {run['force'][k] / base['force'][k]:.3f}, move {run['move'][k] / base['move'][k]:.3f}")
+        return 0
+    if not argv or argv[0].startswith("-"):
+        print(__doc__, file=sys.stderr)
+        return 2
+    for path in argv:
+        summary(path)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
