@@ -13,6 +13,7 @@
 #include <cstdio>
 #include <cstring>
 #include <filesystem>
+#include <future>
 #include <memory>
 #include <random>
 #include <utility>
@@ -561,8 +562,10 @@ TEST(DemCrew, EveryCallReturnsBeforeRunDoesAndAHelpersExceptionReachesTheCaller)
 }
 
 // An arena of two threads with no worker to give it (the process limited to one thread): the
-// helper task never starts; the caller does the whole job, and the crew's destructor (inside
-// the arena and outside it) runs the waiting task itself instead of hanging.
+// caller does the whole job, and the crew's destructor returns, inside the arena and outside
+// it. (The crew now starts no helper under a limit of one; before, the helper task that never
+// started was run by the destructor's wait, and in the implicit arena that wait hung: the next
+// test.)
 TEST(DemCrew, NoWorkerForTheHelperNeitherBlocksAJobNorTheDestructor) {
   tbb::global_control gc(tbb::global_control::max_allowed_parallelism, 1);
   tbb::task_arena arena(2);
@@ -576,6 +579,29 @@ TEST(DemCrew, NoWorkerForTheHelperNeitherBlocksAJobNorTheDestructor) {
   arena.execute([&] { outside->run(2, [&] { ++calls; }); });
   outside.reset();  // destroyed outside the arena
   EXPECT_EQ(calls, 11);
+}
+
+// The process limited to one thread before its first use of TBB: the implicit arena then made
+// reports two threads but no worker will ever come. The crew starts no helper (a helper task
+// that never starts made its destructor wait forever: dem_micro on a machine without a cached
+// bed). Run in a thread with a deadline, so a hang fails the test instead of stalling it. ctest
+// runs each test in a process of its own, so this is the process's first use of TBB there.
+TEST(DemCrew, AOneThreadLimitBeforeTheFirstArenaGivesNoHelperAndTheDestructorReturns) {
+  auto job = std::async(std::launch::async, [] {
+    tbb::global_control gc(tbb::global_control::max_allowed_parallelism, 1);
+    int calls = 0;
+    {
+      dem::detail::ChunkCrew crew;
+      for (int k = 0; k < 10; ++k) crew.run(2, [&] { ++calls; });
+    }
+    return calls;
+  });
+  if (job.wait_for(std::chrono::seconds(30)) != std::future_status::ready) {
+    ADD_FAILURE() << "the crew's destructor did not return within 30 s";
+    std::fflush(stdout);
+    std::_Exit(1);
+  }
+  EXPECT_EQ(job.get(), 10);
 }
 
 // Pair forces alone keep the total momentum: each pair's force is rounded to the fixed-point

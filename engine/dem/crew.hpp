@@ -14,9 +14,11 @@
 // concurrency, and an arena of one thread never has a helper.
 #pragma once
 
+#include <tbb/global_control.h>
 #include <tbb/task_arena.h>
 #include <tbb/task_group.h>
 
+#include <algorithm>
 #include <atomic>
 #ifdef SILODYN_STEP_TIMERS
 #include <cstdlib>
@@ -58,7 +60,11 @@ class ChunkCrew {
   // returns when every call has returned. The first exception of any call is rethrown here.
   template <class F>
   void run(int width, F&& body) {
-    width = std::min(width, tbb::this_task_arena::max_concurrency());
+    // no helper where no worker can come: an arena's concurrency does not see the process's
+    // limit, and the implicit arena made under a limit of one thread reports two; its helper
+    // task would never start, and waiting for it in the destructor hung (dem_micro, first run)
+    width = std::min({width, tbb::this_task_arena::max_concurrency(),
+                      int(tbb::global_control::active_value(tbb::global_control::max_allowed_parallelism))});
     if (width <= 1) {
       body();
       return;
