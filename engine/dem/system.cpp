@@ -26,6 +26,11 @@ namespace silodyn::dem {
 namespace {
 
 constexpr uint32_t kBlockSize = 256;  // particles per task; fixed so reductions are deterministic
+// Blocks a chunk runs before its face's force parts (DemSystem::sweep): while they run, the
+// face's lines come over a share at a time (measured, two threads at a 460 ns round trip:
+// the order alone +2.2 %, with the prefetches +3 to 4 %; 2, 4, 6, 8 blocks: +2.8, 2.6, 4.1,
+// 3.1 %; all before the face: +1.4 %, the next chunk then waits for the face forces).
+constexpr uint32_t kLeadBlocks = 6;
 static_assert(kBlockSize <= 256, "pair_owner holds a particle's place in its block in one byte");
 constexpr uint32_t kNone = std::numeric_limits<uint32_t>::max();
 constexpr int kMaxHits = 32;  // wall contacts of one particle at most (more are not computed)
@@ -75,6 +80,7 @@ struct Chunks {
   std::vector<uint32_t> first;       // n_chunks + 1 block numbers
   std::vector<uint32_t> moved_late;   // per chunk: its blocks first[c] .. moved_late[c] - 1 have
                                       // pairs from earlier chunks' blocks (see DemSystem::sweep)
+  std::vector<uint32_t> face_end;      // per chunk: 1 + the highest particle its pairs reach
   std::vector<uint32_t> forced_early;  // per chunk: its blocks forced_early[c] .. first[c + 1] - 1
                                       // may have pairs into later chunks' blocks
   std::vector<uint32_t> of_block;     // the chunk of each block
@@ -121,6 +127,7 @@ struct Chunks {
     seconds.assign(n_chunks, 0.0);
     moved_late.assign(first.begin(), first.end() - 1);
     forced_early.assign(first.begin() + 1, first.end());
+    face_end.assign(n_chunks, 0);
     of_block.resize(nb);
     for (uint32_t k = 0; k < n_chunks; ++k)
       for (uint32_t b = first[k]; b < first[k + 1]; ++b) of_block[b] = k;
@@ -771,16 +778,18 @@ struct DemSystem::Impl {
     const uint32_t nb = n_blocks();
     std::vector<double> model(nb, 0.0);
     std::vector<uint32_t> reach(nb, 0);  // highest block a pair of each block reaches
+    std::vector<uint32_t> reach_j(nb, 0);  // 1 + the highest particle
     for_chunks(crew, chunks, [&](uint32_t b) {
       double m = 0.0;
-      uint32_t r = 0;
+      uint32_t r = 0, rj = 0;
       for (uint32_t i = b * kBlockSize, end = std::min(n, (b + 1) * kBlockSize); i < end; ++i) {
         const uint32_t listed = pair_begin[i + 1] - pair_begin[i];
         m += 40.0 + 33.0 * listed + (wall_begin[i + 1] != wall_begin[i] ? 17.0 : 0.0);
         // a particle's pairs are sorted by j: its last one reaches farthest
         r = std::max(r, listed ? pair_j[pair_begin[i + 1] - 1] / kBlockSize : b);
+        if (listed) rj = std::max(rj, pair_j[pair_begin[i + 1] - 1] + 1);
       }
-      model[b] = m, reach[b] = r;
+      model[b] = m, reach[b] = r, reach_j[b] = rj;
     });
     chunks.split(std::move(model));
     cross.resize(chunks.count());
@@ -792,6 +801,7 @@ struct DemSystem::Impl {
       for (uint32_t b = b1; b-- > b0;)
         if (reach[b] >= b1) early = b;
       chunks.forced_early[c] = early;
+      for (uint32_t b = early; b < b1; ++b) chunks.face_end[c] = std::max(chunks.face_end[c], reach_j[b]);
       for (uint32_t b = b0; b < b1; ++b) reached = std::max(reached, reach[b] + 1);
     }
   }
@@ -1441,9 +1451,12 @@ struct DemSystem::Impl {
   // One step's force and move parts, chunk by chunk, one sweep over each chunk's blocks: a
   // block is moved right after its force part, since a block's force part reads only its own
   // and later particles and its particles' reactions come from their own and earlier blocks.
-  // Across chunks (their common face): a chunk first runs the force parts of its last blocks
-  // whose pairs reach into later chunks and says so (early_done), then its other blocks in
-  // order, then moves those last blocks. Its own first blocks with pairs from earlier chunks
+  // Across chunks (their common face): a chunk first runs its first kLeadBlocks blocks,
+  // prefetching a share of the face's lines with each (the next chunk's state its face forces
+  // read, its own reaction list for writing), then the force parts of its last blocks whose
+  // pairs reach into later chunks and says so (early_done), then its other blocks in order,
+  // then moves those last blocks (a face block's pairs touch only its own and later particles,
+  // so the lead blocks may move before it). Its own first blocks with pairs from earlier chunks
   // are moved as soon as the earlier chunks' early forces are in, which by then they nearly
   // always are: no thread waits for another in the middle of a step. A thread waiting for an
   // earlier chunk that no thread has taken runs it itself, so the sweep finishes with any
@@ -1476,10 +1489,17 @@ struct DemSystem::Impl {
       const uint32_t b0 = chunks.first[c], b1 = chunks.first[c + 1];
       const uint32_t late = chunks.moved_late[c], early = chunks.forced_early[c];
       const auto t0 = clock::now();
-      cross[c].clear();
-      for (uint32_t b = early; b < b1; ++b) force(b);  // the only blocks that add to cross[c]
-      early_done[c].store(true, std::memory_order_release);
-      // the earlier chunks' reactions for this chunk's particles (all in blocks before late)
+      // with a face (blocks from `early` on), the first kLeadBlocks blocks go before it
+      const uint32_t lead_end = early < b1 && c + 1 < nc ? std::min(early, b0 + kLeadBlocks) : b0;
+      const size_t cross_bytes = cross[c].size() * sizeof(detail::CrossReaction);
+      const char* cross_mem = reinterpret_cast<const char*>(cross[c].data());
+      const uint32_t f_lo = b1 * kBlockSize, f_hi = std::max(f_lo, std::min(n, chunks.face_end[c]));
+      uint32_t next_late = b0;  // the next of the blocks b0 .. late - 1 to move
+      int ready = 0;            // early_done seen for the chunks before this one
+      const auto earlier_ready = [&] {
+        while (ready < c && early_done[ready].load(std::memory_order_acquire)) ++ready;
+        return ready == c;
+      };
       const auto absorb = [&] {
         const uint32_t lo = b0 * kBlockSize, hi = std::min(n, b1 * kBlockSize);
         for (int k = 0; k < c; ++k)
@@ -1487,20 +1507,29 @@ struct DemSystem::Impl {
             if (e.j >= lo && e.j < hi)
               for (int d = 0; d < 6; ++d) force_q[6 * size_t(e.j) + d] += e.q[d];
       };
-      uint32_t next_late = b0;  // the next of the blocks b0 .. late - 1 to move
-      int ready = 0;            // early_done seen for the chunks before this one
-      const auto earlier_ready = [&] {
-        while (ready < c && early_done[ready].load(std::memory_order_acquire)) ++ready;
-        return ready == c;
-      };
-      for (uint32_t b = b0; b < early; ++b) {
+      const auto body = [&](uint32_t b) {
         force(b);
         if (b >= late) move(b);
         else if (next_late < late && earlier_ready()) {
           if (next_late == b0) absorb();
           for (; next_late <= b; ++next_late) move(next_late);
         }
+      };
+      for (uint32_t b = b0; b < lead_end; ++b) {
+        // a share of the face's lines: the other core's state for the face forces, the reaction
+        // list (last read by the next chunk's thread) for writing
+        const uint32_t k = b - b0, nl = lead_end - b0;
+        const uint32_t p0 = f_lo + (f_hi - f_lo) * k / nl, p1 = f_lo + (f_hi - f_lo) * (k + 1) / nl;
+        for (const Buffer<double>* a : {&px, &py, &pz, &vx, &vy, &vz, &wx, &wy, &wz})
+          for (uint32_t i = p0 / 8 * 8; i < p1; i += 8) __builtin_prefetch(a->data() + i, 0, 2);
+        for (size_t o = cross_bytes * k / nl / 64 * 64; o < cross_bytes * (k + 1) / nl; o += 64)
+          __builtin_prefetch(cross_mem + o, 1, 2);
+        body(b);
       }
+      cross[c].clear();
+      for (uint32_t b = early; b < b1; ++b) force(b);  // the only blocks that add to cross[c]
+      early_done[c].store(true, std::memory_order_release);
+      for (uint32_t b = lead_end; b < early; ++b) body(b);
       // late blocks not yet moved, among them any early ones: wait for the earlier chunks
       double waited = 0.0;
       if (next_late < late && !earlier_ready()) {
