@@ -6,7 +6,10 @@
 # Each round runs, in turn: one 1-thread run alone; one 2-thread run; two 1-thread runs at the
 # same time (their throughputs added). Rounds alternate so that a drift of the machine's speed
 # hits all three alike; the ratios are taken round by round and their medians printed.
-# Before the first round and after the last, build/bin/core_lines (tests/bench/core_lines.cpp)
+# Before the first round and after the last, one-thread runs pinned to core 0 and to core 1
+# give core_speed_ratio_before_after (the slower's rate over the faster's: on this VM the cores
+# differ by up to 30 % at times, and then the speed-up means little: a warning says so), and
+# build/bin/core_lines (tests/bench/core_lines.cpp)
 # measures a cache line's round trip between the two cores: on a VM it depends on where the host
 # put the two vCPUs, and the two-thread figure follows it (engine/dem/README.md, "Session 9").
 # Environment: SILODYN (default build/bin/silodyn under the repository root), CORE_LINES
@@ -53,7 +56,17 @@ round_trip() {  # the cores' round trip in ns, or null without core_lines
 }
 echo "dem_threads: settling or loading the bed ($bed) ..." >&2
 run 1 "$tmp/warm.json"
+core_ratio() {  # the slower core's one-thread rate over the faster's (runs pinned with taskset)
+  if command -v taskset > /dev/null && [[ "$(nproc)" -ge 2 ]]; then
+    taskset -c 0 "$silodyn" "${args[@]}" --threads 1 > "$tmp/c0.json" || { echo "dem_threads: pinned run failed" >&2; exit 1; }
+    taskset -c 1 "$silodyn" "${args[@]}" --threads 1 > "$tmp/c1.json" || { echo "dem_threads: pinned run failed" >&2; exit 1; }
+    /usr/bin/python3 -c "a, b = $(rate "$tmp/c0.json"), $(rate "$tmp/c1.json"); print(min(a, b) / max(a, b))"
+  else
+    echo null
+  fi
+}
 rt_before="$(round_trip)"
+cr_before="$(core_ratio)"
 one=(); two=(); pair=()
 for r in $(seq "$repeat"); do
   echo "dem_threads: round $r/$repeat" >&2
@@ -67,10 +80,16 @@ for r in $(seq "$repeat"); do
   pair+=("$(/usr/bin/python3 -c "print($(rate "$tmp/pa.json") + $(rate "$tmp/pb.json"))")")
 done
 rt_after="$(round_trip)"
-/usr/bin/python3 - "${one[*]}" "${two[*]}" "${pair[*]}" "$rt_before" "$rt_after" <<'PY'
+cr_after="$(core_ratio)"
+/usr/bin/python3 - "${one[*]}" "${two[*]}" "${pair[*]}" "$rt_before" "$rt_after" "$cr_before" "$cr_after" <<'PY'
 import json, statistics as st, sys
 one, two, pair = ([float(x) for x in a.split()] for a in sys.argv[1:4])
 rt = [None if x == "null" else float(x) for x in sys.argv[4:6]]
+cr = [None if x == "null" else float(x) for x in sys.argv[6:8]]
+if any(x is not None and x < 0.9 for x in cr):
+    print("dem_threads: the two cores' one-thread speeds differ (slower / faster %s): the "
+          "speed-up then depends on the core the one-thread runs land on; compare "
+          "two_threads_of_ceiling_median instead" % cr, file=sys.stderr)
 s2 = [b / a for a, b in zip(one, two)]
 ceil = [c / a for a, c in zip(one, pair)]
 frac = [b / c for b, c in zip(two, pair)]
@@ -85,5 +104,6 @@ print(json.dumps({
     "two_process_ceiling_median": st.median(ceil),
     "two_threads_of_ceiling_median": st.median(frac),
     "core_round_trip_ns_before_after": rt,
+    "core_speed_ratio_before_after": cr,
 }))
 PY
