@@ -40,6 +40,16 @@ inline void cpu_relax() {
 #endif
 }
 
+// The threads a parallel loop here can have: the current arena's concurrency, but no more than
+// the process's limit (`tbb::global_control`). The arena's figure alone does not see the limit:
+// the implicit arena made under a limit of one thread reports two, and a helper task queued
+// for the second never started (the crew's destructor then waited for it forever: dem_micro
+// on its first run). The chunks of a sweep are cut for this many threads, too.
+inline int usable_threads() {
+  const size_t limit = tbb::global_control::active_value(tbb::global_control::max_allowed_parallelism);
+  return std::max(1, std::min(tbb::this_task_arena::max_concurrency(), int(std::min<size_t>(limit, 1024))));
+}
+
 class ChunkCrew {
  public:
   // How long a helper waits, spinning, for the next job before it returns to TBB.
@@ -60,11 +70,7 @@ class ChunkCrew {
   // returns when every call has returned. The first exception of any call is rethrown here.
   template <class F>
   void run(int width, F&& body) {
-    // no helper where no worker can come: an arena's concurrency does not see the process's
-    // limit, and the implicit arena made under a limit of one thread reports two; its helper
-    // task would never start, and waiting for it in the destructor hung (dem_micro, first run)
-    width = std::min({width, tbb::this_task_arena::max_concurrency(),
-                      int(tbb::global_control::active_value(tbb::global_control::max_allowed_parallelism))});
+    width = std::min(width, usable_threads());
     if (width <= 1) {
       body();
       return;

@@ -110,7 +110,7 @@ struct Chunks {
         for (uint32_t k = first[c]; k < first[c + 1]; ++k) cost[k] = block_model[k] * u;
       }
     }
-    const int threads = std::max(1, tbb::this_task_arena::max_concurrency());
+    const int threads = detail::usable_threads();
     const uint32_t n_chunks = std::min<uint32_t>({uint32_t(threads), 64u, std::max(nb, 1u)});
     first.assign(n_chunks + 1, nb);
     first[0] = 0;
@@ -255,7 +255,7 @@ struct BatchScratch {
     arena.reset(static_cast<std::byte*>(::operator new(bytes, std::align_val_t(4096))));
     size_t k = 0;
     const auto place = [&](auto& lane) {
-      lane.p = reinterpret_cast<std::remove_reference_t<decltype(*lane.p)>*>(arena.get() + stride * k++);
+      lane.p = reinterpret_cast<decltype(lane.p)>(arena.get() + stride * k++);
       lane.n = n;
     };
     place(ci), place(cj), place(cp), place(sep);
@@ -777,20 +777,20 @@ struct DemSystem::Impl {
   void rechunk() {
     const uint32_t nb = n_blocks();
     std::vector<double> model(nb, 0.0);
-    std::vector<uint32_t> reach(nb, 0);  // highest block a pair of each block reaches
-    std::vector<uint32_t> reach_j(nb, 0);  // 1 + the highest particle
+    std::vector<uint32_t> reach_j(nb, 0);  // 1 + the highest particle a pair of each block reaches
     for_chunks(crew, chunks, [&](uint32_t b) {
       double m = 0.0;
-      uint32_t r = 0, rj = 0;
+      uint32_t rj = 0;
       for (uint32_t i = b * kBlockSize, end = std::min(n, (b + 1) * kBlockSize); i < end; ++i) {
         const uint32_t listed = pair_begin[i + 1] - pair_begin[i];
         m += 40.0 + 33.0 * listed + (wall_begin[i + 1] != wall_begin[i] ? 17.0 : 0.0);
         // a particle's pairs are sorted by j: its last one reaches farthest
-        r = std::max(r, listed ? pair_j[pair_begin[i + 1] - 1] / kBlockSize : b);
         if (listed) rj = std::max(rj, pair_j[pair_begin[i + 1] - 1] + 1);
       }
-      model[b] = m, reach[b] = r, reach_j[b] = rj;
+      model[b] = m, reach_j[b] = rj;
     });
+    // the highest block a pair of block b reaches (b itself without pairs: j > i)
+    const auto reach = [&](uint32_t b) { return reach_j[b] > 0 ? (reach_j[b] - 1) / kBlockSize : b; };
     chunks.split(std::move(model));
     cross.resize(chunks.count());
     uint32_t reached = 0;  // 1 + the highest block reached from the chunks before c
@@ -799,10 +799,10 @@ struct DemSystem::Impl {
       chunks.moved_late[c] = std::clamp(reached, b0, b1);
       uint32_t early = b1;
       for (uint32_t b = b1; b-- > b0;)
-        if (reach[b] >= b1) early = b;
+        if (reach(b) >= b1) early = b;
       chunks.forced_early[c] = early;
       for (uint32_t b = early; b < b1; ++b) chunks.face_end[c] = std::max(chunks.face_end[c], reach_j[b]);
-      for (uint32_t b = b0; b < b1; ++b) reached = std::max(reached, reach[b] + 1);
+      for (uint32_t b = b0; b < b1; ++b) reached = std::max(reached, reach(b) + 1);
     }
   }
 
