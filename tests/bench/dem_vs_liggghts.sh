@@ -4,9 +4,14 @@
 # cargo centre-of-mass x shift over the timed phase. See tests/bench/README.md.
 #
 # Usage: tests/bench/dem_vs_liggghts.sh [--repeat N] [--liggghts-only] [--particles N]
-#                                       [--steps N] [--seed PRIME] [--same-bed] [--keep-tmp]
+#                                       [--length L] [--steps N] [--seed PRIME] [--same-bed]
+#                                       [--bed FILE] [--keep-tmp]
+#   --length L: a box L m long with the paper's 2 x 1.5 m section (default 3, the paper's);
+#               50,000 spheres in 30 m or 1,000,000 in 600 m fill it as 5000 fill 3
 #   --same-bed: LIGGGHTS runs the timed phase from silodyn's settled bed (silodyn --bed,
 #               converted to a LIGGGHTS data file; needs python3-h5py) instead of its own
+#   --bed FILE: --same-bed from this silodyn bed (saved before by `silodyn bench dem --bed`
+#               with the same --particles and --length), so that no run settles one
 # Environment:
 #   SILODYN   silodyn binary (default: build/bin/silodyn under the repository root)
 #   LIGGGHTS  LIGGGHTS binary (default: liggghts, else the first lmp_* on PATH)
@@ -27,6 +32,9 @@ particles=5000
 steps=20000
 seed=32452843
 particles_set=0
+length=3
+length_set=0
+bed_given=""
 steps_set=0
 keep_tmp=0
 same_bed=0
@@ -49,6 +57,10 @@ while [[ $# -gt 0 ]]; do
     --seed=*)        seed="${1#*=}"; shift ;;
     --keep-tmp)      keep_tmp=1; shift ;;
     --same-bed)      same_bed=1; shift ;;
+    --length)        [[ $# -ge 2 ]] || die "--length needs a value"; length="$2"; length_set=1; shift 2 ;;
+    --length=*)      length="${1#*=}"; length_set=1; shift ;;
+    --bed)           [[ $# -ge 2 ]] || die "--bed needs a file"; bed_given="$2"; same_bed=1; shift 2 ;;
+    --bed=*)         bed_given="${1#*=}"; same_bed=1; shift ;;
     -h|--help)       usage; exit 0 ;;
     *)               die "unknown argument '$1' (try --help)" ;;
   esac
@@ -56,6 +68,11 @@ done
 
 is_posint "$repeat"    || die "--repeat must be a positive integer, got '$repeat'"
 is_posint "$particles" || die "--particles must be a positive integer, got '$particles'"
+[[ "$length" =~ ^[0-9]+([.][0-9]+)?$ ]] && "$PY" -c 'import sys; sys.exit(0 if float(sys.argv[1]) >= 0.2 else 1)' "$length" \
+  || die "--length must be a box length in metres, at least 0.2 (a number like 30 or 3.5), got '$length'"
+if [[ -n "$bed_given" ]]; then
+  [[ -f "$bed_given" && -r "$bed_given" ]] || die "--bed: '$bed_given' is not a readable file"
+fi
 is_posint "$steps"     || die "--steps must be a positive integer, got '$steps'"
 is_posint "$seed"      || die "--seed must be a positive integer, got '$seed'"
 
@@ -105,6 +122,7 @@ if [[ "$liggghts_only" -eq 0 ]]; then
   fi
   opts=(--threads)
   if [[ "$particles_set" -eq 1 ]]; then opts+=(--particles); fi
+  if [[ "$length_set" -eq 1 ]]; then opts+=(--length); fi
   for opt in "${opts[@]}"; do
     grep -q -- "$opt" <<<"$sil_help" \
       || die "'$silodyn bench dem' has no $opt option (see '$silodyn bench dem --help'); pass --liggghts-only or drop the option"
@@ -153,7 +171,7 @@ run_liggghts() {
   local bed_vars=()
   if [[ "$same_bed" -eq 1 ]]; then bed_vars=(-var from_bed 1 -var bed_data "$bed_data"); fi
   if ! { time (cd "$dir" && OMP_NUM_THREADS=1 stdbuf -oL -eL "$lig" -in "$input" \
-          -var np "$particles" -var nsteps "$steps" -var seed "$seed" "${bed_vars[@]}" \
+          -var np "$particles" -var nsteps "$steps" -var seed "$seed" -var length "$length" "${bed_vars[@]}" \
           >"$dir/out.txt" 2>&1 </dev/null); } 2>"$dir/time.txt"; then
     log "LIGGGHTS run $i failed; last lines of $dir/out.txt:"
     grep -v '^insertion: ' "$dir/out.txt" | tail -n 20 >&2 || true
@@ -221,6 +239,7 @@ run_silodyn() {
   local args=(bench dem --threads 1)
   # Pass the sizes only when asked for: the defaults of `silodyn bench dem` are the scene's.
   if [[ "$particles_set" -eq 1 ]]; then args+=(--particles "$particles"); fi
+  if [[ "$length_set" -eq 1 ]]; then args+=(--length "$length"); fi
   args+=("${sil_steps_args[@]}")
   # --same-bed: the first run settles and saves the bed, the later ones load it.
   if [[ "$same_bed" -eq 1 ]]; then args+=(--bed "$bed_h5"); fi
@@ -256,20 +275,23 @@ sil_shares="$tmp/silodyn_cpu_shares.txt"
 # granular: id type diameter density x y z; velocities: id vx vy vz wx wy wz).
 bed_h5="$tmp/silodyn_bed.h5"
 bed_data="$tmp/silodyn_bed.data"
+# --bed FILE: a copy, so that no run writes to the caller's file
+if [[ -n "$bed_given" ]]; then cp -- "$bed_given" "$bed_h5"; fi
 convert_bed() {
-  "$PY" - "$bed_h5" "$bed_data" <<'PYEOF' || { keep_for_failure; return 1; }
+  "$PY" - "$bed_h5" "$bed_data" "$length" <<'PYEOF' || { keep_for_failure; return 1; }
 import sys
 import h5py, numpy as np
-src, dst = sys.argv[1:3]
+src, dst, length = sys.argv[1], sys.argv[2], float(sys.argv[3])
 with h5py.File(src, "r") as f:
     x = f["particles/position"][:]
     v = f["particles/velocity"][:]
     w = f["particles/angular_velocity"][:]
     r = f["particles/radius"][:]
     rho = f["materials/density"][:][f["particles/material"][:]]
-lo, hi = (-1.5, -1.0, -0.75), (1.5, 1.0, 0.75)   # paper_bed.in's box (silodyn box-1)
+lo, hi = (-length / 2, -1.0, -0.75), (length / 2, 1.0, 0.75)   # paper_bed.in's box
 if np.any(x < np.array(lo)) or np.any(x > np.array(hi)):
-    sys.exit("dem_vs_liggghts: silodyn's bed has particle centres outside the 3 x 2 x 1.5 m box")
+    sys.exit(f"dem_vs_liggghts: silodyn's bed has particle centres outside the {length:g} x 2 x 1.5 m "
+             "box (a bed of another --length?)")
 with open(dst, "w") as o:
     o.write(f"silodyn settled bed from {src}\n\n{len(r)} atoms\n1 atom types\n\n"
             f"{lo[0]} {hi[0]} xlo xhi\n{lo[1]} {hi[1]} ylo yhi\n{lo[2]} {hi[2]} zlo zhi\n\nAtoms\n\n")
@@ -300,10 +322,10 @@ lig_version="$(grep -m1 -o 'LIGGGHTS-PUBLIC [0-9.]*' "$tmp/liggghts_1/out.txt" |
 loadavg_end="$(cut -d' ' -f1-3 /proc/loadavg 2>/dev/null || true)"
 
 "$PY" - "$lig_samples" "$sil_samples" "$sil_shares" "$liggghts_only" "$seed" "$repeat" \
-      "${lig_version:-unknown}" "$loadavg_start" "$loadavg_end" <<'PYEOF'
+      "${lig_version:-unknown}" "$loadavg_start" "$loadavg_end" "$length" <<'PYEOF'
 import json, statistics, sys
 
-lig_path, sil_path, sil_shares_path, lig_only, seed, repeat, version, load0, load1 = sys.argv[1:]
+lig_path, sil_path, sil_shares_path, lig_only, seed, repeat, version, load0, load1, length = sys.argv[1:]
 lig_only = lig_only == "1"
 
 def warn(msg):
@@ -315,8 +337,9 @@ def med(xs):
 lig = [json.loads(line) for line in open(lig_path) if line.strip()]
 out = {
     "bench": "dem_vs_liggghts",
-    "scene": "paper bed: box 3x2x1.5 m, r=0.0448 m, rho=2500, kn=kt=1.12e5 N/m, "
+    "scene": f"paper bed: box {float(length):g}x2x1.5 m, r=0.0448 m, rho=2500, kn=kt=1.12e5 N/m, "
              "cn=ct=0.7 N s/m, mu=0.5, dt=1e-4 s, timed phase under body accel (0.45 g, 0, -g)",
+    "box_length_m": float(length),
     "particles": lig[0]["particles"],
     "steps": lig[0]["steps"],
     "repeat": int(repeat),
