@@ -31,6 +31,11 @@ constexpr uint32_t kBlockSize = 256;  // particles per task; fixed so reductions
 // the order alone +2.2 %, with the prefetches +3 to 4 %; 2, 4, 6, 8 blocks: +2.8, 2.6, 4.1,
 // 3.1 %; all before the face: +1.4 %, the next chunk then waits for the face forces).
 constexpr uint32_t kLeadBlocks = 6;
+// prefetch_ahead: from this many particles on (about 6 MB of arrays, six times a core's L2
+// here), the particle state this many blocks ahead. At 1,000,000 spheres +23 % on one thread
+// and +16 % on two, +1 % at 50,000; kAheadBlocks 2 to 6 within 3 %.
+constexpr uint32_t kPrefetchFromParticles = 20000;
+constexpr uint32_t kAheadBlocks = 3;
 static_assert(kBlockSize <= 256, "pair_owner holds a particle's place in its block in one byte");
 constexpr uint32_t kNone = std::numeric_limits<uint32_t>::max();
 constexpr int kMaxHits = 32;  // wall contacts of one particle at most (more are not computed)
@@ -186,6 +191,22 @@ using detail::cpu_relax;
 // sit in that core's cache, and a store to them waits for the line to come back (0.1 to 0.9 us
 // on this kind of VM: build/bin/core_lines); the stores after it queue behind. Asked for when
 // a block starts, the lines are here by the time its sums are stored.
+// Prefetch of one line, read (to L2) or for writing, that the compiler keeps: GCC may treat
+// __builtin_prefetch as free of side effects and delete what holds only prefetches (a
+// function of prefetch loops vanished from the object code, call and all); a volatile asm
+// stays where it is written.
+inline void prefetch_line(const void* p, bool write) {
+#if defined(__x86_64__)
+  if (write)
+    asm volatile("prefetchw %0" : : "m"(*static_cast<const char*>(p)));
+  else
+    asm volatile("prefetcht1 %0" : : "m"(*static_cast<const char*>(p)));
+#else
+  if (write) __builtin_prefetch(p, 1, 2);
+  else __builtin_prefetch(p, 0, 2);
+#endif
+}
+
 inline void claim_lines(const void* p, size_t bytes) {
   const char* c = static_cast<const char*>(p);
   for (size_t o = 0; o < bytes; o += 64) __builtin_prefetch(c + o, 1, 3);
@@ -989,6 +1010,35 @@ struct DemSystem::Impl {
     if (m > 0) add_up(m);
   }
 
+  // Asks for what the sweep reads a little later, on beds whose arrays do not fit in the
+  // caches (at 1,000,000 spheres nearly every line comes from memory, and a gather waits for
+  // the slowest of its lanes): the particle state and force sums of the block kAheadBlocks on,
+  // which this chunk's pairs reach one or two blocks from now, and the next block's pair
+  // lists. Only within the chunk (the next chunk's lines are the face's: `sweep`). On the
+  // paper's bed, all in the caches, the prefetches only cost (0.985 on one thread, 8 pairs).
+  void prefetch_ahead(uint32_t b) {
+    if (n < kPrefetchFromParticles) return;
+    const uint32_t b_end = chunks.first[chunks.of_block[b] + 1];
+    const auto lines = [](const auto* p, size_t count, bool write) {
+      const char* c = reinterpret_cast<const char*>(p);
+      for (size_t o = 0, bytes = count * sizeof(*p); o < bytes; o += 64) prefetch_line(c + o, write);
+    };
+    if (b + kAheadBlocks < b_end) {
+      const uint32_t i0 = (b + kAheadBlocks) * kBlockSize, m = std::min(n, i0 + kBlockSize) - i0;
+      for (const Buffer<double>* a : {&px, &py, &pz, &rad, &vx, &vy, &vz, &wx, &wy, &wz})
+        lines(a->data() + i0, m, false);
+      lines(force_q.data() + 6 * size_t(i0), 6 * size_t(m), true);
+    }
+    if (b + 1 < b_end) {
+      const uint32_t i0 = (b + 1) * kBlockSize, i1 = std::min(n, i0 + kBlockSize);
+      const uint32_t q0 = pair_begin[i0], q1 = pair_begin[i1];
+      lines(pair_j.data() + q0, q1 - q0, false);
+      lines(pair_owner.data() + q0, q1 - q0, false);
+      lines(pair_touch.data() + q0, q1 - q0, true);
+      if (has_tangential) lines(pair_hist.data() + 3 * size_t(q0), 3 * size_t(q1 - q0), true);
+    }
+  }
+
   // ---------------------------------------------------------------------------------------
   // Force part of block b: contact forces at x_n (velocities v_{n-1/2}), each pair once, by
   // its owner (the pair's first particle), added to both particles' fixed-point sums
@@ -998,6 +1048,7 @@ struct DemSystem::Impl {
   void force_block(uint32_t b, const detail::LawParams& lp) {
     claim_lines(&fsums[b], sizeof(ForceSums));
     claim_lines(&msums[b], sizeof(MoveSums));
+    prefetch_ahead(b);
     // Raw restrict pointers, shadowing the members: with the vectors the compiler reloads
     // every array's base pointer after each store (measured: ~20 % of the loop's
     // instructions).
