@@ -32,8 +32,9 @@ constexpr uint32_t kBlockSize = 256;  // particles per task; fixed so reductions
 // 3.1 %; all before the face: +1.4 %, the next chunk then waits for the face forces).
 constexpr uint32_t kLeadBlocks = 6;
 // prefetch_ahead: from this many particles on (about 6 MB of arrays, six times a core's L2
-// here), the particle state this many blocks ahead. At 1,000,000 spheres +23 % on one thread
-// and +16 % on two, +1 % at 50,000; kAheadBlocks 2 to 6 within 3 %.
+// here), the particle state this many blocks ahead. One thread, pinned pairs against none:
+// 1,000,000 spheres +23 % (two threads +16 %), 50,000 +1 % and +12 % (two runs an hour
+// apart), 20,000 +1 %, 10,000 0.995, the paper's 5000 0.985; kAheadBlocks 2 to 6 within 3 %.
 constexpr uint32_t kPrefetchFromParticles = 20000;
 constexpr uint32_t kAheadBlocks = 3;
 static_assert(kBlockSize <= 256, "pair_owner holds a particle's place in its block in one byte");
