@@ -448,6 +448,41 @@ TEST(DemDeterminism, StateHashIsIdenticalOnOneAndTwoThreads) {
   EXPECT_EQ(h1, hash_after_run(1));  // and run to run
 }
 
+// From 20,000 spheres the sweep asks for the state and pair lists ahead (prefetch_ahead,
+// system.cpp): a bed of that size, thrown about so that its spheres collide from the first
+// step, gives the same bits on one and two threads (the prefetches stop at each chunk's end).
+TEST(DemDeterminism, ABedLargeEnoughToPrefetchIsIdenticalOnOneAndTwoThreads) {
+  tbb::global_control gc(tbb::global_control::max_allowed_parallelism, 2);
+  const Tank tank = make_box_tank(10.0, 2.0, 1.5, 1);
+  FillSpec fill;
+  fill.count = 20000;
+  fill.seed = 5;
+  Bed bed = fill_tank(tank, fill);
+  ASSERT_EQ(bed.size(), 20000u);
+  std::mt19937 rng(3);
+  std::uniform_real_distribution<double> u(-1.0, 1.0);
+  for (size_t i = 0; i < bed.size(); ++i) bed.vx[i] = u(rng), bed.vy[i] = u(rng), bed.vz[i] = u(rng);
+  const auto run = [&](int threads, uint32_t& contacts) {
+    tbb::task_arena arena(threads);
+    uint64_t h = 0;
+    arena.execute([&] {
+      DemSystem sys(tank, ContactLaw{}, DemSettings{}, bed);
+      FrameKinematics f;
+      f.accel_origin = Vec3(-4.0, 0.5, 0.0);
+      StepOutput out;
+      for (int s = 0; s < 200; ++s) out = sys.step(f);
+      contacts = out.pair_contacts;
+      h = sys.state_hash();
+    });
+    return h;
+  };
+  uint32_t c1 = 0, c2 = 0;
+  const uint64_t h1 = run(1, c1);
+  EXPECT_EQ(h1, run(2, c2));
+  EXPECT_EQ(c1, c2);
+  EXPECT_GT(c1, 1000u);  // the spheres do collide
+}
+
 // A block's pairs go through the contact kernel in batches of at most kernel_batch_pairs
 // listed pairs (to bound the scratch): the state and the energy sums must be the same bits
 // whatever the batch (one batch per block, the default, and batches of 29 and 8 pairs, which
