@@ -187,11 +187,6 @@ void for_chunks(detail::ChunkCrew& crew, const Chunks& chunks, F&& f) {
 
 using detail::cpu_relax;
 
-// Asks for the cache lines of [p, p + bytes) for writing, ahead of the stores. After each
-// sweep the caller's thread reads every block's sums, so the lines of another thread's blocks
-// sit in that core's cache, and a store to them waits for the line to come back (0.1 to 0.9 us
-// on this kind of VM: build/bin/core_lines); the stores after it queue behind. Asked for when
-// a block starts, the lines are here by the time its sums are stored.
 // Prefetch of one line, read (to L2) or for writing, that the compiler keeps: GCC may treat
 // __builtin_prefetch as free of side effects and delete what holds only prefetches (a
 // function of prefetch loops vanished from the object code, call and all); a volatile asm
@@ -208,6 +203,11 @@ inline void prefetch_line(const void* p, bool write) {
 #endif
 }
 
+// Asks for the cache lines of [p, p + bytes) for writing, ahead of the stores. After each
+// sweep the caller's thread reads every block's sums, so the lines of another thread's blocks
+// sit in that core's cache, and a store to them waits for the line to come back (0.1 to 0.9 us
+// on this kind of VM: build/bin/core_lines); the stores after it queue behind. Asked for when
+// a block starts, the lines are here by the time its sums are stored.
 inline void claim_lines(const void* p, size_t bytes) {
   const char* c = static_cast<const char*>(p);
   for (size_t o = 0; o < bytes; o += 64) __builtin_prefetch(c + o, 1, 3);
