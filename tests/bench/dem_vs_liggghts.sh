@@ -41,7 +41,7 @@ same_bed=0
 
 die() { echo "dem_vs_liggghts: $*" >&2; exit 2; }
 log() { echo "dem_vs_liggghts: $*" >&2; }
-usage() { sed -n '2,16p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; }
+usage() { awk 'NR > 1 && /^#/ { sub(/^# ?/, ""); print; next } NR > 1 { exit }' "${BASH_SOURCE[0]}"; }  # the header comment
 is_posint() { [[ "$1" =~ ^[1-9][0-9]*$ ]]; }
 
 while [[ $# -gt 0 ]]; do
