@@ -187,30 +187,24 @@ void for_chunks(detail::ChunkCrew& crew, const Chunks& chunks, F&& f) {
 
 using detail::cpu_relax;
 
-// Prefetch of one line, read (to L2) or for writing, that the compiler keeps: GCC may treat
-// __builtin_prefetch as free of side effects and delete what holds only prefetches (a
-// function of prefetch loops vanished from the object code, call and all); a volatile asm
-// stays where it is written.
-inline void prefetch_line(const void* p, bool write) {
+// Asks for the cache lines of [p, p + bytes), to read (into L2) or to write, each line once
+// (the range need not start on a line). Volatile asm, which the compiler keeps where it is
+// written: GCC may treat __builtin_prefetch as free of side effects and delete what holds only
+// prefetches (prefetch_ahead, written with it, vanished from the object code, call and all).
+inline void prefetch_lines(const void* p, size_t bytes, bool write) {
+  const uintptr_t begin = reinterpret_cast<uintptr_t>(p), end = begin + bytes;
+  for (uintptr_t a = begin & ~uintptr_t(63); a < end; a += 64) {
+    const char* line = reinterpret_cast<const char*>(a);
 #if defined(__x86_64__)
-  if (write)
-    asm volatile("prefetchw %0" : : "m"(*static_cast<const char*>(p)));
-  else
-    asm volatile("prefetcht1 %0" : : "m"(*static_cast<const char*>(p)));
+    if (write)
+      asm volatile("prefetchw %0" : : "m"(*line));
+    else
+      asm volatile("prefetcht1 %0" : : "m"(*line));
 #else
-  if (write) __builtin_prefetch(p, 1, 2);
-  else __builtin_prefetch(p, 0, 2);
+    if (write) __builtin_prefetch(line, 1, 2);
+    else __builtin_prefetch(line, 0, 2);
 #endif
-}
-
-// Asks for the cache lines of [p, p + bytes) for writing, ahead of the stores. After each
-// sweep the caller's thread reads every block's sums, so the lines of another thread's blocks
-// sit in that core's cache, and a store to them waits for the line to come back (0.1 to 0.9 us
-// on this kind of VM: build/bin/core_lines); the stores after it queue behind. Asked for when
-// a block starts, the lines are here by the time its sums are stored.
-inline void claim_lines(const void* p, size_t bytes) {
-  const char* c = static_cast<const char*>(p);
-  for (size_t o = 0; o < bytes; o += 64) __builtin_prefetch(c + o, 1, 3);
+  }
 }
 
 // Triangle meshes: an edge or vertex hit duplicates a face hit of the same wall (or another
@@ -233,7 +227,8 @@ bool duplicate_triangle_hit(const WallElement* elements, const uint32_t* wall_el
 // A sphere's mass: one expression for every place that needs it (the state holds no masses).
 inline double sphere_mass(double density, double r) { return density * 4.0 / 3.0 * kPi * r * r * r; }
 
-// Per-block partial results of the force pass, in cache lines of their own (claim_lines).
+// Per-block partial results of the force pass, in cache lines of their own (asked for when
+// the block starts: force_block).
 struct alignas(64) ForceSums {
   double wf[3] = {0, 0, 0};  // wall force on tank
   double wt[3] = {0, 0, 0};  // wall torque on tank about O
@@ -1015,15 +1010,12 @@ struct DemSystem::Impl {
   // caches (at 1,000,000 spheres nearly every line comes from memory, and a gather waits for
   // the slowest of its lanes): the particle state and force sums of the block kAheadBlocks on,
   // which this chunk's pairs reach one or two blocks from now, and the next block's pair
-  // lists. Only within the chunk (the next chunk's lines are the face's: `sweep`). On the
+  // lists. Only within the chunk, whose blocks end at b_end (the next chunk's lines are the
+  // face's: `sweep`). On the
   // paper's bed, all in the caches, the prefetches only cost (0.985 on one thread, 8 pairs).
-  void prefetch_ahead(uint32_t b) {
+  void prefetch_ahead(uint32_t b, uint32_t b_end) {
     if (n < kPrefetchFromParticles) return;
-    const uint32_t b_end = chunks.first[chunks.of_block[b] + 1];
-    const auto lines = [](const auto* p, size_t count, bool write) {
-      const char* c = reinterpret_cast<const char*>(p);
-      for (size_t o = 0, bytes = count * sizeof(*p); o < bytes; o += 64) prefetch_line(c + o, write);
-    };
+    const auto lines = [](const auto* p, size_t count, bool write) { prefetch_lines(p, count * sizeof(*p), write); };
     if (b + kAheadBlocks < b_end) {
       const uint32_t i0 = (b + kAheadBlocks) * kBlockSize, m = std::min(n, i0 + kBlockSize) - i0;
       for (const Buffer<double>* a : {&px, &py, &pz, &rad, &vx, &vy, &vz, &wx, &wy, &wz})
@@ -1047,9 +1039,12 @@ struct DemSystem::Impl {
   // list); the wall contacts of its particles.
   template <NormalModel kModel, bool kTangential, bool kRolling>
   void force_block(uint32_t b, const detail::LawParams& lp) {
-    claim_lines(&fsums[b], sizeof(ForceSums));
-    claim_lines(&msums[b], sizeof(MoveSums));
-    prefetch_ahead(b);
+    // The block's sums, for writing: after each sweep the caller's thread reads every block's
+    // sums, so another thread's lines sit in that core's cache, and a store to them waits for
+    // the line to come back (0.1 to 0.9 us on this kind of VM: build/bin/core_lines), the
+    // stores after it queuing behind. Asked for now, they are here by the time they are stored.
+    prefetch_lines(&fsums[b], sizeof(ForceSums), true);
+    prefetch_lines(&msums[b], sizeof(MoveSums), true);
     // Raw restrict pointers, shadowing the members: with the vectors the compiler reloads
     // every array's base pointer after each store (measured: ~20 % of the loop's
     // instructions).
@@ -1083,6 +1078,7 @@ struct DemSystem::Impl {
     // particles at or beyond `split` belong to later chunks: their reactions go to `far`
     const uint32_t chunk = chunks.of_block[b];
     const uint32_t split = std::min(n, chunks.first[chunk + 1] * kBlockSize);
+    prefetch_ahead(b, chunks.first[chunk + 1]);
     std::vector<detail::CrossReaction>& far = cross[chunk];
     const double sf = fq_scale_f, st = fq_scale_t;
     constexpr bool kBatch = kModel == NormalModel::Linear && !kRolling;
@@ -1573,9 +1569,9 @@ struct DemSystem::Impl {
         const uint32_t k = b - b0, nl = lead_end - b0;
         const uint32_t p0 = f_lo + (f_hi - f_lo) * k / nl, p1 = f_lo + (f_hi - f_lo) * (k + 1) / nl;
         for (const Buffer<double>* a : {&px, &py, &pz, &vx, &vy, &vz, &wx, &wy, &wz})
-          for (uint32_t i = p0 / 8 * 8; i < p1; i += 8) __builtin_prefetch(a->data() + i, 0, 2);
-        for (size_t o = cross_bytes * k / nl / 64 * 64; o < cross_bytes * (k + 1) / nl; o += 64)
-          __builtin_prefetch(cross_mem + o, 1, 2);
+          prefetch_lines(a->data() + p0, (p1 - p0) * sizeof(double), false);
+        const size_t o0 = cross_bytes * k / nl, o1 = cross_bytes * (k + 1) / nl;
+        prefetch_lines(cross_mem + o0, o1 - o0, true);
         body(b);
       }
       cross[c].clear();
