@@ -449,8 +449,11 @@ TEST(DemDeterminism, StateHashIsIdenticalOnOneAndTwoThreads) {
 }
 
 // From 20,000 spheres the sweep asks for the state and pair lists ahead (prefetch_ahead,
-// system.cpp): a bed of that size, thrown about so that its spheres collide from the first
-// step, gives the same bits on one and two threads (the prefetches stop at each chunk's end).
+// system.cpp). A prefetch cannot change a result, and whether it helps is the benchmark's
+// business (engine/dem/README.md, "Session 11"); this holds determinism at a size where that
+// path runs (the other tests' beds are smaller), and under the sanitizers it checks the
+// path's index reads: a bed of 20,000 spheres, thrown about so that they collide from the
+// first step, gives the same bits on one and two threads.
 TEST(DemDeterminism, ABedLargeEnoughToPrefetchIsIdenticalOnOneAndTwoThreads) {
   tbb::global_control gc(tbb::global_control::max_allowed_parallelism, 2);
   const Tank tank = make_box_tank(10.0, 2.0, 1.5, 1);
