@@ -3,6 +3,7 @@ project(silodyn VERSION 0.1.0 LANGUAGES C CXX)
 
 # ---- options -----------------------------------------------------------------------------
 option(SILODYN_NATIVE "Optimise for this machine's CPU (-march=native); OFF gives a portable build" ON)
+option(SILODYN_GATHER "Native builds: let loops use vector gather instructions (OFF: scalar loads, measured faster on AMD Zen 5; engine/dem/README.md)" OFF)
 option(SILODYN_WERROR "Treat warnings as errors (CI)" OFF)
 set(SILODYN_SANITIZE "" CACHE STRING "Sanitizers: '' | address | undefined | address,undefined | thread")
 option(SILODYN_BUILD_TESTS "Build the GoogleTest suites" ON)
@@ -29,6 +30,24 @@ if(SILODYN_WERROR)
 endif()
 if(SILODYN_NATIVE)
   target_compile_options(silodyn_options INTERFACE -march=native)
+  # Gathers: GCC 12 tunes a Zen 5 (which it does not know) as a Zen 3 and vectorises the DEM
+  # kernels' indexed loads with vgatherdpd; scalar loads put into vectors were 6 to 11 % faster
+  # on the whole step there, with the same bits (engine/dem/README.md, "Session 12"). The
+  # compiler's switch for that is -mno-gather (GCC 13.3 / 12.4 on); GCC 12.2 has only its
+  # tuning controls. The hand-written AVX-512 loops follow SILODYN_NO_GATHER.
+  if(NOT SILODYN_GATHER)
+    include(CheckCXXCompilerFlag)
+    check_cxx_compiler_flag(-mno-gather SILODYN_HAS_NO_GATHER_FLAG)
+    check_cxx_compiler_flag("-mtune-ctrl=^use_gather_2parts,^use_gather_4parts,^use_gather" SILODYN_HAS_GATHER_TUNE_CTRL)
+    if(SILODYN_HAS_NO_GATHER_FLAG)
+      target_compile_options(silodyn_options INTERFACE -mno-gather)
+    elseif(SILODYN_HAS_GATHER_TUNE_CTRL)
+      target_compile_options(silodyn_options INTERFACE "-mtune-ctrl=^use_gather_2parts,^use_gather_4parts,^use_gather")
+    else()
+      message(STATUS "silodyn: the compiler has no switch against gather instructions; its own choice stays")
+    endif()
+    target_compile_definitions(silodyn_options INTERFACE SILODYN_NO_GATHER)
+  endif()
 endif()
 if(SILODYN_STEP_TIMERS)
   target_compile_definitions(silodyn_options INTERFACE SILODYN_STEP_TIMERS)

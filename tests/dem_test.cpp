@@ -738,7 +738,8 @@ TEST(DemCompaction, TouchingPairsIndicesGeometryAndSeparatedMatchAPlainLoop) {
   std::vector<uint32_t> pair_j(listed);
   for (uint32_t p = 0; p < listed; ++p) {
     // sorted by owner, as a block's list; eight pairs of most groups have owners within eight
-    // particles (one load and a permute on AVX-512), those from 100 to 109 do not (a gather)
+    // particles (one load and a permute on AVX-512), those from 100 to 109 do not (eight
+    // scalar loads per value, or a gather with SILODYN_GATHER=ON)
     owner[p] = static_cast<uint8_t>(p < 100 ? p * 30 / 100 : p < 110 ? 30 + (p - 100) * 3 : 60 + (p - 110) * 3 / 93);
     for (;;) {
       pair_j[p] = base + owner[p] + 1 + static_cast<uint32_t>(u(rng) * 63);

@@ -25,6 +25,19 @@
 
 namespace silodyn::dem::detail {
 
+#ifdef SILODYN_COMPACT_AVX512
+// a[j[0]], ..., a[j[7]] as one vector. With SILODYN_NO_GATHER (the default native build:
+// CMakeLists.txt, option SILODYN_GATHER) from eight scalar loads, which on AMD Zen 5 are
+// faster than one vgatherdpd (engine/dem/README.md, "Session 12"); the same values either way.
+inline __m512d load8(const double* a, const uint32_t* j) {
+#ifdef SILODYN_NO_GATHER
+  return _mm512_set_pd(a[j[7]], a[j[6]], a[j[5]], a[j[4]], a[j[3]], a[j[2]], a[j[1]], a[j[0]]);
+#else
+  return _mm512_i32gather_pd(_mm256_loadu_si256(reinterpret_cast<const __m256i*>(j)), a, 8);
+#endif
+}
+#endif
+
 struct PairBatchIn {
   const uint32_t* __restrict ci;  // first particle
   const uint32_t* __restrict cj;  // second particle
@@ -132,16 +145,16 @@ struct PairBatchOut {
       oyi = _mm512_permutexvar_pd(rel, _mm512_maskz_loadu_pd(need, wy + f));
       ozi = _mm512_permutexvar_pd(rel, _mm512_maskz_loadu_pd(need, wz + f));
     } else {
-      xi = _mm512_i32gather_pd(vi, px, 8), yi = _mm512_i32gather_pd(vi, py, 8);
-      zi = _mm512_i32gather_pd(vi, pz, 8), ri = _mm512_i32gather_pd(vi, rad, 8);
-      uxi = _mm512_i32gather_pd(vi, vx, 8), uyi = _mm512_i32gather_pd(vi, vy, 8);
-      uzi = _mm512_i32gather_pd(vi, vz, 8), oxi = _mm512_i32gather_pd(vi, wx, 8);
-      oyi = _mm512_i32gather_pd(vi, wy, 8), ozi = _mm512_i32gather_pd(vi, wz, 8);
+      uint32_t oi[8];
+      _mm256_storeu_si256(reinterpret_cast<__m256i*>(oi), vi);
+      xi = load8(px, oi), yi = load8(py, oi), zi = load8(pz, oi), ri = load8(rad, oi);
+      uxi = load8(vx, oi), uyi = load8(vy, oi), uzi = load8(vz, oi);
+      oxi = load8(wx, oi), oyi = load8(wy, oi), ozi = load8(wz, oi);
     }
-    const __m512d dx = _mm512_sub_pd(xi, _mm512_i32gather_pd(vj, px, 8));
-    const __m512d dy = _mm512_sub_pd(yi, _mm512_i32gather_pd(vj, py, 8));
-    const __m512d dz = _mm512_sub_pd(zi, _mm512_i32gather_pd(vj, pz, 8));
-    const __m512d rj = _mm512_i32gather_pd(vj, rad, 8);
+    const __m512d dx = _mm512_sub_pd(xi, load8(px, pair_j + p));
+    const __m512d dy = _mm512_sub_pd(yi, load8(py, pair_j + p));
+    const __m512d dz = _mm512_sub_pd(zi, load8(pz, pair_j + p));
+    const __m512d rj = load8(rad, pair_j + p);
     const __m512d rs = _mm512_add_pd(ri, rj);
     __m512d d2 = _mm512_mul_pd(dy, dy);
     d2 = _mm512_fmadd_pd(dx, dx, d2);
