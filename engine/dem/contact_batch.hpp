@@ -4,7 +4,8 @@
 // The scalar kernel in system.cpp walks each particle's Verlet list and branches on whether a
 // pair touches. Here the touching pairs of a block are first gathered into a compact list
 // (i, j, pair index); this loop then computes them all without a branch that depends on the
-// data, so the compiler vectorises it (AVX2 / AVX-512 gathers on a native build); the results
+// data, so the compiler vectorises it (AVX2 / AVX-512 on a native build; the second particle's
+// values by scalar loads, not gathers, unless the build sets SILODYN_GATHER=ON); the results
 // go to contiguous arrays (forces in fixed-point units) that the caller adds to the particles. Same equations as
 // contact.hpp: normal F = max(0, k d - c v_n); tangential spring with history rotated into
 // the tangent plane (length kept) and a Coulomb cap.
