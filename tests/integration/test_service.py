@@ -1356,10 +1356,13 @@ class Restart(ServerTest):
         deadline = time.monotonic() + 60
         running_since = None
         while True:
+            # b read before a: two requests are no snapshot, and b may start the moment a ends;
+            # b running while a, read after it, still runs is what one worker must never do
+            b_state = s1.status(b)["state"]
             before = s1.status(a)
             if before["state"] == "running":
                 running_since = running_since or time.monotonic()
-                self.assertEqual(s1.status(b)["state"], "queued", "one worker: the second study waits")
+                self.assertEqual(b_state, "queued", "one worker: the second study waits")
                 if before["cases_finished"] >= 1 or time.monotonic() - running_since > 20:
                     break
             if before["state"] in FINISHED or time.monotonic() > deadline:
@@ -1383,7 +1386,8 @@ class Restart(ServerTest):
         self.assertError(s2.get(f"/v1/studies/{a}/result"), 409, "not_finished", "after the restart")
         deadline = time.monotonic() + 120
         while True:
-            sa, sb = s2.status(a), s2.status(b)
+            sb = s2.status(b)  # before a, as above: b may start the moment a ends
+            sa = s2.status(a)
             if sa["state"] in FINISHED:
                 break
             self.assertEqual(sb["state"], "queued", f"the second study started before the first finished: {sa['state']}")
