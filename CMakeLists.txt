@@ -33,8 +33,8 @@ if(SILODYN_NATIVE)
   # Gathers: GCC 12 tunes a Zen 5 (which it does not know) as a Zen 3 and vectorises the DEM
   # kernels' indexed loads with vgatherdpd; scalar loads put into vectors were 6 to 11 % faster
   # on the whole step there, with the same bits (engine/dem/README.md, "Session 12"). The
-  # compiler's switch for that is -mno-gather (GCC 13.3 / 12.4 on); GCC 12.2 has only its
-  # tuning controls. The hand-written AVX-512 loops follow SILODYN_NO_GATHER.
+  # compiler's switch for that is -mno-gather (newer GCC releases than 12.2, which has only its
+  # tuning controls). The hand-written AVX-512 loops follow SILODYN_NO_GATHER.
   if(NOT SILODYN_GATHER)
     include(CheckCXXCompilerFlag)
     check_cxx_compiler_flag(-mno-gather SILODYN_HAS_NO_GATHER_FLAG)
