@@ -5,13 +5,17 @@
 #
 # Usage: tests/bench/dem_vs_liggghts.sh [--repeat N] [--liggghts-only] [--particles N]
 #                                       [--length L] [--steps N] [--seed PRIME] [--same-bed]
-#                                       [--bed FILE] [--keep-tmp]
+#                                       [--bed FILE] [--cpu C] [--keep-tmp]
 #   --length L: a box L m long with the paper's 2 x 1.5 m section (default 3, the paper's);
 #               50,000 spheres in 30 m or 1,000,000 in 600 m fill it as 5000 fill 3
 #   --same-bed: LIGGGHTS runs the timed phase from silodyn's settled bed (silodyn --bed,
 #               converted to a LIGGGHTS data file; needs python3-h5py) instead of its own
 #   --bed FILE: --same-bed from this silodyn bed (saved before by `silodyn bench dem --bed`
 #               with the same --particles and --length), so that no run settles one
+#   --cpu C:    pin every run of both codes to core C (taskset). On a VM whose cores run at
+#               different speeds from minute to minute, an unpinned run's rate depends on the
+#               core it lands on; pinned, run i of each code (taken in turn) sees one core's
+#               level, and ratio_pairs (silodyn run i / LIGGGHTS run i) compares like with like
 # Environment:
 #   SILODYN   silodyn binary (default: build/bin/silodyn under the repository root)
 #   LIGGGHTS  LIGGGHTS binary (default: liggghts, else the first lmp_* on PATH)
@@ -38,6 +42,7 @@ bed_given=""
 steps_set=0
 keep_tmp=0
 same_bed=0
+cpu=""
 
 die() { echo "dem_vs_liggghts: $*" >&2; exit 2; }
 log() { echo "dem_vs_liggghts: $*" >&2; }
@@ -61,6 +66,8 @@ while [[ $# -gt 0 ]]; do
     --length=*)      length="${1#*=}"; length_set=1; shift ;;
     --bed)           [[ $# -ge 2 ]] || die "--bed needs a file"; bed_given="$2"; same_bed=1; shift 2 ;;
     --bed=*)         bed_given="${1#*=}"; same_bed=1; shift ;;
+    --cpu)           [[ $# -ge 2 ]] || die "--cpu needs a core number"; cpu="$2"; shift 2 ;;
+    --cpu=*)         cpu="${1#*=}"; shift ;;
     -h|--help)       usage; exit 0 ;;
     *)               die "unknown argument '$1' (try --help)" ;;
   esac
@@ -72,6 +79,13 @@ is_posint "$particles" || die "--particles must be a positive integer, got '$par
   || die "--length must be a box length in metres, at least 0.2 (a number like 30 or 3.5), got '$length'"
 if [[ -n "$bed_given" ]]; then
   [[ -f "$bed_given" && -r "$bed_given" ]] || die "--bed: '$bed_given' is not a readable file"
+fi
+pin=()
+if [[ -n "$cpu" ]]; then
+  [[ "$cpu" =~ ^[0-9]+$ ]] || die "--cpu must be a core number (0 to $(( $(nproc) - 1 )) here), got '$cpu'"
+  (( cpu < $(nproc) )) || die "--cpu $cpu: this machine has cores 0 to $(( $(nproc) - 1 ))"
+  command -v taskset >/dev/null || die "--cpu needs taskset (Debian package util-linux)"
+  pin=(taskset -c "$cpu")
 fi
 is_posint "$steps"     || die "--steps must be a positive integer, got '$steps'"
 is_posint "$seed"      || die "--seed must be a positive integer, got '$seed'"
@@ -170,7 +184,7 @@ run_liggghts() {
   local TIMEFORMAT="%R %U %S"
   local bed_vars=()
   if [[ "$same_bed" -eq 1 ]]; then bed_vars=(-var from_bed 1 -var bed_data "$bed_data"); fi
-  if ! { time (cd "$dir" && OMP_NUM_THREADS=1 stdbuf -oL -eL "$lig" -in "$input" \
+  if ! { time (cd "$dir" && OMP_NUM_THREADS=1 "${pin[@]}" stdbuf -oL -eL "$lig" -in "$input" \
           -var np "$particles" -var nsteps "$steps" -var seed "$seed" -var length "$length" "${bed_vars[@]}" \
           >"$dir/out.txt" 2>&1 </dev/null); } 2>"$dir/time.txt"; then
     log "LIGGGHTS run $i failed; last lines of $dir/out.txt:"
@@ -245,7 +259,7 @@ run_silodyn() {
   if [[ "$same_bed" -eq 1 ]]; then args+=(--bed "$bed_h5"); fi
   log "silodyn run $i/$repeat: $silodyn ${args[*]} ..."
   local TIMEFORMAT="%R %U %S"
-  if ! { time (cd "$dir" && OMP_NUM_THREADS=1 "$silodyn" "${args[@]}" \
+  if ! { time (cd "$dir" && OMP_NUM_THREADS=1 "${pin[@]}" "$silodyn" "${args[@]}" \
           >"$dir/out.txt" 2>"$dir/err.txt" </dev/null); } 2>"$dir/time.txt"; then
     log "silodyn run $i failed; its stderr:"
     tail -n 20 "$dir/err.txt" >&2 || true
@@ -322,10 +336,10 @@ lig_version="$(grep -m1 -o 'LIGGGHTS-PUBLIC [0-9.]*' "$tmp/liggghts_1/out.txt" |
 loadavg_end="$(cut -d' ' -f1-3 /proc/loadavg 2>/dev/null || true)"
 
 "$PY" - "$lig_samples" "$sil_samples" "$sil_shares" "$liggghts_only" "$seed" "$repeat" \
-      "${lig_version:-unknown}" "$loadavg_start" "$loadavg_end" "$length" <<'PYEOF'
+      "${lig_version:-unknown}" "$loadavg_start" "$loadavg_end" "$length" "$cpu" <<'PYEOF'
 import json, statistics, sys
 
-lig_path, sil_path, sil_shares_path, lig_only, seed, repeat, version, load0, load1, length = sys.argv[1:]
+lig_path, sil_path, sil_shares_path, lig_only, seed, repeat, version, load0, load1, length, cpu = sys.argv[1:]
 lig_only = lig_only == "1"
 
 def warn(msg):
@@ -344,6 +358,7 @@ out = {
     "steps": lig[0]["steps"],
     "repeat": int(repeat),
     "threads": 1,
+    "pinned_cpu": int(cpu) if cpu else None,
     "loadavg_at_start": load0,
     "loadavg_at_end": load1,
     "liggghts_version": version,
@@ -412,7 +427,11 @@ else:
         silodyn_samples_process_cpu_share=[json.loads(l) for l in open(sil_shares_path)
                                            if l.strip()],
         ratio_silodyn_over_liggghts=sp / out["liggghts_particle_steps_per_s"],
+        # run i of each code, taken one after the other: with --cpu on one core's speed level
+        ratio_pairs=[float(s["particle_steps_per_s"]) / l["particle_steps_per_s"]
+                     for s, l in zip(sil, lig)],
     )
+    out["ratio_pairs_median"] = med(out["ratio_pairs"])
     shares = [c for c in out["silodyn_samples_process_cpu_share"] if c is not None]
     if any(c > 1.1 for c in shares):
         warn("silodyn used more than one core (process_cpu_share > 1.1) despite --threads 1")
