@@ -14,6 +14,7 @@
 #include <cstring>
 #include <filesystem>
 #include <future>
+#include <limits>
 #include <memory>
 #include <random>
 #include <utility>
@@ -220,7 +221,8 @@ Tank closed_box(double half) {
 // Spheres bounce vertically on the floor (and, in one column, on each other) without lateral
 // motion: regular, not chaotic, so runs at different dt stay comparable. `shift` lifts the
 // spheres of row i by (i + 1) shift.
-double energy_drift(double dt, int steps, double shift) {
+double energy_drift(double dt, int steps, double shift,
+                    ContactPrecision precision = ContactPrecision::Double) {
   const Tank tank = closed_box(0.3);
   Bed bed;
   for (int i = 0; i < 3; ++i)
@@ -241,6 +243,7 @@ double energy_drift(double dt, int steps, double shift) {
   law.mu = law.mu_wall = 0.0;
   DemSettings st;
   st.dt = dt;
+  st.contact_precision = precision;
   DemSystem sys(tank, law, st, bed);
   const FrameKinematics f;
   const double M = sys.total_mass();
@@ -276,6 +279,27 @@ TEST(DemConservation, EnergyIsConservedToSecondOrderWithoutDissipation) {
     worst = std::max(worst, drift);
   }
   // Bound: (omega dt)^2 ~ (1240 * 1e-4)^2 = 1.5e-2 of the contact energy, itself a part of E.
+  EXPECT_LT(worst, 5e-3);
+  const double order = log_ratio / std::size(shifts) / 3.0;
+  EXPECT_GT(order, 1.8);
+  EXPECT_LT(order, 2.2);
+}
+
+// The float32 contacts (ContactPrecision::Float32, frictionless here: the kernel without the
+// tangential spring) keep the energy as double does: the same bound and the same second order
+// over the same six starts (a start's drift moves with the last bits of its forces, as the
+// test above says, so starts are not compared one by one).
+TEST(DemConservation, Float32ContactsConserveEnergyToSecondOrderAsDoubleDoes) {
+  double log_ratio = 0.0, worst = 0.0;
+  const double shifts[] = {0.0, 1e-3, 2e-3, 3e-3, 4e-3, 5e-3};
+  for (double shift : shifts) {
+    const double drift = energy_drift(1e-4, 100000, shift, ContactPrecision::Float32);
+    const double drift_fine = energy_drift(1.25e-5, 800000, shift, ContactPrecision::Float32);
+    log_ratio += std::log2(drift / drift_fine);
+    std::fprintf(stderr, "[float32, start +%g m: drift %.3g -> %.3g, order %.2f]\n", shift, drift,
+                 drift_fine, std::log2(drift / drift_fine) / 3.0);
+    worst = std::max(worst, drift);
+  }
   EXPECT_LT(worst, 5e-3);
   const double order = log_ratio / std::size(shifts) / 3.0;
   EXPECT_GT(order, 1.8);
@@ -428,11 +452,12 @@ void run_steps(Step&& step) {
   }
 }
 
-uint64_t hash_after_run(int threads, const ContactLaw& law = ContactLaw{}) {
+uint64_t hash_after_run(int threads, const ContactLaw& law = ContactLaw{},
+                        const DemSettings& settings = DemSettings{}) {
   tbb::task_arena arena(threads);
   uint64_t h = 0;
   arena.execute([&] {
-    const std::unique_ptr<DemSystem> sys = determinism_system(law);
+    const std::unique_ptr<DemSystem> sys = determinism_system(law, settings);
     run_steps([&](int, const FrameKinematics& f) { sys->step(f); });
     h = sys->state_hash();
   });
@@ -489,31 +514,35 @@ TEST(DemDeterminism, ABedLargeEnoughToPrefetchIsIdenticalOnOneAndTwoThreads) {
 // A block's pairs go through the contact kernel in batches of at most kernel_batch_pairs
 // listed pairs (to bound the scratch): the state and the energy sums must be the same bits
 // whatever the batch (one batch per block, the default, and batches of 29 and 8 pairs, which
-// leave a rest of fewer than eight contacts to carry over nearly every time).
+// leave a rest of fewer than eight contacts to carry over nearly every time), with the double
+// and the float32 kernels.
 TEST(DemDeterminism, ResultsDoNotDependOnTheKernelBatch) {
   struct Run {
     uint64_t hash;
     double elastic, kinetic, damping, friction;
   };
-  const auto run = [](uint32_t batch) {
-    DemSettings st;
-    st.kernel_batch_pairs = batch;
-    const std::unique_ptr<DemSystem> sys = determinism_system(ContactLaw{}, st);
-    StepOutput out;
-    run_steps([&](int, const FrameKinematics& f) { out = sys->step(f); });
-    return Run{sys->state_hash(), out.elastic_energy, out.kinetic_energy, out.energy.damping,
-               out.energy.friction};
-  };
-  const Run one = run(1u << 30);
-  EXPECT_GT(one.elastic, 0.0);
-  EXPECT_GT(one.friction, 0.0);
-  for (const uint32_t batch : {512u, 29u, 8u}) {
-    const Run r = run(batch);
-    EXPECT_EQ(r.hash, one.hash) << "batch " << batch;
-    EXPECT_EQ(std::memcmp(&r.elastic, &one.elastic, sizeof(double)), 0) << "batch " << batch;
-    EXPECT_EQ(std::memcmp(&r.kinetic, &one.kinetic, sizeof(double)), 0) << "batch " << batch;
-    EXPECT_EQ(std::memcmp(&r.damping, &one.damping, sizeof(double)), 0) << "batch " << batch;
-    EXPECT_EQ(std::memcmp(&r.friction, &one.friction, sizeof(double)), 0) << "batch " << batch;
+  for (const ContactPrecision precision : {ContactPrecision::Double, ContactPrecision::Float32}) {
+    const auto run = [precision](uint32_t batch) {
+      DemSettings st;
+      st.kernel_batch_pairs = batch;
+      st.contact_precision = precision;
+      const std::unique_ptr<DemSystem> sys = determinism_system(ContactLaw{}, st);
+      StepOutput out;
+      run_steps([&](int, const FrameKinematics& f) { out = sys->step(f); });
+      return Run{sys->state_hash(), out.elastic_energy, out.kinetic_energy, out.energy.damping,
+                 out.energy.friction};
+    };
+    const Run one = run(1u << 30);
+    EXPECT_GT(one.elastic, 0.0);
+    EXPECT_GT(one.friction, 0.0);
+    for (const uint32_t batch : {512u, 29u, 8u}) {
+      const Run r = run(batch);
+      EXPECT_EQ(r.hash, one.hash) << "batch " << batch;
+      EXPECT_EQ(std::memcmp(&r.elastic, &one.elastic, sizeof(double)), 0) << "batch " << batch;
+      EXPECT_EQ(std::memcmp(&r.kinetic, &one.kinetic, sizeof(double)), 0) << "batch " << batch;
+      EXPECT_EQ(std::memcmp(&r.damping, &one.damping, sizeof(double)), 0) << "batch " << batch;
+      EXPECT_EQ(std::memcmp(&r.friction, &one.friction, sizeof(double)), 0) << "batch " << batch;
+    }
   }
   DemSettings bad;
   bad.kernel_batch_pairs = 0;
@@ -531,6 +560,31 @@ TEST(DemDeterminism, HertzWithRollingResistanceIsIdenticalOnOneAndTwoThreads) {
   const uint64_t h1 = hash_after_run(1, law);
   EXPECT_EQ(h1, hash_after_run(2, law));
   EXPECT_NE(h1, hash_after_run(1));  // the law changed the run
+}
+
+// The float32 contact kernel: the same bits on one and two threads (and run to run), and not
+// those of double. It is for the linear law without rolling resistance only: the others are
+// refused, naming the setting.
+TEST(DemDeterminism, Float32ContactsAreIdenticalOnOneAndTwoThreads) {
+  tbb::global_control gc(tbb::global_control::max_allowed_parallelism, 2);
+  DemSettings st;
+  st.contact_precision = ContactPrecision::Float32;
+  const uint64_t h1 = hash_after_run(1, ContactLaw{}, st);
+  EXPECT_EQ(h1, hash_after_run(2, ContactLaw{}, st));
+  EXPECT_EQ(h1, hash_after_run(1, ContactLaw{}, st));
+  EXPECT_NE(h1, hash_after_run(1));
+  ContactLaw hertz;
+  hertz.model = NormalModel::Hertz;
+  ContactLaw rolling;
+  rolling.rolling_mu = 0.05;
+  for (const ContactLaw& law : {hertz, rolling}) {
+    try {
+      determinism_system(law, st);
+      ADD_FAILURE() << "float32 with a law whose kernel is double only was accepted";
+    } catch (const Error& e) {
+      EXPECT_NE(std::string(e.what()).find("contact_precision"), std::string::npos) << e.what();
+    }
+  }
 }
 
 // The threads' chunks are cut at each rebuild for the arena the rebuild runs in; steps may then
@@ -866,6 +920,115 @@ TEST(DemKernel, ContactResultsDoNotDependOnTheirPlaceInTheVectorLoop) {
   }
 }
 
+// The float32 kernel (ContactPrecision::Float32: linear_pair_batch_f32 on arrays rounded to
+// float, gather_partner_f32 for the second particle's values and the history) against the double
+// kernel, contact by contact, on the place test's contacts (overlaps up to 5 % of the radii,
+// some at the Coulomb cap). Its largest rounding is that of the overlap, r_i + r_j - d, in
+// float: a few ulp of r_i + r_j, so the bound on each force component is 64 eps_f k_n (r_i +
+// r_j) plus 64 eps_f of the force (3e-4 N against forces of tens of N here), the torques the
+// same times the radius, the history 64 eps_f of |h| plus mu / k_t times the normal force's
+// bound (at the cap the spring holds mu f_n / k_t). And, as the double
+// kernel's, a contact's result does not depend on its place in a batch that starts at a
+// multiple of eight (the sub-batches of force_block): the float loop takes sixteen at a time.
+TEST(DemKernel, Float32KernelAgreesWithTheDoubleKernelToSinglePrecision) {
+  std::mt19937 rng(11);
+  std::uniform_real_distribution<double> u(0.0, 1.0);
+  const uint32_t n = 61, parts = 40;
+  std::vector<uint32_t> ci(n), cj(n), cp(n), material(parts, 0);
+  std::vector<double> in[11], vel[6], hist(3 * n), density{2500.0};
+  for (auto& v : in) v.resize(n);
+  for (auto& v : vel) {
+    v.resize(parts);
+    for (double& x : v) x = u(rng) - 0.5;
+  }
+  for (uint32_t k = 0; k < n; ++k) {
+    ci[k] = k % parts, cj[k] = (k * 7 + 3) % parts, cp[k] = k;
+    const double ri = 0.04 + 0.01 * u(rng), rj = 0.04 + 0.01 * u(rng);
+    const double th = 3.14159 * u(rng), ph = 6.28318 * u(rng), d = (ri + rj) * (0.95 + 0.05 * u(rng));
+    in[0][k] = d * std::sin(th) * std::cos(ph), in[1][k] = d * std::sin(th) * std::sin(ph);
+    in[2][k] = d * std::cos(th), in[3][k] = ri, in[4][k] = rj;
+    for (int c = 0; c < 6; ++c) in[5 + c][k] = vel[c][ci[k]];
+    for (int c = 0; c < 3; ++c) hist[3 * k + c] = (u(rng) - 0.5) * (k % 3 == 0 ? 1e-2 : 1e-5);
+  }
+  const double k_n = 1.12e5, c_n = 0.7, mu = 0.5, dt = 1e-4, sf = 0x1p31, st = 0x1p33;
+  // double
+  std::vector<int64_t> r[9];
+  std::vector<double> f[9];
+  for (auto& v : r) v.assign(n, 0);
+  for (auto& v : f) v.assign(n, 0.0);
+  const detail::PairBatchIn bi{ci.data(), cj.data(), cp.data(), in[0].data(), in[1].data(),
+                               in[2].data(), in[3].data(), in[4].data(), in[5].data(), in[6].data(),
+                               in[7].data(), in[8].data(), in[9].data(), in[10].data(), vel[0].data(),
+                               vel[1].data(), vel[2].data(), vel[3].data(), vel[4].data(),
+                               vel[5].data(), material.data(), density.data(), hist.data()};
+  const detail::PairBatchOut bo{r[0].data(), r[1].data(), r[2].data(), r[3].data(), r[4].data(),
+                                r[5].data(), r[6].data(), r[7].data(), r[8].data(), f[0].data(),
+                                f[1].data(), f[2].data(), f[3].data(), f[4].data(), f[5].data(),
+                                f[6].data(), f[7].data(), f[8].data()};
+  detail::linear_pair_batch<true, false>(n, bi, bo, k_n, c_n, k_n, c_n, mu, dt, -1.0, sf, st);
+  // float: inputs 0-10 rounded, 11-19 gathered
+  std::vector<float> g[20], o[18];
+  for (int q = 0; q < 20; ++q) g[q].assign(n, 0.0f);
+  for (int q = 0; q < 11; ++q)
+    for (uint32_t k = 0; k < n; ++k) g[q][k] = float(in[q][k]);
+  const auto fin = [&](uint32_t k0) {
+    const auto a = [&](int q) { return g[q].data() + k0; };
+    return detail::PairBatchInF{a(0),  a(1),  a(2),  a(3),  a(4),  a(5),  a(6),  a(7),  a(8),  a(9),
+                                a(10), a(11), a(12), a(13), a(14), a(15), a(16), a(17), a(18), a(19)};
+  };
+  detail::gather_partner_f32<true>(0, n, cj.data(), cp.data(), vel[0].data(), vel[1].data(),
+                                   vel[2].data(), vel[3].data(), vel[4].data(), vel[5].data(),
+                                   hist.data(), fin(0));
+  const auto run = [&](std::vector<float>* out, uint32_t k0, uint32_t k1) {
+    const auto a = [&](int q) { return out[q].data() + k0; };
+    const detail::PairBatchOutF of{a(0),  a(1),  a(2),  a(3),  a(4),  a(5),  a(6),  a(7),  a(8),
+                                   a(9),  a(10), a(11), a(12), a(13), a(14), a(15), a(16), a(17)};
+    detail::linear_pair_batch_f32<true>(k1 - k0, fin(k0), of, k_n, c_n, k_n, c_n, mu, dt);
+  };
+  for (auto& v : o) v.assign(n, 0.0f);
+  run(o, 0, n);
+  const double eps = std::numeric_limits<float>::epsilon();
+  double worst_f = 0, worst_t = 0, worst_h = 0;  // the largest error over its bound
+  uint32_t sliding = 0;
+  for (uint32_t k = 0; k < n; ++k) {
+    const double ri = in[3][k], rj = in[4][k], fn = f[0][k];
+    sliding += f[8][k] > 0.0;
+    const double f_abs = k_n * (ri + rj);
+    for (int c = 0; c < 3; ++c) {
+      const double f64 = double(r[c][k]) / sf, f32 = o[1 + c][k];
+      const double bound = 64 * eps * (f_abs + std::abs(f64)) + 1.0 / sf;
+      worst_f = std::max(worst_f, std::abs(f32 - f64) / bound);
+      for (const int side : {0, 1}) {
+        const double t64 = double(r[3 + 3 * side + c][k]) / st, t32 = o[4 + 3 * side + c][k];
+        const double tb = 64 * eps * (f_abs + std::abs(f64)) * std::max(ri, rj) + 1.0 / st;
+        worst_t = std::max(worst_t, std::abs(t32 - t64) / tb);
+      }
+      const double h64 = f[1 + c][k], h32 = o[10 + c][k];
+      const double hb = 64 * eps * (std::abs(h64) + mu * (fn + f_abs) / k_n);
+      worst_h = std::max(worst_h, std::abs(h32 - h64) / hb);
+    }
+    EXPECT_NEAR(o[0][k], fn, 64 * eps * (f_abs + fn)) << "normal force, contact " << k;
+    EXPECT_NEAR(o[16][k], f[6][k], 64 * eps * (ri + rj)) << "overlap, contact " << k;
+    EXPECT_NEAR(o[13][k], f[4][k], 1e-4 * f[4][k] + 64 * eps * f_abs * (ri + rj)) << "energy, contact " << k;
+  }
+  std::fprintf(stderr, "[largest error over its bound: force %.3g, torque %.3g, history %.3g; %u sliding]\n",
+               worst_f, worst_t, worst_h, sliding);
+  EXPECT_LT(worst_f, 1.0);
+  EXPECT_LT(worst_t, 1.0);
+  EXPECT_LT(worst_h, 1.0);
+  EXPECT_GT(sliding, 3u);  // both sides of the Coulomb cap are exercised
+  for (const uint32_t cut : {8u, 16u, 24u, 40u, 56u}) {
+    std::vector<float> pieces[18];
+    for (auto& v : pieces) v.assign(n, 0.0f);
+    run(pieces, 0, cut);
+    run(pieces, cut, n);
+    for (uint32_t k = 0; k < n; ++k)
+      for (int q = 0; q < 18; ++q)
+        ASSERT_EQ(std::memcmp(&pieces[q][k], &o[q][k], sizeof(float)), 0)
+            << "contact " << k << ", output " << q << ", cut " << cut;
+  }
+}
+
 // The batched wall contacts (linear law, linear_wall_batch) against the scalar kernel's
 // functions (contact.hpp: normal_force, tangential_force), contact by contact: the same force,
 // torque, history and energy terms to 1e-12 relative (the batch is written branch-free and
@@ -1198,6 +1361,47 @@ TEST(DemContact, BatchedAndScalarLinearKernelsAgree) {
   EXPECT_NEAR(oa.energy.damping, ob.energy.damping, 1e-6 * oa.energy.damping);
   EXPECT_NEAR(oa.energy.friction, ob.energy.friction, 1e-6 * oa.energy.friction);
   EXPECT_NEAR(oa.energy.frame_work, ob.energy.frame_work, 1e-6 * std::abs(oa.energy.frame_work));
+}
+
+// The float32 contacts against double on a settled bed under a braking, swaying, turning frame
+// (500 steps): the same contacts, positions within 1e-6 m (the bed's own chaos grows the
+// rounding differences of 1e-7 of each force), the wall force and the energy ledger's losses
+// within 1e-4 of double's.
+TEST(DemContact, Float32AndDoubleContactsAgreeOnASettledBed) {
+  const Tank tank = make_box_tank(1.0, 0.8, 1.2, 1);
+  FillSpec fill;
+  fill.count = 250;
+  fill.radius_m = 0.06;
+  fill.radius_spread = 0.1;
+  fill.seed = 21;
+  DemSystem settling(tank, ContactLaw{}, DemSettings{}, fill_tank(tank, fill));
+  settle(settling, SettleSpec{});
+  const Bed bed = settling.bed();
+  DemSettings f32;
+  f32.contact_precision = ContactPrecision::Float32;
+  DemSystem a(tank, ContactLaw{}, DemSettings{}, bed), b(tank, ContactLaw{}, f32, bed);
+  FrameKinematics f;
+  f.accel_origin = Vec3(-3.0, 1.0, 0.0);
+  f.omega = Vec3(0.1, 0.0, 0.2);
+  StepOutput oa, ob;
+  for (int s = 0; s < 500; ++s) oa = a.step(f), ob = b.step(f);
+  ASSERT_GT(oa.pair_contacts, 200u);
+  EXPECT_EQ(oa.pair_contacts, ob.pair_contacts);
+  double worst = 0, moved = 0;
+  for (uint32_t i = 0; i < a.size(); ++i) {
+    worst = std::max(worst, (a.position(i) - b.position(i)).norm());
+    moved = std::max(moved, (a.position(i) - Vec3(bed.x[i], bed.y[i], bed.z[i])).norm());
+  }
+  std::fprintf(stderr, "[float32 against double: largest position difference %.3g m, bed moved %.3g m]\n",
+               worst, moved);
+  EXPECT_GT(moved, 1e-3);
+  EXPECT_LT(worst, 1e-6);
+  EXPECT_NE(a.state_hash(), b.state_hash());  // the float kernel did run
+  EXPECT_NEAR(oa.wall_wrench.force.z(), ob.wall_wrench.force.z(), 1e-4 * std::abs(oa.wall_wrench.force.z()));
+  ASSERT_GT(oa.energy.friction, 0.0);
+  EXPECT_NEAR(oa.energy.damping, ob.energy.damping, 1e-4 * oa.energy.damping);
+  EXPECT_NEAR(oa.energy.friction, ob.energy.friction, 1e-4 * oa.energy.friction);
+  EXPECT_NEAR(oa.elastic_energy, ob.elastic_energy, 1e-4 * oa.elastic_energy);
 }
 
 // --- the energy ledger (dem.hpp EnergyLedger) against analytic losses and the balance:

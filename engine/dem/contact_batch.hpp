@@ -15,6 +15,7 @@
 #include <cmath>
 #include <cstdint>
 #include <cstring>
+#include <type_traits>
 #include <vector>
 
 #include "core/core.hpp"
@@ -36,6 +37,13 @@ inline __m512d load8(const double* a, const uint32_t* j) {
 #else
   return _mm512_i32gather_pd(_mm256_loadu_si256(reinterpret_cast<const __m256i*>(j)), a, 8);
 #endif
+}
+// The lanes of v where t is set, in order, to out[0 ..): eight entries written (slack).
+inline void put_compressed(double* out, __mmask8 t, __m512d v) {
+  _mm512_storeu_pd(out, _mm512_maskz_compress_pd(t, v));
+}
+inline void put_compressed(float* out, __mmask8 t, __m512d v) {
+  _mm256_storeu_ps(out, _mm256_maskz_compress_ps(t, _mm512_cvtpd_ps(v)));
 }
 #endif
 
@@ -100,6 +108,9 @@ struct PairBatchOut {
 // their history. No branch on the data; kept out of line so that the caller's
 // live values do not crowd its registers. The outputs need room for 8 more entries than
 // there are listed pairs.
+// G: the type of the packed values (double, or float for the float32 kernel,
+// ContactPrecision::Float32: x_i - x_j is taken in double, then rounded).
+template <typename G = double>
 [[gnu::noinline]] inline uint32_t compact_touching(
     uint32_t p0, uint32_t p1, uint32_t base, const uint8_t* __restrict owner,
     const uint32_t* __restrict pair_j,
@@ -107,10 +118,10 @@ struct PairBatchOut {
     const double* __restrict rad, const double* __restrict vx, const double* __restrict vy,
     const double* __restrict vz, const double* __restrict wx, const double* __restrict wy,
     const double* __restrict wz, uint8_t* __restrict touch, uint32_t* __restrict ci,
-    uint32_t* __restrict cj, uint32_t* __restrict cp, double* __restrict gdx, double* __restrict gdy,
-    double* __restrict gdz, double* __restrict gri, double* __restrict grj,
-    double* __restrict gvx, double* __restrict gvy, double* __restrict gvz,
-    double* __restrict gwx, double* __restrict gwy, double* __restrict gwz,
+    uint32_t* __restrict cj, uint32_t* __restrict cp, G* __restrict gdx, G* __restrict gdy,
+    G* __restrict gdz, G* __restrict gri, G* __restrict grj,
+    G* __restrict gvx, G* __restrict gvy, G* __restrict gvz,
+    G* __restrict gwx, G* __restrict gwy, G* __restrict gwz,
     uint32_t* __restrict separated, uint32_t& n_sep) {
   uint32_t n = 0, ns = 0;
   uint32_t p = p0;
@@ -168,17 +179,17 @@ struct PairBatchOut {
     _mm256_storeu_si256(reinterpret_cast<__m256i*>(ci + n), _mm256_maskz_compress_epi32(t, vi));
     _mm256_storeu_si256(reinterpret_cast<__m256i*>(cj + n), _mm256_maskz_compress_epi32(t, vj));
     _mm256_storeu_si256(reinterpret_cast<__m256i*>(cp + n), _mm256_maskz_compress_epi32(t, vp));
-    _mm512_storeu_pd(gdx + n, _mm512_maskz_compress_pd(t, dx));
-    _mm512_storeu_pd(gdy + n, _mm512_maskz_compress_pd(t, dy));
-    _mm512_storeu_pd(gdz + n, _mm512_maskz_compress_pd(t, dz));
-    _mm512_storeu_pd(gri + n, _mm512_maskz_compress_pd(t, ri));
-    _mm512_storeu_pd(grj + n, _mm512_maskz_compress_pd(t, rj));
-    _mm512_storeu_pd(gvx + n, _mm512_maskz_compress_pd(t, uxi));
-    _mm512_storeu_pd(gvy + n, _mm512_maskz_compress_pd(t, uyi));
-    _mm512_storeu_pd(gvz + n, _mm512_maskz_compress_pd(t, uzi));
-    _mm512_storeu_pd(gwx + n, _mm512_maskz_compress_pd(t, oxi));
-    _mm512_storeu_pd(gwy + n, _mm512_maskz_compress_pd(t, oyi));
-    _mm512_storeu_pd(gwz + n, _mm512_maskz_compress_pd(t, ozi));
+    put_compressed(gdx + n, t, dx);
+    put_compressed(gdy + n, t, dy);
+    put_compressed(gdz + n, t, dz);
+    put_compressed(gri + n, t, ri);
+    put_compressed(grj + n, t, rj);
+    put_compressed(gvx + n, t, uxi);
+    put_compressed(gvy + n, t, uyi);
+    put_compressed(gvz + n, t, uzi);
+    put_compressed(gwx + n, t, oxi);
+    put_compressed(gwy + n, t, oyi);
+    put_compressed(gwz + n, t, ozi);
     _mm256_storeu_si256(reinterpret_cast<__m256i*>(separated + ns), _mm256_maskz_compress_epi32(sep, vp));
     _mm_storel_epi64(reinterpret_cast<__m128i*>(touch + p), _mm_maskz_set1_epi8(t, 1));
     n += static_cast<uint32_t>(__builtin_popcount(t));
@@ -192,8 +203,9 @@ struct PairBatchOut {
     const double rs = ri + rj;
     const uint32_t touching = dx * dx + dy * dy + dz * dz < rs * rs;
     ci[n] = i, cj[n] = j, cp[n] = p;
-    gdx[n] = dx, gdy[n] = dy, gdz[n] = dz, gri[n] = ri, grj[n] = rj;
-    gvx[n] = vx[i], gvy[n] = vy[i], gvz[n] = vz[i], gwx[n] = wx[i], gwy[n] = wy[i], gwz[n] = wz[i];
+    gdx[n] = G(dx), gdy[n] = G(dy), gdz[n] = G(dz), gri[n] = G(ri), grj[n] = G(rj);
+    gvx[n] = G(vx[i]), gvy[n] = G(vy[i]), gvz[n] = G(vz[i]);
+    gwx[n] = G(wx[i]), gwy[n] = G(wy[i]), gwz[n] = G(wz[i]);
     n += touching;
     separated[ns] = p;
     ns += (touching ^ 1u) & touch[p];
@@ -225,110 +237,233 @@ inline int64_t to_units(double x) {
 // (keeping its length) and stepped by vt dt, the force g = -k_t p - c_t vt capped at mu fn
 // (sliding, the spring then holds what the cap allows). Adds the dashpot's loss (sticking) to
 // `damping` and the spring's energy to `energy`; `friction` is the sliding loss (0 sticking).
+// R: double, or float for the float32 kernel.
+template <typename R>
 struct TangentialSpring {
-  double g0, g1, g2;  // force
-  double p0, p1, p2;  // new history
-  double friction;
+  R g0, g1, g2;  // force
+  R p0, p1, p2;  // new history
+  R friction;
 };
-inline TangentialSpring tangential_spring(double x0, double x1, double x2, double n0, double n1,
-                                          double n2, double vt0, double vt1, double vt2, double k_t,
-                                          double c_t, double inv_kt, double mu, double fn, double dt,
-                                          double& damping, double& energy) {
-  const double xn = x0 * n0 + x1 * n1 + x2 * n2;
-  const double old2 = x0 * x0 + x1 * x1 + x2 * x2;
-  double p0 = x0 - xn * n0, p1 = x1 - xn * n1, p2 = x2 - xn * n2;
-  const double new2 = p0 * p0 + p1 * p1 + p2 * p2;
-  const double scale = new2 > 0.0 ? std::sqrt(old2 / (new2 > 0.0 ? new2 : 1.0)) : 1.0;
+template <typename R>
+inline TangentialSpring<R> tangential_spring(R x0, R x1, R x2, R n0, R n1, R n2, R vt0, R vt1,
+                                             R vt2, R k_t, R c_t, R inv_kt, R mu, R fn, R dt,
+                                             R& damping, R& energy) {
+  const R xn = x0 * n0 + x1 * n1 + x2 * n2;
+  const R old2 = x0 * x0 + x1 * x1 + x2 * x2;
+  R p0 = x0 - xn * n0, p1 = x1 - xn * n1, p2 = x2 - xn * n2;
+  const R new2 = p0 * p0 + p1 * p1 + p2 * p2;
+  const R scale = new2 > R(0) ? std::sqrt(old2 / (new2 > R(0) ? new2 : R(1))) : R(1);
   p0 = p0 * scale + vt0 * dt;
   p1 = p1 * scale + vt1 * dt;
   p2 = p2 * scale + vt2 * dt;
-  double g0 = -k_t * p0 - c_t * vt0, g1 = -k_t * p1 - c_t * vt1, g2 = -k_t * p2 - c_t * vt2;
-  const double ft2 = g0 * g0 + g1 * g1 + g2 * g2;
-  const double cap = mu * fn;
+  R g0 = -k_t * p0 - c_t * vt0, g1 = -k_t * p1 - c_t * vt1, g2 = -k_t * p2 - c_t * vt2;
+  const R ft2 = g0 * g0 + g1 * g1 + g2 * g2;
+  const R cap = mu * fn;
   const bool slide = ft2 > cap * cap;
-  const double s = slide ? cap / std::sqrt(slide ? ft2 : 1.0) : 1.0;
+  const R s = slide ? cap / std::sqrt(slide ? ft2 : R(1)) : R(1);
   g0 *= s, g1 *= s, g2 *= s;
   p0 = slide ? -(g0 + c_t * vt0) * inv_kt : p0;
   p1 = slide ? -(g1 + c_t * vt1) * inv_kt : p1;
   p2 = slide ? -(g2 + c_t * vt2) * inv_kt : p2;
   // the losses as in contact.hpp: sticking the dashpot's, sliding the capped force's
-  const double lost_slide = -(g0 * vt0 + g1 * vt1 + g2 * vt2) * dt -
-                            0.5 * k_t * (p0 * p0 + p1 * p1 + p2 * p2 - old2);
-  damping += slide ? 0.0 : c_t * (vt0 * vt0 + vt1 * vt1 + vt2 * vt2) * dt;
-  energy += 0.5 * k_t * (p0 * p0 + p1 * p1 + p2 * p2);
-  return {g0, g1, g2, p0, p1, p2, slide ? lost_slide : 0.0};
+  const R lost_slide = -(g0 * vt0 + g1 * vt1 + g2 * vt2) * dt -
+                            R(0.5) * k_t * (p0 * p0 + p1 * p1 + p2 * p2 - old2);
+  damping += slide ? R(0) : c_t * (vt0 * vt0 + vt1 * vt1 + vt2 * vt2) * dt;
+  energy += R(0.5) * k_t * (p0 * p0 + p1 * p1 + p2 * p2);
+  return {g0, g1, g2, p0, p1, p2, slide ? lost_slide : R(0)};
 }
 
+// The float32 kernel's arrays (ContactPrecision::Float32): its inputs all contiguous
+// (compact_touching<float, true, kTangential> packs the second particle's velocity and spin
+// and the history too); its results are rounded to double by float_pair_results, which the
+// rest of the step takes as the double kernel's.
+struct PairBatchInF {
+  const float* __restrict dx;  // x_i - x_j
+  const float* __restrict dy;
+  const float* __restrict dz;
+  const float* __restrict ri;
+  const float* __restrict rj;
+  const float* __restrict vix;  // first particle's velocity and spin
+  const float* __restrict viy;
+  const float* __restrict viz;
+  const float* __restrict wix;
+  const float* __restrict wiy;
+  const float* __restrict wiz;
+  const float* __restrict vjx;  // second particle's
+  const float* __restrict vjy;
+  const float* __restrict vjz;
+  const float* __restrict wjx;
+  const float* __restrict wjy;
+  const float* __restrict wjz;
+  const float* __restrict h0;  // old history (kTangential)
+  const float* __restrict h1;
+  const float* __restrict h2;
+};
+struct PairBatchOutF {  // per contact: as PairBatchOut, the force and torques in N and N m
+  float* __restrict fn;
+  float* __restrict f0;
+  float* __restrict f1;
+  float* __restrict f2;
+  float* __restrict ti0;
+  float* __restrict ti1;
+  float* __restrict ti2;
+  float* __restrict tj0;
+  float* __restrict tj1;
+  float* __restrict tj2;
+  float* __restrict h0;
+  float* __restrict h1;
+  float* __restrict h2;
+  float* __restrict energy;
+  float* __restrict damping;
+  float* __restrict friction;
+  float* __restrict overlap;
+  float* __restrict frac;
+};
+// The linear law's pair contacts, in double (PairBatchIn / PairBatchOut: the second particle's
+// velocity and spin and the history read by index, the force and torques stored in units) or
+// in float (R = float, the float32 kernel: PairBatchInF / PairBatchOutF, below: contiguous
+// arrays only, sixteen contacts to a vector on AVX-512). One text for both, the operations in
+// the same order.
 // k_n, c_n, k_t, c_t, mu: the law; while settling (kSettle, settle_zeta >= 0) c_n, c_t are
 // 2 zeta sqrt(k m*) instead. A template case: the masses, the division for m* and two square
-// roots are not computed in the maneuver.
+// roots are not computed in the maneuver (the float kernel is the maneuver's only).
+template <typename R, bool kTangential, bool kSettle, class In, class Out>
+void linear_pair_kernel(uint32_t count, const In& in, const Out& out, double k_n_, double c_n_law_,
+                        double k_t_, double c_t_law_, double mu_, double dt_, double settle_zeta,
+                        double scale_f, double scale_t) {
+  constexpr bool kFloat = std::is_same_v<R, float>;
+  static_assert(!(kFloat && kSettle), "the float kernel is the maneuver's only");
+  constexpr bool settling = kSettle;
+  const R k_n = R(k_n_), c_n_law = R(c_n_law_), k_t = R(k_t_), c_t_law = R(c_t_law_);
+  const R mu = R(mu_), dt = R(dt_);
+  const R zeta2 = R(2.0 * (settling ? settle_zeta : 0.0));
+  const R inv_kt = kTangential ? R(1.0 / k_t_) : R(0);
+#pragma GCC ivdep
+  for (uint32_t k = 0; k < count; ++k) {
+    uint32_t i = 0, j = 0;
+    R vjx, vjy, vjz;
+    if constexpr (kFloat) {
+      vjx = in.vjx[k], vjy = in.vjy[k], vjz = in.vjz[k];
+    } else {
+      i = in.ci[k], j = in.cj[k];
+      vjx = in.vx[j], vjy = in.vy[j], vjz = in.vz[j];
+    }
+    const R dx = in.dx[k], dy = in.dy[k], dz = in.dz[k];
+    const R ri = in.ri[k], rj = in.rj[k];
+    const R d2 = dx * dx + dy * dy + dz * dz;
+    const R d = std::sqrt(d2);
+    const bool apart = d > R(0);
+    const R inv_d = R(1) / (apart ? d : R(1));
+    const R n0 = apart ? dx * inv_d : R(0), n1 = apart ? dy * inv_d : R(0),
+            n2 = apart ? dz * inv_d : R(1);
+    const R ov = ri + rj - d;
+    const R vrx = in.vix[k] - vjx, vry = in.viy[k] - vjy, vrz = in.viz[k] - vjz;
+    const R v_n = vrx * n0 + vry * n1 + vrz * n2;
+    R m_eff = R(0), c_n = c_n_law;
+    if constexpr (settling) {
+      // the masses as DemSystem computes them (sphere_mass)
+      const R mi = in.density[in.material[i]] * 4.0 / 3.0 * kPi * ri * ri * ri;
+      const R mj = in.density[in.material[j]] * 4.0 / 3.0 * kPi * rj * rj * rj;
+      m_eff = mi * mj / (mi + mj);
+      c_n = zeta2 * std::sqrt(k_n * m_eff);
+    }
+    R fn = k_n * ov - c_n * v_n;
+    fn = fn > R(0) ? fn : R(0);
+    R damping = (k_n * ov - fn) * v_n * dt;
+    R energy = R(0.5) * k_n * ov * ov;
+    out.frac[k] = ov / (ri < rj ? ri : rj);  // a division, not two more gathers
+    out.overlap[k] = ov;
+    R f0 = fn * n0, f1 = fn * n1, f2 = fn * n2;
+    R tix = 0, tiy = 0, tiz = 0, tjx = 0, tjy = 0, tjz = 0;
+    if constexpr (kTangential) {
+      R c_t = c_t_law;
+      if constexpr (settling) c_t = zeta2 * std::sqrt(k_t * m_eff);
+      const R ai = ri - R(0.5) * ov, aj = rj - R(0.5) * ov;
+      R wjx, wjy, wjz, x0, x1, x2;
+      if constexpr (kFloat) {
+        wjx = in.wjx[k], wjy = in.wjy[k], wjz = in.wjz[k];
+        x0 = in.h0[k], x1 = in.h1[k], x2 = in.h2[k];
+      } else {
+        wjx = in.wx[j], wjy = in.wy[j], wjz = in.wz[j];
+        const uint32_t p = in.cp[k];
+        x0 = in.hist[3 * p], x1 = in.hist[3 * p + 1], x2 = in.hist[3 * p + 2];
+      }
+      const R sx = ai * in.wix[k] + aj * wjx, sy = ai * in.wiy[k] + aj * wjy,
+              sz = ai * in.wiz[k] + aj * wjz;
+      const R vt0 = vrx - v_n * n0 - (sy * n2 - sz * n1);
+      const R vt1 = vry - v_n * n1 - (sz * n0 - sx * n2);
+      const R vt2 = vrz - v_n * n2 - (sx * n1 - sy * n0);
+      const TangentialSpring<R> t = tangential_spring<R>(x0, x1, x2, n0, n1, n2, vt0, vt1, vt2,
+                                                         k_t, c_t, inv_kt, mu, fn, dt, damping,
+                                                         energy);
+      out.friction[k] = t.friction;
+      out.h0[k] = t.p0, out.h1[k] = t.p1, out.h2[k] = t.p2;
+      const R g0 = t.g0, g1 = t.g1, g2 = t.g2;
+      f0 += g0, f1 += g1, f2 += g2;
+      const R c0 = n1 * g2 - n2 * g1, c1 = n2 * g0 - n0 * g2, c2 = n0 * g1 - n1 * g0;
+      tix = -ai * c0, tiy = -ai * c1, tiz = -ai * c2;
+      tjx = -aj * c0, tjy = -aj * c1, tjz = -aj * c2;
+    }
+    out.fn[k] = fn;  // |force| <= (1 + mu) fn, |torque| <= r mu fn: the caller's range guard
+    if constexpr (kFloat) {
+      out.f0[k] = f0, out.f1[k] = f1, out.f2[k] = f2;
+      out.ti0[k] = tix, out.ti1[k] = tiy, out.ti2[k] = tiz;
+      out.tj0[k] = tjx, out.tj1[k] = tjy, out.tj2[k] = tjz;
+    } else {
+      const double q0 = f0 * scale_f, q1 = f1 * scale_f, q2 = f2 * scale_f;
+      const double q3 = tix * scale_t, q4 = tiy * scale_t, q5 = tiz * scale_t;
+      const double q6 = tjx * scale_t, q7 = tjy * scale_t, q8 = tjz * scale_t;
+      out.f0[k] = to_units(q0), out.f1[k] = to_units(q1), out.f2[k] = to_units(q2);
+      out.ti0[k] = to_units(q3), out.ti1[k] = to_units(q4), out.ti2[k] = to_units(q5);
+      out.tj0[k] = to_units(q6), out.tj1[k] = to_units(q7), out.tj2[k] = to_units(q8);
+    }
+    out.energy[k] = energy;
+    out.damping[k] = damping;
+  }
+}
+
 template <bool kTangential, bool kSettle>
 void linear_pair_batch(uint32_t count, const PairBatchIn& in, const PairBatchOut& out, double k_n,
                        double c_n_law, double k_t, double c_t_law, double mu, double dt,
                        double settle_zeta, double scale_f, double scale_t) {
-  constexpr bool settling = kSettle;
-  const double zeta2 = 2.0 * (settling ? settle_zeta : 0.0);
-  const double inv_kt = kTangential ? 1.0 / k_t : 0.0;
-#pragma GCC ivdep
-  for (uint32_t k = 0; k < count; ++k) {
-    const uint32_t i = in.ci[k], j = in.cj[k];
-    const double dx = in.dx[k], dy = in.dy[k], dz = in.dz[k];
-    const double ri = in.ri[k], rj = in.rj[k];
-    const double d2 = dx * dx + dy * dy + dz * dz;
-    const double d = std::sqrt(d2);
-    const bool apart = d > 0.0;
-    const double inv_d = 1.0 / (apart ? d : 1.0);
-    const double n0 = apart ? dx * inv_d : 0.0, n1 = apart ? dy * inv_d : 0.0,
-                 n2 = apart ? dz * inv_d : 1.0;
-    const double ov = ri + rj - d;
-    const double vrx = in.vix[k] - in.vx[j], vry = in.viy[k] - in.vy[j], vrz = in.viz[k] - in.vz[j];
-    const double v_n = vrx * n0 + vry * n1 + vrz * n2;
-    double m_eff = 0.0, c_n = c_n_law;
-    if constexpr (settling) {
-      // the masses as DemSystem computes them (sphere_mass)
-      const double mi = in.density[in.material[i]] * 4.0 / 3.0 * kPi * ri * ri * ri;
-      const double mj = in.density[in.material[j]] * 4.0 / 3.0 * kPi * rj * rj * rj;
-      m_eff = mi * mj / (mi + mj);
-      c_n = zeta2 * std::sqrt(k_n * m_eff);
-    }
-    double fn = k_n * ov - c_n * v_n;
-    fn = fn > 0.0 ? fn : 0.0;
-    double damping = (k_n * ov - fn) * v_n * dt;
-    double energy = 0.5 * k_n * ov * ov;
-    out.frac[k] = ov / (ri < rj ? ri : rj);  // a division, not two more gathers
-    out.overlap[k] = ov;
-    double f0 = fn * n0, f1 = fn * n1, f2 = fn * n2;
-    double tix = 0, tiy = 0, tiz = 0, tjx = 0, tjy = 0, tjz = 0;
+  linear_pair_kernel<double, kTangential, kSettle>(count, in, out, k_n, c_n_law, k_t, c_t_law, mu,
+                                                   dt, settle_zeta, scale_f, scale_t);
+}
+
+template <bool kTangential>
+void linear_pair_batch_f32(uint32_t count, const PairBatchInF& in, const PairBatchOutF& out,
+                           double k_n, double c_n, double k_t, double c_t, double mu, double dt) {
+  linear_pair_kernel<float, kTangential, false>(count, in, out, k_n, c_n, k_t, c_t, mu, dt, -1.0,
+                                                1.0, 1.0);
+}
+
+// For the float32 kernel, of contacts [k0, k1): the second particle's velocity and spin
+// (j = cj[k]) and, with kTangential, the pair's history (3 at 3 cp[k]), rounded to float. Read
+// for the touching pairs only (in the compaction they would be read for every listed pair).
+template <bool kTangential>
+void gather_partner_f32(uint32_t k0, uint32_t k1, const uint32_t* __restrict cj,
+                        const uint32_t* __restrict cp, const double* __restrict vx,
+                        const double* __restrict vy, const double* __restrict vz,
+                        const double* __restrict wx, const double* __restrict wy,
+                        const double* __restrict wz, const double* __restrict hist,
+                        const PairBatchInF& out) {
+  float* __restrict ovx = const_cast<float*>(out.vjx);
+  float* __restrict ovy = const_cast<float*>(out.vjy);
+  float* __restrict ovz = const_cast<float*>(out.vjz);
+  float* __restrict owx = const_cast<float*>(out.wjx);
+  float* __restrict owy = const_cast<float*>(out.wjy);
+  float* __restrict owz = const_cast<float*>(out.wjz);
+  float* __restrict oh0 = const_cast<float*>(out.h0);
+  float* __restrict oh1 = const_cast<float*>(out.h1);
+  float* __restrict oh2 = const_cast<float*>(out.h2);
+  for (uint32_t k = k0; k < k1; ++k) {
+    const uint32_t j = cj[k];
+    ovx[k] = float(vx[j]), ovy[k] = float(vy[j]), ovz[k] = float(vz[j]);
+    owx[k] = float(wx[j]), owy[k] = float(wy[j]), owz[k] = float(wz[j]);
     if constexpr (kTangential) {
-      double c_t = c_t_law;
-      if constexpr (settling) c_t = zeta2 * std::sqrt(k_t * m_eff);
-      const double ai = ri - 0.5 * ov, aj = rj - 0.5 * ov;
-      const double sx = ai * in.wix[k] + aj * in.wx[j], sy = ai * in.wiy[k] + aj * in.wy[j],
-                   sz = ai * in.wiz[k] + aj * in.wz[j];
-      const double vt0 = vrx - v_n * n0 - (sy * n2 - sz * n1);
-      const double vt1 = vry - v_n * n1 - (sz * n0 - sx * n2);
-      const double vt2 = vrz - v_n * n2 - (sx * n1 - sy * n0);
-      const uint32_t p = in.cp[k];
-      const TangentialSpring t = tangential_spring(in.hist[3 * p], in.hist[3 * p + 1], in.hist[3 * p + 2],
-                                                   n0, n1, n2, vt0, vt1, vt2, k_t, c_t, inv_kt, mu, fn,
-                                                   dt, damping, energy);
-      out.friction[k] = t.friction;
-      out.h0[k] = t.p0, out.h1[k] = t.p1, out.h2[k] = t.p2;
-      const double g0 = t.g0, g1 = t.g1, g2 = t.g2;
-      f0 += g0, f1 += g1, f2 += g2;
-      const double c0 = n1 * g2 - n2 * g1, c1 = n2 * g0 - n0 * g2, c2 = n0 * g1 - n1 * g0;
-      tix = -ai * c0, tiy = -ai * c1, tiz = -ai * c2;
-      tjx = -aj * c0, tjy = -aj * c1, tjz = -aj * c2;
+      const double* h = &hist[3 * size_t(cp[k])];
+      oh0[k] = float(h[0]), oh1[k] = float(h[1]), oh2[k] = float(h[2]);
     }
-    const double q0 = f0 * scale_f, q1 = f1 * scale_f, q2 = f2 * scale_f;
-    const double q3 = tix * scale_t, q4 = tiy * scale_t, q5 = tiz * scale_t;
-    const double q6 = tjx * scale_t, q7 = tjy * scale_t, q8 = tjz * scale_t;
-    out.fn[k] = fn;  // |force| <= (1 + mu) fn, |torque| <= r mu fn: the caller's range guard
-    out.f0[k] = to_units(q0), out.f1[k] = to_units(q1), out.f2[k] = to_units(q2);
-    out.ti0[k] = to_units(q3), out.ti1[k] = to_units(q4), out.ti2[k] = to_units(q5);
-    out.tj0[k] = to_units(q6), out.tj1[k] = to_units(q7), out.tj2[k] = to_units(q8);
-    out.energy[k] = energy;
-    out.damping[k] = damping;
   }
 }
 
@@ -409,9 +544,9 @@ void linear_wall_batch(uint32_t count, const WallBatchIn& in, const WallBatchOut
       const double vt1 = vy - v_n * n1 - a * (wz * n0 - wx * n2);
       const double vt2 = vz - v_n * n2 - a * (wx * n1 - wy * n0);
       const uint32_t q = in.ck[k];
-      const TangentialSpring t = tangential_spring(in.hist[3 * q], in.hist[3 * q + 1], in.hist[3 * q + 2],
-                                                   n0, n1, n2, vt0, vt1, vt2, k_t, c_t, inv_kt, mu, fn,
-                                                   dt, damping, energy);
+      const TangentialSpring<double> t = tangential_spring<double>(
+          in.hist[3 * q], in.hist[3 * q + 1], in.hist[3 * q + 2], n0, n1, n2, vt0, vt1, vt2, k_t,
+          c_t, inv_kt, mu, fn, dt, damping, energy);
       out.friction[k] = t.friction;
       out.h0[k] = t.p0, out.h1[k] = t.p1, out.h2[k] = t.p2;
       const double g0 = t.g0, g1 = t.g1, g2 = t.g2;
@@ -456,24 +591,36 @@ inline void add_contact_units(int64_t* __restrict force_q, uint32_t i, uint32_t 
 // when j is at or beyond `split` (another chunk's) its part goes to `far` instead. With
 // friction, stores the new tangential history (3 at 3 p). Out of line: alone, its array
 // pointers stay in registers.
-template <bool kTangential>
+// Out: PairBatchOut (the double kernel's: units), or PairBatchOutF (the float32 kernel's: N and
+// N m, to units here as the double kernel does, to_units of the value times scale_f or
+// scale_t; the history rounded to double).
+template <bool kTangential, class Out = PairBatchOut>
 [[gnu::noinline]] void add_pair_results(uint32_t count, const uint32_t* __restrict ci,
                                         const uint32_t* __restrict cj, const uint32_t* __restrict cp,
-                                        const PairBatchOut& bo, int64_t* __restrict force_q,
+                                        const Out& bo, int64_t* __restrict force_q,
                                         uint32_t split, std::vector<CrossReaction>& far,
-                                        double* __restrict pair_hist) {
-  const int64_t* __restrict f0 = bo.f0;
-  const int64_t* __restrict f1 = bo.f1;
-  const int64_t* __restrict f2 = bo.f2;
-  const int64_t* __restrict ti0 = bo.ti0;
-  const int64_t* __restrict ti1 = bo.ti1;
-  const int64_t* __restrict ti2 = bo.ti2;
-  const int64_t* __restrict tj0 = bo.tj0;
-  const int64_t* __restrict tj1 = bo.tj1;
-  const int64_t* __restrict tj2 = bo.tj2;
-  const double* __restrict h0 = bo.h0;
-  const double* __restrict h1 = bo.h1;
-  const double* __restrict h2 = bo.h2;
+                                        double* __restrict pair_hist, double scale_f = 1.0,
+                                        double scale_t = 1.0) {
+  using V = std::remove_cvref_t<decltype(*bo.f0)>;  // int64_t (units) or float
+  using H = std::remove_cvref_t<decltype(*bo.h0)>;
+  constexpr bool kUnits = std::is_same_v<V, int64_t>;
+  const V* __restrict f0 = bo.f0;
+  const V* __restrict f1 = bo.f1;
+  const V* __restrict f2 = bo.f2;
+  const V* __restrict ti0 = bo.ti0;
+  const V* __restrict ti1 = bo.ti1;
+  const V* __restrict ti2 = bo.ti2;
+  const V* __restrict tj0 = bo.tj0;
+  const V* __restrict tj1 = bo.tj1;
+  const V* __restrict tj2 = bo.tj2;
+  const H* __restrict h0 = bo.h0;
+  const H* __restrict h1 = bo.h1;
+  const H* __restrict h2 = bo.h2;
+  // a value in units
+  const auto units = [&](const V* a, uint32_t k, double scale) -> int64_t {
+    if constexpr (kUnits) return a[k];
+    else return to_units(double(a[k]) * scale);
+  };
   uint32_t k = 0;
 #ifdef SILODYN_COMPACT_AVX512
   // Eight contacts at a time: their values (f, ti, two of tj: eight arrays) transposed into one
@@ -489,12 +636,22 @@ template <bool kTangential>
     _mm256_storeu_si256(lo, _mm256_add_epi64(_mm256_loadu_si256(lo), _mm512_castsi512_si256(v)));
     _mm_storeu_si128(hi, _mm_add_epi64(_mm_loadu_si128(hi), _mm512_extracti64x2_epi64(v, 2)));
   };
+  // eight values in units: loaded, or (float) widened, scaled and rounded as to_units does
+  const __m512d magic = _mm512_set1_pd(6755399441055744.0);
+  const auto load_units = [&](const V* a, double scale) -> __m512i {
+    if constexpr (kUnits) {
+      return _mm512_loadu_si512(a);
+    } else {
+      const __m512d x = _mm512_mul_pd(_mm512_cvtps_pd(_mm256_loadu_ps(a)), _mm512_set1_pd(scale));
+      return _mm512_sub_epi64(_mm512_castpd_si512(_mm512_add_pd(x, magic)), _mm512_castpd_si512(magic));
+    }
+  };
   for (; k + 8 <= count; k += 8) {
-    const __m512i a0 = _mm512_loadu_si512(f0 + k), a1 = _mm512_loadu_si512(f1 + k);
-    const __m512i a2 = _mm512_loadu_si512(f2 + k), a3 = _mm512_loadu_si512(ti0 + k);
-    const __m512i a4 = _mm512_loadu_si512(ti1 + k), a5 = _mm512_loadu_si512(ti2 + k);
-    const __m512i a6 = _mm512_loadu_si512(tj0 + k), a7 = _mm512_loadu_si512(tj1 + k);
-    const __m512i last = _mm512_loadu_si512(tj2 + k);
+    const __m512i a0 = load_units(f0 + k, scale_f), a1 = load_units(f1 + k, scale_f);
+    const __m512i a2 = load_units(f2 + k, scale_f), a3 = load_units(ti0 + k, scale_t);
+    const __m512i a4 = load_units(ti1 + k, scale_t), a5 = load_units(ti2 + k, scale_t);
+    const __m512i a6 = load_units(tj0 + k, scale_t), a7 = load_units(tj1 + k, scale_t);
+    const __m512i last = load_units(tj2 + k, scale_t);
     // 8 x 8 transpose: row[c] = (f0 f1 f2 ti0 ti1 ti2 tj0 tj1) of contact k + c
     const __m512i t0 = _mm512_unpacklo_epi64(a0, a1), t1 = _mm512_unpackhi_epi64(a0, a1);
     const __m512i t2 = _mm512_unpacklo_epi64(a2, a3), t3 = _mm512_unpackhi_epi64(a2, a3);
@@ -532,7 +689,9 @@ template <bool kTangential>
   }
 #endif
   for (; k < count; ++k) {
-    const int64_t q[9] = {f0[k], f1[k], f2[k], ti0[k], ti1[k], ti2[k], tj0[k], tj1[k], tj2[k]};
+    const int64_t q[9] = {units(f0, k, scale_f),  units(f1, k, scale_f),  units(f2, k, scale_f),
+                          units(ti0, k, scale_t), units(ti1, k, scale_t), units(ti2, k, scale_t),
+                          units(tj0, k, scale_t), units(tj1, k, scale_t), units(tj2, k, scale_t)};
     add_contact_units(force_q, ci[k], cj[k], q, split, far);
     if constexpr (kTangential) {
       double* h = &pair_hist[3 * size_t(cp[k])];
@@ -547,19 +706,23 @@ template <bool kTangential>
 // all of them (a block's contacts are handled in sub-batches).
 class LaneSum {
  public:
-  void add(const double* __restrict v, uint32_t n) {
+  // T: double, or float (the float32 kernel's values, each rounded to double first)
+  template <typename T>
+  void add(const T* __restrict v, uint32_t n) {
     uint32_t k = 0;
-    for (; k < n && next_ != 0; ++k) lane_[next_] += v[k], next_ = (next_ + 1) % 8;
+    for (; k < n && next_ != 0; ++k) lane_[next_] += double(v[k]), next_ = (next_ + 1) % 8;
     if (k + 8 <= n) {
       // the lanes in one vector (GCC's vector extension: eight lane-wise adds, the same bits as
       // eight scalar ones), so that they stay in a register through the loop
       typedef double Lanes __attribute__((vector_size(64)));
-      Lanes acc, x;
+      typedef T In __attribute__((vector_size(8 * sizeof(T))));
+      Lanes acc;
+      In x;
       std::memcpy(&acc, lane_, sizeof acc);
-      for (; k + 8 <= n; k += 8) std::memcpy(&x, v + k, sizeof x), acc += x;
+      for (; k + 8 <= n; k += 8) std::memcpy(&x, v + k, sizeof x), acc += __builtin_convertvector(x, Lanes);
       std::memcpy(lane_, &acc, sizeof acc);
     }
-    for (; k < n; ++k) lane_[next_++] += v[k];
+    for (; k < n; ++k) lane_[next_++] += double(v[k]);
   }
   double total() const {
     double s = 0.0;
@@ -572,16 +735,19 @@ class LaneSum {
   uint32_t next_ = 0;  // the lane of the next value
 };
 
-// Largest of v[0..n) and 0, in 8 lanes as LaneSum.
-inline double lane_max(const double* __restrict v, uint32_t n) {
-  double lane[8] = {0, 0, 0, 0, 0, 0, 0, 0};
+// Largest of v[0..n) and 0 (T: double or float), in a vector's lanes (64 bytes: 8 doubles or
+// 16 floats; the largest value does not depend on the order it is looked for in).
+template <typename T>
+inline double lane_max(const T* __restrict v, uint32_t n) {
+  constexpr uint32_t L = 64 / sizeof(T);
+  T lane[L] = {};
   uint32_t k = 0;
-  for (; k + 8 <= n; k += 8)
-    for (int l = 0; l < 8; ++l) lane[l] = v[k + l] > lane[l] ? v[k + l] : lane[l];
-  for (int l = 0; k < n; ++k, ++l) lane[l] = v[k] > lane[l] ? v[k] : lane[l];
-  double m = 0.0;
-  for (double x : lane) m = x > m ? x : m;
-  return m;
+  for (; k + L <= n; k += L)
+    for (uint32_t l = 0; l < L; ++l) lane[l] = v[k + l] > lane[l] ? v[k + l] : lane[l];
+  for (uint32_t l = 0; k < n; ++k, ++l) lane[l] = v[k] > lane[l] ? v[k] : lane[l];
+  T m = 0;
+  for (T x : lane) m = x > m ? x : m;
+  return double(m);
 }
 
 }  // namespace silodyn::dem::detail

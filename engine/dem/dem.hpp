@@ -66,9 +66,17 @@ struct Guards {
   int energy_check_interval = 50;      // steps
 };
 
+// The arithmetic of the pair contacts of the linear law (the batched kernel; engine/dem/README.md,
+// "Contact precision"). Float32: the contact's geometry (x_i - x_j taken in double), velocities,
+// history and law in single precision, its force and torque then rounded to the fixed-point
+// sums as in double; positions, velocities, the integration, the walls, the sums and the
+// settling stay double. Not for the Hertz law or rolling resistance (their kernel is double).
+enum class ContactPrecision { Double, Float32 };
+
 struct DemSettings {
   double dt = 1e-4;             // s
   double skin_fraction = 0.25;  // Verlet skin as a fraction of the largest radius
+  ContactPrecision contact_precision = ContactPrecision::Double;
   // Listed pairs per batch of the linear contact kernel (a block's pairs go through it in
   // batches of at most this many): bounds each thread's kernel scratch (about 250 bytes per
   // pair). Results do not depend on it, only memory and speed do.

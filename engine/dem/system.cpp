@@ -257,28 +257,41 @@ struct BatchScratch {
   Lane<double> g[11];  // of each contact: x_i - x_j, r_i, r_j, v_i, w_i
   Lane<double> f[9];
   Lane<int64_t> r[9];  // each contact's force and torques in fixed-point units
+  // The float32 kernel's (ContactPrecision::Float32; empty otherwise): its inputs (g's values
+  // and then v_j, w_j and the history) and its results (PairBatchOutF's order).
+  Lane<float> gf[20];
+  Lane<float> rf[18];
   size_t bytes = 0;    // of the arena
   // Room for n contacts (and 1/8 more, so that a block a little larger than the last does
-  // not grow them again). The arrays lie in one page-aligned arena, each an odd number of
-  // cache lines after the last, so no two of the 33 start at the same offset in a page (a
+  // not grow them again), with the float32 kernel's arrays too when `with_float` (or when
+  // they were there before). The arrays lie in one page-aligned arena, each an odd number of
+  // cache lines after the last, so no two start at the same offset in a page (a
   // load and an earlier store whose addresses differ by a multiple of 4 KiB wait for each
   // other: with one allocation per array, where they fell was up to the allocator).
-  void reserve(size_t n) {
-    if (ci.n >= n) return;
+  void reserve(size_t n, bool with_float = false) {
+    with_float = with_float || gf[0].n > 0;
+    if (ci.n >= n && (!with_float || gf[0].n >= n)) return;
+    n = std::max(n, ci.n);
     n += n / 8;
-    size_t stride = (n * 8 + 63) / 64 * 64;
-    if ((stride / 64) % 2 == 0) stride += 64;
-    bytes = 33 * stride;
-    arena.reset(static_cast<std::byte*>(::operator new(bytes, std::align_val_t(4096))));
-    size_t k = 0;
-    const auto place = [&](auto& lane) {
-      lane.p = reinterpret_cast<decltype(lane.p)>(arena.get() + stride * k++);
-      lane.n = n;
+    const auto odd_lines = [](size_t b) {
+      size_t stride = (b + 63) / 64 * 64;
+      return (stride / 64) % 2 == 0 ? stride + 64 : stride;
     };
-    place(ci), place(cj), place(cp), place(sep);
-    for (auto& v : g) place(v);
-    for (auto& v : f) place(v);
-    for (auto& v : r) place(v);
+    const size_t stride = odd_lines(n * 8), stride_f = with_float ? odd_lines(n * 4) : 0;
+    bytes = 33 * stride + 38 * stride_f;
+    arena.reset(static_cast<std::byte*>(::operator new(bytes, std::align_val_t(4096))));
+    std::byte* at = arena.get();
+    const auto place = [&](auto& lane, size_t step) {
+      lane.p = reinterpret_cast<decltype(lane.p)>(at);
+      lane.n = step > 0 ? n : 0;
+      at += step;
+    };
+    place(ci, stride), place(cj, stride), place(cp, stride), place(sep, stride);
+    for (auto& v : g) place(v, stride);
+    for (auto& v : f) place(v, stride);
+    for (auto& v : r) place(v, stride);
+    for (auto& v : gf) place(v, stride_f);
+    for (auto& v : rf) place(v, stride_f);
   }
 
  private:
@@ -1084,7 +1097,6 @@ struct DemSystem::Impl {
     constexpr bool kBatch = kModel == NormalModel::Linear && !kRolling;
     uint32_t n_batch = 0;
     BatchScratch& sc = batch.local();
-    detail::PairBatchOut bo{};
     if constexpr (kBatch) {
       // The block's listed pairs in sub-batches of at most kernel_batch_pairs (the scratch then has a
       // fixed size, whatever the block's pair count), with the bits of one batch: the kernel
@@ -1096,7 +1108,10 @@ struct DemSystem::Impl {
       double max_fn = 0.0;
       const uint32_t pb = pair_begin[begin], pe = pair_begin[end];
       const uint32_t sub = settings.kernel_batch_pairs;
-      sc.reserve(std::min(pe - pb, sub) + 7 + 8);  // the carried rest; compact_touching's slack
+      // the float32 kernel in the maneuver (settling keeps the double one: its c_n, c_t come
+      // from the masses)
+      const bool f32 = settings.contact_precision == ContactPrecision::Float32 && lp.settle_zeta < 0.0;
+      sc.reserve(std::min(pe - pb, sub) + 7 + 8, f32);  // the carried rest; compact_touching's slack
       uint32_t carry = 0;
       uint32_t* const cidx[3] = {sc.ci.data(), sc.cj.data(), sc.cp.data()};
       for (uint32_t p0 = pb; p0 < pe; p0 += sub) {
@@ -1105,63 +1120,98 @@ struct DemSystem::Impl {
         // their history. One flat loop over the pairs: no per-particle loop exit to mispredict.
         uint32_t n_sep = 0;
         const uint32_t c = carry;
-        const uint32_t have = c + detail::compact_touching(
-            p0, p1, begin, this->pair_owner.data(), pair_j, px, py, pz, rad, vx, vy, vz, wx, wy,
-            wz, pair_touch, cidx[0] + c, cidx[1] + c, cidx[2] + c, sc.g[0].data() + c,
-            sc.g[1].data() + c, sc.g[2].data() + c, sc.g[3].data() + c, sc.g[4].data() + c,
-            sc.g[5].data() + c, sc.g[6].data() + c, sc.g[7].data() + c, sc.g[8].data() + c,
-            sc.g[9].data() + c, sc.g[10].data() + c, sc.sep.data(), n_sep);
+        uint32_t have = c;
+        if (f32) {
+          const auto at = [&](int q) { return sc.gf[q].data() + c; };
+          have += detail::compact_touching<float>(
+              p0, p1, begin, this->pair_owner.data(), pair_j, px, py, pz, rad, vx, vy, vz, wx, wy,
+              wz, pair_touch, cidx[0] + c, cidx[1] + c, cidx[2] + c, at(0), at(1), at(2), at(3),
+              at(4), at(5), at(6), at(7), at(8), at(9), at(10), sc.sep.data(), n_sep);
+        } else {
+          have += detail::compact_touching(
+              p0, p1, begin, this->pair_owner.data(), pair_j, px, py, pz, rad, vx, vy, vz, wx, wy,
+              wz, pair_touch, cidx[0] + c, cidx[1] + c, cidx[2] + c, sc.g[0].data() + c,
+              sc.g[1].data() + c, sc.g[2].data() + c, sc.g[3].data() + c, sc.g[4].data() + c,
+              sc.g[5].data() + c, sc.g[6].data() + c, sc.g[7].data() + c, sc.g[8].data() + c,
+              sc.g[9].data() + c, sc.g[10].data() + c, sc.sep.data(), n_sep);
+        }
         if constexpr (kTangential)
           for (uint32_t q = 0; q < n_sep; ++q) {
             double* h = &pair_hist[3 * size_t(sc.sep[q])];
             h[0] = h[1] = h[2] = 0.0;
           }
         const uint32_t nb = p1 == pe ? have : have / 8 * 8;
-        // 2. all of them at once, branch-free (vectorised)
-        const detail::PairBatchIn bi{sc.ci.data(),   sc.cj.data(),    sc.cp.data(),   sc.g[0].data(),
-                                     sc.g[1].data(),  sc.g[2].data(),  sc.g[3].data(), sc.g[4].data(),
-                                     sc.g[5].data(),  sc.g[6].data(),  sc.g[7].data(), sc.g[8].data(),
-                                     sc.g[9].data(),  sc.g[10].data(), vx,             vy,
-                                     vz,              wx,              wy,             wz,
-                                     material,        density,         pair_hist};
-        bo = {sc.r[0].data(), sc.r[1].data(), sc.r[2].data(), sc.r[3].data(), sc.r[4].data(),
-              sc.r[5].data(), sc.r[6].data(), sc.r[7].data(), sc.r[8].data(), sc.f[0].data(),
-              sc.f[1].data(), sc.f[2].data(), sc.f[3].data(), sc.f[4].data(), sc.f[5].data(),
-              sc.f[6].data(), sc.f[7].data(), sc.f[8].data()};
-        if (lp.settle_zeta >= 0.0)
-          detail::linear_pair_batch<kTangential, true>(nb, bi, bo, lp.k_n, lp.c_n, lp.k_t, lp.c_t,
-                                                       lp.mu, lp.dt, lp.settle_zeta, sf, st);
-        else
-          detail::linear_pair_batch<kTangential, false>(nb, bi, bo, lp.k_n, lp.c_n, lp.k_t, lp.c_t,
-                                                        lp.mu, lp.dt, lp.settle_zeta, sf, st);
-        // 3. each contact's force to its two particles' sums (one flat loop), the history stored
-        detail::add_pair_results<kTangential>(nb, sc.ci.data(), sc.cj.data(), sc.cp.data(), bo,
-                                              force_q, split, far, pair_hist);
+        // 3. each contact's force to its two particles' sums (one flat loop), the history stored;
         // 4. the energy terms and largest overlaps: loops without a carried dependency through
-        // memory (lanes of fixed partial sums, added in lane order at the end)
-        elastic.add(bo.energy, nb);
-        damping.add(bo.damping, nb);
-        if constexpr (kTangential) friction.add(bo.friction, nb);
-        s.max_ov = std::max(s.max_ov, detail::lane_max(bo.overlap, nb));
-        max_fn = std::max(max_fn, detail::lane_max(bo.fn, nb));
-        // the first contact of the block with the largest overlap fraction: looked up only when
-        // the guard will name it
-        const double frac = detail::lane_max(bo.frac, nb);
-        if (frac > s.max_ov_frac) {
-          s.max_ov_frac = frac;
-          if (frac > settings.guards.max_overlap_fraction)
-            for (uint32_t k = 0; k < nb; ++k)
-              if (bo.frac[k] == frac) {
-                s.max_ov_id = id[sc.ci[k]];
-                break;
-              }
+        // memory (lanes of fixed partial sums, added in lane order at the end). `out`: the
+        // kernel's results, PairBatchOut or (float32) PairBatchOutF.
+        const auto take_results = [&](const auto& out) {
+          detail::add_pair_results<kTangential>(nb, sc.ci.data(), sc.cj.data(), sc.cp.data(), out,
+                                                force_q, split, far, pair_hist, sf, st);
+          elastic.add(out.energy, nb);
+          damping.add(out.damping, nb);
+          if constexpr (kTangential) friction.add(out.friction, nb);
+          s.max_ov = std::max(s.max_ov, detail::lane_max(out.overlap, nb));
+          max_fn = std::max(max_fn, detail::lane_max(out.fn, nb));
+          // the first contact of the block with the largest overlap fraction: looked up only
+          // when the guard will name it
+          const double frac = detail::lane_max(out.frac, nb);
+          if (frac > s.max_ov_frac) {
+            s.max_ov_frac = frac;
+            if (frac > settings.guards.max_overlap_fraction)
+              for (uint32_t k = 0; k < nb; ++k)
+                if (double(out.frac[k]) == frac) {
+                  s.max_ov_id = id[sc.ci[k]];
+                  break;
+                }
+          }
+        };
+        // 2. all of them at once, branch-free (vectorised)
+        if (f32) {
+          const auto g = [&](int q) { return sc.gf[q].data(); };
+          const detail::PairBatchInF bf{g(0),  g(1),  g(2),  g(3),  g(4),  g(5),  g(6),
+                                        g(7),  g(8),  g(9),  g(10), g(11), g(12), g(13),
+                                        g(14), g(15), g(16), g(17), g(18), g(19)};
+          // the second particles' velocities and spins and the histories, of the contacts new
+          // in this sub-batch (the carried ones have theirs)
+          detail::gather_partner_f32<kTangential>(c, have, sc.cj.data(), sc.cp.data(), vx, vy, vz,
+                                                  wx, wy, wz, pair_hist, bf);
+          const auto r = [&](int q) { return sc.rf[q].data(); };
+          const detail::PairBatchOutF of{r(0),  r(1),  r(2),  r(3),  r(4),  r(5),
+                                         r(6),  r(7),  r(8),  r(9),  r(10), r(11),
+                                         r(12), r(13), r(14), r(15), r(16), r(17)};
+          detail::linear_pair_batch_f32<kTangential>(nb, bf, of, lp.k_n, lp.c_n, lp.k_t, lp.c_t,
+                                                     lp.mu, lp.dt);
+          take_results(of);
+        } else {
+          const detail::PairBatchIn bi{sc.ci.data(),   sc.cj.data(),    sc.cp.data(),   sc.g[0].data(),
+                                       sc.g[1].data(),  sc.g[2].data(),  sc.g[3].data(), sc.g[4].data(),
+                                       sc.g[5].data(),  sc.g[6].data(),  sc.g[7].data(), sc.g[8].data(),
+                                       sc.g[9].data(),  sc.g[10].data(), vx,             vy,
+                                       vz,              wx,              wy,             wz,
+                                       material,        density,         pair_hist};
+          const detail::PairBatchOut bo{sc.r[0].data(), sc.r[1].data(), sc.r[2].data(), sc.r[3].data(),
+                                        sc.r[4].data(), sc.r[5].data(), sc.r[6].data(), sc.r[7].data(),
+                                        sc.r[8].data(), sc.f[0].data(), sc.f[1].data(), sc.f[2].data(),
+                                        sc.f[3].data(), sc.f[4].data(), sc.f[5].data(), sc.f[6].data(),
+                                        sc.f[7].data(), sc.f[8].data()};
+          if (lp.settle_zeta >= 0.0)
+            detail::linear_pair_batch<kTangential, true>(nb, bi, bo, lp.k_n, lp.c_n, lp.k_t, lp.c_t,
+                                                         lp.mu, lp.dt, lp.settle_zeta, sf, st);
+          else
+            detail::linear_pair_batch<kTangential, false>(nb, bi, bo, lp.k_n, lp.c_n, lp.k_t,
+                                                          lp.c_t, lp.mu, lp.dt, lp.settle_zeta, sf, st);
+          take_results(bo);
         }
         n_batch += nb;
         // 5. the rest (fewer than eight) to the front for the next sub-batch
         carry = have - nb;
         if (carry > 0 && nb > 0) {
           for (uint32_t* a : cidx) std::copy(a + nb, a + have, a);
-          for (auto& g : sc.g) std::copy(g.data() + nb, g.data() + have, g.data());
+          if (f32)
+            for (auto& g : sc.gf) std::copy(g.data() + nb, g.data() + have, g.data());
+          else
+            for (auto& g : sc.g) std::copy(g.data() + nb, g.data() + have, g.data());
         }
       }
       s.elastic += elastic.total();
@@ -1778,6 +1828,13 @@ DemSystem::DemSystem(const Tank& tank, const ContactLaw& law, const DemSettings&
     throw Error("dem.skin_fraction", "found " + fmt(settings.skin_fraction), ">= 0");
   if (settings.kernel_batch_pairs == 0)
     throw Error("dem.kernel_batch_pairs", "found 0", "at least 1 listed pair per kernel batch");
+  if (settings.contact_precision == ContactPrecision::Float32 &&
+      (law.model != NormalModel::Linear || law.rolling()))
+    throw Error("dem.contact_precision",
+                std::string("found float32 with ") +
+                    (law.model != NormalModel::Linear ? "the Hertz law" : "rolling resistance"),
+                "double, or float32 with the linear law and no rolling resistance (their kernel "
+                "is double only)");
   if (law.model == NormalModel::Linear) {
     if (!positive(law.k_n)) throw Error("contact.k_n", "found " + fmt(law.k_n) + " N/m", "> 0");
     if (!nonneg(law.c_n)) throw Error("contact.c_n", "found " + fmt(law.c_n) + " N s/m", ">= 0");

@@ -259,7 +259,9 @@ void read_maneuver(const json& m, const std::string& ptr, ManeuverSpec& k, JsonR
 }
 
 void read_solver(const json& s, const std::string& ptr, SolverSpec& k, JsonReader& r) {
-  if (!r.object(s, ptr, {"dem_dt_s", "truck_dt_s", "macro_steps", "coupling", "skin_fraction", "settle"})) return;
+  if (!r.object(s, ptr, {"dem_dt_s", "truck_dt_s", "macro_steps", "coupling", "skin_fraction",
+                         "contact_precision", "settle"}))
+    return;
   if (r.has(s, "dem_dt_s") && s.at("dem_dt_s").is_string()) {
     if (s.at("dem_dt_s") == "auto")
       k.dem_dt_auto = true;
@@ -272,6 +274,9 @@ void read_solver(const json& s, const std::string& ptr, SolverSpec& k, JsonReade
   k.truck_dt_s = r.number(s, ptr, "truck_dt_s", 1e-3, closed(1e-5, 1e-2));
   k.macro_steps = int(r.integer(s, ptr, "macro_steps", 1, 1, 1000));
   k.skin_fraction = r.number(s, ptr, "skin_fraction", 0.25, closed(0.01, 2));
+  k.contact_precision = r.choice(s, ptr, "contact_precision", "double", {"double", "float32"}) == "float32"
+                            ? dem::ContactPrecision::Float32
+                            : dem::ContactPrecision::Double;
   if (r.has(s, "coupling")) {
     const json& c = s.at("coupling");
     const std::string cp = ptr + "/coupling";
@@ -326,6 +331,15 @@ Scene read_scene(const json& j, const std::string& prefix, const ReadContext& ct
   if (j.contains("maneuver")) read_maneuver(j.at("maneuver"), prefix + "/maneuver", s.maneuver, r);
   if (j.contains("solver")) read_solver(j.at("solver"), prefix + "/solver", s.solver, r);
   if (j.contains("outputs")) read_outputs(j.at("outputs"), prefix + "/outputs", s.outputs, r);
+  if (s.solver.contact_precision == dem::ContactPrecision::Float32 &&
+      s.cargo.model == CargoModelKind::Granular &&
+      (s.cargo.material.law.model != dem::NormalModel::Linear || s.cargo.material.law.rolling()))
+    r.problem(prefix + "/solver/contact_precision",
+              std::string("\"float32\" with ") +
+                  (s.cargo.material.law.model != dem::NormalModel::Linear ? "contact_model \"hertz\""
+                                                                          : "rolling_mu > 0"),
+              "\"double\", or \"float32\" with the linear contact model and rolling_mu 0 (the "
+              "Hertz and rolling kernels are double only)");
   if (s.maneuver.kind == ManeuverKind::TankDeceleration && s.cargo.model != CargoModelKind::Granular)
     r.problem(prefix + "/cargo/model", "\"" + std::string(s.cargo.model == CargoModelKind::Rigid ? "rigid" : "none") +
                                            "\" with maneuver \"tank_deceleration\"",
@@ -422,6 +436,8 @@ json scene_to_json(const Scene& s) {
                                {"wrench", cosim::wrench_name(sv.coupling.wrench)},
                                {"inertia_split", sv.coupling.inertia_split}}},
                  {"skin_fraction", sv.skin_fraction},
+                 {"contact_precision",
+                  sv.contact_precision == dem::ContactPrecision::Float32 ? "float32" : "double"},
                  {"settle", {{"drag_rate_1_s", sv.settle.drag_rate},
                              {"min_time_s", sv.settle.min_time_s},
                              {"max_time_s", sv.settle.max_time_s},

@@ -95,6 +95,8 @@ struct SolverSpec {
   int macro_steps = 1;
   cosim::CouplingSettings coupling;  // macro_steps is copied in by the builder
   double skin_fraction = 0.25;
+  // the pair contacts' arithmetic in the maneuver (dem::ContactPrecision; settling is double)
+  dem::ContactPrecision contact_precision = dem::ContactPrecision::Double;
   dem::SettleSpec settle;
 };
 

@@ -297,6 +297,7 @@ Parts build_parts(const scene::Scene& s, const CaseContext& ctx, io::CaseRecord&
   const dem::ContactLaw& law = s.cargo.material.law;
   p.settings.dt = scene::dem_dt(s);
   p.settings.skin_fraction = s.solver.skin_fraction;
+  p.settings.contact_precision = s.solver.contact_precision;
   std::optional<dem::Bed> bed;
   if (s.needs_dem()) {
     p.tank = scene::build_tank(s.tank);
