@@ -846,6 +846,36 @@ TEST(DemCompaction, TouchingPairsIndicesGeometryAndSeparatedMatchAPlainLoop) {
   EXPECT_EQ(n_sep, want_sep);
   EXPECT_GT(touching_any, 20u);  // the scene has both kinds in numbers
   EXPECT_GT(separated_any, 10u);
+  // The float32 kernel's compaction (G = float, with the history): the same pairs, each value
+  // the double one rounded to float, the history's three components of pair cp[k] too.
+  std::vector<double> hist(3 * listed);
+  for (double& h : hist) h = u(rng) - 0.5;
+  std::vector<float> fg[14];
+  for (auto& v : fg) v.assign(listed + 8, 0.0f);
+  std::vector<uint32_t> fci(listed + 8), fcj(listed + 8), fcp(listed + 8), fsep(listed + 8);
+  std::vector<uint8_t> ftouch = touch;
+  uint32_t f_sep = 0;
+  const uint32_t f_count = detail::compact_touching<float, true>(
+      0, listed, base, owner.data(), pair_j.data(), px.data(), py.data(), pz.data(), rad.data(),
+      vel[0].data(), vel[1].data(), vel[2].data(), vel[3].data(), vel[4].data(), vel[5].data(),
+      ftouch.data(), fci.data(), fcj.data(), fcp.data(), fg[0].data(), fg[1].data(), fg[2].data(),
+      fg[3].data(), fg[4].data(), fg[5].data(), fg[6].data(), fg[7].data(), fg[8].data(),
+      fg[9].data(), fg[10].data(), fsep.data(), f_sep,
+      detail::HistoryOut<float>{hist.data(), fg[11].data(), fg[12].data(), fg[13].data()});
+  ASSERT_EQ(f_count, count);
+  EXPECT_EQ(f_sep, n_sep);
+  EXPECT_EQ(ftouch, touch_after);
+  for (uint32_t k = 0; k < count; ++k) {
+    EXPECT_EQ(fci[k], ci[k]);
+    EXPECT_EQ(fcj[k], cj[k]);
+    EXPECT_EQ(fcp[k], cp[k]);
+    const double* want_g[11] = {gdx.data(), gdy.data(), gdz.data(), gri.data(), grj.data(),
+                                gvel[0].data(), gvel[1].data(), gvel[2].data(), gvel[3].data(),
+                                gvel[4].data(), gvel[5].data()};
+    for (int q = 0; q < 11; ++q) EXPECT_EQ(fg[q][k], float(want_g[q][k])) << "contact " << k << ", value " << q;
+    for (int c = 0; c < 3; ++c)
+      EXPECT_EQ(fg[11 + c][k], float(hist[3 * cp[k] + c])) << "contact " << k << ", history " << c;
+  }
 }
 
 // A block's contacts go through the kernel in sub-batches whose counts are multiples of eight
@@ -921,7 +951,7 @@ TEST(DemKernel, ContactResultsDoNotDependOnTheirPlaceInTheVectorLoop) {
 }
 
 // The float32 kernel (ContactPrecision::Float32: linear_pair_batch_f32 on arrays rounded to
-// float, gather_partner_f32 for the second particle's values and the history) against the double
+// float, gather_partner_f32 for the second particle's values) against the double
 // kernel, contact by contact, on the place test's contacts (overlaps up to 5 % of the radii,
 // some at the Coulomb cap). Its largest rounding is that of the overlap, r_i + r_j - d, in
 // float: a few ulp of r_i + r_j, so the bound on each force component is 64 eps_f k_n (r_i +
@@ -976,9 +1006,10 @@ TEST(DemKernel, Float32KernelAgreesWithTheDoubleKernelToSinglePrecision) {
     return detail::PairBatchInF{a(0),  a(1),  a(2),  a(3),  a(4),  a(5),  a(6),  a(7),  a(8),  a(9),
                                 a(10), a(11), a(12), a(13), a(14), a(15), a(16), a(17), a(18), a(19)};
   };
-  detail::gather_partner_f32<true>(0, n, cj.data(), cp.data(), vel[0].data(), vel[1].data(),
-                                   vel[2].data(), vel[3].data(), vel[4].data(), vel[5].data(),
-                                   hist.data(), fin(0));
+  detail::gather_partner_f32(0, n, cj.data(), vel[0].data(), vel[1].data(), vel[2].data(),
+                             vel[3].data(), vel[4].data(), vel[5].data(), fin(0));
+  for (uint32_t k = 0; k < n; ++k)  // (the compaction packs the history: DemCompaction below)
+    for (int c = 0; c < 3; ++c) g[17 + c][k] = float(hist[3 * cp[k] + c]);
   const auto run = [&](std::vector<float>* out, uint32_t k0, uint32_t k1) {
     const auto a = [&](int q) { return out[q].data() + k0; };
     const detail::PairBatchOutF of{a(0),  a(1),  a(2),  a(3),  a(4),  a(5),  a(6),  a(7),  a(8),

@@ -108,9 +108,18 @@ struct PairBatchOut {
 // their history. No branch on the data; kept out of line so that the caller's
 // live values do not crowd its registers. The outputs need room for 8 more entries than
 // there are listed pairs.
-// G: the type of the packed values (double, or float for the float32 kernel,
-// ContactPrecision::Float32: x_i - x_j is taken in double, then rounded).
-template <typename G = double>
+// With kHistory (the float32 kernel's compaction, ContactPrecision::Float32), also the pair's
+// tangential history (3 per pair at 3 p in history.hist) goes to history.h0, h1, h2, so that
+// the kernel reads it in order. G: the type of the packed values (double, or float for that
+// kernel: x_i - x_j is taken in double, then rounded).
+template <typename G>
+struct HistoryOut {
+  const double* hist;
+  G* h0;
+  G* h1;
+  G* h2;
+};
+template <typename G = double, bool kHistory = false>
 [[gnu::noinline]] inline uint32_t compact_touching(
     uint32_t p0, uint32_t p1, uint32_t base, const uint8_t* __restrict owner,
     const uint32_t* __restrict pair_j,
@@ -122,7 +131,11 @@ template <typename G = double>
     G* __restrict gdz, G* __restrict gri, G* __restrict grj,
     G* __restrict gvx, G* __restrict gvy, G* __restrict gvz,
     G* __restrict gwx, G* __restrict gwy, G* __restrict gwz,
-    uint32_t* __restrict separated, uint32_t& n_sep) {
+    uint32_t* __restrict separated, uint32_t& n_sep, const HistoryOut<G>& history = {}) {
+  G* __restrict gh0 = history.h0;
+  G* __restrict gh1 = history.h1;
+  G* __restrict gh2 = history.h2;
+  const double* __restrict hist = history.hist;
   uint32_t n = 0, ns = 0;
   uint32_t p = p0;
 #ifdef SILODYN_COMPACT_AVX512
@@ -190,6 +203,25 @@ template <typename G = double>
     put_compressed(gwx + n, t, oxi);
     put_compressed(gwy + n, t, oyi);
     put_compressed(gwz + n, t, ozi);
+    if constexpr (kHistory) {
+      // the eight pairs' histories are 24 consecutive values (h0 h1 h2 of pair p, of p + 1,
+      // ...): three loads, each component picked out with two permutes
+      const double* h = hist + 3 * size_t(p);
+      const __m512d a = _mm512_loadu_pd(h), b = _mm512_loadu_pd(h + 8), c = _mm512_loadu_pd(h + 16);
+      // (h0: values 0 3 .. 15 from a and b, 18 21 from c; h1, h2 the same one further)
+      const __m512d h0v = _mm512_permutex2var_pd(
+          _mm512_permutex2var_pd(a, _mm512_setr_epi64(0, 3, 6, 9, 12, 15, 0, 0), b),
+          _mm512_setr_epi64(0, 1, 2, 3, 4, 5, 10, 13), c);
+      const __m512d h1v = _mm512_permutex2var_pd(
+          _mm512_permutex2var_pd(a, _mm512_setr_epi64(1, 4, 7, 10, 13, 0, 0, 0), b),
+          _mm512_setr_epi64(0, 1, 2, 3, 4, 8, 11, 14), c);
+      const __m512d h2v = _mm512_permutex2var_pd(
+          _mm512_permutex2var_pd(a, _mm512_setr_epi64(2, 5, 8, 11, 14, 0, 0, 0), b),
+          _mm512_setr_epi64(0, 1, 2, 3, 4, 9, 12, 15), c);
+      put_compressed(gh0 + n, t, h0v);
+      put_compressed(gh1 + n, t, h1v);
+      put_compressed(gh2 + n, t, h2v);
+    }
     _mm256_storeu_si256(reinterpret_cast<__m256i*>(separated + ns), _mm256_maskz_compress_epi32(sep, vp));
     _mm_storel_epi64(reinterpret_cast<__m128i*>(touch + p), _mm_maskz_set1_epi8(t, 1));
     n += static_cast<uint32_t>(__builtin_popcount(t));
@@ -206,6 +238,8 @@ template <typename G = double>
     gdx[n] = G(dx), gdy[n] = G(dy), gdz[n] = G(dz), gri[n] = G(ri), grj[n] = G(rj);
     gvx[n] = G(vx[i]), gvy[n] = G(vy[i]), gvz[n] = G(vz[i]);
     gwx[n] = G(wx[i]), gwy[n] = G(wy[i]), gwz[n] = G(wz[i]);
+    if constexpr (kHistory)
+      gh0[n] = G(hist[3 * size_t(p)]), gh1[n] = G(hist[3 * size_t(p) + 1]), gh2[n] = G(hist[3 * size_t(p) + 2]);
     n += touching;
     separated[ns] = p;
     ns += (touching ^ 1u) & touch[p];
@@ -437,33 +471,24 @@ void linear_pair_batch_f32(uint32_t count, const PairBatchInF& in, const PairBat
                                                 1.0, 1.0);
 }
 
-// For the float32 kernel, of contacts [k0, k1): the second particle's velocity and spin
-// (j = cj[k]) and, with kTangential, the pair's history (3 at 3 cp[k]), rounded to float. Read
-// for the touching pairs only (in the compaction they would be read for every listed pair).
-template <bool kTangential>
-void gather_partner_f32(uint32_t k0, uint32_t k1, const uint32_t* __restrict cj,
-                        const uint32_t* __restrict cp, const double* __restrict vx,
-                        const double* __restrict vy, const double* __restrict vz,
-                        const double* __restrict wx, const double* __restrict wy,
-                        const double* __restrict wz, const double* __restrict hist,
-                        const PairBatchInF& out) {
+// For the float32 kernel, the second particles' velocities and spins of contacts [k0, k1)
+// (j = cj[k]), rounded to float: read for the touching pairs only (in the compaction they
+// would be read for every listed pair; the history is read there, in order).
+inline void gather_partner_f32(uint32_t k0, uint32_t k1, const uint32_t* __restrict cj,
+                               const double* __restrict vx, const double* __restrict vy,
+                               const double* __restrict vz, const double* __restrict wx,
+                               const double* __restrict wy, const double* __restrict wz,
+                               const PairBatchInF& out) {
   float* __restrict ovx = const_cast<float*>(out.vjx);
   float* __restrict ovy = const_cast<float*>(out.vjy);
   float* __restrict ovz = const_cast<float*>(out.vjz);
   float* __restrict owx = const_cast<float*>(out.wjx);
   float* __restrict owy = const_cast<float*>(out.wjy);
   float* __restrict owz = const_cast<float*>(out.wjz);
-  float* __restrict oh0 = const_cast<float*>(out.h0);
-  float* __restrict oh1 = const_cast<float*>(out.h1);
-  float* __restrict oh2 = const_cast<float*>(out.h2);
   for (uint32_t k = k0; k < k1; ++k) {
     const uint32_t j = cj[k];
     ovx[k] = float(vx[j]), ovy[k] = float(vy[j]), ovz[k] = float(vz[j]);
     owx[k] = float(wx[j]), owy[k] = float(wy[j]), owz[k] = float(wz[j]);
-    if constexpr (kTangential) {
-      const double* h = &hist[3 * size_t(cp[k])];
-      oh0[k] = float(h[0]), oh1[k] = float(h[1]), oh2[k] = float(h[2]);
-    }
   }
 }
 
@@ -735,16 +760,14 @@ class LaneSum {
   uint32_t next_ = 0;  // the lane of the next value
 };
 
-// Largest of v[0..n) and 0 (T: double or float), in a vector's lanes (64 bytes: 8 doubles or
-// 16 floats; the largest value does not depend on the order it is looked for in).
+// Largest of v[0..n) and 0, in 8 lanes as LaneSum (T: double, or float for the float32 kernel).
 template <typename T>
 inline double lane_max(const T* __restrict v, uint32_t n) {
-  constexpr uint32_t L = 64 / sizeof(T);
-  T lane[L] = {};
+  T lane[8] = {0, 0, 0, 0, 0, 0, 0, 0};
   uint32_t k = 0;
-  for (; k + L <= n; k += L)
-    for (uint32_t l = 0; l < L; ++l) lane[l] = v[k + l] > lane[l] ? v[k + l] : lane[l];
-  for (uint32_t l = 0; k < n; ++k, ++l) lane[l] = v[k] > lane[l] ? v[k] : lane[l];
+  for (; k + 8 <= n; k += 8)
+    for (int l = 0; l < 8; ++l) lane[l] = v[k + l] > lane[l] ? v[k + l] : lane[l];
+  for (int l = 0; k < n; ++k, ++l) lane[l] = v[k] > lane[l] ? v[k] : lane[l];
   T m = 0;
   for (T x : lane) m = x > m ? x : m;
   return double(m);

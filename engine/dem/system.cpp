@@ -1123,10 +1123,11 @@ struct DemSystem::Impl {
         uint32_t have = c;
         if (f32) {
           const auto at = [&](int q) { return sc.gf[q].data() + c; };
-          have += detail::compact_touching<float>(
+          have += detail::compact_touching<float, kTangential>(
               p0, p1, begin, this->pair_owner.data(), pair_j, px, py, pz, rad, vx, vy, vz, wx, wy,
               wz, pair_touch, cidx[0] + c, cidx[1] + c, cidx[2] + c, at(0), at(1), at(2), at(3),
-              at(4), at(5), at(6), at(7), at(8), at(9), at(10), sc.sep.data(), n_sep);
+              at(4), at(5), at(6), at(7), at(8), at(9), at(10), sc.sep.data(), n_sep,
+              detail::HistoryOut<float>{pair_hist, at(17), at(18), at(19)});
         } else {
           have += detail::compact_touching(
               p0, p1, begin, this->pair_owner.data(), pair_j, px, py, pz, rad, vx, vy, vz, wx, wy,
@@ -1172,10 +1173,9 @@ struct DemSystem::Impl {
           const detail::PairBatchInF bf{g(0),  g(1),  g(2),  g(3),  g(4),  g(5),  g(6),
                                         g(7),  g(8),  g(9),  g(10), g(11), g(12), g(13),
                                         g(14), g(15), g(16), g(17), g(18), g(19)};
-          // the second particles' velocities and spins and the histories, of the contacts new
-          // in this sub-batch (the carried ones have theirs)
-          detail::gather_partner_f32<kTangential>(c, have, sc.cj.data(), sc.cp.data(), vx, vy, vz,
-                                                  wx, wy, wz, pair_hist, bf);
+          // the second particles' velocities and spins, of the contacts new in this sub-batch
+          // (the carried ones have theirs)
+          detail::gather_partner_f32(c, have, sc.cj.data(), vx, vy, vz, wx, wy, wz, bf);
           const auto r = [&](int q) { return sc.rf[q].data(); };
           const detail::PairBatchOutF of{r(0),  r(1),  r(2),  r(3),  r(4),  r(5),
                                          r(6),  r(7),  r(8),  r(9),  r(10), r(11),

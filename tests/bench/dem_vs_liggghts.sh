@@ -5,7 +5,7 @@
 #
 # Usage: tests/bench/dem_vs_liggghts.sh [--repeat N] [--liggghts-only] [--particles N]
 #                                       [--length L] [--steps N] [--seed PRIME] [--same-bed]
-#                                       [--bed FILE] [--cpu C] [--keep-tmp]
+#                                       [--bed FILE] [--cpu C] [--contact-precision P] [--keep-tmp]
 #   --length L: a box L m long with the paper's 2 x 1.5 m section (default 3, the paper's);
 #               50,000 spheres in 30 m or 1,000,000 in 600 m fill it as 5000 fill 3
 #   --same-bed: LIGGGHTS runs the timed phase from silodyn's settled bed (silodyn --bed,
@@ -16,6 +16,8 @@
 #               different speeds from minute to minute, an unpinned run's rate depends on the
 #               core it lands on; pinned, run i of each code (taken in turn) sees one core's
 #               level, and ratio_pairs (silodyn run i / LIGGGHTS run i) compares like with like
+#   --contact-precision P: silodyn's pair contacts in `double` (default) or `float32` (`bench dem
+#               --contact-precision`; LIGGGHTS is double either way)
 # Environment:
 #   SILODYN   silodyn binary (default: build/bin/silodyn under the repository root)
 #   LIGGGHTS  LIGGGHTS binary (default: liggghts, else the first lmp_* on PATH)
@@ -43,6 +45,7 @@ steps_set=0
 keep_tmp=0
 same_bed=0
 cpu=""
+contact_precision=""
 
 die() { echo "dem_vs_liggghts: $*" >&2; exit 2; }
 log() { echo "dem_vs_liggghts: $*" >&2; }
@@ -68,6 +71,8 @@ while [[ $# -gt 0 ]]; do
     --bed=*)         bed_given="${1#*=}"; same_bed=1; shift ;;
     --cpu)           [[ $# -ge 2 ]] || die "--cpu needs a core number"; cpu="$2"; shift 2 ;;
     --cpu=*)         cpu="${1#*=}"; shift ;;
+    --contact-precision)   [[ $# -ge 2 ]] || die "--contact-precision needs double or float32"; contact_precision="$2"; shift 2 ;;
+    --contact-precision=*) contact_precision="${1#*=}"; shift ;;
     -h|--help)       usage; exit 0 ;;
     *)               die "unknown argument '$1' (try --help)" ;;
   esac
@@ -80,6 +85,10 @@ is_posint "$particles" || die "--particles must be a positive integer, got '$par
 if [[ -n "$bed_given" ]]; then
   [[ -f "$bed_given" && -r "$bed_given" ]] || die "--bed: '$bed_given' is not a readable file"
 fi
+case "$contact_precision" in
+  ""|double|float32) ;;
+  *) die "--contact-precision must be double or float32, got '$contact_precision'" ;;
+esac
 pin=()
 if [[ -n "$cpu" ]]; then
   [[ "$cpu" =~ ^[0-9]+$ ]] || die "--cpu must be a core number (0 to $(( $(nproc) - 1 )) here), got '$cpu'"
@@ -141,6 +150,9 @@ if [[ "$liggghts_only" -eq 0 ]]; then
     grep -q -- "$opt" <<<"$sil_help" \
       || die "'$silodyn bench dem' has no $opt option (see '$silodyn bench dem --help'); pass --liggghts-only or drop the option"
   done
+  if [[ -n "$contact_precision" ]] && ! grep -q -- '--contact-precision' <<<"$sil_help"; then
+    die "'$silodyn bench dem' has no --contact-precision option"
+  fi
   if [[ "$same_bed" -eq 1 ]] && ! grep -q -- '--bed' <<<"$sil_help"; then
     die "'$silodyn bench dem' has no --bed option, which --same-bed needs"
   fi
@@ -255,6 +267,7 @@ run_silodyn() {
   if [[ "$particles_set" -eq 1 ]]; then args+=(--particles "$particles"); fi
   if [[ "$length_set" -eq 1 ]]; then args+=(--length "$length"); fi
   args+=("${sil_steps_args[@]}")
+  if [[ -n "$contact_precision" ]]; then args+=(--contact-precision "$contact_precision"); fi
   # --same-bed: the first run settles and saves the bed, the later ones load it.
   if [[ "$same_bed" -eq 1 ]]; then args+=(--bed "$bed_h5"); fi
   log "silodyn run $i/$repeat: $silodyn ${args[*]} ..."
@@ -418,6 +431,7 @@ else:
         silodyn_particles=sil[0]["particles"],
         silodyn_steps=sil[0]["steps"],
         silodyn_threads=sil[0]["threads"],
+        silodyn_contact_precision=sil[0].get("contact_precision", "double"),
         silodyn_particle_steps_per_s=sp,
         silodyn_wall_s=med([float(s["wall_s"]) for s in sil]),
         silodyn_cog_x_shift_m=med([float(s["cog_x_shift_m"]) for s in sil]),
