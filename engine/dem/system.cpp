@@ -257,41 +257,46 @@ struct BatchScratch {
   Lane<double> g[11];  // of each contact: x_i - x_j, r_i, r_j, v_i, w_i
   Lane<double> f[9];
   Lane<int64_t> r[9];  // each contact's force and torques in fixed-point units
-  // The float32 kernel's (ContactPrecision::Float32; empty otherwise): its inputs (g's values
-  // and then v_j, w_j and the history) and its results (PairBatchOutF's order).
+  // The float32 kernel's (ContactPrecision::Float32): its inputs (g's values and then v_j, w_j
+  // and the history) over g's memory and its results (PairBatchOutF's order) over r's. A block
+  // takes one kernel or the other, and the walls (which use g) come after its pairs.
   Lane<float> gf[20];
   Lane<float> rf[18];
   size_t bytes = 0;    // of the arena
   // Room for n contacts (and 1/8 more, so that a block a little larger than the last does
-  // not grow them again), with the float32 kernel's arrays too when `with_float` (or when
-  // they were there before). The arrays lie in one page-aligned arena, each an odd number of
-  // cache lines after the last, so no two start at the same offset in a page (a
+  // not grow them again). The arrays lie in one page-aligned arena, each an odd number of
+  // cache lines after the last, so no two of a kind start at the same offset in a page (a
   // load and an earlier store whose addresses differ by a multiple of 4 KiB wait for each
   // other: with one allocation per array, where they fell was up to the allocator).
-  void reserve(size_t n, bool with_float = false) {
-    with_float = with_float || gf[0].n > 0;
-    if (ci.n >= n && (!with_float || gf[0].n >= n)) return;
-    n = std::max(n, ci.n);
+  void reserve(size_t n) {
+    if (ci.n >= n) return;
     n += n / 8;
     const auto odd_lines = [](size_t b) {
       size_t stride = (b + 63) / 64 * 64;
       return (stride / 64) % 2 == 0 ? stride + 64 : stride;
     };
-    const size_t stride = odd_lines(n * 8), stride_f = with_float ? odd_lines(n * 4) : 0;
-    bytes = 33 * stride + 38 * stride_f;
+    const size_t stride = odd_lines(n * 8), stride_f = odd_lines(n * 4);
+    const size_t g_bytes = std::max(11 * stride, 20 * stride_f);
+    const size_t r_bytes = std::max(9 * stride, 18 * stride_f);
+    bytes = 13 * stride + g_bytes + r_bytes;
     arena.reset(static_cast<std::byte*>(::operator new(bytes, std::align_val_t(4096))));
     std::byte* at = arena.get();
-    const auto place = [&](auto& lane, size_t step) {
-      lane.p = reinterpret_cast<decltype(lane.p)>(at);
-      lane.n = step > 0 ? n : 0;
-      at += step;
+    const auto place = [&](auto& lane, std::byte*& where, size_t step) {
+      lane.p = reinterpret_cast<decltype(lane.p)>(where);
+      lane.n = n;
+      where += step;
     };
-    place(ci, stride), place(cj, stride), place(cp, stride), place(sep, stride);
-    for (auto& v : g) place(v, stride);
-    for (auto& v : f) place(v, stride);
-    for (auto& v : r) place(v, stride);
-    for (auto& v : gf) place(v, stride_f);
-    for (auto& v : rf) place(v, stride_f);
+    place(ci, at, stride), place(cj, at, stride), place(cp, at, stride), place(sep, at, stride);
+    std::byte* g_at = at;
+    for (auto& v : g) place(v, g_at, stride);
+    g_at = at;
+    for (auto& v : gf) place(v, g_at, stride_f);
+    at += g_bytes;
+    for (auto& v : f) place(v, at, stride);
+    std::byte* r_at = at;
+    for (auto& v : r) place(v, r_at, stride);
+    r_at = at;
+    for (auto& v : rf) place(v, r_at, stride_f);
   }
 
  private:
@@ -1111,7 +1116,7 @@ struct DemSystem::Impl {
       // the float32 kernel in the maneuver (settling keeps the double one: its c_n, c_t come
       // from the masses)
       const bool f32 = settings.contact_precision == ContactPrecision::Float32 && lp.settle_zeta < 0.0;
-      sc.reserve(std::min(pe - pb, sub) + 7 + 8, f32);  // the carried rest; compact_touching's slack
+      sc.reserve(std::min(pe - pb, sub) + 7 + 8);  // the carried rest; compact_touching's slack
       uint32_t carry = 0;
       uint32_t* const cidx[3] = {sc.ci.data(), sc.cj.data(), sc.cp.data()};
       for (uint32_t p0 = pb; p0 < pe; p0 += sub) {
