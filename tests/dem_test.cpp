@@ -878,31 +878,43 @@ TEST(DemCompaction, TouchingPairsIndicesGeometryAndSeparatedMatchAPlainLoop) {
   }
 }
 
+namespace {
+// The kernel tests' contacts: 61 contacts among 40 particles, directions all round, overlaps up
+// to 5 % of the radii (a few with the Coulomb cap hit: histories of 1e-2 m on every third); in
+// holds each contact's x_i - x_j, r_i, r_j and the first particle's velocity and spin.
+struct KernelContacts {
+  static constexpr uint32_t n = 61, parts = 40;  // contacts; particles
+  std::vector<uint32_t> ci, cj, cp, material;
+  std::vector<double> in[11], vel[6], hist, density{2500.0};
+  KernelContacts() : ci(n), cj(n), cp(n), material(parts, 0), hist(3 * n) {
+    std::mt19937 rng(11);
+    std::uniform_real_distribution<double> u(0.0, 1.0);
+    for (auto& v : in) v.resize(n);
+    for (auto& v : vel) {
+      v.resize(parts);
+      for (double& x : v) x = u(rng) - 0.5;
+    }
+    for (uint32_t k = 0; k < n; ++k) {
+      ci[k] = k % parts, cj[k] = (k * 7 + 3) % parts, cp[k] = k;
+      const double ri = 0.04 + 0.01 * u(rng), rj = 0.04 + 0.01 * u(rng);
+      const double th = 3.14159 * u(rng), ph = 6.28318 * u(rng), d = (ri + rj) * (0.95 + 0.05 * u(rng));
+      in[0][k] = d * std::sin(th) * std::cos(ph), in[1][k] = d * std::sin(th) * std::sin(ph);
+      in[2][k] = d * std::cos(th), in[3][k] = ri, in[4][k] = rj;
+      for (int c = 0; c < 6; ++c) in[5 + c][k] = vel[c][ci[k]];
+      for (int c = 0; c < 3; ++c) hist[3 * k + c] = (u(rng) - 0.5) * (k % 3 == 0 ? 1e-2 : 1e-5);
+    }
+  }
+};
+}  // namespace
+
 // A block's contacts go through the kernel in sub-batches whose counts are multiples of eight
 // but for the last (force_block), and the bits must be those of one batch: a contact's result
 // must not depend on where in the vector loop it stands. (The loop's remainder is other code,
 // and can differ in the last bit: a contact alone in a batch of three had another damping.)
 TEST(DemKernel, ContactResultsDoNotDependOnTheirPlaceInTheVectorLoop) {
-  std::mt19937 rng(11);
-  std::uniform_real_distribution<double> u(0.0, 1.0);
-  const uint32_t n = 61, parts = 40;  // contacts; particles
-  std::vector<uint32_t> ci(n), cj(n), cp(n), material(parts, 0);
-  std::vector<double> in[11], vel[6], hist(3 * n), density{2500.0};
-  for (auto& v : in) v.resize(n);
-  for (auto& v : vel) {
-    v.resize(parts);
-    for (double& x : v) x = u(rng) - 0.5;
-  }
-  for (uint32_t k = 0; k < n; ++k) {
-    ci[k] = k % parts, cj[k] = (k * 7 + 3) % parts, cp[k] = k;
-    const double ri = 0.04 + 0.01 * u(rng), rj = 0.04 + 0.01 * u(rng);
-    // directions all round; overlaps up to 5 % of the radii (a few with the Coulomb cap hit)
-    const double th = 3.14159 * u(rng), ph = 6.28318 * u(rng), d = (ri + rj) * (0.95 + 0.05 * u(rng));
-    in[0][k] = d * std::sin(th) * std::cos(ph), in[1][k] = d * std::sin(th) * std::sin(ph);
-    in[2][k] = d * std::cos(th), in[3][k] = ri, in[4][k] = rj;
-    for (int c = 0; c < 6; ++c) in[5 + c][k] = u(rng) - 0.5;
-    for (int c = 0; c < 3; ++c) hist[3 * k + c] = (u(rng) - 0.5) * (k % 3 == 0 ? 1e-2 : 1e-5);
-  }
+  const KernelContacts kc;
+  const uint32_t n = kc.n;
+  const auto& [ci, cj, cp, material, in, vel, hist, density] = kc;
   struct Out {
     std::vector<int64_t> r[9];
     std::vector<double> f[9];
@@ -961,25 +973,9 @@ TEST(DemKernel, ContactResultsDoNotDependOnTheirPlaceInTheVectorLoop) {
 // kernel's, a contact's result does not depend on its place in a batch that starts at a
 // multiple of eight (the sub-batches of force_block): the float loop takes sixteen at a time.
 TEST(DemKernel, Float32KernelAgreesWithTheDoubleKernelToSinglePrecision) {
-  std::mt19937 rng(11);
-  std::uniform_real_distribution<double> u(0.0, 1.0);
-  const uint32_t n = 61, parts = 40;
-  std::vector<uint32_t> ci(n), cj(n), cp(n), material(parts, 0);
-  std::vector<double> in[11], vel[6], hist(3 * n), density{2500.0};
-  for (auto& v : in) v.resize(n);
-  for (auto& v : vel) {
-    v.resize(parts);
-    for (double& x : v) x = u(rng) - 0.5;
-  }
-  for (uint32_t k = 0; k < n; ++k) {
-    ci[k] = k % parts, cj[k] = (k * 7 + 3) % parts, cp[k] = k;
-    const double ri = 0.04 + 0.01 * u(rng), rj = 0.04 + 0.01 * u(rng);
-    const double th = 3.14159 * u(rng), ph = 6.28318 * u(rng), d = (ri + rj) * (0.95 + 0.05 * u(rng));
-    in[0][k] = d * std::sin(th) * std::cos(ph), in[1][k] = d * std::sin(th) * std::sin(ph);
-    in[2][k] = d * std::cos(th), in[3][k] = ri, in[4][k] = rj;
-    for (int c = 0; c < 6; ++c) in[5 + c][k] = vel[c][ci[k]];
-    for (int c = 0; c < 3; ++c) hist[3 * k + c] = (u(rng) - 0.5) * (k % 3 == 0 ? 1e-2 : 1e-5);
-  }
+  const KernelContacts kc;
+  const uint32_t n = kc.n;
+  const auto& [ci, cj, cp, material, in, vel, hist, density] = kc;
   const double k_n = 1.12e5, c_n = 0.7, mu = 0.5, dt = 1e-4, sf = 0x1p31, st = 0x1p33;
   // double
   std::vector<int64_t> r[9];
@@ -1356,34 +1352,50 @@ TEST(DemTanks, MeshTankFromStlHoldsBedAndCarriesItsWeight) {
 // Hertz). With a vanishing rolling coefficient (torque cap ~1e-14 x R F_n) the scalar path
 // must give the batched path's motion. Granular flow amplifies round-off about 100x per
 // 0.05 s (measured), so the comparison runs 0.05 s from a settled bed.
-TEST(DemContact, BatchedAndScalarLinearKernelsAgree) {
+namespace {
+// Two systems from one settled bed (250 spheres in a 1 x 0.8 x 1.2 m box), 500 steps under a
+// braking, swaying, turning frame: their last outputs, the largest distance between a
+// particle's two positions (worst), how far the first moved a particle (moved), their hashes.
+struct TwinRun {
+  StepOutput a, b;
+  double worst = 0, moved = 0;
+  uint64_t hash_a = 0, hash_b = 0;
+};
+TwinRun twin_run(const ContactLaw& law_a, const DemSettings& st_a, const ContactLaw& law_b,
+                 const DemSettings& st_b) {
   const Tank tank = make_box_tank(1.0, 0.8, 1.2, 1);
   FillSpec fill;
   fill.count = 250;
   fill.radius_m = 0.06;
   fill.radius_spread = 0.1;
   fill.seed = 21;
-  ContactLaw batched;
-  ContactLaw scalar = batched;
-  scalar.rolling_mu = 1e-14;
-  DemSystem settling(tank, batched, DemSettings{}, fill_tank(tank, fill));
+  DemSystem settling(tank, ContactLaw{}, DemSettings{}, fill_tank(tank, fill));
   settle(settling, SettleSpec{});
   const Bed bed = settling.bed();
-  DemSystem a(tank, batched, DemSettings{}, bed), b(tank, scalar, DemSettings{}, bed);
+  DemSystem a(tank, law_a, st_a, bed), b(tank, law_b, st_b, bed);
   FrameKinematics f;
   f.accel_origin = Vec3(-3.0, 1.0, 0.0);
   f.omega = Vec3(0.1, 0.0, 0.2);
-  StepOutput oa, ob;
-  for (int s = 0; s < 500; ++s) oa = a.step(f), ob = b.step(f);
+  TwinRun t;
+  for (int s = 0; s < 500; ++s) t.a = a.step(f), t.b = b.step(f);
+  for (uint32_t i = 0; i < a.size(); ++i) {
+    t.worst = std::max(t.worst, (a.position(i) - b.position(i)).norm());
+    t.moved = std::max(t.moved, (a.position(i) - Vec3(bed.x[i], bed.y[i], bed.z[i])).norm());
+  }
+  t.hash_a = a.state_hash(), t.hash_b = b.state_hash();
+  return t;
+}
+}  // namespace
+
+TEST(DemContact, BatchedAndScalarLinearKernelsAgree) {
+  ContactLaw scalar;
+  scalar.rolling_mu = 1e-14;
+  const TwinRun t = twin_run(ContactLaw{}, DemSettings{}, scalar, DemSettings{});
+  const StepOutput &oa = t.a, &ob = t.b;
   ASSERT_GT(oa.pair_contacts, 200u);
   EXPECT_EQ(oa.pair_contacts, ob.pair_contacts);
-  double worst = 0, moved = 0;
-  for (uint32_t i = 0; i < a.size(); ++i) {
-    worst = std::max(worst, (a.position(i) - b.position(i)).norm());
-    moved = std::max(moved, (a.position(i) - Vec3(bed.x[i], bed.y[i], bed.z[i])).norm());
-  }
-  EXPECT_GT(moved, 1e-3);    // the bed did move under the load
-  EXPECT_LT(worst, 1e-9);    // round-off only
+  EXPECT_GT(t.moved, 1e-3);    // the bed did move under the load
+  EXPECT_LT(t.worst, 1e-9);    // round-off only
   EXPECT_NEAR(oa.wall_wrench.force.z(), ob.wall_wrench.force.z(),
               1e-6 * std::abs(oa.wall_wrench.force.z()));
   // They book the same losses (the energy ledger, DemEnergy tests below).
@@ -1399,35 +1411,17 @@ TEST(DemContact, BatchedAndScalarLinearKernelsAgree) {
 // rounding differences of 1e-7 of each force), the wall force and the energy ledger's losses
 // within 1e-4 of double's.
 TEST(DemContact, Float32AndDoubleContactsAgreeOnASettledBed) {
-  const Tank tank = make_box_tank(1.0, 0.8, 1.2, 1);
-  FillSpec fill;
-  fill.count = 250;
-  fill.radius_m = 0.06;
-  fill.radius_spread = 0.1;
-  fill.seed = 21;
-  DemSystem settling(tank, ContactLaw{}, DemSettings{}, fill_tank(tank, fill));
-  settle(settling, SettleSpec{});
-  const Bed bed = settling.bed();
   DemSettings f32;
   f32.contact_precision = ContactPrecision::Float32;
-  DemSystem a(tank, ContactLaw{}, DemSettings{}, bed), b(tank, ContactLaw{}, f32, bed);
-  FrameKinematics f;
-  f.accel_origin = Vec3(-3.0, 1.0, 0.0);
-  f.omega = Vec3(0.1, 0.0, 0.2);
-  StepOutput oa, ob;
-  for (int s = 0; s < 500; ++s) oa = a.step(f), ob = b.step(f);
+  const TwinRun t = twin_run(ContactLaw{}, DemSettings{}, ContactLaw{}, f32);
+  const StepOutput &oa = t.a, &ob = t.b;
   ASSERT_GT(oa.pair_contacts, 200u);
   EXPECT_EQ(oa.pair_contacts, ob.pair_contacts);
-  double worst = 0, moved = 0;
-  for (uint32_t i = 0; i < a.size(); ++i) {
-    worst = std::max(worst, (a.position(i) - b.position(i)).norm());
-    moved = std::max(moved, (a.position(i) - Vec3(bed.x[i], bed.y[i], bed.z[i])).norm());
-  }
   std::fprintf(stderr, "[float32 against double: largest position difference %.3g m, bed moved %.3g m]\n",
-               worst, moved);
-  EXPECT_GT(moved, 1e-3);
-  EXPECT_LT(worst, 1e-6);
-  EXPECT_NE(a.state_hash(), b.state_hash());  // the float kernel did run
+               t.worst, t.moved);
+  EXPECT_GT(t.moved, 1e-3);
+  EXPECT_LT(t.worst, 1e-6);
+  EXPECT_NE(t.hash_a, t.hash_b);  // the float kernel did run
   EXPECT_NEAR(oa.wall_wrench.force.z(), ob.wall_wrench.force.z(), 1e-4 * std::abs(oa.wall_wrench.force.z()));
   ASSERT_GT(oa.energy.friction, 0.0);
   EXPECT_NEAR(oa.energy.damping, ob.energy.damping, 1e-4 * oa.energy.damping);
