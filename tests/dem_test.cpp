@@ -288,8 +288,9 @@ TEST(DemConservation, EnergyIsConservedToSecondOrderWithoutDissipation) {
 // The float32 contacts (ContactPrecision::Float32, frictionless here: the kernel without the
 // tangential spring) keep the energy as double does: the same bound and the same second order.
 // A start's drift moves with the last bits of its forces (the test above), so starts are not
-// compared one by one, and the mean is over twelve starts (0 to 11 mm): over the first six one
-// start's order was 1.24 in a RelWithDebInfo build (mean 1.89; 1.98 in Release).
+// compared one by one, and the mean is over twelve starts (0 to 11 mm), the same bound as
+// double's: 1.95 in Release, 1.89 in a RelWithDebInfo build with the sanitizers (where one
+// start gives 1.24; double's six there give 2.00).
 TEST(DemConservation, Float32ContactsConserveEnergyToSecondOrderAsDoubleDoes) {
   double log_ratio = 0.0, worst = 0.0;
   const double shifts[] = {0.0, 1e-3, 2e-3, 3e-3, 4e-3, 5e-3, 6e-3, 7e-3, 8e-3, 9e-3, 10e-3, 11e-3};
