@@ -589,6 +589,35 @@ TEST(DemDeterminism, Float32ContactsAreIdenticalOnOneAndTwoThreads) {
   }
 }
 
+// Settling runs the double kernel whatever contact_precision says (set_settle_damping to
+// clear_settle_damping), so a settled bed, which the bed cache keys without the precision, is
+// the same bits in either; after settling the float32 kernel runs (the states part).
+TEST(DemDeterminism, SettlingGivesTheSameBedInFloat32AsInDouble) {
+  const Tank tank = make_box_tank(1.0, 0.8, 1.2, 1);
+  FillSpec fill;
+  fill.count = 250;
+  fill.radius_m = 0.06;
+  fill.radius_spread = 0.1;
+  fill.seed = 21;
+  const Bed start = fill_tank(tank, fill);
+  DemSettings f32;
+  f32.contact_precision = ContactPrecision::Float32;
+  DemSystem a(tank, ContactLaw{}, DemSettings{}, start), b(tank, ContactLaw{}, f32, start);
+  settle(a, SettleSpec{});
+  settle(b, SettleSpec{});
+  const Bed ba = a.bed(), bb = b.bed();
+  ASSERT_EQ(ba.size(), bb.size());
+  EXPECT_EQ(ba.x, bb.x);
+  EXPECT_EQ(ba.y, bb.y);
+  EXPECT_EQ(ba.z, bb.z);
+  EXPECT_EQ(ba.vx, bb.vx);
+  EXPECT_EQ(a.state_hash(), b.state_hash());
+  FrameKinematics f;
+  f.accel_origin = Vec3(-3.0, 1.0, 0.0);
+  for (int s = 0; s < 50; ++s) a.step(f), b.step(f);
+  EXPECT_NE(a.state_hash(), b.state_hash());
+}
+
 // The threads' chunks are cut at each rebuild for the arena the rebuild runs in; steps may then
 // run in an arena with fewer (or more) threads than chunks, and a thread may take a later chunk
 // first and have to run an earlier one that nobody took. Every step here runs in the next of

@@ -70,7 +70,8 @@ struct Guards {
 // "Contact precision"). Float32: the contact's geometry (x_i - x_j taken in double), velocities,
 // history and law in single precision, its force and torque then rounded to the fixed-point
 // sums as in double; positions, velocities, the integration, the walls, the sums and the
-// settling stay double. Not for the Hertz law or rolling resistance (their kernel is double).
+// settling (set_settle_damping to clear_settle_damping) stay double. Not for the Hertz law or
+// rolling resistance (their kernel is double).
 enum class ContactPrecision { Double, Float32 };
 
 struct DemSettings {
@@ -166,7 +167,8 @@ class DemSystem {
 
   // Temporary extra damping for settling: contact damping ratio `zeta` (replaces c_n, c_t;
   // < 0 keeps the law's) and a global viscous drag `drag_rate` (1/s) on translation and spin.
-  // Off by default.
+  // Off by default. Until clear_settle_damping the pair contacts are double whatever
+  // contact_precision says, so a settled bed does not depend on it.
   void set_settle_damping(double zeta, double drag_rate);
   void clear_settle_damping();
 

@@ -454,6 +454,7 @@ struct DemSystem::Impl {
   double ledger_e0 = 0.0;
   bool ledger_started = false;
   double settle_zeta = -1.0, drag_rate = 0.0;
+  bool settling = false;  // between set_settle_damping and clear_settle_damping
 
   std::vector<ForceSums> fsums;
   Chunks chunks;  // the threads' runs of blocks, set at each rebuild
@@ -1113,9 +1114,9 @@ struct DemSystem::Impl {
       double max_fn = 0.0;
       const uint32_t pb = pair_begin[begin], pe = pair_begin[end];
       const uint32_t sub = settings.kernel_batch_pairs;
-      // the float32 kernel in the maneuver (settling keeps the double one: its c_n, c_t come
-      // from the masses)
-      const bool f32 = settings.contact_precision == ContactPrecision::Float32 && lp.settle_zeta < 0.0;
+      // the float32 kernel outside settling only: a settled bed is the same in either precision
+      // (and so is its cache key, bed_key)
+      const bool f32 = settings.contact_precision == ContactPrecision::Float32 && !settling;
       sc.reserve(std::min(pe - pb, sub) + 7 + 8);  // the carried rest; compact_touching's slack
       uint32_t carry = 0;
       uint32_t* const cidx[3] = {sc.ci.data(), sc.cj.data(), sc.cp.data()};
@@ -1935,10 +1936,12 @@ StepOutput DemSystem::step(const FrameKinematics& frame) { return impl_->step(fr
 void DemSystem::set_settle_damping(double zeta, double drag_rate) {
   impl_->settle_zeta = zeta;
   impl_->drag_rate = drag_rate;
+  impl_->settling = true;
 }
 void DemSystem::clear_settle_damping() {
   impl_->settle_zeta = -1.0;
   impl_->drag_rate = 0.0;
+  impl_->settling = false;
   impl_->energy0 = -1.0;  // energy bookkeeping restarts with the scene's own damping
   impl_->body_work = 0.0;
   impl_->body_work_abs = 0.0;

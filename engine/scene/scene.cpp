@@ -331,8 +331,7 @@ Scene read_scene(const json& j, const std::string& prefix, const ReadContext& ct
   if (j.contains("maneuver")) read_maneuver(j.at("maneuver"), prefix + "/maneuver", s.maneuver, r);
   if (j.contains("solver")) read_solver(j.at("solver"), prefix + "/solver", s.solver, r);
   if (j.contains("outputs")) read_outputs(j.at("outputs"), prefix + "/outputs", s.outputs, r);
-  if (s.solver.contact_precision == dem::ContactPrecision::Float32 &&
-      s.cargo.model == CargoModelKind::Granular &&
+  if (s.solver.contact_precision == dem::ContactPrecision::Float32 && s.needs_dem() &&
       (s.cargo.material.law.model != dem::NormalModel::Linear || s.cargo.material.law.rolling()))
     r.problem(prefix + "/solver/contact_precision",
               std::string("\"float32\" with ") +
