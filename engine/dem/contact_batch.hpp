@@ -308,9 +308,10 @@ inline TangentialSpring<R> tangential_spring(R x0, R x1, R x2, R n0, R n1, R n2,
 }
 
 // The float32 kernel's arrays (ContactPrecision::Float32): its inputs all contiguous
-// (compact_touching<float, true, kTangential> packs the second particle's velocity and spin
-// and the history too); its results are rounded to double by float_pair_results, which the
-// rest of the step takes as the double kernel's.
+// (compact_touching<float, kTangential> packs the geometry, the first particle's velocity and
+// spin and the history; gather_partner_f32 the second particle's velocity and spin); its
+// results in N and N m, which add_pair_results turns into fixed-point units as the double
+// kernel does.
 struct PairBatchInF {
   const float* __restrict dx;  // x_i - x_j
   const float* __restrict dy;

@@ -1215,7 +1215,8 @@ struct DemSystem::Impl {
         if (carry > 0 && nb > 0) {
           for (uint32_t* a : cidx) std::copy(a + nb, a + have, a);
           if (f32)
-            for (auto& g : sc.gf) std::copy(g.data() + nb, g.data() + have, g.data());
+            for (int q = 0; q < (kTangential ? 20 : 17); ++q)  // (17-19: the history)
+              std::copy(sc.gf[q].data() + nb, sc.gf[q].data() + have, sc.gf[q].data());
           else
             for (auto& g : sc.g) std::copy(g.data() + nb, g.data() + have, g.data());
         }
