@@ -894,7 +894,8 @@ TEST(DemCompaction, TouchingPairsIndicesGeometryAndSeparatedMatchAPlainLoop) {
       fg[9].data(), fg[10].data(), fsep.data(), f_sep,
       detail::HistoryOut<float>{hist.data(), fg[11].data(), fg[12].data(), fg[13].data()});
   ASSERT_EQ(f_count, count);
-  EXPECT_EQ(f_sep, n_sep);
+  ASSERT_EQ(f_sep, n_sep);
+  for (uint32_t q = 0; q < n_sep; ++q) EXPECT_EQ(fsep[q], sep[q]) << "separated pair " << q;
   EXPECT_EQ(ftouch, touch_after);
   for (uint32_t k = 0; k < count; ++k) {
     EXPECT_EQ(fci[k], ci[k]);
