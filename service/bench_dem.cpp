@@ -103,7 +103,7 @@ int run_bench_dem(const BenchOptions& o) {
            {"particles", sys.size()},
            {"steps", steps},
            {"threads", o.threads},
-           {"contact_precision", o.contact_precision == dem::ContactPrecision::Float32 ? "float32" : "double"},
+           {"contact_precision", dem::precision_name(o.contact_precision)},
            {"wall_s", wall},
            {"particle_steps_per_s", wall > 0 ? double(sys.size()) * double(steps) / wall : 0.0},
            {"cog_x_shift_m", cog1.x() - cog0.x()},

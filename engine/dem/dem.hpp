@@ -73,6 +73,18 @@ struct Guards {
 // settling (set_settle_damping to clear_settle_damping) stay double. Not for the Hertz law or
 // rolling resistance (their kernel is double).
 enum class ContactPrecision { Double, Float32 };
+// "double" | "float32": the name in scenes, the CLI and the results.
+inline const char* precision_name(ContactPrecision p) {
+  return p == ContactPrecision::Float32 ? "float32" : "double";
+}
+// Why `law` cannot take ContactPrecision::Float32 (the Hertz law, rolling resistance: their
+// kernel is double only), or nullptr when it can. DemSystem refuses such a pair; the scene
+// reader asks the same before a study runs.
+inline const char* float32_refusal(const ContactLaw& law) {
+  if (law.model != NormalModel::Linear) return "the Hertz law";
+  if (law.rolling()) return "rolling resistance";
+  return nullptr;
+}
 
 struct DemSettings {
   double dt = 1e-4;             // s

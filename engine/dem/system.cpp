@@ -1835,11 +1835,8 @@ DemSystem::DemSystem(const Tank& tank, const ContactLaw& law, const DemSettings&
     throw Error("dem.skin_fraction", "found " + fmt(settings.skin_fraction), ">= 0");
   if (settings.kernel_batch_pairs == 0)
     throw Error("dem.kernel_batch_pairs", "found 0", "at least 1 listed pair per kernel batch");
-  if (settings.contact_precision == ContactPrecision::Float32 &&
-      (law.model != NormalModel::Linear || law.rolling()))
-    throw Error("dem.contact_precision",
-                std::string("found float32 with ") +
-                    (law.model != NormalModel::Linear ? "the Hertz law" : "rolling resistance"),
+  if (const char* why = float32_refusal(law); why && settings.contact_precision == ContactPrecision::Float32)
+    throw Error("dem.contact_precision", std::string("found float32 with ") + why,
                 "double, or float32 with the linear law and no rolling resistance (their kernel "
                 "is double only)");
   if (law.model == NormalModel::Linear) {

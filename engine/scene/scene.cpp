@@ -331,13 +331,10 @@ Scene read_scene(const json& j, const std::string& prefix, const ReadContext& ct
   if (j.contains("maneuver")) read_maneuver(j.at("maneuver"), prefix + "/maneuver", s.maneuver, r);
   if (j.contains("solver")) read_solver(j.at("solver"), prefix + "/solver", s.solver, r);
   if (j.contains("outputs")) read_outputs(j.at("outputs"), prefix + "/outputs", s.outputs, r);
-  if (s.solver.contact_precision == dem::ContactPrecision::Float32 && s.needs_dem() &&
-      (s.cargo.material.law.model != dem::NormalModel::Linear || s.cargo.material.law.rolling()))
-    r.problem(prefix + "/solver/contact_precision",
-              std::string("\"float32\" with ") +
-                  (s.cargo.material.law.model != dem::NormalModel::Linear ? "contact_model \"hertz\""
-                                                                          : "rolling_mu > 0"),
-              "\"double\", or \"float32\" with the linear contact model and rolling_mu 0 (the "
+  if (const char* why = dem::float32_refusal(s.cargo.material.law);
+      why && s.solver.contact_precision == dem::ContactPrecision::Float32 && s.needs_dem())
+    r.problem(prefix + "/solver/contact_precision", std::string("\"float32\" with ") + why,
+              "\"double\", or \"float32\" with contact_model \"linear\" and rolling_mu 0 (the "
               "Hertz and rolling kernels are double only)");
   if (s.maneuver.kind == ManeuverKind::TankDeceleration && s.cargo.model != CargoModelKind::Granular)
     r.problem(prefix + "/cargo/model", "\"" + std::string(s.cargo.model == CargoModelKind::Rigid ? "rigid" : "none") +
@@ -435,8 +432,7 @@ json scene_to_json(const Scene& s) {
                                {"wrench", cosim::wrench_name(sv.coupling.wrench)},
                                {"inertia_split", sv.coupling.inertia_split}}},
                  {"skin_fraction", sv.skin_fraction},
-                 {"contact_precision",
-                  sv.contact_precision == dem::ContactPrecision::Float32 ? "float32" : "double"},
+                 {"contact_precision", dem::precision_name(sv.contact_precision)},
                  {"settle", {{"drag_rate_1_s", sv.settle.drag_rate},
                              {"min_time_s", sv.settle.min_time_s},
                              {"max_time_s", sv.settle.max_time_s},
