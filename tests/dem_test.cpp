@@ -589,17 +589,30 @@ TEST(DemDeterminism, Float32ContactsAreIdenticalOnOneAndTwoThreads) {
   }
 }
 
+namespace {
+// A small bed for comparing two systems: 250 spheres (r 0.06 m, 10 % spread) in a 1 x 0.8 x
+// 1.2 m box, filled, not settled.
+struct SmallBed {
+  Tank tank = make_box_tank(1.0, 0.8, 1.2, 1);
+  Bed bed;
+  SmallBed() {
+    FillSpec fill;
+    fill.count = 250;
+    fill.radius_m = 0.06;
+    fill.radius_spread = 0.1;
+    fill.seed = 21;
+    bed = fill_tank(tank, fill);
+  }
+};
+}  // namespace
+
 // Settling runs the double kernel whatever contact_precision says (set_settle_damping to
 // clear_settle_damping), so a settled bed, which the bed cache keys without the precision, is
 // the same bits in either; after settling the float32 kernel runs (the states part).
 TEST(DemDeterminism, SettlingGivesTheSameBedInFloat32AsInDouble) {
-  const Tank tank = make_box_tank(1.0, 0.8, 1.2, 1);
-  FillSpec fill;
-  fill.count = 250;
-  fill.radius_m = 0.06;
-  fill.radius_spread = 0.1;
-  fill.seed = 21;
-  const Bed start = fill_tank(tank, fill);
+  const SmallBed small;
+  const Tank& tank = small.tank;
+  const Bed& start = small.bed;
   DemSettings f32;
   f32.contact_precision = ContactPrecision::Float32;
   DemSystem a(tank, ContactLaw{}, DemSettings{}, start), b(tank, ContactLaw{}, f32, start);
@@ -1385,7 +1398,7 @@ TEST(DemTanks, MeshTankFromStlHoldsBedAndCarriesItsWeight) {
 // must give the batched path's motion. Granular flow amplifies round-off about 100x per
 // 0.05 s (measured), so the comparison runs 0.05 s from a settled bed.
 namespace {
-// Two systems from one settled bed (250 spheres in a 1 x 0.8 x 1.2 m box), 500 steps under a
+// Two systems from one settled bed (SmallBed, settled in double), 500 steps under a
 // braking, swaying, turning frame: their last outputs, the largest distance between a
 // particle's two positions (worst), how far the first moved a particle (moved), their hashes.
 struct TwinRun {
@@ -1395,13 +1408,9 @@ struct TwinRun {
 };
 TwinRun twin_run(const ContactLaw& law_a, const DemSettings& st_a, const ContactLaw& law_b,
                  const DemSettings& st_b) {
-  const Tank tank = make_box_tank(1.0, 0.8, 1.2, 1);
-  FillSpec fill;
-  fill.count = 250;
-  fill.radius_m = 0.06;
-  fill.radius_spread = 0.1;
-  fill.seed = 21;
-  DemSystem settling(tank, ContactLaw{}, DemSettings{}, fill_tank(tank, fill));
+  const SmallBed small;
+  const Tank& tank = small.tank;
+  DemSystem settling(tank, ContactLaw{}, DemSettings{}, small.bed);
   settle(settling, SettleSpec{});
   const Bed bed = settling.bed();
   DemSystem a(tank, law_a, st_a, bed), b(tank, law_b, st_b, bed);
