@@ -1048,7 +1048,8 @@ TEST(DemKernel, Float32KernelAgreesWithTheDoubleKernelToSinglePrecision) {
                                 a(10), a(11), a(12), a(13), a(14), a(15), a(16), a(17), a(18), a(19)};
   };
   detail::gather_partner_f32(0, n, cj.data(), vel[0].data(), vel[1].data(), vel[2].data(),
-                             vel[3].data(), vel[4].data(), vel[5].data(), fin(0));
+                             vel[3].data(), vel[4].data(), vel[5].data(), g[11].data(),
+                             g[12].data(), g[13].data(), g[14].data(), g[15].data(), g[16].data());
   for (uint32_t k = 0; k < n; ++k)  // (the compaction packs the history: DemCompaction below)
     for (int c = 0; c < 3; ++c) g[17 + c][k] = float(hist[3 * cp[k] + c]);
   const auto run = [&](std::vector<float>* out, uint32_t k0, uint32_t k1) {

@@ -479,13 +479,9 @@ inline void gather_partner_f32(uint32_t k0, uint32_t k1, const uint32_t* __restr
                                const double* __restrict vx, const double* __restrict vy,
                                const double* __restrict vz, const double* __restrict wx,
                                const double* __restrict wy, const double* __restrict wz,
-                               const PairBatchInF& out) {
-  float* __restrict ovx = const_cast<float*>(out.vjx);
-  float* __restrict ovy = const_cast<float*>(out.vjy);
-  float* __restrict ovz = const_cast<float*>(out.vjz);
-  float* __restrict owx = const_cast<float*>(out.wjx);
-  float* __restrict owy = const_cast<float*>(out.wjy);
-  float* __restrict owz = const_cast<float*>(out.wjz);
+                               float* __restrict ovx, float* __restrict ovy,
+                               float* __restrict ovz, float* __restrict owx,
+                               float* __restrict owy, float* __restrict owz) {
   for (uint32_t k = k0; k < k1; ++k) {
     const uint32_t j = cj[k];
     ovx[k] = float(vx[j]), ovy[k] = float(vy[j]), ovz[k] = float(vz[j]);

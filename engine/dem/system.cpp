@@ -1181,7 +1181,8 @@ struct DemSystem::Impl {
                                         g(14), g(15), g(16), g(17), g(18), g(19)};
           // the second particles' velocities and spins, of the contacts new in this sub-batch
           // (the carried ones have theirs)
-          detail::gather_partner_f32(c, have, sc.cj.data(), vx, vy, vz, wx, wy, wz, bf);
+          detail::gather_partner_f32(c, have, sc.cj.data(), vx, vy, vz, wx, wy, wz, g(11), g(12),
+                                     g(13), g(14), g(15), g(16));
           const auto r = [&](int q) { return sc.rf[q].data(); };
           const detail::PairBatchOutF of{r(0),  r(1),  r(2),  r(3),  r(4),  r(5),
                                          r(6),  r(7),  r(8),  r(9),  r(10), r(11),

@@ -155,7 +155,8 @@ void PairKernel(benchmark::State& state) {
   for (auto _ : state) {
     if (f32) {
       dem::detail::gather_partner_f32(0, n, cj.data(), vel[0].data(), vel[1].data(), vel[2].data(),
-                                      vel[3].data(), vel[4].data(), vel[5].data(), bf);
+                                      vel[3].data(), vel[4].data(), vel[5].data(), gi(11), gi(12),
+                                      gi(13), gi(14), gi(15), gi(16));
       dem::detail::linear_pair_batch_f32<true>(n, bf, of, law.k_n, law.c_n, law.k_t, law.c_t,
                                                law.mu, 1e-4);
       benchmark::DoNotOptimize(rf[0].data());
