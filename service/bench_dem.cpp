@@ -109,6 +109,8 @@ int run_bench_dem(const BenchOptions& o) {
            {"cog_x_shift_m", cog1.x() - cog0.x()},
            {"neighbor_rebuilds", sys.neighbor_rebuilds()},
            {"contacts", last.pair_contacts + last.wall_contacts},
+           {"pair_contacts", last.pair_contacts},
+           {"wall_contacts", last.wall_contacts},
            {"listed_pairs", sys.listed_pairs()},
            {"memory_bytes", sys.memory_bytes()},
            {"bytes_per_particle", double(sys.memory_bytes()) / double(std::max<size_t>(1, sys.size()))},

@@ -1102,6 +1102,34 @@ TEST(DemKernel, Float32KernelAgreesWithTheDoubleKernelToSinglePrecision) {
   }
 }
 
+// The integration pass's conversion of the fixed-point force sums (units_to_sums: on AVX-512,
+// eight particles at a time through a transpose) against a plain loop, for counts that leave
+// every remainder of eight and for the extremes of the exact range: the same bits, each
+// value in its own array, nothing written past the count.
+TEST(DemKernel, FixedPointSumsConvertToTheSameBitsAsAPlainLoopForEveryCount) {
+  std::mt19937_64 rng(7);
+  std::uniform_int_distribution<int64_t> units(-(int64_t(1) << 51), int64_t(1) << 51);
+  const double unit_f = std::ldexp(1.0, -31), unit_t = std::ldexp(1.0, -40);
+  for (size_t count : {size_t(0), size_t(1), size_t(7), size_t(8), size_t(9), size_t(15),
+                       size_t(16), size_t(23), size_t(64), size_t(257)}) {
+    std::vector<int64_t> q(6 * count);
+    for (int64_t& v : q) v = units(rng);
+    if (count > 0) q[0] = int64_t(1) << 51, q[6 * count - 1] = -(int64_t(1) << 51);
+    const double sentinel = -12345.0;
+    std::vector<std::vector<double>> out(6, std::vector<double>(count + 1, sentinel));
+    double* const arrays[6] = {out[0].data(), out[1].data(), out[2].data(),
+                               out[3].data(), out[4].data(), out[5].data()};
+    detail::units_to_sums(q.data(), count, unit_f, unit_t, arrays);
+    for (size_t p = 0; p < count; ++p)
+      for (int d = 0; d < 6; ++d) {
+        const double expect = double(q[6 * p + d]) * (d < 3 ? unit_f : unit_t);
+        ASSERT_EQ(std::memcmp(&out[d][p], &expect, sizeof expect), 0)
+            << "count " << count << ", particle " << p << ", value " << d;
+      }
+    for (int d = 0; d < 6; ++d) EXPECT_EQ(out[d][count], sentinel) << "count " << count << ", array " << d;
+  }
+}
+
 // The batched wall contacts (linear law, linear_wall_batch) against the scalar kernel's
 // functions (contact.hpp: normal_force, tangential_force), contact by contact: the same force,
 // torque, history and energy terms to 1e-12 relative (the batch is written branch-free and

@@ -266,6 +266,63 @@ inline int64_t to_units(double x) {
   return std::bit_cast<int64_t>(x + kMagic) - std::bit_cast<int64_t>(kMagic);
 }
 
+// The force sums of `count` particles (6 per particle, as the integer sums: force in units of
+// unit_f N, torque in units of unit_t N m) in N and N m, to six arrays: out[d][p] = q[6 p + d]
+// times its unit. On AVX-512, eight particles at a time: six vector conversions, then the 8 x 6
+// transposed with permutes (the compiler does not vectorise the strided reads, and a scalar
+// conversion is one value at a time); the same products as the scalar loop.
+inline void units_to_sums(const int64_t* __restrict q, size_t count, double unit_f, double unit_t,
+                          double* const out[6]) {
+  double* __restrict o0 = out[0];
+  double* __restrict o1 = out[1];
+  double* __restrict o2 = out[2];
+  double* __restrict o3 = out[3];
+  double* __restrict o4 = out[4];
+  double* __restrict o5 = out[5];
+  size_t p = 0;
+#ifdef SILODYN_COMPACT_AVX512
+  // value d of the eight particles: those of particles 0-3 lie in vectors 0-2 (values 0 .. 23),
+  // those of 4-7 at the same places in vectors 3-5; vector r's share picked from (r, r + 3)
+  struct Transpose {
+    int64_t idx[6][3][8];
+    __mmask8 mask[6][3];
+  };
+  static constexpr Transpose tr = [] {
+    Transpose t{};
+    for (int d = 0; d < 6; ++d)
+      for (int l = 0; l < 8; ++l) {
+        const int g = 6 * (l & 3) + d, r = g / 8;
+        t.idx[d][r][l] = (l < 4 ? 0 : 8) + g - 8 * r;
+        t.mask[d][r] = static_cast<__mmask8>(t.mask[d][r] | (1u << l));
+      }
+    return t;
+  }();
+  const double uf = unit_f, ut = unit_t;
+  const __m512d unit[3] = {_mm512_setr_pd(uf, uf, uf, ut, ut, ut, uf, uf),
+                           _mm512_setr_pd(uf, ut, ut, ut, uf, uf, uf, ut),
+                           _mm512_setr_pd(ut, ut, uf, uf, uf, ut, ut, ut)};
+  for (; p + 8 <= count; p += 8) {
+    __m512d a[6];
+    for (int r = 0; r < 6; ++r)
+      a[r] = _mm512_mul_pd(_mm512_cvtepi64_pd(_mm512_loadu_si512(q + 6 * p + 8 * r)), unit[r % 3]);
+    for (int d = 0; d < 6; ++d) {
+      const auto pick = [&](int r) {
+        return _mm512_permutex2var_pd(a[r], _mm512_loadu_si512(tr.idx[d][r]), a[r + 3]);
+      };
+      __m512d v = pick(0);
+      v = _mm512_mask_blend_pd(tr.mask[d][1], v, pick(1));
+      v = _mm512_mask_blend_pd(tr.mask[d][2], v, pick(2));
+      _mm512_storeu_pd(out[d] + p, v);
+    }
+  }
+#endif
+  for (; p < count; ++p) {
+    const int64_t* r = &q[6 * p];
+    o0[p] = double(r[0]) * unit_f, o1[p] = double(r[1]) * unit_f, o2[p] = double(r[2]) * unit_f;
+    o3[p] = double(r[3]) * unit_t, o4[p] = double(r[4]) * unit_t, o5[p] = double(r[5]) * unit_t;
+  }
+}
+
 // The tangential spring-dashpot with Coulomb cap of contact.hpp (tangential_force), branch-free
 // for the batched kernels (pairs and walls): the history x rotated into the plane normal to n
 // (keeping its length) and stepped by vt dt, the force g = -k_t p - c_t vt capped at mu fn

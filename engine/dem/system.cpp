@@ -1448,11 +1448,8 @@ struct DemSystem::Impl {
     double* __restrict tx = ms.tx;
     double* __restrict ty = ms.ty;
     double* __restrict tz = ms.tz;
-    for (size_t q = 0; q < count; ++q) {
-      const int64_t* r = &force_q[6 * q];
-      fx[q] = double(r[0]) * uf, fy[q] = double(r[1]) * uf, fz[q] = double(r[2]) * uf;
-      tx[q] = double(r[3]) * ut, ty[q] = double(r[4]) * ut, tz[q] = double(r[5]) * ut;
-    }
+    double* const sums[6] = {fx, fy, fz, tx, ty, tz};
+    detail::units_to_sums(force_q, count, uf, ut, sums);
     std::fill(force_q, force_q + 6 * count, int64_t(0));
     // (2) integration; per-particle terms of the sums to scratch (their order stays fixed)
     double* __restrict s_ke = ms.ke;
@@ -1539,18 +1536,28 @@ struct DemSystem::Impl {
       s_d2[q] = d2;
       s_bad[q] = d2 + vnx + vny + vnz + wnx + wny + wnz;  // non-finite if anything is
     }
-    // (3) the sums, in particle order
+    // (3) the sums: each in 8 lanes (LaneSum, vectorised; a fixed order, so the same bits on
+    // any thread count), the first non-finite particle looked for only when the sum of their
+    // values says there is one (a non-finite term makes the sum non-finite)
     MoveSums s;
-    for (size_t q = 0; q < count; ++q) {
-      s.ke += s_ke[q];
-      s.work += s_work[q];
-      s.work_abs += s_abs[q];
-      s.work_gravity += s_grav[q];
-      if constexpr (kDrag) s.work_drag += s_drag[q];
-      s.mx[0] += s_mx[q], s.mx[1] += s_my[q], s.mx[2] += s_mz[q];
-      s.max_disp2 = std::max(s.max_disp2, s_d2[q]);
-      if (!std::isfinite(s_bad[q]) && s.bad_index == kNone) s.bad_index = begin + static_cast<uint32_t>(q);
-    }
+    const auto sum = [count](const double* v) {
+      detail::LaneSum l;
+      l.add(v, static_cast<uint32_t>(count));
+      return l.total();
+    };
+    s.ke = sum(s_ke);
+    s.work = sum(s_work);
+    s.work_abs = sum(s_abs);
+    s.work_gravity = sum(s_grav);
+    if constexpr (kDrag) s.work_drag = sum(s_drag);
+    s.mx[0] = sum(s_mx), s.mx[1] = sum(s_my), s.mx[2] = sum(s_mz);
+    s.max_disp2 = detail::lane_max(s_d2, static_cast<uint32_t>(count));
+    if (!std::isfinite(sum(s_bad)))
+      for (size_t q = 0; q < count; ++q)
+        if (!std::isfinite(s_bad[q])) {
+          s.bad_index = begin + static_cast<uint32_t>(q);
+          break;
+        }
     msums[b] = s;
   }
 
