@@ -551,6 +551,42 @@ TEST(DemDeterminism, ResultsDoNotDependOnTheKernelBatch) {
   EXPECT_THROW(determinism_system(ContactLaw{}, bad), Error);
 }
 
+// Blocks whose wall candidates are all planes test them in one flat loop (wall_batch); the
+// others, here those near box-2's baffle, loop over their particles. Either way the same hits
+// in the same order: the same state, wrench on the tank, energies and largest overlap, to
+// the bit, in both precisions.
+TEST(DemDeterminism, FlatPlaneWallTestsGiveTheSameBitsAsTheLoopOverParticles) {
+  struct Run {
+    uint64_t hash;
+    StepOutput out;
+  };
+  for (const ContactPrecision precision : {ContactPrecision::Double, ContactPrecision::Float32}) {
+    const auto run = [precision](bool flat) {
+      DemSettings st;
+      st.flat_plane_walls = flat;
+      st.contact_precision = precision;
+      const std::unique_ptr<DemSystem> sys = determinism_system(ContactLaw{}, st);
+      Run r{};
+      run_steps([&](int, const FrameKinematics& f) { r.out = sys->step(f); });
+      r.hash = sys->state_hash();
+      return r;
+    };
+    const Run flat = run(true), loop = run(false);
+    EXPECT_GT(flat.out.wall_contacts, 50u);
+    EXPECT_EQ(flat.hash, loop.hash);
+    EXPECT_EQ(flat.out.wall_contacts, loop.out.wall_contacts);
+    const auto same = [](double a, double b) { return std::memcmp(&a, &b, sizeof a) == 0; };
+    for (int d = 0; d < 3; ++d) {
+      EXPECT_TRUE(same(flat.out.wall_wrench.force[d], loop.out.wall_wrench.force[d])) << d;
+      EXPECT_TRUE(same(flat.out.wall_wrench.torque[d], loop.out.wall_wrench.torque[d])) << d;
+    }
+    EXPECT_TRUE(same(flat.out.elastic_energy, loop.out.elastic_energy));
+    EXPECT_TRUE(same(flat.out.energy.damping, loop.out.energy.damping));
+    EXPECT_TRUE(same(flat.out.energy.friction, loop.out.energy.friction));
+    EXPECT_TRUE(same(flat.out.max_overlap_fraction, loop.out.max_overlap_fraction));
+  }
+}
+
 // The scalar kernel (Hertz, rolling resistance) adds its pairs' forces to the fixed-point sums
 // and the other chunk's list itself: the same bits on one and two threads too.
 TEST(DemDeterminism, HertzWithRollingResistanceIsIdenticalOnOneAndTwoThreads) {

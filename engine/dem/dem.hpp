@@ -94,6 +94,10 @@ struct DemSettings {
   // batches of at most this many): bounds each thread's kernel scratch (about 250 bytes per
   // pair). Results do not depend on it, only memory and speed do.
   uint32_t kernel_batch_pairs = 512;
+  // Blocks whose wall candidates are all planes test them in one flat loop (the linear law's
+  // batched walls); off, every block takes the loop over particles that other walls need.
+  // Results do not depend on it, only speed does (for tests and benchmarks).
+  bool flat_plane_walls = true;
   Guards guards;
 };
 

@@ -429,6 +429,11 @@ struct DemSystem::Impl {
   Buffer<uint8_t> pair_touch;
   Buffer<uint32_t> wall_begin, wall_elem;
   Buffer<double> wall_hist, wall_roll;  // 3 per wall candidate each
+  // per wall candidate: its particle's place in its block (as pair_owner); per block: 1 when
+  // all its particles' candidates are planes (and at most kMaxHits each), so that wall_batch
+  // tests them in one flat loop
+  Buffer<uint8_t> wall_owner;
+  std::vector<uint8_t> planes_only;
 
   // ---- grid fixed to the tank ----
   double cell = 0.0;
@@ -483,7 +488,7 @@ struct DemSystem::Impl {
     add(global_elems), add(elem_cell_begin), add(elem_cell_list);
     add(force_q), add(bx), add(by), add(bz);
     for (const auto& c : cross) add(c);
-    add(pair_touch), add(pair_owner), add(fsums), add(msums);
+    add(pair_touch), add(pair_owner), add(wall_owner), add(planes_only), add(fsums), add(msums);
     for (const BatchScratch& sc : batch) b += sc.bytes;
     b += move_scratch.size() * sizeof(MoveScratch);
     return b;
@@ -741,15 +746,23 @@ struct DemSystem::Impl {
     const uint32_t nw = new_wbegin[n];
     // (all filled in full by the loop below, in parallel)
     Buffer<uint32_t> new_welem(nw);
+    Buffer<uint8_t> new_wowner(nw);
     Buffer<double> new_whist(has_tangential ? 3 * size_t(nw) : 0);
     Buffer<double> new_wroll(has_rolling ? 3 * size_t(nw) : 0);
     const bool had_walls = wall_begin.size() == size_t(n) + 1;
+    planes_only.assign(nb, 0);
     for_chunks(crew, chunks, [&](uint32_t b) {
       const uint32_t begin = b * kBlockSize, end = std::min(n, (b + 1) * kBlockSize);
       std::copy(block_j[b].begin(), block_j[b].end(), new_welem.begin() + new_wbegin[begin]);
       std::vector<uint32_t>().swap(block_j[b]);
+      bool planes = true;
       for (uint32_t i = begin; i < end; ++i) {
         std::sort(new_welem.begin() + new_wbegin[i], new_welem.begin() + new_wbegin[i + 1]);
+        planes = planes && new_wbegin[i + 1] - new_wbegin[i] <= uint32_t(kMaxHits);
+        for (uint32_t p = new_wbegin[i]; p < new_wbegin[i + 1]; ++p) {
+          new_wowner[p] = static_cast<uint8_t>(i - begin);
+          planes = planes && tank.elements[new_welem[p]].kind == WallKind::Plane;
+        }
         if (!has_tangential && !has_rolling) continue;
         const uint32_t oi = old_of_new[i];
         for (uint32_t p = new_wbegin[i]; p < new_wbegin[i + 1]; ++p) {
@@ -769,6 +782,7 @@ struct DemSystem::Impl {
           }
         }
       }
+      planes_only[b] = planes;
     });
     pair_begin.swap(new_begin);
     pair_j.swap(new_j);
@@ -777,6 +791,7 @@ struct DemSystem::Impl {
     pair_touch.swap(new_touch);
     wall_begin.swap(new_wbegin);
     wall_elem.swap(new_welem);
+    wall_owner.swap(new_wowner);
     wall_hist.swap(new_whist);
     wall_roll.swap(new_wroll);
     // 4. force sums (zero between steps; the scale may change with r_max)
@@ -912,7 +927,11 @@ struct DemSystem::Impl {
     const uint32_t* __restrict wall_begin = this->wall_begin.data();
     const uint32_t* __restrict wall_elem = this->wall_elem.data();
     double* __restrict wall_hist = this->wall_hist.data();
+    // a block whose candidates are all planes: all of them at once (below)
+    const bool flat = settings.flat_plane_walls && planes_only[begin / kBlockSize] != 0;
+    const uint32_t s0 = wall_begin[begin], s1 = wall_begin[end];
     if (sc.ci.size() < kMaxHits + 8) sc.reserve(kMaxHits + 8);
+    if (flat && sc.ci.size() < size_t(s1 - s0) + 8) sc.reserve(size_t(s1 - s0) + 8);
     const uint32_t room = static_cast<uint32_t>(sc.ci.size()) - 8;
     uint32_t* __restrict hi = sc.ci.data();
     uint32_t* __restrict hk = sc.cp.data();
@@ -937,46 +956,92 @@ struct DemSystem::Impl {
       else
         detail::linear_wall_batch<kTangential, false>(m, in, out, lp.k_n, lp.c_n, lp.k_t, lp.c_t,
                                                       lp.mu_wall, lp.dt, lp.settle_zeta);
-      // the block's sums in registers through the loop (the same additions in the same order)
+      // the block's sums in registers through the loop (the same additions in the same order).
+      // One flat loop over the hits, without a branch on how many a particle has: each hit's
+      // force and torque go to its particle's running sum, which the particle's last hit (the
+      // next is another's, or none) puts into its fixed-point sums (every other hit adds
+      // zero) and clears.
       double wf[3] = {s.wf[0], s.wf[1], s.wf[2]}, wt[3] = {s.wt[0], s.wt[1], s.wt[2]};
       double elastic = s.elastic, damping = s.damping, friction = s.friction, max_units = s.max_units;
-      for (uint32_t h = 0; h < m;) {
+      double max_ov_all = s.max_ov, max_frac_all = s.max_ov_frac;
+      uint32_t max_frac_at = kNone;  // the hit whose particle has it, if this batch has a larger one
+      double f[6] = {0, 0, 0, 0, 0, 0}, max_ov = 0.0;
+      for (uint32_t h = 0; h < m; ++h) {
         const uint32_t i = hi[h];
-        double f[6] = {0, 0, 0, 0, 0, 0}, max_ov = 0.0;
-        for (; h < m && hi[h] == i; ++h) {
-          const double ff[3] = {out.f0[h], out.f1[h], out.f2[h]};
-          f[0] += ff[0], f[1] += ff[1], f[2] += ff[2];
-          f[3] += out.t0[h], f[4] += out.t1[h], f[5] += out.t2[h];
-          // reaction on the tank: -F at the contact point, torque about O
-          const double cp[3] = {hpt[0][h], hpt[1][h], hpt[2][h]};
-          wf[0] -= ff[0], wf[1] -= ff[1], wf[2] -= ff[2];
-          wt[0] -= cp[1] * ff[2] - cp[2] * ff[1];
-          wt[1] -= cp[2] * ff[0] - cp[0] * ff[2];
-          wt[2] -= cp[0] * ff[1] - cp[1] * ff[0];
-          elastic += out.energy[h];
-          damping += out.damping[h];
-          if constexpr (kTangential) {
-            friction += out.friction[h];
-            double* x = &wall_hist[3 * size_t(hk[h])];
-            x[0] = out.h0[h], x[1] = out.h1[h], x[2] = out.h2[h];
-          }
-          max_ov = std::max(max_ov, hov[h]);
-          ++s.wall_contacts;
+        const bool last = h + 1 == m || hi[h + 1] != i;
+        const double ff[3] = {out.f0[h], out.f1[h], out.f2[h]};
+        f[0] += ff[0], f[1] += ff[1], f[2] += ff[2];
+        f[3] += out.t0[h], f[4] += out.t1[h], f[5] += out.t2[h];
+        // reaction on the tank: -F at the contact point, torque about O
+        const double cp[3] = {hpt[0][h], hpt[1][h], hpt[2][h]};
+        wf[0] -= ff[0], wf[1] -= ff[1], wf[2] -= ff[2];
+        wt[0] -= cp[1] * ff[2] - cp[2] * ff[1];
+        wt[1] -= cp[2] * ff[0] - cp[0] * ff[2];
+        wt[2] -= cp[0] * ff[1] - cp[1] * ff[0];
+        elastic += out.energy[h];
+        damping += out.damping[h];
+        if constexpr (kTangential) {
+          friction += out.friction[h];
+          double* x = &wall_hist[3 * size_t(hk[h])];
+          x[0] = out.h0[h], x[1] = out.h1[h], x[2] = out.h2[h];
         }
+        max_ov = std::max(max_ov, hov[h]);
         const double v[6] = {f[0] * sf, f[1] * sf, f[2] * sf, f[3] * st, f[4] * st, f[5] * st};
         int64_t* a = &force_q[6 * size_t(i)];
-        for (int d = 0; d < 6; ++d)
-          max_units = std::max(max_units, std::abs(v[d])), a[d] += detail::to_units(v[d]);
+        for (int d = 0; d < 6; ++d) {
+          max_units = std::max(max_units, last ? std::abs(v[d]) : 0.0);
+          a[d] += last ? detail::to_units(v[d]) : int64_t(0);
+          f[d] = last ? 0.0 : f[d];
+        }
         // the largest overlap over the radius (one division: r > 0, so the largest overlap
-        // gives it)
-        const double max_frac = max_ov / rad[i];
-        if (max_frac > s.max_ov_frac) s.max_ov_frac = max_frac, s.max_ov_id = id[i];
-        s.max_ov = std::max(s.max_ov, max_ov);
+        // gives it); the first particle with the largest
+        const double max_frac = last ? max_ov / rad[i] : 0.0;
+        max_frac_at = max_frac > max_frac_all ? h : max_frac_at;
+        max_frac_all = std::max(max_frac_all, max_frac);
+        max_ov_all = std::max(max_ov_all, max_ov);
+        max_ov = last ? 0.0 : max_ov;
       }
+      s.wall_contacts += m;
+      if (max_frac_at != kNone) s.max_ov_frac = max_frac_all, s.max_ov_id = id[hi[max_frac_at]];
+      s.max_ov = max_ov_all;
       for (int d = 0; d < 3; ++d) s.wf[d] = wf[d], s.wt[d] = wt[d];
       s.elastic = elastic, s.damping = damping, s.friction = friction, s.max_units = max_units;
     };
     uint32_t m = 0;  // hits listed
+    if (flat) {
+      // the planes' test below, for every candidate of the block in one loop without a branch
+      // on the data: each is written and the end moved on only if it touches (the loop over
+      // particles, most of them without a candidate, and the test mispredicted); the others'
+      // history cleared after. The same hits, in the same order.
+      const double* __restrict px = this->px.data();
+      const double* __restrict py = this->py.data();
+      const double* __restrict pz = this->pz.data();
+      const double* __restrict rad = this->rad.data();
+      const uint8_t* __restrict owner = wall_owner.data();
+      uint32_t* __restrict apart = sc.sep.data();
+      uint32_t n_apart = 0;
+      for (uint32_t k = s0; k < s1; ++k) {
+        const uint32_t i = begin + owner[k];
+        const WallElement& w = elements[wall_elem[k]];
+        const Vec3 c(px[i], py[i], pz[i]);
+        const double ri = rad[i];
+        const double height = (c - w.origin).dot(w.n);
+        const uint32_t touching = height < ri;
+        hi[m] = i, hk[m] = k;
+        for (int d = 0; d < 3; ++d) hn[d][m] = w.n[d], hpt[d][m] = c[d] - height * w.n[d];
+        hov[m] = ri - height;
+        m += touching;
+        apart[n_apart] = k;
+        n_apart += touching ^ 1u;
+      }
+      if constexpr (kTangential)
+        for (uint32_t q = 0; q < n_apart; ++q) {
+          double* h = &wall_hist[3 * size_t(apart[q])];
+          h[0] = h[1] = h[2] = 0.0;
+        }
+      if (m > 0) add_up(m);
+      return;
+    }
     for (uint32_t i = begin; i < end; ++i) {
       const uint32_t wb = wall_begin[i], we = wall_begin[i + 1];
       if (wb == we) continue;
