@@ -667,6 +667,30 @@ TEST(DemDeterminism, SettlingGivesTheSameBedInFloat32AsInDouble) {
   EXPECT_NE(a.state_hash(), b.state_hash());
 }
 
+// The float32 kernel keeps the tangential history in float; set_settle_damping moves it to
+// double for the double kernel and clear_settle_damping back (as `settle` does). A switch with
+// no step between loses nothing: the same bits as a run without it, in either precision.
+TEST(DemDeterminism, TangentialHistoryKeepsItsBitsThroughTheSettlingSwitch) {
+  const SmallBed small;
+  for (const ContactPrecision precision : {ContactPrecision::Double, ContactPrecision::Float32}) {
+    DemSettings st;
+    st.contact_precision = precision;
+    DemSystem a(small.tank, ContactLaw{}, st, small.bed), b(small.tank, ContactLaw{}, st, small.bed);
+    settle(a, SettleSpec{});
+    settle(b, SettleSpec{});
+    ASSERT_EQ(a.state_hash(), b.state_hash());
+    FrameKinematics f;
+    f.accel_origin = Vec3(-4.0, 1.5, 0.0);
+    StepOutput out;
+    for (int s = 0; s < 200; ++s) a.step(f), b.step(f);
+    b.set_settle_damping(0.2, 1.0);
+    b.clear_settle_damping();
+    for (int s = 0; s < 200; ++s) out = a.step(f), b.step(f);
+    EXPECT_GT(out.energy.friction, 0.0) << "the contacts slide: their history matters";
+    EXPECT_EQ(a.state_hash(), b.state_hash()) << precision_name(precision);
+  }
+}
+
 // The threads' chunks are cut at each rebuild for the arena the rebuild runs in; steps may then
 // run in an arena with fewer (or more) threads than chunks, and a thread may take a later chunk
 // first and have to run an earlier one that nobody took. Every step here runs in the next of
@@ -926,10 +950,11 @@ TEST(DemCompaction, TouchingPairsIndicesGeometryAndSeparatedMatchAPlainLoop) {
   EXPECT_EQ(n_sep, want_sep);
   EXPECT_GT(touching_any, 20u);  // the scene has both kinds in numbers
   EXPECT_GT(separated_any, 10u);
-  // The float32 kernel's compaction (G = float, with the history): the same pairs, each value
-  // the double one rounded to float, the history's three components of pair cp[k] too.
-  std::vector<double> hist(3 * listed);
-  for (double& h : hist) h = u(rng) - 0.5;
+  // The float32 kernel's compaction (G = float, with the history, which it keeps in float):
+  // the same pairs, each value the double one rounded to float, the history's three
+  // components of pair cp[k] as they are.
+  std::vector<float> hist(3 * listed);
+  for (float& h : hist) h = float(u(rng) - 0.5);
   std::vector<float> fg[14];
   for (auto& v : fg) v.assign(listed + 8, 0.0f);
   std::vector<uint32_t> fci(listed + 8), fcj(listed + 8), fcp(listed + 8), fsep(listed + 8);
@@ -955,7 +980,7 @@ TEST(DemCompaction, TouchingPairsIndicesGeometryAndSeparatedMatchAPlainLoop) {
                                 gvel[4].data(), gvel[5].data()};
     for (int q = 0; q < 11; ++q) EXPECT_EQ(fg[q][k], float(want_g[q][k])) << "contact " << k << ", value " << q;
     for (int c = 0; c < 3; ++c)
-      EXPECT_EQ(fg[11 + c][k], float(hist[3 * cp[k] + c])) << "contact " << k << ", history " << c;
+      EXPECT_EQ(fg[11 + c][k], hist[3 * cp[k] + c]) << "contact " << k << ", history " << c;
   }
 }
 

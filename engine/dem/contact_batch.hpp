@@ -109,12 +109,13 @@ struct PairBatchOut {
 // live values do not crowd its registers. The outputs need room for 8 more entries than
 // there are listed pairs.
 // With kHistory (the float32 kernel's compaction, ContactPrecision::Float32), also the pair's
-// tangential history (3 per pair at 3 p in history.hist) goes to history.h0, h1, h2, so that
-// the kernel reads it in order. G: the type of the packed values (double, or float for that
-// kernel: x_i - x_j is taken in double, then rounded).
+// tangential history (3 per pair at 3 p in history.hist, of type G: DemSystem keeps it in float
+// while that kernel runs) goes to history.h0, h1, h2, so that the kernel reads it in order.
+// G: the type of the packed values (double, or float for that kernel: x_i - x_j is taken in
+// double, then rounded).
 template <typename G>
 struct HistoryOut {
-  const double* hist;
+  const G* hist;
   G* h0;
   G* h1;
   G* h2;
@@ -135,7 +136,7 @@ template <typename G = double, bool kHistory = false>
   G* __restrict gh0 = history.h0;
   G* __restrict gh1 = history.h1;
   G* __restrict gh2 = history.h2;
-  const double* __restrict hist = history.hist;
+  const G* __restrict hist = history.hist;
   uint32_t n = 0, ns = 0;
   uint32_t p = p0;
 #ifdef SILODYN_COMPACT_AVX512
@@ -203,9 +204,22 @@ template <typename G = double, bool kHistory = false>
     put_compressed(gwx + n, t, oxi);
     put_compressed(gwy + n, t, oyi);
     put_compressed(gwz + n, t, ozi);
-    if constexpr (kHistory) {
-      // the eight pairs' histories are 24 consecutive values (h0 h1 h2 of pair p, of p + 1,
-      // ...): three loads, each component picked out with two permutes
+    if constexpr (kHistory && std::is_same_v<G, float>) {
+      // the eight pairs' histories are 24 consecutive floats (h0 h1 h2 of pair p, of p + 1,
+      // ...): two loads, each component picked out with one permute
+      const float* h = hist + 3 * size_t(p);
+      const __m512 a = _mm512_loadu_ps(h);
+      const __m512 b = _mm512_castps256_ps512(_mm256_loadu_ps(h + 16));
+      const auto pick = [&](int c) {
+        const __m512i idx = _mm512_setr_epi32(c, c + 3, c + 6, c + 9, c + 12, c + 15, c + 18, c + 21,
+                                              0, 0, 0, 0, 0, 0, 0, 0);
+        return _mm512_castps512_ps256(_mm512_permutex2var_ps(a, idx, b));
+      };
+      _mm256_storeu_ps(gh0 + n, _mm256_maskz_compress_ps(t, pick(0)));
+      _mm256_storeu_ps(gh1 + n, _mm256_maskz_compress_ps(t, pick(1)));
+      _mm256_storeu_ps(gh2 + n, _mm256_maskz_compress_ps(t, pick(2)));
+    } else if constexpr (kHistory) {
+      // (doubles) three loads, each component picked out with two permutes
       const double* h = hist + 3 * size_t(p);
       const __m512d a = _mm512_loadu_pd(h), b = _mm512_loadu_pd(h + 8), c = _mm512_loadu_pd(h + 16);
       // (h0: values 0 3 .. 15 from a and b, 18 21 from c; h1, h2 the same one further)
@@ -672,13 +686,14 @@ inline void add_contact_units(int64_t* __restrict force_q, uint32_t i, uint32_t 
 // pointers stay in registers.
 // Out: PairBatchOut (the double kernel's: units), or PairBatchOutF (the float32 kernel's: N and
 // N m, to units here as the double kernel does, to_units of the value times scale_f or
-// scale_t; the history rounded to double).
-template <bool kTangential, class Out = PairBatchOut>
+// scale_t). Hist: the type of the stored history (float with PairBatchOutF: DemSystem's
+// pair_hist_f, which holds the kernel's floats as they are).
+template <bool kTangential, class Out = PairBatchOut, class Hist = double>
 [[gnu::noinline]] void add_pair_results(uint32_t count, const uint32_t* __restrict ci,
                                         const uint32_t* __restrict cj, const uint32_t* __restrict cp,
                                         const Out& bo, int64_t* __restrict force_q,
                                         uint32_t split, std::vector<CrossReaction>& far,
-                                        double* __restrict pair_hist, double scale_f = 1.0,
+                                        Hist* __restrict pair_hist, double scale_f = 1.0,
                                         double scale_t = 1.0) {
   using V = std::remove_cvref_t<decltype(*bo.f0)>;  // int64_t (units) or float
   using H = std::remove_cvref_t<decltype(*bo.h0)>;
@@ -761,7 +776,7 @@ template <bool kTangential, class Out = PairBatchOut>
         far.push_back(e);
       }
       if constexpr (kTangential) {
-        double* h = &pair_hist[3 * size_t(cp[k + c])];
+        Hist* h = &pair_hist[3 * size_t(cp[k + c])];
         h[0] = h0[k + c], h[1] = h1[k + c], h[2] = h2[k + c];
       }
     }
@@ -773,7 +788,7 @@ template <bool kTangential, class Out = PairBatchOut>
                           units(tj0, k, scale_t), units(tj1, k, scale_t), units(tj2, k, scale_t)};
     add_contact_units(force_q, ci[k], cj[k], q, split, far);
     if constexpr (kTangential) {
-      double* h = &pair_hist[3 * size_t(cp[k])];
+      Hist* h = &pair_hist[3 * size_t(cp[k])];
       h[0] = h0[k], h[1] = h1[k], h[2] = h2[k];
     }
   }

@@ -411,6 +411,10 @@ struct DemSystem::Impl {
   // loops over a block's pairs
   Buffer<uint8_t> pair_owner;
   Buffer<double> pair_hist, pair_roll;  // 3 per pair each
+  // The tangential history in float instead of pair_hist while the float32 kernel runs
+  // (float_history(): it reads and writes floats, so storing them rounds nothing; half the
+  // bytes). set_settle_damping and clear_settle_damping move it from one to the other.
+  Buffer<float> pair_hist_f;
   // Each particle's sums of its contact forces and torques (6 per particle), in fixed point
   // (contact_batch.hpp, to_units): the force in units of fq_unit_f N, the torque in
   // fq_unit_t N m. Integer sums do not depend on the order of the additions, so a block adds
@@ -474,6 +478,26 @@ struct DemSystem::Impl {
 
   uint32_t n_blocks() const { return (n + kBlockSize - 1) / kBlockSize; }
   double mass_of(uint32_t i) const { return sphere_mass(densities[material[i]], rad[i]); }
+  // the pairs' tangential history is in pair_hist_f (the float32 kernel's, outside settling)
+  bool float_history() const {
+    return has_tangential && settings.contact_precision == ContactPrecision::Float32 && !settling;
+  }
+  // moves the history to the buffer float_history() asks for, after `settling` changed: the
+  // float kernel rounds the double history to float as it reads it, so the bits are those of
+  // a step that read pair_hist
+  void place_history() {
+    if (float_history() && !pair_hist.empty()) {
+      Buffer<float> f(pair_hist.size());
+      for (size_t k = 0; k < f.size(); ++k) f[k] = float(pair_hist[k]);
+      pair_hist_f.swap(f);
+      Buffer<double>().swap(pair_hist);
+    } else if (!float_history() && !pair_hist_f.empty()) {
+      Buffer<double> d(pair_hist_f.size());
+      for (size_t k = 0; k < d.size(); ++k) d[k] = double(pair_hist_f[k]);
+      pair_hist.swap(d);
+      Buffer<float>().swap(pair_hist_f);
+    }
+  }
 
   // Bytes held by the state, the lists, the grid and the scratch (capacities, not sizes).
   size_t memory_bytes() const {
@@ -482,6 +506,7 @@ struct DemSystem::Impl {
     for (const auto* v : {&px, &py, &pz, &vx, &vy, &vz, &wx, &wy, &wz, &rad, &pair_hist,
                           &pair_roll, &wall_hist, &wall_roll})
       add(*v);
+    add(pair_hist_f);
     add(densities);
     for (const auto* v : {&id, &material, &index_of_id, &pair_begin, &pair_j, &wall_begin, &wall_elem})
       add(*v);
@@ -677,7 +702,9 @@ struct DemSystem::Impl {
     const uint32_t npairs = new_begin[n];
     // (all filled in full by the loop below, in parallel)
     Buffer<uint32_t> new_j(npairs);
-    Buffer<double> new_hist(has_tangential ? 3 * size_t(npairs) : 0);
+    const bool hist_f = float_history();
+    Buffer<double> new_hist(has_tangential && !hist_f ? 3 * size_t(npairs) : 0);
+    Buffer<float> new_hist_f(hist_f ? 3 * size_t(npairs) : 0);
     Buffer<double> new_roll(has_rolling ? 3 * size_t(npairs) : 0);
     Buffer<uint8_t> new_touch(npairs);
     pair_owner.resize(npairs);
@@ -703,14 +730,18 @@ struct DemSystem::Impl {
             for (uint32_t op = pair_begin[owner]; op < pair_begin[owner + 1]; ++op) {
               if (pair_j[op] != other) continue;
               for (int d = 0; d < 3; ++d) {
-                if (has_tangential) h[d] = sign * pair_hist[3 * size_t(op) + d];
+                if (has_tangential)
+                  h[d] = sign * (hist_f ? double(pair_hist_f[3 * size_t(op) + d]) : pair_hist[3 * size_t(op) + d]);
                 if (has_rolling) hr[d] = sign * pair_roll[3 * size_t(op) + d];
               }
               break;
             }
           }
           for (int d = 0; d < 3; ++d) {
-            if (has_tangential) new_hist[3 * size_t(p) + d] = h[d];
+            if (has_tangential) {
+              if (hist_f) new_hist_f[3 * size_t(p) + d] = float(h[d]);
+              else new_hist[3 * size_t(p) + d] = h[d];
+            }
             if (has_rolling) new_roll[3 * size_t(p) + d] = hr[d];
           }
         }
@@ -787,6 +818,7 @@ struct DemSystem::Impl {
     pair_begin.swap(new_begin);
     pair_j.swap(new_j);
     pair_hist.swap(new_hist);
+    pair_hist_f.swap(new_hist_f);
     pair_roll.swap(new_roll);
     pair_touch.swap(new_touch);
     wall_begin.swap(new_wbegin);
@@ -1112,7 +1144,10 @@ struct DemSystem::Impl {
       lines(pair_j.data() + q0, q1 - q0, false);
       lines(pair_owner.data() + q0, q1 - q0, false);
       lines(pair_touch.data() + q0, q1 - q0, true);
-      if (has_tangential) lines(pair_hist.data() + 3 * size_t(q0), 3 * size_t(q1 - q0), true);
+      if (has_tangential) {
+        if (float_history()) lines(pair_hist_f.data() + 3 * size_t(q0), 3 * size_t(q1 - q0), true);
+        else lines(pair_hist.data() + 3 * size_t(q0), 3 * size_t(q1 - q0), true);
+      }
     }
   }
 
@@ -1153,6 +1188,7 @@ struct DemSystem::Impl {
     uint8_t* __restrict pair_touch = this->pair_touch.data();
     int64_t* __restrict force_q = this->force_q.data();
     double* __restrict pair_hist = this->pair_hist.data();
+    float* __restrict pair_hist_f = this->pair_hist_f.data();
     double* __restrict pair_roll = this->pair_roll.data();
     double* __restrict wall_hist = this->wall_hist.data();
     double* __restrict wall_roll = this->wall_roll.data();
@@ -1198,7 +1234,7 @@ struct DemSystem::Impl {
               p0, p1, begin, this->pair_owner.data(), pair_j, px, py, pz, rad, vx, vy, vz, wx, wy,
               wz, pair_touch, cidx[0] + c, cidx[1] + c, cidx[2] + c, at(0), at(1), at(2), at(3),
               at(4), at(5), at(6), at(7), at(8), at(9), at(10), sc.sep.data(), n_sep,
-              detail::HistoryOut<float>{pair_hist, at(17), at(18), at(19)});
+              detail::HistoryOut<float>{pair_hist_f, at(17), at(18), at(19)});
         } else {
           have += detail::compact_touching(
               p0, p1, begin, this->pair_owner.data(), pair_j, px, py, pz, rad, vx, vy, vz, wx, wy,
@@ -1209,17 +1245,18 @@ struct DemSystem::Impl {
         }
         if constexpr (kTangential)
           for (uint32_t q = 0; q < n_sep; ++q) {
-            double* h = &pair_hist[3 * size_t(sc.sep[q])];
-            h[0] = h[1] = h[2] = 0.0;
+            const size_t at3 = 3 * size_t(sc.sep[q]);
+            if (f32) pair_hist_f[at3] = pair_hist_f[at3 + 1] = pair_hist_f[at3 + 2] = 0.0f;
+            else pair_hist[at3] = pair_hist[at3 + 1] = pair_hist[at3 + 2] = 0.0;
           }
         const uint32_t nb = p1 == pe ? have : have / 8 * 8;
         // 3. each contact's force to its two particles' sums (one flat loop), the history stored;
         // 4. the energy terms and largest overlaps: loops without a carried dependency through
         // memory (lanes of fixed partial sums, added in lane order at the end). `out`: the
         // kernel's results, PairBatchOut or (float32) PairBatchOutF.
-        const auto take_results = [&](const auto& out) {
+        const auto take_results = [&](const auto& out, auto* hist) {
           detail::add_pair_results<kTangential>(nb, sc.ci.data(), sc.cj.data(), sc.cp.data(), out,
-                                                force_q, split, far, pair_hist, sf, st);
+                                                force_q, split, far, hist, sf, st);
           elastic.add(out.energy, nb);
           damping.add(out.damping, nb);
           if constexpr (kTangential) friction.add(out.friction, nb);
@@ -1254,7 +1291,7 @@ struct DemSystem::Impl {
                                          r(12), r(13), r(14), r(15), r(16), r(17)};
           detail::linear_pair_batch_f32<kTangential>(nb, bf, of, lp.k_n, lp.c_n, lp.k_t, lp.c_t,
                                                      lp.mu, lp.dt);
-          take_results(of);
+          take_results(of, pair_hist_f);
         } else {
           const detail::PairBatchIn bi{sc.ci.data(),   sc.cj.data(),    sc.cp.data(),   sc.g[0].data(),
                                        sc.g[1].data(),  sc.g[2].data(),  sc.g[3].data(), sc.g[4].data(),
@@ -1273,7 +1310,7 @@ struct DemSystem::Impl {
           else
             detail::linear_pair_batch<kTangential, false>(nb, bi, bo, lp.k_n, lp.c_n, lp.k_t,
                                                           lp.c_t, lp.mu, lp.dt, lp.settle_zeta, sf, st);
-          take_results(bo);
+          take_results(bo, pair_hist);
         }
         n_batch += nb;
         // 5. the rest (fewer than eight) to the front for the next sub-batch
@@ -2008,11 +2045,13 @@ void DemSystem::set_settle_damping(double zeta, double drag_rate) {
   impl_->settle_zeta = zeta;
   impl_->drag_rate = drag_rate;
   impl_->settling = true;
+  impl_->place_history();
 }
 void DemSystem::clear_settle_damping() {
   impl_->settle_zeta = -1.0;
   impl_->drag_rate = 0.0;
   impl_->settling = false;
+  impl_->place_history();
   impl_->energy0 = -1.0;  // energy bookkeeping restarts with the scene's own damping
   impl_->body_work = 0.0;
   impl_->body_work_abs = 0.0;
