@@ -691,6 +691,40 @@ TEST(DemDeterminism, TangentialHistoryKeepsItsBitsThroughTheSettlingSwitch) {
   }
 }
 
+// The float32 kernel reads the second particle's velocity and spin from its records (a float
+// copy written as particles move); set_velocity and set_spin between steps must reach them.
+// After every particle gets a new velocity and spin, one step in float32 and in double give
+// the same velocities and spins to float rounding (measured 1.0e-7 m/s; bounds 1e-6 m/s and
+// 1e-4 rad/s); a stale copy leaves the contacts working on the old relative velocities
+// (measured with the copy left stale: 1.3e-3 m/s and 0.063 rad/s off).
+TEST(DemDeterminism, Float32ContactsSeeVelocitiesSetBetweenSteps) {
+  const SmallBed small;
+  DemSettings f32;
+  f32.contact_precision = ContactPrecision::Float32;
+  DemSystem a(small.tank, ContactLaw{}, DemSettings{}, small.bed), b(small.tank, ContactLaw{}, f32, small.bed);
+  settle(a, SettleSpec{});
+  settle(b, SettleSpec{});
+  FrameKinematics f;
+  for (int s = 0; s < 20; ++s) a.step(f), b.step(f);  // (b's records written by its steps)
+  for (uint32_t id = 0; id < a.size(); ++id) {
+    const Vec3 v(0.4 * double(id % 3) - 0.4, 0.2 * double(id % 5) - 0.4, 0.0);
+    const Vec3 w(0.0, 3.0 * double(id % 7) - 9.0, 0.0);
+    a.set_velocity(id, v), b.set_velocity(id, v);
+    a.set_spin(id, w), b.set_spin(id, w);
+  }
+  a.step(f), b.step(f);
+  double dv = 0.0, dw = 0.0, moved = 0.0;
+  for (uint32_t id = 0; id < a.size(); ++id) {
+    const Vec3 v(0.4 * double(id % 3) - 0.4, 0.2 * double(id % 5) - 0.4, 0.0);
+    dv = std::max(dv, (a.velocity(id) - b.velocity(id)).norm());
+    dw = std::max(dw, (a.spin(id) - b.spin(id)).norm());
+    moved = std::max(moved, (a.velocity(id) - v).norm());
+  }
+  EXPECT_GT(moved, 1e-4) << "the contacts act in the step";
+  EXPECT_LT(dv, 1e-6);
+  EXPECT_LT(dw, 1e-4);
+}
+
 // The threads' chunks are cut at each rebuild for the arena the rebuild runs in; steps may then
 // run in an arena with fewer (or more) threads than chunks, and a thread may take a later chunk
 // first and have to run an earlier one that nobody took. Every step here runs in the next of
@@ -1108,9 +1142,11 @@ TEST(DemKernel, Float32KernelAgreesWithTheDoubleKernelToSinglePrecision) {
     return detail::PairBatchInF{a(0),  a(1),  a(2),  a(3),  a(4),  a(5),  a(6),  a(7),  a(8),  a(9),
                                 a(10), a(11), a(12), a(13), a(14), a(15), a(16), a(17), a(18), a(19)};
   };
-  detail::gather_partner_f32(0, n, cj.data(), vel[0].data(), vel[1].data(), vel[2].data(),
-                             vel[3].data(), vel[4].data(), vel[5].data(), g[11].data(),
-                             g[12].data(), g[13].data(), g[14].data(), g[15].data(), g[16].data());
+  std::vector<float> records(detail::kRecord * vel[0].size());
+  detail::pack_records(vel[0].size(), vel[0].data(), vel[1].data(), vel[2].data(), vel[3].data(),
+                       vel[4].data(), vel[5].data(), records.data());
+  detail::gather_partner_f32(0, n, cj.data(), records.data(), g[11].data(), g[12].data(),
+                             g[13].data(), g[14].data(), g[15].data(), g[16].data());
   for (uint32_t k = 0; k < n; ++k)  // (the compaction packs the history: DemCompaction below)
     for (int c = 0; c < 3; ++c) g[17 + c][k] = float(hist[3 * cp[k] + c]);
   const auto run = [&](std::vector<float>* out, uint32_t k0, uint32_t k1) {

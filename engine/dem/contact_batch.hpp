@@ -543,20 +543,72 @@ void linear_pair_batch_f32(uint32_t count, const PairBatchInF& in, const PairBat
                                                 1.0, 1.0);
 }
 
+// The float32 kernel's copy of the velocities and spins: one record of eight floats per
+// particle (vx vy vz wx wy wz 0 0, rounded to float), 32 bytes, so that gathering a second
+// particle's six values is one load. DemSystem writes a block's records as it moves the block.
+constexpr int kRecord = 8;
+#ifdef SILODYN_COMPACT_AVX512
+// r[p][q] to r[q][p] for eight vectors of eight floats (unpack, shuffle, then swap halves)
+inline void transpose8(__m256 (&r)[8]) {
+  __m256 t[8], u[8];
+  for (int q = 0; q < 8; q += 2)
+    t[q] = _mm256_unpacklo_ps(r[q], r[q + 1]), t[q + 1] = _mm256_unpackhi_ps(r[q], r[q + 1]);
+  for (int q = 0; q < 8; q += 4) {
+    u[q] = _mm256_shuffle_ps(t[q], t[q + 2], 0x44), u[q + 1] = _mm256_shuffle_ps(t[q], t[q + 2], 0xee);
+    u[q + 2] = _mm256_shuffle_ps(t[q + 1], t[q + 3], 0x44);
+    u[q + 3] = _mm256_shuffle_ps(t[q + 1], t[q + 3], 0xee);
+  }
+  for (int q = 0; q < 4; ++q)
+    r[q] = _mm256_permute2f128_ps(u[q], u[q + 4], 0x20), r[q + 4] = _mm256_permute2f128_ps(u[q], u[q + 4], 0x31);
+}
+#endif
+// The records of `count` particles from their velocities and spins (six arrays from the first).
+inline void pack_records(size_t count, const double* __restrict vx, const double* __restrict vy,
+                         const double* __restrict vz, const double* __restrict wx,
+                         const double* __restrict wy, const double* __restrict wz,
+                         float* __restrict rec) {
+  size_t p = 0;
+#ifdef SILODYN_COMPACT_AVX512
+  for (; p + 8 <= count; p += 8) {
+    __m256 r[8] = {_mm512_cvtpd_ps(_mm512_loadu_pd(vx + p)), _mm512_cvtpd_ps(_mm512_loadu_pd(vy + p)),
+                   _mm512_cvtpd_ps(_mm512_loadu_pd(vz + p)), _mm512_cvtpd_ps(_mm512_loadu_pd(wx + p)),
+                   _mm512_cvtpd_ps(_mm512_loadu_pd(wy + p)), _mm512_cvtpd_ps(_mm512_loadu_pd(wz + p)),
+                   _mm256_setzero_ps(),                      _mm256_setzero_ps()};
+    transpose8(r);
+    for (int q = 0; q < 8; ++q) _mm256_storeu_ps(rec + kRecord * (p + q), r[q]);
+  }
+#endif
+  for (; p < count; ++p) {
+    float* o = rec + kRecord * p;
+    o[0] = float(vx[p]), o[1] = float(vy[p]), o[2] = float(vz[p]);
+    o[3] = float(wx[p]), o[4] = float(wy[p]), o[5] = float(wz[p]);
+    o[6] = o[7] = 0.0f;
+  }
+}
+
 // For the float32 kernel, the second particles' velocities and spins of contacts [k0, k1)
-// (j = cj[k]), rounded to float: read for the touching pairs only (in the compaction they
-// would be read for every listed pair; the history is read there, in order).
+// (j = cj[k]) from their records: read for the touching pairs only (in the compaction they
+// would be read for every listed pair; the history is read there, in order). Eight contacts
+// at a time: eight record loads, transposed.
 inline void gather_partner_f32(uint32_t k0, uint32_t k1, const uint32_t* __restrict cj,
-                               const double* __restrict vx, const double* __restrict vy,
-                               const double* __restrict vz, const double* __restrict wx,
-                               const double* __restrict wy, const double* __restrict wz,
-                               float* __restrict ovx, float* __restrict ovy,
-                               float* __restrict ovz, float* __restrict owx,
-                               float* __restrict owy, float* __restrict owz) {
-  for (uint32_t k = k0; k < k1; ++k) {
-    const uint32_t j = cj[k];
-    ovx[k] = float(vx[j]), ovy[k] = float(vy[j]), ovz[k] = float(vz[j]);
-    owx[k] = float(wx[j]), owy[k] = float(wy[j]), owz[k] = float(wz[j]);
+                               const float* __restrict rec, float* __restrict ovx,
+                               float* __restrict ovy, float* __restrict ovz,
+                               float* __restrict owx, float* __restrict owy,
+                               float* __restrict owz) {
+  uint32_t k = k0;
+#ifdef SILODYN_COMPACT_AVX512
+  for (; k + 8 <= k1; k += 8) {
+    __m256 r[8];
+    for (int q = 0; q < 8; ++q) r[q] = _mm256_loadu_ps(rec + kRecord * size_t(cj[k + q]));
+    transpose8(r);
+    _mm256_storeu_ps(ovx + k, r[0]), _mm256_storeu_ps(ovy + k, r[1]), _mm256_storeu_ps(ovz + k, r[2]);
+    _mm256_storeu_ps(owx + k, r[3]), _mm256_storeu_ps(owy + k, r[4]), _mm256_storeu_ps(owz + k, r[5]);
+  }
+#endif
+  for (; k < k1; ++k) {
+    const float* o = rec + kRecord * size_t(cj[k]);
+    ovx[k] = o[0], ovy[k] = o[1], ovz[k] = o[2];
+    owx[k] = o[3], owy[k] = o[4], owz[k] = o[5];
   }
 }
 

@@ -415,6 +415,12 @@ struct DemSystem::Impl {
   // (float_history(): it reads and writes floats, so storing them rounds nothing; half the
   // bytes). set_settle_damping and clear_settle_damping move it from one to the other.
   Buffer<float> pair_hist_f;
+  // The float32 kernel's records of the velocities and spins (detail::kRecord floats per
+  // particle, contact_batch.hpp), while it runs (float_kernel()): written with the velocities,
+  // by move_block; records_fresh false when something else changed the velocities or the
+  // order (the next step writes them all first).
+  Buffer<float> records;
+  bool records_fresh = false;
   // Each particle's sums of its contact forces and torques (6 per particle), in fixed point
   // (contact_batch.hpp, to_units): the force in units of fq_unit_f N, the torque in
   // fq_unit_t N m. Integer sums do not depend on the order of the additions, so a block adds
@@ -478,14 +484,16 @@ struct DemSystem::Impl {
 
   uint32_t n_blocks() const { return (n + kBlockSize - 1) / kBlockSize; }
   double mass_of(uint32_t i) const { return sphere_mass(densities[material[i]], rad[i]); }
-  // the pairs' tangential history is in pair_hist_f (the float32 kernel's, outside settling)
-  bool float_history() const {
-    return has_tangential && settings.contact_precision == ContactPrecision::Float32 && !settling;
-  }
+  // the float32 kernel runs (outside settling: a settled bed is the same in either precision,
+  // and so is its cache key, bed_key)
+  bool float_kernel() const { return settings.contact_precision == ContactPrecision::Float32 && !settling; }
+  // the pairs' tangential history is in pair_hist_f
+  bool float_history() const { return has_tangential && float_kernel(); }
   // moves the history to the buffer float_history() asks for, after `settling` changed: the
   // float kernel rounds the double history to float as it reads it, so the bits are those of
   // a step that read pair_hist
   void place_history() {
+    records_fresh = false;  // (not written while settling)
     if (float_history() && !pair_hist.empty()) {
       Buffer<float> f(pair_hist.size());
       for (size_t k = 0; k < f.size(); ++k) f[k] = float(pair_hist[k]);
@@ -506,7 +514,7 @@ struct DemSystem::Impl {
     for (const auto* v : {&px, &py, &pz, &vx, &vy, &vz, &wx, &wy, &wz, &rad, &pair_hist,
                           &pair_roll, &wall_hist, &wall_roll})
       add(*v);
-    add(pair_hist_f);
+    add(pair_hist_f), add(records);
     add(densities);
     for (const auto* v : {&id, &material, &index_of_id, &pair_begin, &pair_j, &wall_begin, &wall_elem})
       add(*v);
@@ -584,6 +592,14 @@ struct DemSystem::Impl {
     for_chunks(crew, chunks, [&](uint32_t b) {
       for (uint32_t i = b * kBlockSize, end = std::min(n, (b + 1) * kBlockSize); i < end; ++i) f(i);
     });
+  }
+
+  // block b's records from its velocities and spins
+  void pack_block_records(uint32_t b) {
+    const uint32_t begin = b * kBlockSize, end = std::min(n, (b + 1) * kBlockSize);
+    detail::pack_records(end - begin, vx.data() + begin, vy.data() + begin, vz.data() + begin,
+                         wx.data() + begin, wy.data() + begin, wz.data() + begin,
+                         records.data() + size_t(detail::kRecord) * begin);
   }
 
   // Sort particles by cell, rebuild pair and wall lists, carry contact history over.
@@ -920,6 +936,7 @@ struct DemSystem::Impl {
     apply(wx), apply(wy), apply(wz), apply(rad);
     apply(id), apply(material);
     for_particles([&](uint32_t i) { index_of_id[id[i]] = i; });  // ids are distinct
+    records_fresh = false;
   }
 
   detail::LawParams params() const {
@@ -1215,9 +1232,7 @@ struct DemSystem::Impl {
       double max_fn = 0.0;
       const uint32_t pb = pair_begin[begin], pe = pair_begin[end];
       const uint32_t sub = settings.kernel_batch_pairs;
-      // the float32 kernel outside settling only: a settled bed is the same in either precision
-      // (and so is its cache key, bed_key)
-      const bool f32 = settings.contact_precision == ContactPrecision::Float32 && !settling;
+      const bool f32 = float_kernel();
       sc.reserve(std::min(pe - pb, sub) + 7 + 8);  // the carried rest; compact_touching's slack
       uint32_t carry = 0;
       uint32_t* const cidx[3] = {sc.ci.data(), sc.cj.data(), sc.cp.data()};
@@ -1283,8 +1298,8 @@ struct DemSystem::Impl {
                                         g(14), g(15), g(16), g(17), g(18), g(19)};
           // the second particles' velocities and spins, of the contacts new in this sub-batch
           // (the carried ones have theirs)
-          detail::gather_partner_f32(c, have, sc.cj.data(), vx, vy, vz, wx, wy, wz, g(11), g(12),
-                                     g(13), g(14), g(15), g(16));
+          detail::gather_partner_f32(c, have, sc.cj.data(), records.data(), g(11), g(12), g(13),
+                                     g(14), g(15), g(16));
           const auto r = [&](int q) { return sc.rf[q].data(); };
           const detail::PairBatchOutF of{r(0),  r(1),  r(2),  r(3),  r(4),  r(5),
                                          r(6),  r(7),  r(8),  r(9),  r(10), r(11),
@@ -1638,6 +1653,8 @@ struct DemSystem::Impl {
       s_d2[q] = d2;
       s_bad[q] = d2 + vnx + vny + vnz + wnx + wny + wnz;  // non-finite if anything is
     }
+    // the float32 kernel's records of the new velocities and spins
+    if (float_kernel()) pack_block_records(b);
     // (3) the sums: each in 8 lanes (LaneSum, vectorised; a fixed order, so the same bits on
     // any thread count), the first non-finite particle looked for only when the sum of their
     // values says there is one (a non-finite term makes the sum non-finite)
@@ -1809,6 +1826,11 @@ struct DemSystem::Impl {
 
   StepOutput step(const FrameKinematics& fk) {
     if (need_rebuild) rebuild();
+    if (float_kernel() && !records_fresh) {
+      records.resize(size_t(detail::kRecord) * n);
+      for_chunks(crew, chunks, [&](uint32_t b) { pack_block_records(b); });
+      records_fresh = true;
+    }
     const detail::LawParams lp = params();
     const MoveConsts mc{settings.dt,  0.5 * settings.dt, drag_rate,  fk.gravity - fk.accel_origin,
                         fk.gravity,   fk.omega,          fk.alpha,   primed};
@@ -2144,10 +2166,12 @@ Vec3 DemSystem::spin(uint32_t id) const {
 void DemSystem::set_velocity(uint32_t id, const Vec3& v) {
   const uint32_t i = impl_->index_of_id.at(id);
   impl_->vx[i] = v[0], impl_->vy[i] = v[1], impl_->vz[i] = v[2];
+  impl_->records_fresh = false;
 }
 void DemSystem::set_spin(uint32_t id, const Vec3& w) {
   const uint32_t i = impl_->index_of_id.at(id);
   impl_->wx[i] = w[0], impl_->wy[i] = w[1], impl_->wz[i] = w[2];
+  impl_->records_fresh = false;
 }
 
 }  // namespace silodyn::dem

@@ -133,6 +133,9 @@ void PairKernel(benchmark::State& state) {
     for (uint32_t k = 0; k < n; ++k) gf[q][k] = float(g[q][k]);
   for (uint32_t k = 0; k < n; ++k)
     for (int c = 0; c < 3; ++c) gf[17 + c][k] = float(hist[3 * cp[k] + c]);
+  std::vector<float> records(dem::detail::kRecord * size_t(np));  // the second particles' v, w
+  dem::detail::pack_records(np, vel[0].data(), vel[1].data(), vel[2].data(), vel[3].data(),
+                            vel[4].data(), vel[5].data(), records.data());
   const dem::detail::PairBatchIn bi{ci.data(),     cj.data(),     cp.data(),     g[0].data(),
                                     g[1].data(),   g[2].data(),   g[3].data(),   g[4].data(),
                                     g[5].data(),   g[6].data(),   g[7].data(),   g[8].data(),
@@ -154,9 +157,8 @@ void PairKernel(benchmark::State& state) {
                                       ro(12), ro(13), ro(14), ro(15), ro(16), ro(17)};
   for (auto _ : state) {
     if (f32) {
-      dem::detail::gather_partner_f32(0, n, cj.data(), vel[0].data(), vel[1].data(), vel[2].data(),
-                                      vel[3].data(), vel[4].data(), vel[5].data(), gi(11), gi(12),
-                                      gi(13), gi(14), gi(15), gi(16));
+      dem::detail::gather_partner_f32(0, n, cj.data(), records.data(), gi(11), gi(12), gi(13),
+                                      gi(14), gi(15), gi(16));
       dem::detail::linear_pair_batch_f32<true>(n, bf, of, law.k_n, law.c_n, law.k_t, law.c_t,
                                                law.mu, 1e-4);
       benchmark::DoNotOptimize(rf[0].data());
