@@ -1199,6 +1199,38 @@ TEST(DemKernel, Float32KernelAgreesWithTheDoubleKernelToSinglePrecision) {
   }
 }
 
+// lane_totals (several sums and maxima in one pass) against LaneSum::add and lane_max called
+// one array at a time, over runs of calls whose counts leave every lane to start from: the
+// same sums to the bit, the same maxima; for the float32 kernel's floats and for doubles.
+template <typename T>
+void check_lane_totals() {
+  std::mt19937_64 rng(3);
+  std::uniform_real_distribution<double> u(-1.0, 1.0);
+  detail::LaneSum a[3], b[3];
+  double top[2] = {0.0, 0.0}, want[2] = {0.0, 0.0};
+  for (uint32_t n : {3u, 0u, 13u, 8u, 1u, 29u, 64u, 5u, 7u, 100u}) {
+    std::vector<T> v[5];
+    for (auto& x : v) {
+      x.resize(n);
+      for (T& e : x) e = T(u(rng) * 1e3);
+    }
+    for (int q = 0; q < 3; ++q) b[q].add(v[q].data(), n);
+    for (int m = 0; m < 2; ++m) want[m] = std::max(want[m], detail::lane_max(v[3 + m].data(), n));
+    detail::lane_totals(n, {&a[0], &a[1], &a[2]}, {v[0].data(), v[1].data(), v[2].data()}, top,
+                        {v[3].data(), v[4].data()});
+    for (int q = 0; q < 3; ++q) {
+      const double x = a[q].total(), y = b[q].total();
+      ASSERT_EQ(std::memcmp(&x, &y, sizeof x), 0) << "sum " << q << " after " << n;
+    }
+    for (int m = 0; m < 2; ++m) ASSERT_EQ(top[m], want[m]) << "maximum " << m << " after " << n;
+  }
+  EXPECT_GT(top[0], 900.0);
+}
+TEST(DemKernel, LaneTotalsGiveTheBitsOfOneSumAndOneMaximumAtATime) {
+  check_lane_totals<float>();
+  check_lane_totals<double>();
+}
+
 // The integration pass's conversion of the fixed-point force sums (units_to_sums: on AVX-512,
 // eight particles at a time through a transpose) against a plain loop, for counts that leave
 // every remainder of eight and for the extremes of the exact range: the same bits, each

@@ -851,6 +851,10 @@ template <bool kTangential, class Out = PairBatchOut, class Hist = double>
 // several calls of add(): the lanes carry over, so the sum has the same bits as one call over
 // all of them (a block's contacts are handled in sub-batches).
 class LaneSum {
+  template <typename T, int K, int M>
+  friend void lane_totals(uint32_t, LaneSum* const (&)[K], const T* const (&)[K], double (&)[M],
+                          const T* const (&)[M]);
+
  public:
   // T: double, or float (the float32 kernel's values, each rounded to double first)
   template <typename T>
@@ -880,6 +884,42 @@ class LaneSum {
   double lane_[8] = {0, 0, 0, 0, 0, 0, 0, 0};
   uint32_t next_ = 0;  // the lane of the next value
 };
+
+// Several LaneSums and largest values over the same n entries in one pass: sums[q] takes
+// sv[q][0..n) as its add() would (the same bits; the sums must have had the same counts
+// added so far, as a kernel's do), and max[m] becomes the largest of itself and mv[m][0..n)
+// (which order gives does not matter). One pass, each chain in its own register, instead of
+// K + M passes each waiting on its one chain. T: double, or float for the float32 kernel.
+template <typename T, int K, int M>
+void lane_totals(uint32_t n, LaneSum* const (&sums)[K], const T* const (&sv)[K], double (&max)[M],
+                 const T* const (&mv)[M]) {
+  const uint32_t lead = sums[0]->next_ == 0 ? 0 : std::min<uint32_t>(n, 8 - sums[0]->next_);
+  for (int q = 0; q < K; ++q) sums[q]->add(sv[q], lead);  // to lane 0
+  for (int m = 0; m < M; ++m)
+    for (uint32_t k = 0; k < lead; ++k) max[m] = double(mv[m][k]) > max[m] ? double(mv[m][k]) : max[m];
+  typedef double Lanes __attribute__((vector_size(64)));
+  typedef T In __attribute__((vector_size(8 * sizeof(T))));
+  Lanes acc[K], top[M];
+  for (int q = 0; q < K; ++q) std::memcpy(&acc[q], sums[q]->lane_, sizeof(Lanes));
+  for (int m = 0; m < M; ++m)
+    for (int l = 0; l < 8; ++l) top[m][l] = max[m];
+  uint32_t k = lead;
+  for (; k + 8 <= n; k += 8) {
+    In x;
+    for (int q = 0; q < K; ++q) std::memcpy(&x, sv[q] + k, sizeof x), acc[q] += __builtin_convertvector(x, Lanes);
+    for (int m = 0; m < M; ++m) {
+      std::memcpy(&x, mv[m] + k, sizeof x);
+      const Lanes v = __builtin_convertvector(x, Lanes);
+      top[m] = v > top[m] ? v : top[m];
+    }
+  }
+  for (int q = 0; q < K; ++q) std::memcpy(sums[q]->lane_, &acc[q], sizeof(Lanes));
+  for (int m = 0; m < M; ++m)
+    for (int l = 0; l < 8; ++l) max[m] = top[m][l] > max[m] ? top[m][l] : max[m];
+  for (int q = 0; q < K; ++q) sums[q]->add(sv[q] + k, n - k);  // the rest, from lane 0
+  for (int m = 0; m < M; ++m)
+    for (uint32_t r = k; r < n; ++r) max[m] = double(mv[m][r]) > max[m] ? double(mv[m][r]) : max[m];
+}
 
 // Largest of v[0..n) and 0, in 8 lanes as LaneSum (T: double, or float for the float32 kernel).
 template <typename T>

@@ -1272,14 +1272,18 @@ struct DemSystem::Impl {
         const auto take_results = [&](const auto& out, auto* hist) {
           detail::add_pair_results<kTangential>(nb, sc.ci.data(), sc.cj.data(), sc.cp.data(), out,
                                                 force_q, split, far, hist, sf, st);
-          elastic.add(out.energy, nb);
-          damping.add(out.damping, nb);
-          if constexpr (kTangential) friction.add(out.friction, nb);
-          s.max_ov = std::max(s.max_ov, detail::lane_max(out.overlap, nb));
-          max_fn = std::max(max_fn, detail::lane_max(out.fn, nb));
+          // (in one pass: lane_totals)
+          double top[3] = {s.max_ov, max_fn, 0.0};
+          if constexpr (kTangential)
+            detail::lane_totals(nb, {&elastic, &damping, &friction}, {out.energy, out.damping, out.friction},
+                                top, {out.overlap, out.fn, out.frac});
+          else
+            detail::lane_totals(nb, {&elastic, &damping}, {out.energy, out.damping}, top,
+                                {out.overlap, out.fn, out.frac});
+          s.max_ov = top[0], max_fn = top[1];
           // the first contact of the block with the largest overlap fraction: looked up only
           // when the guard will name it
-          const double frac = detail::lane_max(out.frac, nb);
+          const double frac = top[2];
           if (frac > s.max_ov_frac) {
             s.max_ov_frac = frac;
             if (frac > settings.guards.max_overlap_fraction)
@@ -1659,19 +1663,21 @@ struct DemSystem::Impl {
     // any thread count), the first non-finite particle looked for only when the sum of their
     // values says there is one (a non-finite term makes the sum non-finite)
     MoveSums s;
-    const auto sum = [count](const double* v) {
-      detail::LaneSum l;
-      l.add(v, static_cast<uint32_t>(count));
-      return l.total();
-    };
-    s.ke = sum(s_ke);
-    s.work = sum(s_work);
-    s.work_abs = sum(s_abs);
-    s.work_gravity = sum(s_grav);
-    if constexpr (kDrag) s.work_drag = sum(s_drag);
-    s.mx[0] = sum(s_mx), s.mx[1] = sum(s_my), s.mx[2] = sum(s_mz);
-    s.max_disp2 = detail::lane_max(s_d2, static_cast<uint32_t>(count));
-    if (!std::isfinite(sum(s_bad)))
+    detail::LaneSum ke, work, work_abs, work_gravity, work_drag, mx, my, mz, bad;
+    double top[1] = {0.0};
+    const uint32_t c32 = static_cast<uint32_t>(count);
+    if constexpr (kDrag)
+      detail::lane_totals(c32, {&ke, &work, &work_abs, &work_gravity, &work_drag, &mx, &my, &mz, &bad},
+                          {s_ke, s_work, s_abs, s_grav, s_drag, s_mx, s_my, s_mz, s_bad}, top, {s_d2});
+    else
+      detail::lane_totals(c32, {&ke, &work, &work_abs, &work_gravity, &mx, &my, &mz, &bad},
+                          {s_ke, s_work, s_abs, s_grav, s_mx, s_my, s_mz, s_bad}, top, {s_d2});
+    s.ke = ke.total(), s.work = work.total(), s.work_abs = work_abs.total();
+    s.work_gravity = work_gravity.total();
+    if constexpr (kDrag) s.work_drag = work_drag.total();
+    s.mx[0] = mx.total(), s.mx[1] = my.total(), s.mx[2] = mz.total();
+    s.max_disp2 = top[0];
+    if (!std::isfinite(bad.total()))
       for (size_t q = 0; q < count; ++q)
         if (!std::isfinite(s_bad[q])) {
           s.bad_index = begin + static_cast<uint32_t>(q);
