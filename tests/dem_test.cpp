@@ -725,6 +725,36 @@ TEST(DemDeterminism, Float32ContactsSeeVelocitiesSetBetweenSteps) {
   EXPECT_LT(dw, 1e-4);
 }
 
+// A bed of one material takes its density without a lookup per particle; with several, each
+// particle's material picks it. Two materials (2500 and 5000 kg/m^3, every other particle),
+// listed in either order with the indices to match, are the same bed: the same bits, settling
+// and moving, in either precision; and not those of the one-material bed.
+TEST(DemDeterminism, EachParticlesMaterialPicksItsDensity) {
+  const SmallBed small;
+  Bed a_bed = small.bed, b_bed = small.bed;
+  a_bed.densities = {2500.0, 5000.0};
+  b_bed.densities = {5000.0, 2500.0};
+  for (size_t k = 0; k < a_bed.material.size(); ++k) {
+    a_bed.material[k] = uint32_t(k % 2);
+    b_bed.material[k] = uint32_t(1 - k % 2);
+  }
+  for (const ContactPrecision precision : {ContactPrecision::Double, ContactPrecision::Float32}) {
+    DemSettings st;
+    st.contact_precision = precision;
+    DemSystem a(small.tank, ContactLaw{}, st, a_bed), b(small.tank, ContactLaw{}, st, b_bed);
+    DemSystem one(small.tank, ContactLaw{}, st, small.bed);
+    EXPECT_NEAR(a.total_mass(), 1.5 * one.total_mass(), 0.05 * one.total_mass());
+    settle(a, SettleSpec{});
+    settle(b, SettleSpec{});
+    settle(one, SettleSpec{});
+    FrameKinematics f;
+    f.accel_origin = Vec3(-3.0, 1.0, 0.0);
+    for (int s = 0; s < 100; ++s) a.step(f), b.step(f), one.step(f);
+    EXPECT_EQ(a.state_hash(), b.state_hash()) << precision_name(precision);
+    EXPECT_NE(a.state_hash(), one.state_hash()) << precision_name(precision);
+  }
+}
+
 // The threads' chunks are cut at each rebuild for the arena the rebuild runs in; steps may then
 // run in an arena with fewer (or more) threads than chunks, and a thread may take a later chunk
 // first and have to run an earlier one that nobody took. Every step here runs in the next of

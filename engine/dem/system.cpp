@@ -1534,7 +1534,7 @@ struct DemSystem::Impl {
   // forces added, v_n finished, kicked to v_{n+1/2}, drifted to x_{n+1}: (1) the sums read, (2)
   // the integration, branch-free and vectorised, each particle's contributions to the sums
   // written to scratch, (3) the sums added up in particle order.
-  template <bool kRotating, bool kDrag>
+  template <bool kRotating, bool kDrag, bool kOneMaterial>
   void move_block(uint32_t b, const MoveConsts& mc) {
     const double dt = mc.dt, h = mc.h, drag = mc.drag;
     const Vec3 g_eff = mc.g_eff, grav = mc.grav, om = mc.om, al = mc.al;
@@ -1587,7 +1587,7 @@ struct DemSystem::Impl {
     for (size_t q = 0; q < count; ++q) {
       const size_t j = q;
       const double Fx = fx[q], Fy = fy[q], Fz = fz[q], Tx = tx[q], Ty = ty[q], Tz = tz[q];
-      const double r_j = rad[j], m = sphere_mass(density[material[j]], r_j);
+      const double r_j = rad[j], m = sphere_mass(density[kOneMaterial ? 0 : material[j]], r_j);
       const double im = 1.0 / m, I = 0.4 * m * r_j * r_j, iI = 1.0 / I;
       // acceleration without velocity-dependent frame terms
       double ax = Fx * im + g_eff[0], ay = Fy * im + g_eff[1], az = Fz * im + g_eff[2];
@@ -1806,7 +1806,11 @@ struct DemSystem::Impl {
   template <NormalModel kModel, bool kTangential, bool kRolling, bool kRotating, bool kDrag>
   void step_blocks(const detail::LawParams& lp, const MoveConsts& mc) {
     sweep([&](uint32_t b) { force_block<kModel, kTangential, kRolling>(b, lp); },
-          [&](uint32_t b) { move_block<kRotating, kDrag>(b, mc); });
+          [&](uint32_t b) {
+            // (one material, the usual bed: its density without a gather per particle)
+            if (densities.size() == 1) move_block<kRotating, kDrag, true>(b, mc);
+            else move_block<kRotating, kDrag, false>(b, mc);
+          });
   }
   template <NormalModel kModel, bool kTangential, bool kRolling>
   void step_blocks(const detail::LawParams& lp, const MoveConsts& mc) {
