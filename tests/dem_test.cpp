@@ -1229,6 +1229,64 @@ TEST(DemKernel, Float32KernelAgreesWithTheDoubleKernelToSinglePrecision) {
   }
 }
 
+// add_pair_results with the float32 kernel's results (N and N m in float, the history into
+// float storage: on AVX-512 eight contacts at a time, the history as rows with masked stores)
+// against a plain loop: each particle's six sums to the unit, the reactions of particles at or
+// beyond `split` in the cross list in contact order, every touched pair's history as the
+// kernel left it and no other pair's history changed; counts that leave every remainder.
+TEST(DemKernel, Float32ResultsReachTheSumsTheCrossListAndTheHistoryAsAPlainLoopSaysForEveryCount) {
+  std::mt19937_64 rng(5);
+  std::uniform_real_distribution<double> u(-1.0, 1.0);
+  const uint32_t parts = 40, pairs = 200, split = 30;
+  const double sf = 0x1p31, st = 0x1p33;
+  for (uint32_t count : {0u, 1u, 7u, 8u, 9u, 23u, 64u, 77u}) {
+    std::vector<uint32_t> ci(count), cj(count), cp(count);
+    std::vector<float> r[18];
+    for (auto& v : r) {
+      v.resize(count);
+      for (float& x : v) x = float(u(rng) * 50.0);
+    }
+    // distinct pair slots in increasing order (as the compaction lists them), some next to each other
+    uint32_t slot = 0;
+    for (uint32_t k = 0; k < count; ++k) {
+      ci[k] = uint32_t(u(rng) * 10 + 10), cj[k] = uint32_t((u(rng) + 1.0) * 0.5 * (parts - 1));
+      slot += 1 + (k % 3 == 0 ? 1 : 0), cp[k] = slot;
+    }
+    const detail::PairBatchOutF of{r[0].data(),  r[1].data(),  r[2].data(),  r[3].data(),
+                                   r[4].data(),  r[5].data(),  r[6].data(),  r[7].data(),
+                                   r[8].data(),  r[9].data(),  r[10].data(), r[11].data(),
+                                   r[12].data(), r[13].data(), r[14].data(), r[15].data(),
+                                   r[16].data(), r[17].data()};
+    std::vector<int64_t> q(6 * parts, 7), want_q = q;
+    std::vector<float> hist(3 * (pairs + 2), -9.0f), want_hist = hist;
+    std::vector<detail::CrossReaction> far, want_far;
+    detail::add_pair_results<true>(count, ci.data(), cj.data(), cp.data(), of, q.data(), split, far,
+                                   hist.data(), sf, st);
+    for (uint32_t k = 0; k < count; ++k) {
+      const auto units = [&](int a, double scale) { return detail::to_units(double(r[a][k]) * scale); };
+      const int64_t v[9] = {units(1, sf), units(2, sf), units(3, sf), units(4, st), units(5, st),
+                            units(6, st), units(7, st), units(8, st), units(9, st)};
+      for (int d = 0; d < 6; ++d) want_q[6 * ci[k] + d] += v[d];
+      const int64_t vj[6] = {-v[0], -v[1], -v[2], v[6], v[7], v[8]};
+      if (cj[k] < split) {
+        for (int d = 0; d < 6; ++d) want_q[6 * cj[k] + d] += vj[d];
+      } else {
+        detail::CrossReaction e{cj[k], {}};
+        std::copy(vj, vj + 6, e.q);
+        want_far.push_back(e);
+      }
+      for (int c = 0; c < 3; ++c) want_hist[3 * cp[k] + c] = r[10 + c][k];
+    }
+    EXPECT_EQ(q, want_q) << "count " << count;
+    EXPECT_EQ(hist, want_hist) << "count " << count;
+    ASSERT_EQ(far.size(), want_far.size()) << "count " << count;
+    for (size_t e = 0; e < far.size(); ++e) {
+      EXPECT_EQ(far[e].j, want_far[e].j) << "count " << count << ", cross " << e;
+      for (int d = 0; d < 6; ++d) EXPECT_EQ(far[e].q[d], want_far[e].q[d]) << "count " << count << ", cross " << e;
+    }
+  }
+}
+
 // lane_totals (several sums and maxima in one pass) against LaneSum::add and lane_max called
 // one array at a time, over runs of calls whose counts leave every lane to start from: the
 // same sums to the bit, the same maxima; for the float32 kernel's floats and for doubles.

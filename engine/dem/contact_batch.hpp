@@ -20,7 +20,7 @@
 
 #include "core/core.hpp"
 
-#if defined(__AVX512F__) && defined(__AVX512VL__) && defined(__AVX512BW__)
+#if defined(__AVX512F__) && defined(__AVX512VL__) && defined(__AVX512BW__) && defined(__AVX512DQ__)
 #include <immintrin.h>
 #define SILODYN_COMPACT_AVX512 1
 #endif
@@ -811,6 +811,19 @@ template <bool kTangential, class Out = PairBatchOut, class Hist = double>
                             _mm512_shuffle_i64x2(u1, u5, 0x88), _mm512_shuffle_i64x2(u3, u7, 0x88),
                             _mm512_shuffle_i64x2(u0, u4, 0xdd), _mm512_shuffle_i64x2(u2, u6, 0xdd),
                             _mm512_shuffle_i64x2(u1, u5, 0xdd), _mm512_shuffle_i64x2(u3, u7, 0xdd)};
+    // float history (the float32 kernel's, into pair_hist_f): the eight contacts' (h0 h1 h2)
+    // as rows of four lanes, each stored with a three-lane masked store
+    [[maybe_unused]] __m512 hrow[2];
+    constexpr bool kRows = kTangential && std::is_same_v<H, float> && std::is_same_v<Hist, float>;
+    if constexpr (kRows) {
+      const __m512 x01 = _mm512_insertf32x8(_mm512_castps256_ps512(_mm256_loadu_ps(h0 + k)),
+                                            _mm256_loadu_ps(h1 + k), 1);
+      const __m512 x2 = _mm512_castps256_ps512(_mm256_loadu_ps(h2 + k));
+      hrow[0] = _mm512_permutex2var_ps(
+          x01, _mm512_setr_epi32(0, 8, 16, 0, 1, 9, 17, 0, 2, 10, 18, 0, 3, 11, 19, 0), x2);
+      hrow[1] = _mm512_permutex2var_ps(
+          x01, _mm512_setr_epi32(4, 12, 20, 0, 5, 13, 21, 0, 6, 14, 22, 0, 7, 15, 23, 0), x2);
+    }
 #pragma GCC unroll 8
     for (int c = 0; c < 8; ++c) {
       const uint32_t i = ci[k + c], j = cj[k + c];
@@ -827,7 +840,13 @@ template <bool kTangential, class Out = PairBatchOut, class Hist = double>
         _mm512_mask_storeu_epi64(e.q, 0x3f, jr);
         far.push_back(e);
       }
-      if constexpr (kTangential) {
+      if constexpr (kRows) {
+        const __m128 hc = c % 4 == 0   ? _mm512_castps512_ps128(hrow[c / 4])
+                          : c % 4 == 1 ? _mm512_extractf32x4_ps(hrow[c / 4], 1)
+                          : c % 4 == 2 ? _mm512_extractf32x4_ps(hrow[c / 4], 2)
+                                       : _mm512_extractf32x4_ps(hrow[c / 4], 3);
+        _mm_mask_storeu_ps(&pair_hist[3 * size_t(cp[k + c])], 0x7, hc);
+      } else if constexpr (kTangential) {
         Hist* h = &pair_hist[3 * size_t(cp[k + c])];
         h[0] = h0[k + c], h[1] = h1[k + c], h[2] = h2[k + c];
       }
