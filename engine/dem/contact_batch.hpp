@@ -869,6 +869,20 @@ template <bool kTangential, class Out = PairBatchOut, class Hist = double>
 // end: a fixed order, so deterministic, and a loop the compiler vectorises. Values may come in
 // several calls of add(): the lanes carry over, so the sum has the same bits as one call over
 // all of them (a block's contacts are handled in sub-batches).
+// v[0..8) as eight doubles in one vector (GCC's vector extension), converted exactly from
+// float: one vcvtps2pd on AVX-512 (GCC's own conversion took two halves and an insert)
+typedef double Lanes8 __attribute__((vector_size(64)));
+template <typename T>
+inline Lanes8 load_lanes8(const T* v) {
+#ifdef SILODYN_COMPACT_AVX512
+  if constexpr (std::is_same_v<T, float>) return Lanes8(_mm512_cvtps_pd(_mm256_loadu_ps(v)));
+#endif
+  typedef T In __attribute__((vector_size(8 * sizeof(T))));
+  In x;
+  std::memcpy(&x, v, sizeof x);
+  return __builtin_convertvector(x, Lanes8);
+}
+
 class LaneSum {
   template <typename T, int K, int M>
   friend void lane_totals(uint32_t, LaneSum* const (&)[K], const T* const (&)[K], double (&)[M],
@@ -883,12 +897,9 @@ class LaneSum {
     if (k + 8 <= n) {
       // the lanes in one vector (GCC's vector extension: eight lane-wise adds, the same bits as
       // eight scalar ones), so that they stay in a register through the loop
-      typedef double Lanes __attribute__((vector_size(64)));
-      typedef T In __attribute__((vector_size(8 * sizeof(T))));
-      Lanes acc;
-      In x;
+      Lanes8 acc;
       std::memcpy(&acc, lane_, sizeof acc);
-      for (; k + 8 <= n; k += 8) std::memcpy(&x, v + k, sizeof x), acc += __builtin_convertvector(x, Lanes);
+      for (; k + 8 <= n; k += 8) acc += load_lanes8(v + k);
       std::memcpy(lane_, &acc, sizeof acc);
     }
     for (; k < n; ++k) lane_[next_++] += double(v[k]);
@@ -916,23 +927,19 @@ void lane_totals(uint32_t n, LaneSum* const (&sums)[K], const T* const (&sv)[K],
   for (int q = 0; q < K; ++q) sums[q]->add(sv[q], lead);  // to lane 0
   for (int m = 0; m < M; ++m)
     for (uint32_t k = 0; k < lead; ++k) max[m] = double(mv[m][k]) > max[m] ? double(mv[m][k]) : max[m];
-  typedef double Lanes __attribute__((vector_size(64)));
-  typedef T In __attribute__((vector_size(8 * sizeof(T))));
-  Lanes acc[K], top[M];
-  for (int q = 0; q < K; ++q) std::memcpy(&acc[q], sums[q]->lane_, sizeof(Lanes));
+  Lanes8 acc[K], top[M];
+  for (int q = 0; q < K; ++q) std::memcpy(&acc[q], sums[q]->lane_, sizeof(Lanes8));
   for (int m = 0; m < M; ++m)
     for (int l = 0; l < 8; ++l) top[m][l] = max[m];
   uint32_t k = lead;
   for (; k + 8 <= n; k += 8) {
-    In x;
-    for (int q = 0; q < K; ++q) std::memcpy(&x, sv[q] + k, sizeof x), acc[q] += __builtin_convertvector(x, Lanes);
+    for (int q = 0; q < K; ++q) acc[q] += load_lanes8(sv[q] + k);
     for (int m = 0; m < M; ++m) {
-      std::memcpy(&x, mv[m] + k, sizeof x);
-      const Lanes v = __builtin_convertvector(x, Lanes);
+      const Lanes8 v = load_lanes8(mv[m] + k);
       top[m] = v > top[m] ? v : top[m];
     }
   }
-  for (int q = 0; q < K; ++q) std::memcpy(sums[q]->lane_, &acc[q], sizeof(Lanes));
+  for (int q = 0; q < K; ++q) std::memcpy(sums[q]->lane_, &acc[q], sizeof(Lanes8));
   for (int m = 0; m < M; ++m)
     for (int l = 0; l < 8; ++l) max[m] = top[m][l] > max[m] ? top[m][l] : max[m];
   for (int q = 0; q < K; ++q) sums[q]->add(sv[q] + k, n - k);  // the rest, from lane 0
