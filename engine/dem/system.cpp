@@ -256,6 +256,7 @@ struct BatchScratch {
   Lane<uint32_t> ci, cj, cp, sep;
   Lane<double> g[11];  // of each contact: x_i - x_j, r_i, r_j, v_i, w_i
   Lane<double> f[9];
+  Lane<double> wfrac;  // the walls': each hit's overlap fraction (its particle's last hit)
   Lane<int64_t> r[9];  // each contact's force and torques in fixed-point units
   // The float32 kernel's (ContactPrecision::Float32): its inputs (g's values and then v_j, w_j
   // and the history) over g's memory and its results (PairBatchOutF's order) over r's. A block
@@ -278,7 +279,7 @@ struct BatchScratch {
     const size_t stride = odd_lines(n * 8), stride_f = odd_lines(n * 4);
     const size_t g_bytes = std::max(11 * stride, 20 * stride_f);
     const size_t r_bytes = std::max(9 * stride, 18 * stride_f);
-    bytes = 13 * stride + g_bytes + r_bytes;
+    bytes = 14 * stride + g_bytes + r_bytes;
     arena.reset(static_cast<std::byte*>(::operator new(bytes, std::align_val_t(4096))));
     std::byte* at = arena.get();
     const auto place = [&](auto& lane, std::byte*& where, size_t step) {
@@ -293,6 +294,7 @@ struct BatchScratch {
     for (auto& v : gf) place(v, g_at, stride_f);
     at += g_bytes;
     for (auto& v : f) place(v, at, stride);
+    place(wfrac, at, stride);
     std::byte* r_at = at;
     for (auto& v : r) place(v, r_at, stride);
     r_at = at;
@@ -1012,8 +1014,8 @@ struct DemSystem::Impl {
       // zero) and clears.
       double wf[3] = {s.wf[0], s.wf[1], s.wf[2]}, wt[3] = {s.wt[0], s.wt[1], s.wt[2]};
       double elastic = s.elastic, damping = s.damping, friction = s.friction, max_units = s.max_units;
-      double max_ov_all = s.max_ov, max_frac_all = s.max_ov_frac;
-      uint32_t max_frac_at = kNone;  // the hit whose particle has it, if this batch has a larger one
+      double max_ov_all = s.max_ov;
+      double* __restrict frac = sc.wfrac.data();
       double f[6] = {0, 0, 0, 0, 0, 0}, max_ov = 0.0;
       for (uint32_t h = 0; h < m; ++h) {
         const uint32_t i = hi[h];
@@ -1038,21 +1040,29 @@ struct DemSystem::Impl {
         const double v[6] = {f[0] * sf, f[1] * sf, f[2] * sf, f[3] * st, f[4] * st, f[5] * st};
         int64_t* a = &force_q[6 * size_t(i)];
         for (int d = 0; d < 6; ++d) {
-          max_units = std::max(max_units, last ? std::abs(v[d]) : 0.0);
           a[d] += last ? detail::to_units(v[d]) : int64_t(0);
           f[d] = last ? 0.0 : f[d];
         }
+        // (the largest of the six first, so the running maximum waits on one comparison a hit)
+        const double top = std::max(std::max(std::max(std::abs(v[0]), std::abs(v[1])), std::abs(v[2])),
+                                    std::max(std::max(std::abs(v[3]), std::abs(v[4])), std::abs(v[5])));
+        max_units = std::max(max_units, last ? top : 0.0);
         // the largest overlap over the radius (one division: r > 0, so the largest overlap
-        // gives it); the first particle with the largest
-        const double max_frac = last ? max_ov / rad[i] : 0.0;
-        max_frac_at = max_frac > max_frac_all ? h : max_frac_at;
-        max_frac_all = std::max(max_frac_all, max_frac);
+        // gives it), stored: the division then holds up nothing after it
+        frac[h] = last ? max_ov / rad[i] : 0.0;
         max_ov_all = std::max(max_ov_all, max_ov);
         max_ov = last ? 0.0 : max_ov;
       }
       s.wall_contacts += m;
-      if (max_frac_at != kNone) s.max_ov_frac = max_frac_all, s.max_ov_id = id[hi[max_frac_at]];
       s.max_ov = max_ov_all;
+      // the first particle with the largest fraction, if larger than the block's so far
+      const double frac_top = detail::lane_max(frac, m);
+      if (frac_top > s.max_ov_frac)
+        for (uint32_t h = 0; h < m; ++h)
+          if (frac[h] == frac_top) {
+            s.max_ov_frac = frac_top, s.max_ov_id = id[hi[h]];
+            break;
+          }
       for (int d = 0; d < 3; ++d) s.wf[d] = wf[d], s.wt[d] = wt[d];
       s.elastic = elastic, s.damping = damping, s.friction = friction, s.max_units = max_units;
     };
