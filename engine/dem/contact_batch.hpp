@@ -872,15 +872,20 @@ template <bool kTangential, class Out = PairBatchOut, class Hist = double>
 // v[0..8) as eight doubles in one vector (GCC's vector extension), converted exactly from
 // float: one vcvtps2pd on AVX-512 (GCC's own conversion took two halves and an insert)
 typedef double Lanes8 __attribute__((vector_size(64)));
+// (an out parameter: a 64-byte vector returned by value changes the ABI on builds without
+// AVX-512, which GCC warns about)
 template <typename T>
-inline Lanes8 load_lanes8(const T* v) {
+inline void load_lanes8(const T* v, Lanes8& out) {
 #ifdef SILODYN_COMPACT_AVX512
-  if constexpr (std::is_same_v<T, float>) return Lanes8(_mm512_cvtps_pd(_mm256_loadu_ps(v)));
+  if constexpr (std::is_same_v<T, float>) {
+    out = Lanes8(_mm512_cvtps_pd(_mm256_loadu_ps(v)));
+    return;
+  }
 #endif
   typedef T In __attribute__((vector_size(8 * sizeof(T))));
   In x;
   std::memcpy(&x, v, sizeof x);
-  return __builtin_convertvector(x, Lanes8);
+  out = __builtin_convertvector(x, Lanes8);
 }
 
 class LaneSum {
@@ -899,7 +904,8 @@ class LaneSum {
       // eight scalar ones), so that they stay in a register through the loop
       Lanes8 acc;
       std::memcpy(&acc, lane_, sizeof acc);
-      for (; k + 8 <= n; k += 8) acc += load_lanes8(v + k);
+      Lanes8 x;
+      for (; k + 8 <= n; k += 8) load_lanes8(v + k, x), acc += x;
       std::memcpy(lane_, &acc, sizeof acc);
     }
     for (; k < n; ++k) lane_[next_++] += double(v[k]);
@@ -933,11 +939,9 @@ void lane_totals(uint32_t n, LaneSum* const (&sums)[K], const T* const (&sv)[K],
     for (int l = 0; l < 8; ++l) top[m][l] = max[m];
   uint32_t k = lead;
   for (; k + 8 <= n; k += 8) {
-    for (int q = 0; q < K; ++q) acc[q] += load_lanes8(sv[q] + k);
-    for (int m = 0; m < M; ++m) {
-      const Lanes8 v = load_lanes8(mv[m] + k);
-      top[m] = v > top[m] ? v : top[m];
-    }
+    Lanes8 v;
+    for (int q = 0; q < K; ++q) load_lanes8(sv[q] + k, v), acc[q] += v;
+    for (int m = 0; m < M; ++m) load_lanes8(mv[m] + k, v), top[m] = v > top[m] ? v : top[m];
   }
   for (int q = 0; q < K; ++q) std::memcpy(sums[q]->lane_, &acc[q], sizeof(Lanes8));
   for (int m = 0; m < M; ++m)
