@@ -1046,6 +1046,32 @@ TEST(DemCompaction, TouchingPairsIndicesGeometryAndSeparatedMatchAPlainLoop) {
     for (int c = 0; c < 3; ++c)
       EXPECT_EQ(fg[11 + c][k], hist[3 * cp[k] + c]) << "contact " << k << ", history " << c;
   }
+  // Without the first particle's velocity and spin (kFirstVelocity false: the float32 kernel
+  // reads them from the records): the same pairs and values, and those six arrays untouched.
+  std::vector<float> ng[14];
+  for (auto& v : ng) v.assign(listed + 8, -7.0f);
+  std::vector<uint32_t> nci(listed + 8), ncj(listed + 8), ncp(listed + 8), nsep(listed + 8);
+  std::vector<uint8_t> ntouch = touch;
+  uint32_t n_sep2 = 0;
+  const uint32_t n_count = detail::compact_touching<float, true, false>(
+      0, listed, base, owner.data(), pair_j.data(), px.data(), py.data(), pz.data(), rad.data(),
+      vel[0].data(), vel[1].data(), vel[2].data(), vel[3].data(), vel[4].data(), vel[5].data(),
+      ntouch.data(), nci.data(), ncj.data(), ncp.data(), ng[0].data(), ng[1].data(), ng[2].data(),
+      ng[3].data(), ng[4].data(), ng[5].data(), ng[6].data(), ng[7].data(), ng[8].data(),
+      ng[9].data(), ng[10].data(), nsep.data(), n_sep2,
+      detail::HistoryOut<float>{hist.data(), ng[11].data(), ng[12].data(), ng[13].data()});
+  ASSERT_EQ(n_count, count);
+  ASSERT_EQ(n_sep2, n_sep);
+  EXPECT_EQ(ntouch, touch_after);
+  for (uint32_t k = 0; k < count; ++k) {
+    EXPECT_EQ(nci[k], ci[k]);
+    EXPECT_EQ(ncj[k], cj[k]);
+    EXPECT_EQ(ncp[k], cp[k]);
+    for (int q = 0; q < 14; ++q) {
+      if (q >= 5 && q < 11) EXPECT_EQ(ng[q][k], -7.0f) << "contact " << k << ", value " << q;
+      else EXPECT_EQ(ng[q][k], fg[q][k]) << "contact " << k << ", value " << q;
+    }
+  }
 }
 
 namespace {
@@ -1133,7 +1159,7 @@ TEST(DemKernel, ContactResultsDoNotDependOnTheirPlaceInTheVectorLoop) {
 }
 
 // The float32 kernel (ContactPrecision::Float32: linear_pair_batch_f32 on arrays rounded to
-// float, gather_partner_f32 for the second particle's values) against the double
+// float, gather_records for the second particle's values) against the double
 // kernel, contact by contact, on the place test's contacts (overlaps up to 5 % of the radii,
 // some at the Coulomb cap). Its largest rounding is that of the overlap, r_i + r_j - d, in
 // float: a few ulp of r_i + r_j, so the bound on each force component is 64 eps_f k_n (r_i +
@@ -1175,7 +1201,7 @@ TEST(DemKernel, Float32KernelAgreesWithTheDoubleKernelToSinglePrecision) {
   std::vector<float> records(detail::kRecord * vel[0].size());
   detail::pack_records(vel[0].size(), vel[0].data(), vel[1].data(), vel[2].data(), vel[3].data(),
                        vel[4].data(), vel[5].data(), records.data());
-  detail::gather_partner_f32(0, n, cj.data(), records.data(), g[11].data(), g[12].data(),
+  detail::gather_records(0, n, cj.data(), records.data(), g[11].data(), g[12].data(),
                              g[13].data(), g[14].data(), g[15].data(), g[16].data());
   for (uint32_t k = 0; k < n; ++k)  // (the compaction packs the history: DemCompaction below)
     for (int c = 0; c < 3; ++c) g[17 + c][k] = float(hist[3 * cp[k] + c]);

@@ -120,7 +120,9 @@ struct HistoryOut {
   G* h1;
   G* h2;
 };
-template <typename G = double, bool kHistory = false>
+// kFirstVelocity false (the float32 kernel's, which reads them from the particles' records in
+// its gather pass): the first particle's velocity and spin are not read, gvx .. gwz not written.
+template <typename G = double, bool kHistory = false, bool kFirstVelocity = true>
 [[gnu::noinline]] inline uint32_t compact_touching(
     uint32_t p0, uint32_t p1, uint32_t base, const uint8_t* __restrict owner,
     const uint32_t* __restrict pair_j,
@@ -164,18 +166,22 @@ template <typename G = double, bool kHistory = false>
       yi = _mm512_permutexvar_pd(rel, _mm512_maskz_loadu_pd(need, py + f));
       zi = _mm512_permutexvar_pd(rel, _mm512_maskz_loadu_pd(need, pz + f));
       ri = _mm512_permutexvar_pd(rel, _mm512_maskz_loadu_pd(need, rad + f));
-      uxi = _mm512_permutexvar_pd(rel, _mm512_maskz_loadu_pd(need, vx + f));
-      uyi = _mm512_permutexvar_pd(rel, _mm512_maskz_loadu_pd(need, vy + f));
-      uzi = _mm512_permutexvar_pd(rel, _mm512_maskz_loadu_pd(need, vz + f));
-      oxi = _mm512_permutexvar_pd(rel, _mm512_maskz_loadu_pd(need, wx + f));
-      oyi = _mm512_permutexvar_pd(rel, _mm512_maskz_loadu_pd(need, wy + f));
-      ozi = _mm512_permutexvar_pd(rel, _mm512_maskz_loadu_pd(need, wz + f));
+      if constexpr (kFirstVelocity) {
+        uxi = _mm512_permutexvar_pd(rel, _mm512_maskz_loadu_pd(need, vx + f));
+        uyi = _mm512_permutexvar_pd(rel, _mm512_maskz_loadu_pd(need, vy + f));
+        uzi = _mm512_permutexvar_pd(rel, _mm512_maskz_loadu_pd(need, vz + f));
+        oxi = _mm512_permutexvar_pd(rel, _mm512_maskz_loadu_pd(need, wx + f));
+        oyi = _mm512_permutexvar_pd(rel, _mm512_maskz_loadu_pd(need, wy + f));
+        ozi = _mm512_permutexvar_pd(rel, _mm512_maskz_loadu_pd(need, wz + f));
+      }
     } else {
       uint32_t oi[8];
       _mm256_storeu_si256(reinterpret_cast<__m256i*>(oi), vi);
       xi = load8(px, oi), yi = load8(py, oi), zi = load8(pz, oi), ri = load8(rad, oi);
-      uxi = load8(vx, oi), uyi = load8(vy, oi), uzi = load8(vz, oi);
-      oxi = load8(wx, oi), oyi = load8(wy, oi), ozi = load8(wz, oi);
+      if constexpr (kFirstVelocity) {
+        uxi = load8(vx, oi), uyi = load8(vy, oi), uzi = load8(vz, oi);
+        oxi = load8(wx, oi), oyi = load8(wy, oi), ozi = load8(wz, oi);
+      }
     }
     const __m512d dx = _mm512_sub_pd(xi, load8(px, pair_j + p));
     const __m512d dy = _mm512_sub_pd(yi, load8(py, pair_j + p));
@@ -198,12 +204,14 @@ template <typename G = double, bool kHistory = false>
     put_compressed(gdz + n, t, dz);
     put_compressed(gri + n, t, ri);
     put_compressed(grj + n, t, rj);
-    put_compressed(gvx + n, t, uxi);
-    put_compressed(gvy + n, t, uyi);
-    put_compressed(gvz + n, t, uzi);
-    put_compressed(gwx + n, t, oxi);
-    put_compressed(gwy + n, t, oyi);
-    put_compressed(gwz + n, t, ozi);
+    if constexpr (kFirstVelocity) {
+      put_compressed(gvx + n, t, uxi);
+      put_compressed(gvy + n, t, uyi);
+      put_compressed(gvz + n, t, uzi);
+      put_compressed(gwx + n, t, oxi);
+      put_compressed(gwy + n, t, oyi);
+      put_compressed(gwz + n, t, ozi);
+    }
     if constexpr (kHistory && std::is_same_v<G, float>) {
       // the eight pairs' histories are 24 consecutive floats (h0 h1 h2 of pair p, of p + 1,
       // ...): two loads, each component picked out with one permute
@@ -250,8 +258,10 @@ template <typename G = double, bool kHistory = false>
     const uint32_t touching = dx * dx + dy * dy + dz * dz < rs * rs;
     ci[n] = i, cj[n] = j, cp[n] = p;
     gdx[n] = G(dx), gdy[n] = G(dy), gdz[n] = G(dz), gri[n] = G(ri), grj[n] = G(rj);
-    gvx[n] = G(vx[i]), gvy[n] = G(vy[i]), gvz[n] = G(vz[i]);
-    gwx[n] = G(wx[i]), gwy[n] = G(wy[i]), gwz[n] = G(wz[i]);
+    if constexpr (kFirstVelocity) {
+      gvx[n] = G(vx[i]), gvy[n] = G(vy[i]), gvz[n] = G(vz[i]);
+      gwx[n] = G(wx[i]), gwy[n] = G(wy[i]), gwz[n] = G(wz[i]);
+    }
     if constexpr (kHistory)
       gh0[n] = G(hist[3 * size_t(p)]), gh1[n] = G(hist[3 * size_t(p) + 1]), gh2[n] = G(hist[3 * size_t(p) + 2]);
     n += touching;
@@ -379,8 +389,8 @@ inline TangentialSpring<R> tangential_spring(R x0, R x1, R x2, R n0, R n1, R n2,
 }
 
 // The float32 kernel's arrays (ContactPrecision::Float32): its inputs all contiguous
-// (compact_touching<float, kTangential> packs the geometry, the first particle's velocity and
-// spin and the history; gather_partner_f32 the second particle's velocity and spin); its
+// (compact_touching<float, kTangential, false> packs the geometry and the history;
+// gather_records, once for each particle, their velocities and spins); its
 // results in N and N m, which add_pair_results turns into fixed-point units as the double
 // kernel does.
 struct PairBatchInF {
@@ -586,11 +596,12 @@ inline void pack_records(size_t count, const double* __restrict vx, const double
   }
 }
 
-// For the float32 kernel, the second particles' velocities and spins of contacts [k0, k1)
-// (j = cj[k]) from their records: read for the touching pairs only (in the compaction they
-// would be read for every listed pair; the history is read there, in order). Eight contacts
-// at a time: eight record loads, transposed.
-inline void gather_partner_f32(uint32_t k0, uint32_t k1, const uint32_t* __restrict cj,
+// For the float32 kernel, one of each contact's particles' velocity and spin (contacts
+// [k0, k1), particle cj[k]: the kernel's first or second particles) from their records: read
+// for the touching pairs only (in the compaction they would be read for every listed pair;
+// the history is read there, in order). Eight contacts at a time: eight record loads,
+// transposed.
+inline void gather_records(uint32_t k0, uint32_t k1, const uint32_t* __restrict cj,
                                const float* __restrict rec, float* __restrict ovx,
                                float* __restrict ovy, float* __restrict ovz,
                                float* __restrict owx, float* __restrict owy,

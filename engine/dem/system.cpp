@@ -1255,7 +1255,7 @@ struct DemSystem::Impl {
         uint32_t have = c;
         if (f32) {
           const auto at = [&](int q) { return sc.gf[q].data() + c; };
-          have += detail::compact_touching<float, kTangential>(
+          have += detail::compact_touching<float, kTangential, false>(
               p0, p1, begin, this->pair_owner.data(), pair_j, px, py, pz, rad, vx, vy, vz, wx, wy,
               wz, pair_touch, cidx[0] + c, cidx[1] + c, cidx[2] + c, at(0), at(1), at(2), at(3),
               at(4), at(5), at(6), at(7), at(8), at(9), at(10), sc.sep.data(), n_sep,
@@ -1310,9 +1310,11 @@ struct DemSystem::Impl {
           const detail::PairBatchInF bf{g(0),  g(1),  g(2),  g(3),  g(4),  g(5),  g(6),
                                         g(7),  g(8),  g(9),  g(10), g(11), g(12), g(13),
                                         g(14), g(15), g(16), g(17), g(18), g(19)};
-          // the second particles' velocities and spins, of the contacts new in this sub-batch
-          // (the carried ones have theirs)
-          detail::gather_partner_f32(c, have, sc.cj.data(), records.data(), g(11), g(12), g(13),
+          // both particles' velocities and spins, of the contacts new in this sub-batch (the
+          // carried ones have theirs), from their records
+          detail::gather_records(c, have, sc.ci.data(), records.data(), g(5), g(6), g(7),
+                                     g(8), g(9), g(10));
+          detail::gather_records(c, have, sc.cj.data(), records.data(), g(11), g(12), g(13),
                                      g(14), g(15), g(16));
           const auto r = [&](int q) { return sc.rf[q].data(); };
           const detail::PairBatchOutF of{r(0),  r(1),  r(2),  r(3),  r(4),  r(5),

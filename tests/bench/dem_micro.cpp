@@ -95,8 +95,9 @@ BENCHMARK(DemStepFloat32)->Arg(1)->Arg(2)->UseRealTime()->Unit(benchmark::kMicro
 // sub-batch), the paper's law and radius, overlaps up to 2 % of the contact distance,
 // histories up to 1e-4 m, two contacts per particle and each partner within 30 particles of
 // it, as in the cell-sorted bed (so all in the caches): state.range(0) = 0 the double
-// kernel (partner values and history read by index), 1 the float32 kernel with the pass that
-// gathers the partner values for it (the compaction packs the rest in both; the double kernel
+// kernel (partner values and history read by index), 1 the float32 kernel with the passes
+// that gather both particles' velocities and spins for it from their records (the compaction
+// packs the rest in both; the double kernel
 // also rounds its forces to fixed-point units, which for float32 add_pair_results does, not
 // timed here).
 void PairKernel(benchmark::State& state) {
@@ -157,7 +158,9 @@ void PairKernel(benchmark::State& state) {
                                       ro(12), ro(13), ro(14), ro(15), ro(16), ro(17)};
   for (auto _ : state) {
     if (f32) {
-      dem::detail::gather_partner_f32(0, n, cj.data(), records.data(), gi(11), gi(12), gi(13),
+      dem::detail::gather_records(0, n, ci.data(), records.data(), gi(5), gi(6), gi(7), gi(8),
+                                  gi(9), gi(10));
+      dem::detail::gather_records(0, n, cj.data(), records.data(), gi(11), gi(12), gi(13),
                                       gi(14), gi(15), gi(16));
       dem::detail::linear_pair_batch_f32<true>(n, bf, of, law.k_n, law.c_n, law.k_t, law.c_t,
                                                law.mu, 1e-4);
