@@ -569,6 +569,9 @@ TEST(DemDeterminism, FlatPlaneWallTestsGiveTheSameBitsAsTheLoopOverParticles) {
       Run r{};
       run_steps([&](int, const FrameKinematics& f) { r.out = sys->step(f); });
       r.hash = sys->state_hash();
+      // both kinds of block: some with only planes near, some near the baffle
+      EXPECT_GT(sys->plane_wall_blocks(), 0u);
+      EXPECT_LT(sys->plane_wall_blocks(), sys->blocks());
       return r;
     };
     const Run flat = run(true), loop = run(false);
@@ -669,7 +672,9 @@ TEST(DemDeterminism, SettlingGivesTheSameBedInFloat32AsInDouble) {
 
 // The float32 kernel keeps the tangential history in float; set_settle_damping moves it to
 // double for the double kernel and clear_settle_damping back (as `settle` does). A switch with
-// no step between loses nothing: the same bits as a run without it, in either precision.
+// no step between loses nothing: the same bits as a run without it (in double, where nothing
+// moves, the switch alone). This checks the two moves, not the double kernel's steps on a
+// moved history in between.
 TEST(DemDeterminism, TangentialHistoryKeepsItsBitsThroughTheSettlingSwitch) {
   const SmallBed small;
   for (const ContactPrecision precision : {ContactPrecision::Double, ContactPrecision::Float32}) {
@@ -691,12 +696,13 @@ TEST(DemDeterminism, TangentialHistoryKeepsItsBitsThroughTheSettlingSwitch) {
   }
 }
 
-// The float32 kernel reads the second particle's velocity and spin from its records (a float
+// The float32 kernel reads both particles' velocities and spins from their records (a float
 // copy written as particles move); set_velocity and set_spin between steps must reach them.
-// After every particle gets a new velocity and spin, one step in float32 and in double give
-// the same velocities and spins to float rounding (measured 1.0e-7 m/s; bounds 1e-6 m/s and
-// 1e-4 rad/s); a stale copy leaves the contacts working on the old relative velocities
-// (measured with the copy left stale: 1.3e-3 m/s and 0.063 rad/s off).
+// After every particle gets a new velocity (then, a step later, a new spin), one step in
+// float32 and in double give the same velocities and spins to float rounding (measured
+// 1.0e-7 m/s; bounds 1e-6 m/s and 1e-4 rad/s); a stale copy leaves the contacts working on the
+// old relative velocities (measured with the copy left stale: 1.3e-3 m/s and 0.063 rad/s off
+// after the velocities, 9.8e-4 m/s and 0.085 rad/s after the spins).
 TEST(DemDeterminism, Float32ContactsSeeVelocitiesSetBetweenSteps) {
   const SmallBed small;
   DemSettings f32;
@@ -706,23 +712,29 @@ TEST(DemDeterminism, Float32ContactsSeeVelocitiesSetBetweenSteps) {
   settle(b, SettleSpec{});
   FrameKinematics f;
   for (int s = 0; s < 20; ++s) a.step(f), b.step(f);  // (b's records written by its steps)
-  for (uint32_t id = 0; id < a.size(); ++id) {
-    const Vec3 v(0.4 * double(id % 3) - 0.4, 0.2 * double(id % 5) - 0.4, 0.0);
-    const Vec3 w(0.0, 3.0 * double(id % 7) - 9.0, 0.0);
-    a.set_velocity(id, v), b.set_velocity(id, v);
-    a.set_spin(id, w), b.set_spin(id, w);
+  for (const bool spins : {false, true}) {
+    for (uint32_t id = 0; id < a.size(); ++id) {
+      if (spins) {
+        const Vec3 w(0.0, 3.0 * double(id % 7) - 9.0, 0.0);
+        a.set_spin(id, w), b.set_spin(id, w);
+      } else {
+        const Vec3 v(0.4 * double(id % 3) - 0.4, 0.2 * double(id % 5) - 0.4, 0.0);
+        a.set_velocity(id, v), b.set_velocity(id, v);
+      }
+    }
+    std::vector<Vec3> before(a.size());
+    for (uint32_t id = 0; id < a.size(); ++id) before[id] = a.velocity(id);
+    a.step(f), b.step(f);
+    double dv = 0.0, dw = 0.0, moved = 0.0;
+    for (uint32_t id = 0; id < a.size(); ++id) {
+      dv = std::max(dv, (a.velocity(id) - b.velocity(id)).norm());
+      dw = std::max(dw, (a.spin(id) - b.spin(id)).norm());
+      moved = std::max(moved, (a.velocity(id) - before[id]).norm());
+    }
+    EXPECT_GT(moved, 1e-4) << "the contacts act in the step (spins " << spins << ")";
+    EXPECT_LT(dv, 1e-6) << "spins " << spins;
+    EXPECT_LT(dw, 1e-4) << "spins " << spins;
   }
-  a.step(f), b.step(f);
-  double dv = 0.0, dw = 0.0, moved = 0.0;
-  for (uint32_t id = 0; id < a.size(); ++id) {
-    const Vec3 v(0.4 * double(id % 3) - 0.4, 0.2 * double(id % 5) - 0.4, 0.0);
-    dv = std::max(dv, (a.velocity(id) - b.velocity(id)).norm());
-    dw = std::max(dw, (a.spin(id) - b.spin(id)).norm());
-    moved = std::max(moved, (a.velocity(id) - v).norm());
-  }
-  EXPECT_GT(moved, 1e-4) << "the contacts act in the step";
-  EXPECT_LT(dv, 1e-6);
-  EXPECT_LT(dw, 1e-4);
 }
 
 // A bed of one material takes its density without a lookup per particle; with several, each

@@ -94,9 +94,10 @@ struct DemSettings {
   // batches of at most this many): bounds each thread's kernel scratch (about 250 bytes per
   // pair). Results do not depend on it, only memory and speed do.
   uint32_t kernel_batch_pairs = 512;
-  // Blocks whose wall candidates are all planes test them in one flat loop (the linear law's
-  // batched walls); off, every block takes the loop over particles that other walls need.
-  // Results do not depend on it, only speed does (for tests and benchmarks).
+  // Blocks whose wall candidates are all planes (and at most kernel_batch_pairs of them) test
+  // them in one flat loop (the linear law's batched walls); off, every block takes the loop
+  // over particles that other walls need. Results do not depend on it, only speed does (for
+  // tests and benchmarks).
   bool flat_plane_walls = true;
   Guards guards;
 };
@@ -199,6 +200,10 @@ class DemSystem {
   uint64_t steps() const;
   uint64_t neighbor_rebuilds() const;
   uint64_t listed_pairs() const;  // pairs in the current Verlet list (touching or within the skin)
+  // Blocks of particles (of 256) in the current order, and how many of them have wall
+  // candidates that are all planes (DemSettings::flat_plane_walls; for tests and benchmarks).
+  uint32_t blocks() const;
+  uint32_t plane_wall_blocks() const;
   // Bytes the system holds (particle state, neighbour lists and contact histories, grid,
   // per-thread scratch): the memory a run of this bed needs beyond the process itself.
   size_t memory_bytes() const;

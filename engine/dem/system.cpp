@@ -979,8 +979,10 @@ struct DemSystem::Impl {
     const uint32_t* __restrict wall_elem = this->wall_elem.data();
     double* __restrict wall_hist = this->wall_hist.data();
     // a block whose candidates are all planes: all of them at once (below)
-    const bool flat = settings.flat_plane_walls && planes_only[begin / kBlockSize] != 0;
+    // (and at most kernel_batch_pairs candidates, which bounds the scratch)
     const uint32_t s0 = wall_begin[begin], s1 = wall_begin[end];
+    const bool flat = settings.flat_plane_walls && planes_only[begin / kBlockSize] != 0 &&
+                      s1 - s0 <= settings.kernel_batch_pairs;
     if (sc.ci.size() < kMaxHits + 8) sc.reserve(kMaxHits + 8);
     if (flat && sc.ci.size() < size_t(s1 - s0) + 8) sc.reserve(size_t(s1 - s0) + 8);
     const uint32_t room = static_cast<uint32_t>(sc.ci.size()) - 8;
@@ -1670,7 +1672,9 @@ struct DemSystem::Impl {
       s_bad[q] = d2 + vnx + vny + vnz + wnx + wny + wnz;  // non-finite if anything is
     }
     // the float32 kernel's records of the new velocities and spins
-    if (float_kernel()) pack_block_records(b);
+    if (float_kernel())
+      detail::pack_records(count, vx, vy, vz, wx, wy, wz,
+                           records.data() + size_t(detail::kRecord) * begin);
     // (3) the sums: each in 8 lanes (LaneSum, vectorised; a fixed order, so the same bits on
     // any thread count), the first non-finite particle looked for only when the sum of their
     // values says there is one (a non-finite term makes the sum non-finite)
@@ -2110,6 +2114,12 @@ size_t DemSystem::size() const { return impl_->n; }
 uint64_t DemSystem::steps() const { return impl_->step_count; }
 uint64_t DemSystem::neighbor_rebuilds() const { return impl_->rebuilds; }
 uint64_t DemSystem::listed_pairs() const { return impl_->pair_j.size(); }
+uint32_t DemSystem::plane_wall_blocks() const {
+  uint32_t c = 0;
+  for (uint8_t f : impl_->planes_only) c += f;
+  return c;
+}
+uint32_t DemSystem::blocks() const { return impl_->n_blocks(); }
 size_t DemSystem::memory_bytes() const { return impl_->memory_bytes(); }
 const StabilityLimit& DemSystem::limit() const { return impl_->limit; }
 double DemSystem::contact_force(double delta) const {
