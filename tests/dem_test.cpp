@@ -1028,60 +1028,52 @@ TEST(DemCompaction, TouchingPairsIndicesGeometryAndSeparatedMatchAPlainLoop) {
   EXPECT_GT(separated_any, 10u);
   // The float32 kernel's compaction (G = float, with the history, which it keeps in float):
   // the same pairs, each value the double one rounded to float, the history's three
-  // components of pair cp[k] as they are.
+  // components of pair cp[k] as they are. With kFirstVelocity false (the float32 kernel reads
+  // the first particle's velocity and spin from the records), those six arrays are untouched.
   std::vector<float> hist(3 * listed);
   for (float& h : hist) h = float(u(rng) - 0.5);
-  std::vector<float> fg[14];
-  for (auto& v : fg) v.assign(listed + 8, 0.0f);
-  std::vector<uint32_t> fci(listed + 8), fcj(listed + 8), fcp(listed + 8), fsep(listed + 8);
-  std::vector<uint8_t> ftouch = touch;
-  uint32_t f_sep = 0;
-  const uint32_t f_count = detail::compact_touching<float, true>(
-      0, listed, base, owner.data(), pair_j.data(), px.data(), py.data(), pz.data(), rad.data(),
-      vel[0].data(), vel[1].data(), vel[2].data(), vel[3].data(), vel[4].data(), vel[5].data(),
-      ftouch.data(), fci.data(), fcj.data(), fcp.data(), fg[0].data(), fg[1].data(), fg[2].data(),
-      fg[3].data(), fg[4].data(), fg[5].data(), fg[6].data(), fg[7].data(), fg[8].data(),
-      fg[9].data(), fg[10].data(), fsep.data(), f_sep,
-      detail::HistoryOut<float>{hist.data(), fg[11].data(), fg[12].data(), fg[13].data()});
-  ASSERT_EQ(f_count, count);
-  ASSERT_EQ(f_sep, n_sep);
-  for (uint32_t q = 0; q < n_sep; ++q) EXPECT_EQ(fsep[q], sep[q]) << "separated pair " << q;
-  EXPECT_EQ(ftouch, touch_after);
-  for (uint32_t k = 0; k < count; ++k) {
-    EXPECT_EQ(fci[k], ci[k]);
-    EXPECT_EQ(fcj[k], cj[k]);
-    EXPECT_EQ(fcp[k], cp[k]);
-    const double* want_g[11] = {gdx.data(), gdy.data(), gdz.data(), gri.data(), grj.data(),
-                                gvel[0].data(), gvel[1].data(), gvel[2].data(), gvel[3].data(),
-                                gvel[4].data(), gvel[5].data()};
-    for (int q = 0; q < 11; ++q) EXPECT_EQ(fg[q][k], float(want_g[q][k])) << "contact " << k << ", value " << q;
-    for (int c = 0; c < 3; ++c)
-      EXPECT_EQ(fg[11 + c][k], hist[3 * cp[k] + c]) << "contact " << k << ", history " << c;
-  }
-  // Without the first particle's velocity and spin (kFirstVelocity false: the float32 kernel
-  // reads them from the records): the same pairs and values, and those six arrays untouched.
-  std::vector<float> ng[14];
-  for (auto& v : ng) v.assign(listed + 8, -7.0f);
-  std::vector<uint32_t> nci(listed + 8), ncj(listed + 8), ncp(listed + 8), nsep(listed + 8);
-  std::vector<uint8_t> ntouch = touch;
-  uint32_t n_sep2 = 0;
-  const uint32_t n_count = detail::compact_touching<float, true, false>(
-      0, listed, base, owner.data(), pair_j.data(), px.data(), py.data(), pz.data(), rad.data(),
-      vel[0].data(), vel[1].data(), vel[2].data(), vel[3].data(), vel[4].data(), vel[5].data(),
-      ntouch.data(), nci.data(), ncj.data(), ncp.data(), ng[0].data(), ng[1].data(), ng[2].data(),
-      ng[3].data(), ng[4].data(), ng[5].data(), ng[6].data(), ng[7].data(), ng[8].data(),
-      ng[9].data(), ng[10].data(), nsep.data(), n_sep2,
-      detail::HistoryOut<float>{hist.data(), ng[11].data(), ng[12].data(), ng[13].data()});
-  ASSERT_EQ(n_count, count);
-  ASSERT_EQ(n_sep2, n_sep);
-  EXPECT_EQ(ntouch, touch_after);
-  for (uint32_t k = 0; k < count; ++k) {
-    EXPECT_EQ(nci[k], ci[k]);
-    EXPECT_EQ(ncj[k], cj[k]);
-    EXPECT_EQ(ncp[k], cp[k]);
-    for (int q = 0; q < 14; ++q) {
-      if (q >= 5 && q < 11) EXPECT_EQ(ng[q][k], -7.0f) << "contact " << k << ", value " << q;
-      else EXPECT_EQ(ng[q][k], fg[q][k]) << "contact " << k << ", value " << q;
+  struct Packed {
+    uint32_t count = 0, n_sep = 0;
+    std::vector<uint32_t> ci, cj, cp, sep;
+    std::vector<uint8_t> touch;
+    std::vector<float> g[14];
+  };
+  // first_velocity: std::true_type or std::false_type; the packed arrays start as `fill`
+  const auto compact_f32 = [&](auto first_velocity, float fill) {
+    Packed r;
+    for (auto& v : r.g) v.assign(listed + 8, fill);
+    for (auto* v : {&r.ci, &r.cj, &r.cp, &r.sep}) v->resize(listed + 8);
+    r.touch = touch;
+    r.count = detail::compact_touching<float, true, decltype(first_velocity)::value>(
+        0, listed, base, owner.data(), pair_j.data(), px.data(), py.data(), pz.data(), rad.data(),
+        vel[0].data(), vel[1].data(), vel[2].data(), vel[3].data(), vel[4].data(), vel[5].data(),
+        r.touch.data(), r.ci.data(), r.cj.data(), r.cp.data(), r.g[0].data(), r.g[1].data(),
+        r.g[2].data(), r.g[3].data(), r.g[4].data(), r.g[5].data(), r.g[6].data(), r.g[7].data(),
+        r.g[8].data(), r.g[9].data(), r.g[10].data(), r.sep.data(), r.n_sep,
+        detail::HistoryOut<float>{hist.data(), r.g[11].data(), r.g[12].data(), r.g[13].data()});
+    return r;
+  };
+  const double* want_g[11] = {gdx.data(),     gdy.data(),     gdz.data(),     gri.data(),
+                              grj.data(),     gvel[0].data(), gvel[1].data(), gvel[2].data(),
+                              gvel[3].data(), gvel[4].data(), gvel[5].data()};
+  const float kUntouched = -7.0f;
+  const std::pair<Packed, bool> variants[2] = {{compact_f32(std::true_type{}, 0.0f), true},
+                                               {compact_f32(std::false_type{}, kUntouched), false}};
+  for (const auto& [f, first_velocity] : variants) {
+    ASSERT_EQ(f.count, count);
+    ASSERT_EQ(f.n_sep, n_sep);
+    for (uint32_t q = 0; q < n_sep; ++q) EXPECT_EQ(f.sep[q], sep[q]) << "separated pair " << q;
+    EXPECT_EQ(f.touch, touch_after);
+    for (uint32_t k = 0; k < count; ++k) {
+      EXPECT_EQ(f.ci[k], ci[k]);
+      EXPECT_EQ(f.cj[k], cj[k]);
+      EXPECT_EQ(f.cp[k], cp[k]);
+      for (int q = 0; q < 11; ++q) {
+        const float expect = q >= 5 && !first_velocity ? kUntouched : float(want_g[q][k]);
+        EXPECT_EQ(f.g[q][k], expect) << "contact " << k << ", value " << q << ", first velocity " << first_velocity;
+      }
+      for (int c = 0; c < 3; ++c)
+        EXPECT_EQ(f.g[11 + c][k], hist[3 * cp[k] + c]) << "contact " << k << ", history " << c;
     }
   }
 }
