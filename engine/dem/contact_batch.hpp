@@ -135,6 +135,7 @@ template <typename G = double, bool kHistory = false, bool kFirstVelocity = true
     G* __restrict gvx, G* __restrict gvy, G* __restrict gvz,
     G* __restrict gwx, G* __restrict gwy, G* __restrict gwz,
     uint32_t* __restrict separated, uint32_t& n_sep, const HistoryOut<G>& history = {}) {
+  static_assert(!kHistory || std::is_same_v<G, float>, "the history is packed for the float32 kernel only");
   G* __restrict gh0 = history.h0;
   G* __restrict gh1 = history.h1;
   G* __restrict gh2 = history.h2;
@@ -212,7 +213,7 @@ template <typename G = double, bool kHistory = false, bool kFirstVelocity = true
       put_compressed(gwy + n, t, oyi);
       put_compressed(gwz + n, t, ozi);
     }
-    if constexpr (kHistory && std::is_same_v<G, float>) {
+    if constexpr (kHistory) {
       // the eight pairs' histories are 24 consecutive floats (h0 h1 h2 of pair p, of p + 1,
       // ...): two loads, each component picked out with one permute
       const float* h = hist + 3 * size_t(p);
@@ -226,23 +227,6 @@ template <typename G = double, bool kHistory = false, bool kFirstVelocity = true
       _mm256_storeu_ps(gh0 + n, _mm256_maskz_compress_ps(t, pick(0)));
       _mm256_storeu_ps(gh1 + n, _mm256_maskz_compress_ps(t, pick(1)));
       _mm256_storeu_ps(gh2 + n, _mm256_maskz_compress_ps(t, pick(2)));
-    } else if constexpr (kHistory) {
-      // (doubles) three loads, each component picked out with two permutes
-      const double* h = hist + 3 * size_t(p);
-      const __m512d a = _mm512_loadu_pd(h), b = _mm512_loadu_pd(h + 8), c = _mm512_loadu_pd(h + 16);
-      // (h0: values 0 3 .. 15 from a and b, 18 21 from c; h1, h2 the same one further)
-      const __m512d h0v = _mm512_permutex2var_pd(
-          _mm512_permutex2var_pd(a, _mm512_setr_epi64(0, 3, 6, 9, 12, 15, 0, 0), b),
-          _mm512_setr_epi64(0, 1, 2, 3, 4, 5, 10, 13), c);
-      const __m512d h1v = _mm512_permutex2var_pd(
-          _mm512_permutex2var_pd(a, _mm512_setr_epi64(1, 4, 7, 10, 13, 0, 0, 0), b),
-          _mm512_setr_epi64(0, 1, 2, 3, 4, 8, 11, 14), c);
-      const __m512d h2v = _mm512_permutex2var_pd(
-          _mm512_permutex2var_pd(a, _mm512_setr_epi64(2, 5, 8, 11, 14, 0, 0, 0), b),
-          _mm512_setr_epi64(0, 1, 2, 3, 4, 9, 12, 15), c);
-      put_compressed(gh0 + n, t, h0v);
-      put_compressed(gh1 + n, t, h1v);
-      put_compressed(gh2 + n, t, h2v);
     }
     _mm256_storeu_si256(reinterpret_cast<__m256i*>(separated + ns), _mm256_maskz_compress_epi32(sep, vp));
     _mm_storel_epi64(reinterpret_cast<__m128i*>(touch + p), _mm_maskz_set1_epi8(t, 1));
