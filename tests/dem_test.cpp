@@ -569,9 +569,10 @@ TEST(DemDeterminism, FlatPlaneWallTestsGiveTheSameBitsAsTheLoopOverParticles) {
       Run r{};
       run_steps([&](int, const FrameKinematics& f) { r.out = sys->step(f); });
       r.hash = sys->state_hash();
-      // both kinds of block: some with only planes near, some near the baffle
+      // both kinds of block with wall candidates: some with only planes near, some near the
+      // baffle
       EXPECT_GT(sys->plane_wall_blocks(), 0u);
-      EXPECT_LT(sys->plane_wall_blocks(), sys->blocks());
+      EXPECT_LT(sys->plane_wall_blocks(), sys->wall_blocks());
       return r;
     };
     const Run flat = run(true), loop = run(false);

@@ -200,10 +200,9 @@ class DemSystem {
   uint64_t steps() const;
   uint64_t neighbor_rebuilds() const;
   uint64_t listed_pairs() const;  // pairs in the current Verlet list (touching or within the skin)
-  // Blocks of particles (of 256) in the current order, and how many of them have only planes
-  // among their wall candidates, or none (DemSettings::flat_plane_walls; for tests and
-  // benchmarks).
-  uint32_t blocks() const;
+  // Blocks of particles (of 256) with wall candidates in the current lists, and how many of
+  // them have only planes among them (DemSettings::flat_plane_walls; for tests and benchmarks).
+  uint32_t wall_blocks() const;
   uint32_t plane_wall_blocks() const;
   // Bytes the system holds (particle state, neighbour lists and contact histories, grid,
   // per-thread scratch): the memory a run of this bed needs beyond the process itself.

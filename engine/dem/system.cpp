@@ -596,6 +596,16 @@ struct DemSystem::Impl {
     });
   }
 
+  // blocks with wall candidates (planes: only those whose candidates are all planes)
+  uint32_t wall_blocks(bool planes) const {
+    uint32_t c = 0;
+    for (uint32_t b = 0; b < planes_only.size(); ++b) {
+      const uint32_t i0 = b * kBlockSize, i1 = std::min(n, (b + 1) * kBlockSize);
+      c += wall_begin[i1] > wall_begin[i0] && (!planes || planes_only[b]);
+    }
+    return c;
+  }
+
   // block b's records from its velocities and spins
   void pack_block_records(uint32_t b) {
     const uint32_t begin = b * kBlockSize, end = std::min(n, (b + 1) * kBlockSize);
@@ -2114,12 +2124,8 @@ size_t DemSystem::size() const { return impl_->n; }
 uint64_t DemSystem::steps() const { return impl_->step_count; }
 uint64_t DemSystem::neighbor_rebuilds() const { return impl_->rebuilds; }
 uint64_t DemSystem::listed_pairs() const { return impl_->pair_j.size(); }
-uint32_t DemSystem::plane_wall_blocks() const {
-  uint32_t c = 0;
-  for (uint8_t f : impl_->planes_only) c += f;
-  return c;
-}
-uint32_t DemSystem::blocks() const { return impl_->n_blocks(); }
+uint32_t DemSystem::wall_blocks() const { return impl_->wall_blocks(false); }
+uint32_t DemSystem::plane_wall_blocks() const { return impl_->wall_blocks(true); }
 size_t DemSystem::memory_bytes() const { return impl_->memory_bytes(); }
 const StabilityLimit& DemSystem::limit() const { return impl_->limit; }
 double DemSystem::contact_force(double delta) const {
