@@ -57,6 +57,9 @@ if(SILODYN_STEP_TIMERS)
 endif()
 # sqrt never sets errno here (we never read it): lets the compiler vectorise loops with sqrt.
 target_compile_options(silodyn_options INTERFACE -fno-math-errno)
+# OpenMP's simd directives (no OpenMP runtime): the contact kernel's vector length
+# (engine/dem/contact_batch.hpp, linear_pair_kernel).
+target_compile_options(silodyn_options INTERFACE -fopenmp-simd)
 # Determinism is per build: the same binary gives the same bits for any thread count (fixed
 # blocks, fixed reduction order). FMA contraction is allowed; a portable and a native build
 # may differ in the last bits.

@@ -1085,12 +1085,14 @@ namespace {
 // holds each contact's x_i - x_j, r_i, r_j and the first particle's velocity and spin.
 struct KernelContacts {
   static constexpr uint32_t n = 61, parts = 40;  // contacts; particles
+  // the kernel's arrays need room past the count (contact_batch.hpp, kPairKernelStep)
+  static constexpr uint32_t room = n + 32;
   std::vector<uint32_t> ci, cj, cp, material;
-  std::vector<double> in[11], vel[6], hist, density{2500.0};
-  KernelContacts() : ci(n), cj(n), cp(n), material(parts, 0), hist(3 * n) {
+  std::vector<double> in[14], vel[6], hist, density{2500.0};
+  KernelContacts() : ci(room), cj(room), cp(room), material(parts, 0), hist(3 * n) {
     std::mt19937 rng(11);
     std::uniform_real_distribution<double> u(0.0, 1.0);
-    for (auto& v : in) v.resize(n);
+    for (auto& v : in) v.resize(room);
     for (auto& v : vel) {
       v.resize(parts);
       for (double& x : v) x = u(rng) - 0.5;
@@ -1104,6 +1106,17 @@ struct KernelContacts {
       for (int c = 0; c < 6; ++c) in[5 + c][k] = vel[c][ci[k]];
       for (int c = 0; c < 3; ++c) hist[3 * k + c] = (u(rng) - 0.5) * (k % 3 == 0 ? 1e-2 : 1e-5);
     }
+    // the history in contact order, as the compaction packs it for the kernel
+    for (uint32_t k = 0; k < n; ++k)
+      for (int c = 0; c < 3; ++c) in[11 + c][k] = hist[3 * cp[k] + c];
+  }
+  // the double kernel's inputs from contact k0 on
+  detail::PairBatchIn batch_in(uint32_t k0) const {
+    const auto a = [&](int q) { return in[q].data() + k0; };
+    return {a(0),  a(1),  a(2),  a(3),  a(4),  a(5),  a(6),  a(7),  a(8),  a(9),  a(10),
+            a(11), a(12), a(13), ci.data() + k0, cj.data() + k0, vel[0].data(), vel[1].data(),
+            vel[2].data(), vel[3].data(), vel[4].data(), vel[5].data(), material.data(),
+            density.data()};
   }
 };
 }  // namespace
@@ -1115,7 +1128,6 @@ struct KernelContacts {
 TEST(DemKernel, ContactResultsDoNotDependOnTheirPlaceInTheVectorLoop) {
   const KernelContacts kc;
   const uint32_t n = kc.n;
-  const auto& [ci, cj, cp, material, in, vel, hist, density] = kc;
   struct Out {
     std::vector<int64_t> r[9];
     std::vector<double> f[9];
@@ -1126,13 +1138,7 @@ TEST(DemKernel, ContactResultsDoNotDependOnTheirPlaceInTheVectorLoop) {
   };
   // contacts [k0, k1) through the kernel, into out at the same places
   const auto run = [&](Out& o, uint32_t k0, uint32_t k1, bool settle) {
-    const detail::PairBatchIn bi{ci.data() + k0, cj.data() + k0, cp.data() + k0,
-                                 in[0].data() + k0, in[1].data() + k0, in[2].data() + k0,
-                                 in[3].data() + k0, in[4].data() + k0, in[5].data() + k0,
-                                 in[6].data() + k0, in[7].data() + k0, in[8].data() + k0,
-                                 in[9].data() + k0, in[10].data() + k0, vel[0].data(),
-                                 vel[1].data(), vel[2].data(), vel[3].data(), vel[4].data(),
-                                 vel[5].data(), material.data(), density.data(), hist.data()};
+    const detail::PairBatchIn bi = kc.batch_in(k0);
     const detail::PairBatchOut bo{o.r[0].data() + k0, o.r[1].data() + k0, o.r[2].data() + k0,
                                   o.r[3].data() + k0, o.r[4].data() + k0, o.r[5].data() + k0,
                                   o.r[6].data() + k0, o.r[7].data() + k0, o.r[8].data() + k0,
@@ -1144,11 +1150,11 @@ TEST(DemKernel, ContactResultsDoNotDependOnTheirPlaceInTheVectorLoop) {
     else detail::linear_pair_batch<true, false>(k1 - k0, bi, bo, k_n, c_n, k_n, c_n, mu, dt, -1.0, sf, st);
   };
   for (const bool settle : {false, true}) {
-    Out whole(n);
+    Out whole(kc.room);
     run(whole, 0, n, settle);
     // the same contacts in two pieces, the first a multiple of eight: the same remainder
     for (const uint32_t cut : {8u, 16u, 24u, 40u, 56u}) {
-      Out pieces(n);
+      Out pieces(kc.room);
       run(pieces, 0, cut, settle);
       run(pieces, cut, n, settle);
       for (uint32_t k = 0; k < n; ++k) {
@@ -1181,13 +1187,9 @@ TEST(DemKernel, Float32KernelAgreesWithTheDoubleKernelToSinglePrecision) {
   // double
   std::vector<int64_t> r[9];
   std::vector<double> f[9];
-  for (auto& v : r) v.assign(n, 0);
-  for (auto& v : f) v.assign(n, 0.0);
-  const detail::PairBatchIn bi{ci.data(), cj.data(), cp.data(), in[0].data(), in[1].data(),
-                               in[2].data(), in[3].data(), in[4].data(), in[5].data(), in[6].data(),
-                               in[7].data(), in[8].data(), in[9].data(), in[10].data(), vel[0].data(),
-                               vel[1].data(), vel[2].data(), vel[3].data(), vel[4].data(),
-                               vel[5].data(), material.data(), density.data(), hist.data()};
+  for (auto& v : r) v.assign(kc.room, 0);
+  for (auto& v : f) v.assign(kc.room, 0.0);
+  const detail::PairBatchIn bi = kc.batch_in(0);
   const detail::PairBatchOut bo{r[0].data(), r[1].data(), r[2].data(), r[3].data(), r[4].data(),
                                 r[5].data(), r[6].data(), r[7].data(), r[8].data(), f[0].data(),
                                 f[1].data(), f[2].data(), f[3].data(), f[4].data(), f[5].data(),
@@ -1195,7 +1197,7 @@ TEST(DemKernel, Float32KernelAgreesWithTheDoubleKernelToSinglePrecision) {
   detail::linear_pair_batch<true, false>(n, bi, bo, k_n, c_n, k_n, c_n, mu, dt, -1.0, sf, st);
   // float: inputs 0-10 rounded, 11-19 gathered
   std::vector<float> g[20], o[18];
-  for (int q = 0; q < 20; ++q) g[q].assign(n, 0.0f);
+  for (int q = 0; q < 20; ++q) g[q].assign(kc.room, 0.0f);
   for (int q = 0; q < 11; ++q)
     for (uint32_t k = 0; k < n; ++k) g[q][k] = float(in[q][k]);
   const auto fin = [&](uint32_t k0) {
@@ -1216,7 +1218,7 @@ TEST(DemKernel, Float32KernelAgreesWithTheDoubleKernelToSinglePrecision) {
                                    a(9),  a(10), a(11), a(12), a(13), a(14), a(15), a(16), a(17)};
     detail::linear_pair_batch_f32<true>(k1 - k0, fin(k0), of, k_n, c_n, k_n, c_n, mu, dt);
   };
-  for (auto& v : o) v.assign(n, 0.0f);
+  for (auto& v : o) v.assign(kc.room, 0.0f);
   run(o, 0, n);
   const double eps = std::numeric_limits<float>::epsilon();
   double worst_f = 0, worst_t = 0, worst_h = 0;  // the largest error over its bound
@@ -1250,7 +1252,7 @@ TEST(DemKernel, Float32KernelAgreesWithTheDoubleKernelToSinglePrecision) {
   EXPECT_GT(sliding, 3u);  // both sides of the Coulomb cap are exercised
   for (const uint32_t cut : {8u, 16u, 24u, 40u, 56u}) {
     std::vector<float> pieces[18];
-    for (auto& v : pieces) v.assign(n, 0.0f);
+    for (auto& v : pieces) v.assign(kc.room, 0.0f);
     run(pieces, 0, cut);
     run(pieces, cut, n);
     for (uint32_t k = 0; k < n; ++k)

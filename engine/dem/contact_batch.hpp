@@ -48,9 +48,6 @@ inline void put_compressed(float* out, __mmask8 t, __m512d v) {
 #endif
 
 struct PairBatchIn {
-  const uint32_t* __restrict ci;  // first particle
-  const uint32_t* __restrict cj;  // second particle
-  const uint32_t* __restrict cp;  // pair index (history slot)
   // per contact k, contiguous (from compact_touching): x_i - x_j, the two radii
   const double* __restrict dx;
   const double* __restrict dy;
@@ -65,16 +62,23 @@ struct PairBatchIn {
   const double* __restrict wix;
   const double* __restrict wiy;
   const double* __restrict wiz;
-  // per particle (the second one's, gathered)
+  // per contact k, contiguous: the old tangential history (compact_touching's HistoryOut)
+  const double* __restrict h0;
+  const double* __restrict h1;
+  const double* __restrict h2;
+  const uint32_t* __restrict ci;  // per contact: its particles
+  const uint32_t* __restrict cj;
+  // per particle: the velocity and spin (the second particle's are read by index: in the
+  // kernel's loop these loads fill the time it waits on its square roots, where a pass of their
+  // own took longer than the kernel saved), its material, each material's density (settling)
   const double* __restrict vx;
   const double* __restrict vy;
   const double* __restrict vz;
   const double* __restrict wx;
   const double* __restrict wy;
   const double* __restrict wz;
-  const uint32_t* __restrict material;  // per particle, into density
+  const uint32_t* __restrict material;
   const double* __restrict density;
-  const double* __restrict hist;  // 3 per pair, read
 };
 
 struct PairBatchOut {
@@ -108,9 +112,9 @@ struct PairBatchOut {
 // their history. No branch on the data; kept out of line so that the caller's
 // live values do not crowd its registers. The outputs need room for 8 more entries than
 // there are listed pairs.
-// With kHistory (the float32 kernel's compaction, ContactPrecision::Float32), also the pair's
-// tangential history (3 per pair at 3 p in history.hist, of type G: DemSystem keeps it in float
-// while that kernel runs) goes to history.h0, h1, h2, so that the kernel reads it in order.
+// With kHistory (the kernels' compaction with friction), also the pair's tangential history
+// (3 per pair at 3 p in history.hist, of type G: DemSystem keeps it in float while the float32
+// kernel runs) goes to history.h0, h1, h2, so that the kernel reads it in order.
 // G: the type of the packed values (double, or float for that kernel: x_i - x_j is taken in
 // double, then rounded).
 template <typename G>
@@ -135,7 +139,6 @@ template <typename G = double, bool kHistory = false, bool kFirstVelocity = true
     G* __restrict gvx, G* __restrict gvy, G* __restrict gvz,
     G* __restrict gwx, G* __restrict gwy, G* __restrict gwz,
     uint32_t* __restrict separated, uint32_t& n_sep, const HistoryOut<G>& history = {}) {
-  static_assert(!kHistory || std::is_same_v<G, float>, "the history is packed for the float32 kernel only");
   G* __restrict gh0 = history.h0;
   G* __restrict gh1 = history.h1;
   G* __restrict gh2 = history.h2;
@@ -213,7 +216,26 @@ template <typename G = double, bool kHistory = false, bool kFirstVelocity = true
       put_compressed(gwy + n, t, oyi);
       put_compressed(gwz + n, t, ozi);
     }
-    if constexpr (kHistory) {
+    if constexpr (kHistory && std::is_same_v<G, double>) {
+      // the eight pairs' histories are 24 consecutive doubles (h0 h1 h2 of pair p, of p + 1,
+      // ...): three loads, each component picked out of the first two with one permute and of
+      // the third with another
+      const double* h = hist + 3 * size_t(p);
+      const __m512d a = _mm512_loadu_pd(h), b = _mm512_loadu_pd(h + 8), c = _mm512_loadu_pd(h + 16);
+      const auto pick = [&](__m512i ab, __mmask8 from_c, __m512i cidx) {
+        return _mm512_mask_permutexvar_pd(_mm512_permutex2var_pd(a, ab, b), from_c, cidx, c);
+      };
+      const __m512d x0 = pick(_mm512_setr_epi64(0, 3, 6, 9, 12, 15, 0, 0), 0xc0,
+                              _mm512_setr_epi64(0, 0, 0, 0, 0, 0, 2, 5));
+      const __m512d x1 = pick(_mm512_setr_epi64(1, 4, 7, 10, 13, 0, 0, 0), 0xe0,
+                              _mm512_setr_epi64(0, 0, 0, 0, 0, 0, 3, 6));
+      const __m512d x2 = pick(_mm512_setr_epi64(2, 5, 8, 11, 14, 0, 0, 0), 0xe0,
+                              _mm512_setr_epi64(0, 0, 0, 0, 0, 1, 4, 7));
+      put_compressed(gh0 + n, t, x0);
+      put_compressed(gh1 + n, t, x1);
+      put_compressed(gh2 + n, t, x2);
+    }
+    if constexpr (kHistory && std::is_same_v<G, float>) {
       // the eight pairs' histories are 24 consecutive floats (h0 h1 h2 of pair p, of p + 1,
       // ...): two loads, each component picked out with one permute
       const float* h = hist + 3 * size_t(p);
@@ -420,13 +442,27 @@ struct PairBatchOutF {  // per contact: as PairBatchOut, the force and torques i
   float* __restrict frac;
 };
 // The linear law's pair contacts, in double (PairBatchIn / PairBatchOut: the second particle's
-// velocity and spin and the history read by index, the force and torques stored in units) or
-// in float (R = float, the float32 kernel: PairBatchInF / PairBatchOutF, below: contiguous
-// arrays only, sixteen contacts to a vector on AVX-512). One text for both, the operations in
-// the same order.
+// velocity and spin read by index, the force and torques stored in units) or in float (R =
+// float, the float32 kernel: PairBatchInF / PairBatchOutF, below: contiguous arrays only). One
+// text for both, the operations in the same order.
 // k_n, c_n, k_t, c_t, mu: the law; while settling (kSettle, settle_zeta >= 0) c_n, c_t are
 // 2 zeta sqrt(k m*) instead. A template case: the masses, the division for m* and two square
 // roots are not computed in the maneuver (the float kernel is the maneuver's only).
+// A contact is one long chain of dependent square roots and divisions (the normal, the
+// history's rescaling, the Coulomb cap): with one vector of contacts at a time the core waits
+// on that chain. On AVX-512 the loop takes two vectors at once (simdlen: 16 doubles or 32
+// floats, each value in two registers), whose chains interleave; the compiler emits each
+// operation twice, the same way. (Two copies of the loop body written out, one for each vector,
+// gave other bits in each.)
+// Every contact goes through the vector loop: it runs to count rounded up to a multiple of
+// kPairKernelStep, on whatever the arrays hold past count (initialised values: DemSystem's
+// scratch is zeroed when allocated, and holds earlier contacts; ci and cj must be particles
+// there, for the settling kernel's masses), and writes results there too. So every array of
+// In and Out needs room for kPairKernelStep - 1 entries past count. The loop's remainder code
+// (the compiler's: scalar here) never runs, so a contact's bits do not depend on its place in
+// the batch (DemKernel.ContactResultsDoNotDependOnTheirPlaceInTheVectorLoop).
+template <typename R>
+inline constexpr uint32_t kPairKernelStep = 2 * 64 / sizeof(R);
 template <typename R, bool kTangential, bool kSettle, class In, class Out>
 void linear_pair_kernel(uint32_t count, const In& in, const Out& out, double k_n_, double c_n_law_,
                         double k_t_, double c_t_law_, double mu_, double dt_, double settle_zeta,
@@ -438,14 +474,19 @@ void linear_pair_kernel(uint32_t count, const In& in, const Out& out, double k_n
   const R mu = R(mu_), dt = R(dt_);
   const R zeta2 = R(2.0 * (settling ? settle_zeta : 0.0));
   const R inv_kt = kTangential ? R(1.0 / k_t_) : R(0);
-#pragma GCC ivdep
-  for (uint32_t k = 0; k < count; ++k) {
-    uint32_t i = 0, j = 0;
+  // every contact in the vector loop: count rounded up (the arrays' slack)
+  const uint32_t padded = (count + kPairKernelStep<R> - 1) / kPairKernelStep<R> * kPairKernelStep<R>;
+#ifdef __AVX512F__
+#pragma omp simd simdlen(kPairKernelStep<R>)
+#else
+#pragma omp simd
+#endif
+  for (uint32_t k = 0; k < padded; ++k) {
     R vjx, vjy, vjz;
     if constexpr (kFloat) {
       vjx = in.vjx[k], vjy = in.vjy[k], vjz = in.vjz[k];
     } else {
-      i = in.ci[k], j = in.cj[k];
+      const uint32_t j = in.cj[k];
       vjx = in.vx[j], vjy = in.vy[j], vjz = in.vz[j];
     }
     const R dx = in.dx[k], dy = in.dy[k], dz = in.dz[k];
@@ -462,6 +503,7 @@ void linear_pair_kernel(uint32_t count, const In& in, const Out& out, double k_n
     R m_eff = R(0), c_n = c_n_law;
     if constexpr (settling) {
       // the masses as DemSystem computes them (sphere_mass)
+      const uint32_t i = in.ci[k], j = in.cj[k];
       const R mi = in.density[in.material[i]] * 4.0 / 3.0 * kPi * ri * ri * ri;
       const R mj = in.density[in.material[j]] * 4.0 / 3.0 * kPi * rj * rj * rj;
       m_eff = mi * mj / (mi + mj);
@@ -479,15 +521,14 @@ void linear_pair_kernel(uint32_t count, const In& in, const Out& out, double k_n
       R c_t = c_t_law;
       if constexpr (settling) c_t = zeta2 * std::sqrt(k_t * m_eff);
       const R ai = ri - R(0.5) * ov, aj = rj - R(0.5) * ov;
-      R wjx, wjy, wjz, x0, x1, x2;
+      R wjx, wjy, wjz;
       if constexpr (kFloat) {
         wjx = in.wjx[k], wjy = in.wjy[k], wjz = in.wjz[k];
-        x0 = in.h0[k], x1 = in.h1[k], x2 = in.h2[k];
       } else {
+        const uint32_t j = in.cj[k];
         wjx = in.wx[j], wjy = in.wy[j], wjz = in.wz[j];
-        const uint32_t p = in.cp[k];
-        x0 = in.hist[3 * p], x1 = in.hist[3 * p + 1], x2 = in.hist[3 * p + 2];
       }
+      const R x0 = in.h0[k], x1 = in.h1[k], x2 = in.h2[k];
       const R sx = ai * in.wix[k] + aj * wjx, sy = ai * in.wiy[k] + aj * wjy,
               sz = ai * in.wiz[k] + aj * wjz;
       const R vt0 = vrx - v_n * n0 - (sy * n2 - sz * n1);

@@ -10,6 +10,7 @@
 #include <memory>
 #include <thread>
 #include <cmath>
+#include <cstring>
 #include <limits>
 #include <numeric>
 
@@ -254,12 +255,12 @@ struct BatchScratch {
     T& operator[](size_t k) const { return p[k]; }
   };
   Lane<uint32_t> ci, cj, cp, sep;
-  Lane<double> g[11];  // of each contact: x_i - x_j, r_i, r_j, v_i, w_i
+  Lane<double> g[14];  // of each contact: x_i - x_j, r_i, r_j, v_i, w_i, the history
   Lane<double> f[9];
   Lane<double> wfrac;  // the walls': each hit's overlap fraction (its particle's last hit)
   Lane<int64_t> r[9];  // each contact's force and torques in fixed-point units
-  // The float32 kernel's (ContactPrecision::Float32): its inputs (g's values and then v_j, w_j
-  // and the history) over g's memory and its results (PairBatchOutF's order) over r's. A block
+  // The float32 kernel's (ContactPrecision::Float32): its inputs (g's, in float) over g's
+  // memory and its results (PairBatchOutF's order) over r's. A block
   // takes one kernel or the other, and the walls (which use g) come after its pairs.
   Lane<float> gf[20];
   Lane<float> rf[18];
@@ -277,10 +278,11 @@ struct BatchScratch {
       return (stride / 64) % 2 == 0 ? stride + 64 : stride;
     };
     const size_t stride = odd_lines(n * 8), stride_f = odd_lines(n * 4);
-    const size_t g_bytes = std::max(11 * stride, 20 * stride_f);
+    const size_t g_bytes = std::max(14 * stride, 20 * stride_f);
     const size_t r_bytes = std::max(9 * stride, 18 * stride_f);
     bytes = 14 * stride + g_bytes + r_bytes;
     arena.reset(static_cast<std::byte*>(::operator new(bytes, std::align_val_t(4096))));
+    std::memset(arena.get(), 0, bytes);  // (the pair kernel reads past its count: contact_batch.hpp)
     std::byte* at = arena.get();
     const auto place = [&](auto& lane, std::byte*& where, size_t step) {
       lane.p = reinterpret_cast<decltype(lane.p)>(where);
@@ -1255,7 +1257,8 @@ struct DemSystem::Impl {
       const uint32_t pb = pair_begin[begin], pe = pair_begin[end];
       const uint32_t sub = settings.kernel_batch_pairs;
       const bool f32 = float_kernel();
-      sc.reserve(std::min(pe - pb, sub) + 7 + 8);  // the carried rest; compact_touching's slack
+      // the carried rest; the slack of compact_touching (8) and of the kernel
+      sc.reserve(std::min(pe - pb, sub) + 7 + std::max(8u, detail::kPairKernelStep<float> - 1));
       uint32_t carry = 0;
       uint32_t* const cidx[3] = {sc.ci.data(), sc.cj.data(), sc.cp.data()};
       for (uint32_t p0 = pb; p0 < pe; p0 += sub) {
@@ -1273,12 +1276,12 @@ struct DemSystem::Impl {
               at(4), at(5), at(6), at(7), at(8), at(9), at(10), sc.sep.data(), n_sep,
               detail::HistoryOut<float>{pair_hist_f, at(17), at(18), at(19)});
         } else {
-          have += detail::compact_touching(
+          const auto at = [&](int q) { return sc.g[q].data() + c; };
+          have += detail::compact_touching<double, kTangential, true>(
               p0, p1, begin, this->pair_owner.data(), pair_j, px, py, pz, rad, vx, vy, vz, wx, wy,
-              wz, pair_touch, cidx[0] + c, cidx[1] + c, cidx[2] + c, sc.g[0].data() + c,
-              sc.g[1].data() + c, sc.g[2].data() + c, sc.g[3].data() + c, sc.g[4].data() + c,
-              sc.g[5].data() + c, sc.g[6].data() + c, sc.g[7].data() + c, sc.g[8].data() + c,
-              sc.g[9].data() + c, sc.g[10].data() + c, sc.sep.data(), n_sep);
+              wz, pair_touch, cidx[0] + c, cidx[1] + c, cidx[2] + c, at(0), at(1), at(2), at(3),
+              at(4), at(5), at(6), at(7), at(8), at(9), at(10), sc.sep.data(), n_sep,
+              detail::HistoryOut<double>{pair_hist, at(11), at(12), at(13)});
         }
         if constexpr (kTangential)
           for (uint32_t q = 0; q < n_sep; ++q) {
@@ -1336,12 +1339,11 @@ struct DemSystem::Impl {
                                                      lp.mu, lp.dt);
           take_results(of, pair_hist_f);
         } else {
-          const detail::PairBatchIn bi{sc.ci.data(),   sc.cj.data(),    sc.cp.data(),   sc.g[0].data(),
-                                       sc.g[1].data(),  sc.g[2].data(),  sc.g[3].data(), sc.g[4].data(),
-                                       sc.g[5].data(),  sc.g[6].data(),  sc.g[7].data(), sc.g[8].data(),
-                                       sc.g[9].data(),  sc.g[10].data(), vx,             vy,
-                                       vz,              wx,              wy,             wz,
-                                       material,        density,         pair_hist};
+          const auto g = [&](int q) { return sc.g[q].data(); };
+          const detail::PairBatchIn bi{g(0),  g(1),  g(2),  g(3),  g(4),  g(5),  g(6),
+                                       g(7),  g(8),  g(9),  g(10), g(11), g(12), g(13),
+                                       sc.ci.data(), sc.cj.data(), vx, vy, vz, wx, wy, wz,
+                                       material, density};
           const detail::PairBatchOut bo{sc.r[0].data(), sc.r[1].data(), sc.r[2].data(), sc.r[3].data(),
                                         sc.r[4].data(), sc.r[5].data(), sc.r[6].data(), sc.r[7].data(),
                                         sc.r[8].data(), sc.f[0].data(), sc.f[1].data(), sc.f[2].data(),
@@ -1364,7 +1366,8 @@ struct DemSystem::Impl {
             for (int q = 0; q < (kTangential ? 20 : 17); ++q)  // (17-19: the history)
               std::copy(sc.gf[q].data() + nb, sc.gf[q].data() + have, sc.gf[q].data());
           else
-            for (auto& g : sc.g) std::copy(g.data() + nb, g.data() + have, g.data());
+            for (int q = 0; q < (kTangential ? 14 : 11); ++q)  // (11-13: the history)
+              std::copy(sc.g[q].data() + nb, sc.g[q].data() + have, sc.g[q].data());
         }
       }
       s.elastic += elastic.total();

@@ -112,7 +112,7 @@ void PairKernel(benchmark::State& state) {
   }
   for (double& h : hist) h = 1e-4 * u(rng);
   std::vector<uint32_t> ci(n), cj(n), cp(n), material(np, 0);
-  std::vector<double> g[11], density{2500.0};
+  std::vector<double> g[14], density{2500.0};
   for (auto& v : g) v.resize(n);
   for (uint32_t k = 0; k < n; ++k) {
     ci[k] = k / 2, cj[k] = k / 2 + 1 + (k * 7) % 29, cp[k] = k;
@@ -120,6 +120,7 @@ void PairKernel(benchmark::State& state) {
     const double d = 0.0896 * (1.0 - 0.01 * (u(rng) + 1.0));
     g[0][k] = a / l * d, g[1][k] = b / l * d, g[2][k] = c / l * d, g[3][k] = g[4][k] = 0.0448;
     for (int q = 0; q < 6; ++q) g[5 + q][k] = vel[q][ci[k]];
+    for (int q = 0; q < 3; ++q) g[11 + q][k] = hist[3 * cp[k] + q];  // (packed by the compaction)
   }
   const dem::ContactLaw law;
   const double sf = 0x1p31, st = 0x1p33;
@@ -137,12 +138,12 @@ void PairKernel(benchmark::State& state) {
   std::vector<float> records(dem::detail::kRecord * size_t(np));  // the second particles' v, w
   dem::detail::pack_records(np, vel[0].data(), vel[1].data(), vel[2].data(), vel[3].data(),
                             vel[4].data(), vel[5].data(), records.data());
-  const dem::detail::PairBatchIn bi{ci.data(),     cj.data(),     cp.data(),     g[0].data(),
-                                    g[1].data(),   g[2].data(),   g[3].data(),   g[4].data(),
-                                    g[5].data(),   g[6].data(),   g[7].data(),   g[8].data(),
-                                    g[9].data(),   g[10].data(),  vel[0].data(), vel[1].data(),
-                                    vel[2].data(), vel[3].data(), vel[4].data(), vel[5].data(),
-                                    material.data(), density.data(), hist.data()};
+  const auto gd = [&](int q) { return g[q].data(); };
+  const dem::detail::PairBatchIn bi{gd(0),  gd(1),  gd(2),  gd(3),  gd(4),  gd(5),
+                                    gd(6),  gd(7),  gd(8),  gd(9),  gd(10), gd(11),
+                                    gd(12), gd(13), ci.data(), cj.data(), vel[0].data(),
+                                    vel[1].data(), vel[2].data(), vel[3].data(), vel[4].data(),
+                                    vel[5].data(), material.data(), density.data()};
   const dem::detail::PairBatchOut bo{r[0].data(), r[1].data(), r[2].data(), r[3].data(),
                                      r[4].data(), r[5].data(), r[6].data(), r[7].data(),
                                      r[8].data(), f[0].data(), f[1].data(), f[2].data(),
