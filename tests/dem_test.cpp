@@ -1262,22 +1262,36 @@ TEST(DemKernel, Float32KernelAgreesWithTheDoubleKernelToSinglePrecision) {
   }
 }
 
-// add_pair_results with the float32 kernel's results (N and N m in float, the history into
-// float storage: on AVX-512 eight contacts at a time, the history as rows with masked stores)
-// against a plain loop: each particle's six sums to the unit, the reactions of particles at or
-// beyond `split` in the cross list in contact order, every touched pair's history as the
-// kernel left it and no other pair's history changed; counts that leave every remainder.
-TEST(DemKernel, Float32ResultsReachTheSumsTheCrossListAndTheHistoryAsAPlainLoopSaysForEveryCount) {
+// add_pair_results against a plain loop, with the double kernel's results (units, the history
+// into double storage) and the float32 kernel's (N and N m in float, the history into float
+// storage); on AVX-512 eight contacts at a time, the history as rows with masked stores: each
+// particle's six sums to the unit, the reactions of particles at or beyond `split` in the cross
+// list in contact order, every touched pair's history as the kernel left it and no other pair's
+// history changed; counts that leave every remainder.
+template <bool kFloat>
+void check_add_pair_results() {
+  using H = std::conditional_t<kFloat, float, double>;  // the history's type
   std::mt19937_64 rng(5);
   std::uniform_real_distribution<double> u(-1.0, 1.0);
   const uint32_t parts = 40, pairs = 200, split = 30;
   const double sf = 0x1p31, st = 0x1p33;
   for (uint32_t count : {0u, 1u, 7u, 8u, 9u, 23u, 64u, 77u}) {
     std::vector<uint32_t> ci(count), cj(count), cp(count);
+    // float: PairBatchOutF's 18 arrays. double: the 9 in units, then PairBatchOut's 9 doubles.
     std::vector<float> r[18];
+    std::vector<int64_t> ru[9];
+    std::vector<double> rd[9];
     for (auto& v : r) {
       v.resize(count);
       for (float& x : v) x = float(u(rng) * 50.0);
+    }
+    for (auto& v : ru) {
+      v.resize(count);
+      for (int64_t& x : v) x = int64_t(u(rng) * 0x1p40);
+    }
+    for (auto& v : rd) {
+      v.resize(count);
+      for (double& x : v) x = u(rng) * 1e-3;
     }
     // distinct pair slots in increasing order (as the compaction lists them), some next to each other
     uint32_t slot = 0;
@@ -1285,20 +1299,30 @@ TEST(DemKernel, Float32ResultsReachTheSumsTheCrossListAndTheHistoryAsAPlainLoopS
       ci[k] = uint32_t(u(rng) * 10 + 10), cj[k] = uint32_t((u(rng) + 1.0) * 0.5 * (parts - 1));
       slot += 1 + (k % 3 == 0 ? 1 : 0), cp[k] = slot;
     }
-    const detail::PairBatchOutF of{r[0].data(),  r[1].data(),  r[2].data(),  r[3].data(),
-                                   r[4].data(),  r[5].data(),  r[6].data(),  r[7].data(),
-                                   r[8].data(),  r[9].data(),  r[10].data(), r[11].data(),
-                                   r[12].data(), r[13].data(), r[14].data(), r[15].data(),
-                                   r[16].data(), r[17].data()};
     std::vector<int64_t> q(6 * parts, 7), want_q = q;
-    std::vector<float> hist(3 * (pairs + 2), -9.0f), want_hist = hist;
+    std::vector<H> hist(3 * (pairs + 2), H(-9)), want_hist = hist;
     std::vector<detail::CrossReaction> far, want_far;
-    detail::add_pair_results<true>(count, ci.data(), cj.data(), cp.data(), of, q.data(), split, far,
-                                   hist.data(), sf, st);
+    if constexpr (kFloat) {
+      const auto a = [&](int c) { return r[c].data(); };
+      const detail::PairBatchOutF of{a(0),  a(1),  a(2),  a(3),  a(4),  a(5),  a(6),  a(7),  a(8),
+                                     a(9),  a(10), a(11), a(12), a(13), a(14), a(15), a(16), a(17)};
+      detail::add_pair_results<true>(count, ci.data(), cj.data(), cp.data(), of, q.data(), split,
+                                     far, hist.data(), sf, st);
+    } else {
+      const auto a = [&](int c) { return ru[c].data(); };
+      const auto b = [&](int c) { return rd[c].data(); };
+      const detail::PairBatchOut bo{a(0), a(1), a(2), a(3), a(4), a(5), a(6), a(7), a(8),
+                                    b(0), b(1), b(2), b(3), b(4), b(5), b(6), b(7), b(8)};
+      detail::add_pair_results<true>(count, ci.data(), cj.data(), cp.data(), bo, q.data(), split,
+                                     far, hist.data());
+    }
     for (uint32_t k = 0; k < count; ++k) {
-      const auto units = [&](int a, double scale) { return detail::to_units(double(r[a][k]) * scale); };
-      const int64_t v[9] = {units(1, sf), units(2, sf), units(3, sf), units(4, st), units(5, st),
-                            units(6, st), units(7, st), units(8, st), units(9, st)};
+      const auto units = [&](int c) {
+        if constexpr (kFloat) return detail::to_units(double(r[1 + c][k]) * (c < 3 ? sf : st));
+        else return ru[c][k];
+      };
+      const int64_t v[9] = {units(0), units(1), units(2), units(3), units(4),
+                            units(5), units(6), units(7), units(8)};
       for (int d = 0; d < 6; ++d) want_q[6 * ci[k] + d] += v[d];
       const int64_t vj[6] = {-v[0], -v[1], -v[2], v[6], v[7], v[8]};
       if (cj[k] < split) {
@@ -1308,16 +1332,22 @@ TEST(DemKernel, Float32ResultsReachTheSumsTheCrossListAndTheHistoryAsAPlainLoopS
         std::copy(vj, vj + 6, e.q);
         want_far.push_back(e);
       }
-      for (int c = 0; c < 3; ++c) want_hist[3 * cp[k] + c] = r[10 + c][k];
+      for (int c = 0; c < 3; ++c) want_hist[3 * cp[k] + c] = kFloat ? H(r[10 + c][k]) : H(rd[1 + c][k]);
     }
-    EXPECT_EQ(q, want_q) << "count " << count;
-    EXPECT_EQ(hist, want_hist) << "count " << count;
-    ASSERT_EQ(far.size(), want_far.size()) << "count " << count;
+    const char* what = kFloat ? "float32" : "double";
+    EXPECT_EQ(q, want_q) << what << ", count " << count;
+    EXPECT_EQ(hist, want_hist) << what << ", count " << count;
+    ASSERT_EQ(far.size(), want_far.size()) << what << ", count " << count;
     for (size_t e = 0; e < far.size(); ++e) {
-      EXPECT_EQ(far[e].j, want_far[e].j) << "count " << count << ", cross " << e;
-      for (int d = 0; d < 6; ++d) EXPECT_EQ(far[e].q[d], want_far[e].q[d]) << "count " << count << ", cross " << e;
+      EXPECT_EQ(far[e].j, want_far[e].j) << what << ", count " << count << ", cross " << e;
+      for (int d = 0; d < 6; ++d)
+        EXPECT_EQ(far[e].q[d], want_far[e].q[d]) << what << ", count " << count << ", cross " << e;
     }
   }
+}
+TEST(DemKernel, ResultsReachTheSumsTheCrossListAndTheHistoryAsAPlainLoopSaysForEveryCount) {
+  check_add_pair_results<false>();
+  check_add_pair_results<true>();
 }
 
 // lane_totals (several sums and maxima in one pass) against LaneSum::add and lane_max called

@@ -847,10 +847,23 @@ template <bool kTangential, class Out = PairBatchOut, class Hist = double>
                             _mm512_shuffle_i64x2(u1, u5, 0x88), _mm512_shuffle_i64x2(u3, u7, 0x88),
                             _mm512_shuffle_i64x2(u0, u4, 0xdd), _mm512_shuffle_i64x2(u2, u6, 0xdd),
                             _mm512_shuffle_i64x2(u1, u5, 0xdd), _mm512_shuffle_i64x2(u3, u7, 0xdd)};
-    // float history (the float32 kernel's, into pair_hist_f): the eight contacts' (h0 h1 h2)
-    // as rows of four lanes, each stored with a three-lane masked store
+    // the history, as rows of four lanes (h0 h1 h2 and one unused), each stored with a
+    // three-lane masked store instead of three scalar ones: float (the float32 kernel's, into
+    // pair_hist_f), the eight contacts in two vectors; double, two contacts to a vector
     [[maybe_unused]] __m512 hrow[2];
+    [[maybe_unused]] __m512d drow[4];
     constexpr bool kRows = kTangential && std::is_same_v<H, float> && std::is_same_v<Hist, float>;
+    constexpr bool kRowsD = kTangential && std::is_same_v<H, double> && std::is_same_v<Hist, double>;
+    if constexpr (kRowsD) {
+      const __m512d x0 = _mm512_loadu_pd(h0 + k), x1 = _mm512_loadu_pd(h1 + k);
+      const __m512d x2 = _mm512_loadu_pd(h2 + k);
+#pragma GCC unroll 4
+      for (int q = 0; q < 4; ++q) {
+        const int e = 2 * q, o = 2 * q + 1;  // the two contacts
+        const __m512d r01 = _mm512_permutex2var_pd(x0, _mm512_setr_epi64(e, 8 + e, 0, 0, o, 8 + o, 0, 0), x1);
+        drow[q] = _mm512_mask_permutexvar_pd(r01, 0x44, _mm512_setr_epi64(0, 0, e, 0, 0, 0, o, 0), x2);
+      }
+    }
     if constexpr (kRows) {
       const __m512 x01 = _mm512_insertf32x8(_mm512_castps256_ps512(_mm256_loadu_ps(h0 + k)),
                                             _mm256_loadu_ps(h1 + k), 1);
@@ -882,6 +895,10 @@ template <bool kTangential, class Out = PairBatchOut, class Hist = double>
                           : c % 4 == 2 ? _mm512_extractf32x4_ps(hrow[c / 4], 2)
                                        : _mm512_extractf32x4_ps(hrow[c / 4], 3);
         _mm_mask_storeu_ps(&pair_hist[3 * size_t(cp[k + c])], 0x7, hc);
+      } else if constexpr (kRowsD) {
+        const __m256d hc = c % 2 == 0 ? _mm512_castpd512_pd256(drow[c / 2])
+                                      : _mm512_extractf64x4_pd(drow[c / 2], 1);
+        _mm256_mask_storeu_pd(&pair_hist[3 * size_t(cp[k + c])], 0x7, hc);
       } else if constexpr (kTangential) {
         Hist* h = &pair_hist[3 * size_t(cp[k + c])];
         h[0] = h0[k + c], h[1] = h1[k + c], h[2] = h2[k + c];
