@@ -450,10 +450,10 @@ struct PairBatchOutF {  // per contact: as PairBatchOut, the force and torques i
 // roots are not computed in the maneuver (the float kernel is the maneuver's only).
 // A contact is one long chain of dependent square roots and divisions (the normal, the
 // history's rescaling, the Coulomb cap): with one vector of contacts at a time the core waits
-// on that chain. On AVX-512 the loop takes two vectors at once (simdlen: 16 doubles or 32
-// floats, each value in two registers), whose chains interleave; the compiler emits each
+// on that chain. On AVX-512 the loop takes sixteen contacts at a time (simdlen): for doubles
+// two vectors, each value in two registers, whose chains interleave; the compiler emits each
 // operation twice, the same way. (Two copies of the loop body written out, one for each vector,
-// gave other bits in each.)
+// gave other bits in each. For floats sixteen are one vector; two, simdlen 32, were no faster.)
 // Every contact goes through the vector loop: it runs to count rounded up to a multiple of
 // kPairKernelStep, on whatever the arrays hold past count (initialised values: DemSystem's
 // scratch is zeroed when allocated, and holds earlier contacts; ci and cj must be particles
@@ -461,8 +461,7 @@ struct PairBatchOutF {  // per contact: as PairBatchOut, the force and torques i
 // In and Out needs room for kPairKernelStep - 1 entries past count. The loop's remainder code
 // (the compiler's: scalar here) never runs, so a contact's bits do not depend on its place in
 // the batch (DemKernel.ContactResultsDoNotDependOnTheirPlaceInTheVectorLoop).
-template <typename R>
-inline constexpr uint32_t kPairKernelStep = 2 * 64 / sizeof(R);
+inline constexpr uint32_t kPairKernelStep = 16;
 template <typename R, bool kTangential, bool kSettle, class In, class Out>
 void linear_pair_kernel(uint32_t count, const In& in, const Out& out, double k_n_, double c_n_law_,
                         double k_t_, double c_t_law_, double mu_, double dt_, double settle_zeta,
@@ -475,9 +474,9 @@ void linear_pair_kernel(uint32_t count, const In& in, const Out& out, double k_n
   const R zeta2 = R(2.0 * (settling ? settle_zeta : 0.0));
   const R inv_kt = kTangential ? R(1.0 / k_t_) : R(0);
   // every contact in the vector loop: count rounded up (the arrays' slack)
-  const uint32_t padded = (count + kPairKernelStep<R> - 1) / kPairKernelStep<R> * kPairKernelStep<R>;
+  const uint32_t padded = (count + kPairKernelStep - 1) / kPairKernelStep * kPairKernelStep;
 #ifdef __AVX512F__
-#pragma omp simd simdlen(kPairKernelStep<R>)
+#pragma omp simd simdlen(kPairKernelStep)
 #else
 #pragma omp simd
 #endif

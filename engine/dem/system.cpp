@@ -1258,7 +1258,7 @@ struct DemSystem::Impl {
       const uint32_t sub = settings.kernel_batch_pairs;
       const bool f32 = float_kernel();
       // the carried rest; the slack of compact_touching (8) and of the kernel
-      sc.reserve(std::min(pe - pb, sub) + 7 + std::max(8u, detail::kPairKernelStep<float> - 1));
+      sc.reserve(std::min(pe - pb, sub) + 7 + std::max(8u, detail::kPairKernelStep - 1));
       uint32_t carry = 0;
       uint32_t* const cidx[3] = {sc.ci.data(), sc.cj.data(), sc.cp.data()};
       for (uint32_t p0 = pb; p0 < pe; p0 += sub) {
