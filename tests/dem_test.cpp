@@ -1077,6 +1077,34 @@ TEST(DemCompaction, TouchingPairsIndicesGeometryAndSeparatedMatchAPlainLoop) {
         EXPECT_EQ(f.g[11 + c][k], hist[3 * cp[k] + c]) << "contact " << k << ", history " << c;
     }
   }
+  // The double kernel's compaction with the history (kHistory, G = double: on AVX-512 each
+  // component picked out of three vectors): the same pairs and values as the first call, and
+  // each contact's three history components of pair cp[k].
+  std::vector<double> dhist(3 * listed);
+  for (double& h : dhist) h = u(rng) - 0.5;
+  std::vector<double> dg[14];
+  for (auto& v : dg) v.assign(listed + 8, 0.0);
+  std::vector<uint32_t> dci(listed + 8), dcj(listed + 8), dcp(listed + 8), dsep(listed + 8);
+  std::vector<uint8_t> dtouch = touch;
+  uint32_t dn_sep = 0;
+  const uint32_t dcount = detail::compact_touching<double, true, true>(
+      0, listed, base, owner.data(), pair_j.data(), px.data(), py.data(), pz.data(), rad.data(),
+      vel[0].data(), vel[1].data(), vel[2].data(), vel[3].data(), vel[4].data(), vel[5].data(),
+      dtouch.data(), dci.data(), dcj.data(), dcp.data(), dg[0].data(), dg[1].data(), dg[2].data(),
+      dg[3].data(), dg[4].data(), dg[5].data(), dg[6].data(), dg[7].data(), dg[8].data(),
+      dg[9].data(), dg[10].data(), dsep.data(), dn_sep,
+      detail::HistoryOut<double>{dhist.data(), dg[11].data(), dg[12].data(), dg[13].data()});
+  ASSERT_EQ(dcount, count);
+  ASSERT_EQ(dn_sep, n_sep);
+  EXPECT_EQ(dtouch, touch_after);
+  for (uint32_t k = 0; k < count; ++k) {
+    EXPECT_EQ(dci[k], ci[k]);
+    EXPECT_EQ(dcj[k], cj[k]);
+    EXPECT_EQ(dcp[k], cp[k]);
+    for (int q = 0; q < 11; ++q) EXPECT_EQ(dg[q][k], want_g[q][k]) << "contact " << k << ", value " << q;
+    for (int c = 0; c < 3; ++c)
+      EXPECT_EQ(dg[11 + c][k], dhist[3 * cp[k] + c]) << "contact " << k << ", double history " << c;
+  }
 }
 
 namespace {
@@ -1121,10 +1149,13 @@ struct KernelContacts {
 };
 }  // namespace
 
-// A block's contacts go through the kernel in sub-batches whose counts are multiples of eight
-// but for the last (force_block), and the bits must be those of one batch: a contact's result
-// must not depend on where in the vector loop it stands. (The loop's remainder is other code,
-// and can differ in the last bit: a contact alone in a batch of three had another damping.)
+// A block's contacts go through the kernel in sub-batches (force_block), and the bits must be
+// those of one batch: a contact's result must not depend on where in the vector loop it stands,
+// nor on how many come after it. The kernel puts every contact through its vector loop (the
+// count padded: contact_batch.hpp, kPairKernelStep), so the batches may be cut anywhere; the
+// compiler's remainder loop, which this forbids, gave other bits (a contact alone in a batch of
+// three had another damping; with the loop's count unpadded, a cut at 1 fails here).
+// With and without friction, in the maneuver and while settling.
 TEST(DemKernel, ContactResultsDoNotDependOnTheirPlaceInTheVectorLoop) {
   const KernelContacts kc;
   const uint32_t n = kc.n;
@@ -1137,7 +1168,7 @@ TEST(DemKernel, ContactResultsDoNotDependOnTheirPlaceInTheVectorLoop) {
     }
   };
   // contacts [k0, k1) through the kernel, into out at the same places
-  const auto run = [&](Out& o, uint32_t k0, uint32_t k1, bool settle) {
+  const auto run = [&](Out& o, uint32_t k0, uint32_t k1, bool settle, bool friction) {
     const detail::PairBatchIn bi = kc.batch_in(k0);
     const detail::PairBatchOut bo{o.r[0].data() + k0, o.r[1].data() + k0, o.r[2].data() + k0,
                                   o.r[3].data() + k0, o.r[4].data() + k0, o.r[5].data() + k0,
@@ -1146,24 +1177,29 @@ TEST(DemKernel, ContactResultsDoNotDependOnTheirPlaceInTheVectorLoop) {
                                   o.f[3].data() + k0, o.f[4].data() + k0, o.f[5].data() + k0,
                                   o.f[6].data() + k0, o.f[7].data() + k0, o.f[8].data() + k0};
     const double k_n = 1.12e5, c_n = 0.7, mu = 0.5, dt = 1e-4, sf = 0x1p31, st = 0x1p33;
-    if (settle) detail::linear_pair_batch<true, true>(k1 - k0, bi, bo, k_n, c_n, k_n, c_n, mu, dt, 0.3, sf, st);
-    else detail::linear_pair_batch<true, false>(k1 - k0, bi, bo, k_n, c_n, k_n, c_n, mu, dt, -1.0, sf, st);
+    const uint32_t m = k1 - k0;
+    if (settle && friction) detail::linear_pair_batch<true, true>(m, bi, bo, k_n, c_n, k_n, c_n, mu, dt, 0.3, sf, st);
+    if (!settle && friction) detail::linear_pair_batch<true, false>(m, bi, bo, k_n, c_n, k_n, c_n, mu, dt, -1.0, sf, st);
+    if (settle && !friction) detail::linear_pair_batch<false, true>(m, bi, bo, k_n, c_n, k_n, c_n, mu, dt, 0.3, sf, st);
+    if (!settle && !friction) detail::linear_pair_batch<false, false>(m, bi, bo, k_n, c_n, k_n, c_n, mu, dt, -1.0, sf, st);
   };
+  for (const bool friction : {true, false})
   for (const bool settle : {false, true}) {
     Out whole(kc.room);
-    run(whole, 0, n, settle);
-    // the same contacts in two pieces, the first a multiple of eight: the same remainder
-    for (const uint32_t cut : {8u, 16u, 24u, 40u, 56u}) {
+    run(whole, 0, n, settle, friction);
+    // the same contacts in two pieces
+    for (const uint32_t cut : {1u, 3u, 8u, 13u, 16u, 24u, 40u, 47u, 56u, 60u}) {
       Out pieces(kc.room);
-      run(pieces, 0, cut, settle);
-      run(pieces, cut, n, settle);
+      run(pieces, 0, cut, settle, friction);
+      run(pieces, cut, n, settle, friction);
       for (uint32_t k = 0; k < n; ++k) {
         for (int c = 0; c < 9; ++c)
           ASSERT_EQ(pieces.r[c][k], whole.r[c][k]) << "contact " << k << ", units " << c << ", cut " << cut;
         for (int c = 0; c < 9; ++c)
           ASSERT_EQ(std::memcmp(&pieces.f[c][k], &whole.f[c][k], sizeof(double)), 0)
               << "contact " << k << ", output " << c << ": " << pieces.f[c][k] << " against "
-              << whole.f[c][k] << ", cut " << cut << (settle ? ", settling" : "");
+              << whole.f[c][k] << ", cut " << cut << (settle ? ", settling" : "")
+              << (friction ? "" : ", no friction");
       }
     }
   }
@@ -1176,9 +1212,8 @@ TEST(DemKernel, ContactResultsDoNotDependOnTheirPlaceInTheVectorLoop) {
 // float: a few ulp of r_i + r_j, so the bound on each force component is 64 eps_f k_n (r_i +
 // r_j) plus 64 eps_f of the force (3e-4 N against forces of tens of N here), the torques the
 // same times the radius, the history 64 eps_f of |h| plus mu / k_t times the normal force's
-// bound (at the cap the spring holds mu f_n / k_t). And, as the double
-// kernel's, a contact's result does not depend on its place in a batch that starts at a
-// multiple of eight (the sub-batches of force_block): the float loop takes sixteen at a time.
+// bound (at the cap the spring holds mu f_n / k_t). And, as the double kernel's, a contact's
+// result does not depend on its place in a batch (the sub-batches of force_block).
 TEST(DemKernel, Float32KernelAgreesWithTheDoubleKernelToSinglePrecision) {
   const KernelContacts kc;
   const uint32_t n = kc.n;
@@ -1250,7 +1285,7 @@ TEST(DemKernel, Float32KernelAgreesWithTheDoubleKernelToSinglePrecision) {
   EXPECT_LT(worst_t, 1.0);
   EXPECT_LT(worst_h, 1.0);
   EXPECT_GT(sliding, 3u);  // both sides of the Coulomb cap are exercised
-  for (const uint32_t cut : {8u, 16u, 24u, 40u, 56u}) {
+  for (const uint32_t cut : {1u, 3u, 8u, 13u, 16u, 24u, 40u, 47u, 56u, 60u}) {
     std::vector<float> pieces[18];
     for (auto& v : pieces) v.assign(kc.room, 0.0f);
     run(pieces, 0, cut);

@@ -456,11 +456,12 @@ struct PairBatchOutF {  // per contact: as PairBatchOut, the force and torques i
 // gave other bits in each. For floats sixteen are one vector; two, simdlen 32, were no faster.)
 // Every contact goes through the vector loop: it runs to count rounded up to a multiple of
 // kPairKernelStep, on whatever the arrays hold past count (initialised values: DemSystem's
-// scratch is zeroed when allocated, and holds earlier contacts; ci and cj must be particles
-// there, for the settling kernel's masses), and writes results there too. So every array of
-// In and Out needs room for kPairKernelStep - 1 entries past count. The loop's remainder code
-// (the compiler's: scalar here) never runs, so a contact's bits do not depend on its place in
-// the batch (DemKernel.ContactResultsDoNotDependOnTheirPlaceInTheVectorLoop).
+// scratch is zeroed when allocated, and holds earlier contacts; ci and cj there must be
+// particles: the double kernel reads the second particle's velocity and spin by cj, and while
+// settling both particles' materials), and writes results there too. So every array of In and
+// Out needs room for kPairKernelStep - 1 entries past count. The loop's remainder code (the
+// compiler's: scalar here) never runs, so a contact's bits depend neither on its place in the
+// batch nor on the batch's size (DemKernel.ContactResultsDoNotDependOnTheirPlaceInTheVectorLoop).
 inline constexpr uint32_t kPairKernelStep = 16;
 template <typename R, bool kTangential, bool kSettle, class In, class Out>
 void linear_pair_kernel(uint32_t count, const In& in, const Out& out, double k_n_, double c_n_law_,

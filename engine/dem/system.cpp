@@ -259,8 +259,9 @@ struct BatchScratch {
   Lane<double> f[9];
   Lane<double> wfrac;  // the walls': each hit's overlap fraction (its particle's last hit)
   Lane<int64_t> r[9];  // each contact's force and torques in fixed-point units
-  // The float32 kernel's (ContactPrecision::Float32): its inputs (g's, in float) over g's
-  // memory and its results (PairBatchOutF's order) over r's. A block
+  // The float32 kernel's (ContactPrecision::Float32): its inputs (PairBatchInF's order: g's
+  // first eleven in float, then v_j, w_j and the history) over g's memory and its results
+  // (PairBatchOutF's order) over r's. A block
   // takes one kernel or the other, and the walls (which use g) come after its pairs.
   Lane<float> gf[20];
   Lane<float> rf[18];
@@ -1248,38 +1249,35 @@ struct DemSystem::Impl {
     if constexpr (kBatch) {
       // The block's listed pairs in sub-batches of at most kernel_batch_pairs (the scratch then has a
       // fixed size, whatever the block's pair count), with the bits of one batch: the kernel
-      // takes a multiple of eight contacts at a time (its vector loop, where a contact's place
-      // does not change its result; the remainder's code can) and the rest waits at the front
-      // of the scratch for the next sub-batch; the last takes all. The sums carry over
-      // (LaneSum).
+      // puts every contact through its vector loop, where a contact's place does not change its
+      // result (contact_batch.hpp, kPairKernelStep), the integer force sums do not depend on the
+      // order, and the energy sums carry over from one sub-batch to the next (LaneSum). (Until
+      // session 15 the kernel's remainder was other code, and the last few contacts of each
+      // sub-batch waited for the next.)
       detail::LaneSum elastic, damping, friction;
       double max_fn = 0.0;
       const uint32_t pb = pair_begin[begin], pe = pair_begin[end];
       const uint32_t sub = settings.kernel_batch_pairs;
       const bool f32 = float_kernel();
-      // the carried rest; the slack of compact_touching (8) and of the kernel
-      sc.reserve(std::min(pe - pb, sub) + 7 + std::max(8u, detail::kPairKernelStep - 1));
-      uint32_t carry = 0;
-      uint32_t* const cidx[3] = {sc.ci.data(), sc.cj.data(), sc.cp.data()};
+      // with the slack of compact_touching (8) and of the kernel
+      sc.reserve(std::min(pe - pb, sub) + std::max(8u, detail::kPairKernelStep - 1));
       for (uint32_t p0 = pb; p0 < pe; p0 += sub) {
         const uint32_t p1 = pe - p0 > sub ? p0 + sub : pe;
-        // 1. compact list of the touching pairs (after the carried ones); separating pairs lose
-        // their history. One flat loop over the pairs: no per-particle loop exit to mispredict.
-        uint32_t n_sep = 0;
-        const uint32_t c = carry;
-        uint32_t have = c;
+        // 1. compact list of the touching pairs; separating pairs lose their history. One flat
+        // loop over the pairs: no per-particle loop exit to mispredict.
+        uint32_t n_sep = 0, nb = 0;
         if (f32) {
-          const auto at = [&](int q) { return sc.gf[q].data() + c; };
-          have += detail::compact_touching<float, kTangential, false>(
+          const auto at = [&](int q) { return sc.gf[q].data(); };
+          nb = detail::compact_touching<float, kTangential, false>(
               p0, p1, begin, this->pair_owner.data(), pair_j, px, py, pz, rad, vx, vy, vz, wx, wy,
-              wz, pair_touch, cidx[0] + c, cidx[1] + c, cidx[2] + c, at(0), at(1), at(2), at(3),
+              wz, pair_touch, sc.ci.data(), sc.cj.data(), sc.cp.data(), at(0), at(1), at(2), at(3),
               at(4), at(5), at(6), at(7), at(8), at(9), at(10), sc.sep.data(), n_sep,
               detail::HistoryOut<float>{pair_hist_f, at(17), at(18), at(19)});
         } else {
-          const auto at = [&](int q) { return sc.g[q].data() + c; };
-          have += detail::compact_touching<double, kTangential, true>(
+          const auto at = [&](int q) { return sc.g[q].data(); };
+          nb = detail::compact_touching<double, kTangential, true>(
               p0, p1, begin, this->pair_owner.data(), pair_j, px, py, pz, rad, vx, vy, vz, wx, wy,
-              wz, pair_touch, cidx[0] + c, cidx[1] + c, cidx[2] + c, at(0), at(1), at(2), at(3),
+              wz, pair_touch, sc.ci.data(), sc.cj.data(), sc.cp.data(), at(0), at(1), at(2), at(3),
               at(4), at(5), at(6), at(7), at(8), at(9), at(10), sc.sep.data(), n_sep,
               detail::HistoryOut<double>{pair_hist, at(11), at(12), at(13)});
         }
@@ -1289,7 +1287,6 @@ struct DemSystem::Impl {
             if (f32) pair_hist_f[at3] = pair_hist_f[at3 + 1] = pair_hist_f[at3 + 2] = 0.0f;
             else pair_hist[at3] = pair_hist[at3 + 1] = pair_hist[at3 + 2] = 0.0;
           }
-        const uint32_t nb = p1 == pe ? have : have / 8 * 8;
         // 3. each contact's force to its two particles' sums (one flat loop), the history stored;
         // 4. the energy terms and largest overlaps: loops without a carried dependency through
         // memory (lanes of fixed partial sums, added in lane order at the end). `out`: the
@@ -1325,12 +1322,11 @@ struct DemSystem::Impl {
           const detail::PairBatchInF bf{g(0),  g(1),  g(2),  g(3),  g(4),  g(5),  g(6),
                                         g(7),  g(8),  g(9),  g(10), g(11), g(12), g(13),
                                         g(14), g(15), g(16), g(17), g(18), g(19)};
-          // both particles' velocities and spins, of the contacts new in this sub-batch (the
-          // carried ones have theirs), from their records
-          detail::gather_records(c, have, sc.ci.data(), records.data(), g(5), g(6), g(7),
-                                     g(8), g(9), g(10));
-          detail::gather_records(c, have, sc.cj.data(), records.data(), g(11), g(12), g(13),
-                                     g(14), g(15), g(16));
+          // both particles' velocities and spins, from their records
+          detail::gather_records(0, nb, sc.ci.data(), records.data(), g(5), g(6), g(7), g(8),
+                                 g(9), g(10));
+          detail::gather_records(0, nb, sc.cj.data(), records.data(), g(11), g(12), g(13), g(14),
+                                 g(15), g(16));
           const auto r = [&](int q) { return sc.rf[q].data(); };
           const detail::PairBatchOutF of{r(0),  r(1),  r(2),  r(3),  r(4),  r(5),
                                          r(6),  r(7),  r(8),  r(9),  r(10), r(11),
@@ -1358,17 +1354,6 @@ struct DemSystem::Impl {
           take_results(bo, pair_hist);
         }
         n_batch += nb;
-        // 5. the rest (fewer than eight) to the front for the next sub-batch
-        carry = have - nb;
-        if (carry > 0 && nb > 0) {
-          for (uint32_t* a : cidx) std::copy(a + nb, a + have, a);
-          if (f32)
-            for (int q = 0; q < (kTangential ? 20 : 17); ++q)  // (17-19: the history)
-              std::copy(sc.gf[q].data() + nb, sc.gf[q].data() + have, sc.gf[q].data());
-          else
-            for (int q = 0; q < (kTangential ? 14 : 11); ++q)  // (11-13: the history)
-              std::copy(sc.g[q].data() + nb, sc.g[q].data() + have, sc.g[q].data());
-        }
       }
       s.elastic += elastic.total();
       s.damping += damping.total();

@@ -95,14 +95,18 @@ BENCHMARK(DemStepFloat32)->Arg(1)->Arg(2)->UseRealTime()->Unit(benchmark::kMicro
 // sub-batch), the paper's law and radius, overlaps up to 2 % of the contact distance,
 // histories up to 1e-4 m, two contacts per particle and each partner within 30 particles of
 // it, as in the cell-sorted bed (so all in the caches): state.range(0) = 0 the double
-// kernel (partner values and history read by index), 1 the float32 kernel with the passes
+// kernel (the partner's velocity and spin read by index, the history packed in order by the
+// compaction, as in the engine), 1 the float32 kernel with the passes
 // that gather both particles' velocities and spins for it from their records (the compaction
 // packs the rest in both; the double kernel
 // also rounds its forces to fixed-point units, which for float32 add_pair_results does, not
 // timed here).
 void PairKernel(benchmark::State& state) {
   const bool f32 = state.range(0) == 1;
+  // (n a multiple of the kernel's step, kPairKernelStep: the kernel reads and writes its
+  // arrays up to the next multiple)
   const uint32_t n = 512, np = n / 2 + 32;
+  static_assert(n % dem::detail::kPairKernelStep == 0);
   std::mt19937_64 rng(1);
   std::uniform_real_distribution<double> u(-1.0, 1.0);
   std::vector<double> vel[6], hist(3 * n);
