@@ -32,6 +32,16 @@ struct BenchOptions {
   dem::ContactPrecision contact_precision = dem::ContactPrecision::Double;
 };
 
+// DemSystem::memory_parts per particle: what of bytes_per_particle each part holds.
+nlohmann::json memory_per_particle(const dem::DemSystem& sys) {
+  const dem::DemSystem::MemoryParts m = sys.memory_parts();
+  const double n = double(std::max<size_t>(1, sys.size()));
+  return {{"particles", double(m.particles) / n},       {"force_sums", double(m.force_sums) / n},
+          {"pair_lists", double(m.pair_lists) / n},     {"pair_history", double(m.pair_history) / n},
+          {"wall_lists", double(m.wall_lists) / n},     {"wall_history", double(m.wall_history) / n},
+          {"grid", double(m.grid) / n},                 {"scratch", double(m.scratch) / n}};
+}
+
 int run_bench_dem(const BenchOptions& o) {
   tbb::global_control limit(tbb::global_control::max_allowed_parallelism, o.threads);
   tbb::task_arena arena(o.threads);
@@ -114,6 +124,7 @@ int run_bench_dem(const BenchOptions& o) {
            {"listed_pairs", sys.listed_pairs()},
            {"memory_bytes", sys.memory_bytes()},
            {"bytes_per_particle", double(sys.memory_bytes()) / double(std::max<size_t>(1, sys.size()))},
+           {"bytes_per_particle_by_part", memory_per_particle(sys)},
            {"max_overlap_fraction", max_overlap_fraction},
            {"wall_force_x_N", last.wall_wrench.force.x()},
            {"setup_s", setup_s},

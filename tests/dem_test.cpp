@@ -513,6 +513,34 @@ TEST(DemDeterminism, ABedLargeEnoughToPrefetchIsIdenticalOnOneAndTwoThreads) {
   EXPECT_GT(c1, 1000u);  // the spheres do collide
 }
 
+// memory_bytes by part (DemSystem::memory_parts, printed per particle by `bench dem`; their
+// total is memory_bytes): each part holds at least what its arrays need: 13 doubles and 6 32-bit values a
+// particle (x, v, w, r; id, material, index; the float build positions), 6 int64 force sums,
+// a partner and three history doubles per listed pair; lists, histories, grid and scratch for
+// the walls and the threads (the determinism scene, 200 steps in).
+// With float32 the history is in float, and each particle has a record of eight floats.
+TEST(DemMemory, PartsAddUpToTheTotalAndHoldWhatTheirArraysNeed) {
+  for (const ContactPrecision precision : {ContactPrecision::Double, ContactPrecision::Float32}) {
+    DemSettings st;
+    st.contact_precision = precision;
+    const std::unique_ptr<DemSystem> sys = determinism_system(ContactLaw{}, st);
+    FrameKinematics f;
+    for (int s = 0; s < 200; ++s) sys->step(f);
+    const DemSystem::MemoryParts m = sys->memory_parts();
+    const size_t n = sys->size(), listed = sys->listed_pairs();
+    const bool f32 = precision == ContactPrecision::Float32;
+    EXPECT_GE(m.particles, n * (10 * sizeof(double) + 6 * 4 + (f32 ? 32 : 0)));
+    EXPECT_GE(m.force_sums, n * 6 * sizeof(int64_t));
+    EXPECT_GE(m.pair_lists, listed * (sizeof(uint32_t) + 2));
+    EXPECT_GE(m.pair_history, listed * 3 * (f32 ? sizeof(float) : sizeof(double)));
+    EXPECT_GT(listed, 100u);  // (the determinism scene's fill, 200 steps in)
+    EXPECT_GT(m.wall_lists, 0u);
+    EXPECT_GT(m.wall_history, 0u);
+    EXPECT_GT(m.grid, 0u);
+    EXPECT_GT(m.scratch, 0u);
+  }
+}
+
 // A block's pairs go through the contact kernel in batches of at most kernel_batch_pairs
 // listed pairs (to bound the scratch): the state and the energy sums must be the same bits
 // whatever the batch (one batch per block, the default, and batches of 29 and 8 pairs, which

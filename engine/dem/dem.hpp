@@ -207,6 +207,24 @@ class DemSystem {
   // Bytes the system holds (particle state, neighbour lists and contact histories, grid,
   // per-thread scratch): the memory a run of this bed needs beyond the process itself.
   size_t memory_bytes() const;
+  // memory_bytes() by part (they add up to it), for sizing a run and seeing what grows with
+  // what: per particle, per listed pair, per wall candidate, per thread.
+  struct MemoryParts {
+    size_t particles = 0;     // x, v, w, r, id, material, the positions at the last rebuild,
+                              // the float32 records
+    size_t force_sums = 0;    // the fixed-point force and torque sums, 6 per particle
+    size_t pair_lists = 0;    // the Verlet list: row starts, partners, owners, touch flags
+    size_t pair_history = 0;  // the pairs' tangential (and rolling) history
+    size_t wall_lists = 0;    // the wall candidates: row starts, elements, owners
+    size_t wall_history = 0;  // their tangential (and rolling) history
+    size_t grid = 0;          // the tank's elements binned in cells
+    size_t scratch = 0;       // per thread and per block: kernels' arrays, sums, cross reactions
+    size_t total() const {
+      return particles + force_sums + pair_lists + pair_history + wall_lists + wall_history +
+             grid + scratch;
+    }
+  };
+  MemoryParts memory_parts() const;
   // Hash of positions, velocities and spins in id order (and the time): equal hashes mean
   // bit-identical states.
   uint64_t state_hash() const;

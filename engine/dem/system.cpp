@@ -512,24 +512,25 @@ struct DemSystem::Impl {
     }
   }
 
-  // Bytes held by the state, the lists, the grid and the scratch (capacities, not sizes).
-  size_t memory_bytes() const {
-    size_t b = 0;
-    const auto add = [&b](const auto& v) { b += v.capacity() * sizeof(v[0]); };
-    for (const auto* v : {&px, &py, &pz, &vx, &vy, &vz, &wx, &wy, &wz, &rad, &pair_hist,
-                          &pair_roll, &wall_hist, &wall_roll})
-      add(*v);
-    add(pair_hist_f), add(records);
-    add(densities);
-    for (const auto* v : {&id, &material, &index_of_id, &pair_begin, &pair_j, &wall_begin, &wall_elem})
-      add(*v);
-    add(global_elems), add(elem_cell_begin), add(elem_cell_list);
-    add(force_q), add(bx), add(by), add(bz);
-    for (const auto& c : cross) add(c);
-    add(pair_touch), add(pair_owner), add(wall_owner), add(planes_only), add(fsums), add(msums);
-    for (const BatchScratch& sc : batch) b += sc.bytes;
-    b += move_scratch.size() * sizeof(MoveScratch);
-    return b;
+  // Bytes held by the state, the lists, the grid and the scratch (capacities, not sizes), by
+  // part (DemSystem::MemoryParts).
+  DemSystem::MemoryParts memory_parts() const {
+    DemSystem::MemoryParts m;
+    const auto bytes = [](const auto& v) { return v.capacity() * sizeof(v[0]); };
+    const auto add = [&](size_t& to, const auto&... v) { ((to += bytes(v)), ...); };
+    add(m.particles, px, py, pz, vx, vy, vz, wx, wy, wz, rad, id, material, index_of_id, bx, by,
+        bz, records, densities);
+    add(m.force_sums, force_q);
+    add(m.pair_lists, pair_begin, pair_j, pair_touch, pair_owner);
+    add(m.pair_history, pair_hist, pair_hist_f, pair_roll);
+    add(m.wall_lists, wall_begin, wall_elem, wall_owner, planes_only);
+    add(m.wall_history, wall_hist, wall_roll);
+    add(m.grid, global_elems, elem_cell_begin, elem_cell_list);
+    for (const auto& c : cross) add(m.scratch, c);
+    add(m.scratch, fsums, msums);
+    for (const BatchScratch& sc : batch) m.scratch += sc.bytes;
+    m.scratch += move_scratch.size() * sizeof(MoveScratch);
+    return m;
   }
 
   // ---------------------------------------------------------------------------------------
@@ -2114,7 +2115,8 @@ uint64_t DemSystem::neighbor_rebuilds() const { return impl_->rebuilds; }
 uint64_t DemSystem::listed_pairs() const { return impl_->pair_j.size(); }
 uint32_t DemSystem::wall_blocks() const { return impl_->wall_blocks(false); }
 uint32_t DemSystem::plane_wall_blocks() const { return impl_->wall_blocks(true); }
-size_t DemSystem::memory_bytes() const { return impl_->memory_bytes(); }
+size_t DemSystem::memory_bytes() const { return impl_->memory_parts().total(); }
+DemSystem::MemoryParts DemSystem::memory_parts() const { return impl_->memory_parts(); }
 const StabilityLimit& DemSystem::limit() const { return impl_->limit; }
 double DemSystem::contact_force(double delta) const {
   const Impl& s = *impl_;
