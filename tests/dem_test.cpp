@@ -539,6 +539,19 @@ TEST(DemMemory, PartsAddUpToTheTotalAndHoldWhatTheirArraysNeed) {
     EXPECT_GT(m.grid, 0u);
     EXPECT_GT(m.scratch, 0u);
   }
+  // A tank of planes only (box-1) keeps no cell bins for wall elements, only its list of
+  // planes; its walls are found all the same. (The bins' offsets, one per cell, were 8 B per
+  // particle at 50,000 spheres in a 30 m box.)
+  const Tank box = make_paper_tank("box-1");
+  FillSpec fill;
+  fill.count = 400;
+  fill.radius_m = 0.05;
+  fill.max_fill_height_fraction = 0.1;  // (a short fall: the paper's soft contacts)
+  DemSystem sys(box, ContactLaw{}, DemSettings{}, fill_tank(box, fill));
+  uint32_t wall_contacts = 0;
+  for (int s = 0; s < 2000; ++s) wall_contacts = sys.step(FrameKinematics{}).wall_contacts;
+  EXPECT_LT(sys.memory_parts().grid, 64u);  // the list of its six planes
+  EXPECT_GT(wall_contacts, 20u);  // (0.2 s: spheres on the floor and against the sides)
 }
 
 // A block's pairs go through the contact kernel in batches of at most kernel_batch_pairs

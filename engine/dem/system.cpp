@@ -548,15 +548,18 @@ struct DemSystem::Impl {
     for (int d = 0; d < 3; ++d) inv_edge[d] = nc[d] / (hi[d] - lo[d]);  // edge >= cell
     ax[0] = 0, ax[1] = 1, ax[2] = 2;
     std::stable_sort(ax, ax + 3, [this](int a, int b) { return nc[a] > nc[b]; });
-    // Bin finite wall elements into every cell their box (grown by r_max + skin) touches.
+    // Bin finite wall elements into every cell their box (grown by r_max + skin) touches. A
+    // tank of planes only (a box without baffles) keeps no bins: their offsets, one per cell of
+    // the whole tank, were 8 B per particle at 50,000 spheres in a 30 m box, all zero.
+    for (uint32_t e = 0; e < tank.elements.size(); ++e)
+      if (tank.elements[e].kind == WallKind::Plane) global_elems.push_back(e);
+    std::vector<uint32_t>().swap(elem_cell_begin), std::vector<uint32_t>().swap(elem_cell_list);
+    if (global_elems.size() == tank.elements.size()) return;
     const size_t ncells = static_cast<size_t>(nc[0]) * nc[1] * nc[2];
     std::vector<std::vector<uint32_t>> bins(ncells);
     for (uint32_t e = 0; e < tank.elements.size(); ++e) {
       const WallElement& w = tank.elements[e];
-      if (w.kind == WallKind::Plane) {
-        global_elems.push_back(e);
-        continue;
-      }
+      if (w.kind == WallKind::Plane) continue;
       Vec3 blo, bhi;
       wall_bounds(w, blo, bhi);
       int c0[3], c1[3];
@@ -787,6 +790,7 @@ struct DemSystem::Impl {
         const WallElement& w = tank.elements[e];
         if ((c - w.origin).dot(w.n) < lim) found.push_back(e);
       }
+      if (elem_cell_begin.empty()) return;  // (planes only)
       const size_t cc = cell_of(i);
       for (uint32_t k = elem_cell_begin[cc]; k < elem_cell_begin[cc + 1]; ++k) {
         const uint32_t e = elem_cell_list[k];
