@@ -514,12 +514,12 @@ TEST(DemDeterminism, ABedLargeEnoughToPrefetchIsIdenticalOnOneAndTwoThreads) {
 }
 
 // memory_bytes by part (DemSystem::memory_parts, printed per particle by `bench dem`; their
-// total is memory_bytes): each part holds at least what its arrays need: 13 doubles and 6 32-bit values a
-// particle (x, v, w, r; id, material, index; the float build positions), 6 int64 force sums,
+// total is memory_bytes): each part holds at least what its arrays need: 10 doubles and 6 32-bit
+// values a particle (x, v, w, r; id, material, index; the float build positions), 6 int64 force sums,
 // a partner and three history doubles per listed pair; lists, histories, grid and scratch for
 // the walls and the threads (the determinism scene, 200 steps in).
 // With float32 the history is in float, and each particle has a record of eight floats.
-TEST(DemMemory, PartsAddUpToTheTotalAndHoldWhatTheirArraysNeed) {
+TEST(DemMemory, EachPartHoldsWhatItsArraysNeed) {
   for (const ContactPrecision precision : {ContactPrecision::Double, ContactPrecision::Float32}) {
     DemSettings st;
     st.contact_precision = precision;
@@ -1068,84 +1068,56 @@ TEST(DemCompaction, TouchingPairsIndicesGeometryAndSeparatedMatchAPlainLoop) {
   EXPECT_EQ(n_sep, want_sep);
   EXPECT_GT(touching_any, 20u);  // the scene has both kinds in numbers
   EXPECT_GT(separated_any, 10u);
-  // The float32 kernel's compaction (G = float, with the history, which it keeps in float):
-  // the same pairs, each value the double one rounded to float, the history's three
-  // components of pair cp[k] as they are. With kFirstVelocity false (the float32 kernel reads
-  // the first particle's velocity and spin from the records), those six arrays are untouched.
-  std::vector<float> hist(3 * listed);
-  for (float& h : hist) h = float(u(rng) - 0.5);
-  struct Packed {
-    uint32_t count = 0, n_sep = 0;
-    std::vector<uint32_t> ci, cj, cp, sep;
-    std::vector<uint8_t> touch;
-    std::vector<float> g[14];
-  };
-  // first_velocity: std::true_type or std::false_type; the packed arrays start as `fill`
-  const auto compact_f32 = [&](auto first_velocity, float fill) {
-    Packed r;
-    for (auto& v : r.g) v.assign(listed + 8, fill);
-    for (auto* v : {&r.ci, &r.cj, &r.cp, &r.sep}) v->resize(listed + 8);
-    r.touch = touch;
-    r.count = detail::compact_touching<float, true, decltype(first_velocity)::value>(
-        0, listed, base, owner.data(), pair_j.data(), px.data(), py.data(), pz.data(), rad.data(),
-        vel[0].data(), vel[1].data(), vel[2].data(), vel[3].data(), vel[4].data(), vel[5].data(),
-        r.touch.data(), r.ci.data(), r.cj.data(), r.cp.data(), r.g[0].data(), r.g[1].data(),
-        r.g[2].data(), r.g[3].data(), r.g[4].data(), r.g[5].data(), r.g[6].data(), r.g[7].data(),
-        r.g[8].data(), r.g[9].data(), r.g[10].data(), r.sep.data(), r.n_sep,
-        detail::HistoryOut<float>{hist.data(), r.g[11].data(), r.g[12].data(), r.g[13].data()});
-    return r;
-  };
+  // With the history (kHistory) in both kernels' types: the same pairs, each value the double
+  // one converted to G (float: rounded), each contact's three history components of pair cp[k]
+  // as they are (double: on AVX-512 picked out of three vectors; float: of two). With
+  // kFirstVelocity false (the float32 kernel reads the first particle's velocity and spin from
+  // the records), those six arrays are untouched.
+  std::vector<float> hist_f(3 * listed);
+  for (float& h : hist_f) h = float(u(rng) - 0.5);
+  std::vector<double> hist_d(3 * listed);
+  for (double& h : hist_d) h = u(rng) - 0.5;
   const double* want_g[11] = {gdx.data(),     gdy.data(),     gdz.data(),     gri.data(),
                               grj.data(),     gvel[0].data(), gvel[1].data(), gvel[2].data(),
                               gvel[3].data(), gvel[4].data(), gvel[5].data()};
-  const float kUntouched = -7.0f;
-  const std::pair<Packed, bool> variants[2] = {{compact_f32(std::true_type{}, 0.0f), true},
-                                               {compact_f32(std::false_type{}, kUntouched), false}};
-  for (const auto& [f, first_velocity] : variants) {
-    ASSERT_EQ(f.count, count);
-    ASSERT_EQ(f.n_sep, n_sep);
-    for (uint32_t q = 0; q < n_sep; ++q) EXPECT_EQ(f.sep[q], sep[q]) << "separated pair " << q;
-    EXPECT_EQ(f.touch, touch_after);
+  const double kUntouched = -7.0;
+  // first_velocity: std::true_type or std::false_type; hist: of G, the packed arrays' type
+  const auto check = [&](auto first_velocity, const auto& hist) {
+    using G = std::remove_cvref_t<decltype(hist[0])>;
+    constexpr bool kFirst = decltype(first_velocity)::value;
+    const std::string what = std::string(std::is_same_v<G, float> ? "float" : "double") +
+                             (kFirst ? "" : ", no first velocity");
+    std::vector<G> g[14];
+    for (auto& v : g) v.assign(listed + 8, G(kUntouched));
+    std::vector<uint32_t> pci(listed + 8), pcj(listed + 8), pcp(listed + 8), psep(listed + 8);
+    std::vector<uint8_t> ptouch = touch;
+    uint32_t pn_sep = 0;
+    const uint32_t pcount = detail::compact_touching<G, true, kFirst>(
+        0, listed, base, owner.data(), pair_j.data(), px.data(), py.data(), pz.data(), rad.data(),
+        vel[0].data(), vel[1].data(), vel[2].data(), vel[3].data(), vel[4].data(), vel[5].data(),
+        ptouch.data(), pci.data(), pcj.data(), pcp.data(), g[0].data(), g[1].data(), g[2].data(),
+        g[3].data(), g[4].data(), g[5].data(), g[6].data(), g[7].data(), g[8].data(), g[9].data(),
+        g[10].data(), psep.data(), pn_sep,
+        detail::HistoryOut<G>{hist.data(), g[11].data(), g[12].data(), g[13].data()});
+    ASSERT_EQ(pcount, count) << what;
+    ASSERT_EQ(pn_sep, n_sep) << what;
+    for (uint32_t q = 0; q < n_sep; ++q) EXPECT_EQ(psep[q], sep[q]) << what << ", separated pair " << q;
+    EXPECT_EQ(ptouch, touch_after) << what;
     for (uint32_t k = 0; k < count; ++k) {
-      EXPECT_EQ(f.ci[k], ci[k]);
-      EXPECT_EQ(f.cj[k], cj[k]);
-      EXPECT_EQ(f.cp[k], cp[k]);
+      EXPECT_EQ(pci[k], ci[k]) << what;
+      EXPECT_EQ(pcj[k], cj[k]) << what;
+      EXPECT_EQ(pcp[k], cp[k]) << what;
       for (int q = 0; q < 11; ++q) {
-        const float expect = q >= 5 && !first_velocity ? kUntouched : float(want_g[q][k]);
-        EXPECT_EQ(f.g[q][k], expect) << "contact " << k << ", value " << q << ", first velocity " << first_velocity;
+        const G expect = q >= 5 && !kFirst ? G(kUntouched) : G(want_g[q][k]);
+        EXPECT_EQ(g[q][k], expect) << what << ", contact " << k << ", value " << q;
       }
       for (int c = 0; c < 3; ++c)
-        EXPECT_EQ(f.g[11 + c][k], hist[3 * cp[k] + c]) << "contact " << k << ", history " << c;
+        EXPECT_EQ(g[11 + c][k], hist[3 * cp[k] + c]) << what << ", contact " << k << ", history " << c;
     }
-  }
-  // The double kernel's compaction with the history (kHistory, G = double: on AVX-512 each
-  // component picked out of three vectors): the same pairs and values as the first call, and
-  // each contact's three history components of pair cp[k].
-  std::vector<double> dhist(3 * listed);
-  for (double& h : dhist) h = u(rng) - 0.5;
-  std::vector<double> dg[14];
-  for (auto& v : dg) v.assign(listed + 8, 0.0);
-  std::vector<uint32_t> dci(listed + 8), dcj(listed + 8), dcp(listed + 8), dsep(listed + 8);
-  std::vector<uint8_t> dtouch = touch;
-  uint32_t dn_sep = 0;
-  const uint32_t dcount = detail::compact_touching<double, true, true>(
-      0, listed, base, owner.data(), pair_j.data(), px.data(), py.data(), pz.data(), rad.data(),
-      vel[0].data(), vel[1].data(), vel[2].data(), vel[3].data(), vel[4].data(), vel[5].data(),
-      dtouch.data(), dci.data(), dcj.data(), dcp.data(), dg[0].data(), dg[1].data(), dg[2].data(),
-      dg[3].data(), dg[4].data(), dg[5].data(), dg[6].data(), dg[7].data(), dg[8].data(),
-      dg[9].data(), dg[10].data(), dsep.data(), dn_sep,
-      detail::HistoryOut<double>{dhist.data(), dg[11].data(), dg[12].data(), dg[13].data()});
-  ASSERT_EQ(dcount, count);
-  ASSERT_EQ(dn_sep, n_sep);
-  EXPECT_EQ(dtouch, touch_after);
-  for (uint32_t k = 0; k < count; ++k) {
-    EXPECT_EQ(dci[k], ci[k]);
-    EXPECT_EQ(dcj[k], cj[k]);
-    EXPECT_EQ(dcp[k], cp[k]);
-    for (int q = 0; q < 11; ++q) EXPECT_EQ(dg[q][k], want_g[q][k]) << "contact " << k << ", value " << q;
-    for (int c = 0; c < 3; ++c)
-      EXPECT_EQ(dg[11 + c][k], dhist[3 * cp[k] + c]) << "contact " << k << ", double history " << c;
-  }
+  };
+  check(std::true_type{}, hist_f);
+  check(std::false_type{}, hist_f);
+  check(std::true_type{}, hist_d);
 }
 
 namespace {
