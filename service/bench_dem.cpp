@@ -29,7 +29,7 @@ struct BenchOptions {
   uint64_t seed = 1;
   double skin_fraction = dem::DemSettings{}.skin_fraction;
   uint32_t kernel_batch_pairs = dem::DemSettings{}.kernel_batch_pairs;
-  dem::ContactPrecision contact_precision = dem::ContactPrecision::Double;
+  std::string contact_precision = "auto";  // auto (dem::auto_precision of the law) | double | float32
 };
 
 // DemSystem::memory_parts per particle: what of bytes_per_particle each part holds.
@@ -93,7 +93,10 @@ int run_bench_dem(const BenchOptions& o) {
         std::chrono::duration<double>(std::chrono::steady_clock::now() - t_setup).count();
     settings.skin_fraction = skin;  // (settling above used the default skin: same bed key)
     settings.kernel_batch_pairs = o.kernel_batch_pairs;
-    settings.contact_precision = o.contact_precision;  // the maneuver's (settling is double)
+    // the maneuver's (settling is double); "auto" as a scene's default
+    settings.contact_precision = o.contact_precision == "auto"     ? dem::auto_precision(law)
+                                 : o.contact_precision == "float32" ? dem::ContactPrecision::Float32
+                                                                    : dem::ContactPrecision::Double;
     dem::DemSystem sys(tank, law, settings, bed);
     FrameKinematics frame;
     frame.accel_origin = Vec3(-o.decel_g * kStandardGravity, 0.0, 0.0);
@@ -113,7 +116,7 @@ int run_bench_dem(const BenchOptions& o) {
            {"particles", sys.size()},
            {"steps", steps},
            {"threads", o.threads},
-           {"contact_precision", dem::precision_name(o.contact_precision)},
+           {"contact_precision", dem::precision_name(settings.contact_precision)},
            {"wall_s", wall},
            {"particle_steps_per_s", wall > 0 ? double(sys.size()) * double(steps) / wall : 0.0},
            {"cog_x_shift_m", cog1.x() - cog0.x()},
@@ -163,12 +166,10 @@ void register_bench_dem(CLI::App& bench) {
                   "results do not depend on it)")
       ->check(CLI::Range(1u, 1u << 30));
   cmd->add_option("--contact-precision", opts->contact_precision,
-                  "arithmetic of the pair contacts in the timed phase: double | float32 "
+                  "arithmetic of the pair contacts in the timed phase: auto (the default, as a "
+                  "scene's: float32 for the linear law) | double | float32 "
                   "(engine/dem/README.md, \"Contact precision\")")
-      ->transform(CLI::CheckedTransformer(
-          std::map<std::string, dem::ContactPrecision>{{"double", dem::ContactPrecision::Double},
-                                                       {"float32", dem::ContactPrecision::Float32}},
-          CLI::ignore_case));
+      ->check(CLI::IsMember({"auto", "double", "float32"}, CLI::ignore_case));
   cmd->callback([opts] { exit_code = run_bench_dem(*opts); });
 }
 

@@ -78,6 +78,44 @@ TEST(ConvergencePlan, ReferenceSeedsAndOneRungPerFurtherValue) {
   EXPECT_EQ(plan.series.front().label, "vehicle/speed");
 }
 
+// base_rung adds the base as written: the error at a study's own settings, which differ from
+// the reference in several ladders at once (here the DEM step and the contact precision).
+TEST(ConvergencePlan, TheBaseRungIsTheBaseAsWrittenNotTheReference) {
+  json j = plan_json();
+  j["base"]["solver"] = {{"dem_dt_s", 1e-4}};
+  j["ladders"].push_back(json::parse(R"({"name": "precision", "path": "/solver/contact_precision",
+                                         "values": ["double", "float32"]})"));
+  j["base_rung"] = true;
+  const auto plan = convergence::read_plan(j, scene::ReadContext{});
+  EXPECT_EQ(case_names(plan), (std::vector<std::string>{"reference", "seed-2", "seed-3", "base", "dem_dt-5e-05",
+                                                        "dem_dt-0.0001", "scheme-jacobi", "precision-float32"}));
+  ASSERT_EQ(plan.rungs.size(), plan.study.cases.size());
+  EXPECT_EQ(plan.rungs[3].ladder, "base");
+  const auto& base = plan.study.cases[3].scene;
+  EXPECT_DOUBLE_EQ(base.solver.dem_dt_s, 1e-4);  // the base's, not the reference's 2.5e-5
+  EXPECT_EQ(base.solver.contact_precision, dem::ContactPrecision::Float32);  // "auto" for the linear law
+  EXPECT_EQ(base.cargo.seed, plan.study.cases[0].scene.cargo.seed);
+  const auto& ref = plan.study.cases[0].scene;
+  EXPECT_DOUBLE_EQ(ref.solver.dem_dt_s, 2.5e-5);
+  EXPECT_EQ(ref.solver.contact_precision, dem::ContactPrecision::Double);
+  // Off by default; a ladder cannot take the rung's name; base_rung must be a boolean.
+  j.erase("base_rung");
+  EXPECT_EQ(convergence::read_plan(j, scene::ReadContext{}).study.cases.size(), 7u);
+  for (const json& bad : {json::parse(R"({"base_rung": "yes"})"),
+                          json::parse(R"({"ladders": [{"name": "base", "path": "/solver/macro_steps", "values": [1, 2]}]})")}) {
+    json b = plan_json();
+    b.update(bad);
+    try {
+      convergence::read_plan(b, scene::ReadContext{});
+      FAIL() << "accepted " << bad.dump();
+    } catch (const scene::InvalidInput& e) {
+      std::set<std::string> ptrs;
+      for (const auto& p : e.problems()) ptrs.insert(p.pointer);
+      EXPECT_TRUE(ptrs.count(bad.contains("base_rung") ? "/base_rung" : "/ladders/0/name")) << e.what();
+    }
+  }
+}
+
 TEST(ConvergencePlan, ProblemsPointAtTheLadderValueThatCausedThem) {
   json j = plan_json();
   j["ladders"][0]["values"] = {2.5e-5, 5e-5, 0.5};  // 0.5 s: far above the stability limit
@@ -172,10 +210,13 @@ TEST(ConvergenceRun, ASmallPlanRunsAndWritesOneGroupPerRung) {
   const auto rep = convergence::analyse(plan, rec);
   ASSERT_EQ(rep.rungs.size(), 3u);
   for (const auto& r : rep.rungs) ASSERT_EQ(r.status, "ok") << r.rung.case_name << ": " << r.message;
-  // The coupling is first order in the macro step: the error grows with it.
-  const double e4 = std::abs(rep.rungs[1].error.at("stopping_distance"));
-  const double e16 = std::abs(rep.rungs[2].error.at("stopping_distance"));
-  EXPECT_GT(e16, e4);
+  // The coupling is first order in the macro step: the truck's peak pitch moves with it (by
+  // 3.4e-6 and 1.2e-5 rad in either contact precision). The stopping distance is not used: on 60
+  // particles its error is chaos, of either sign at macro steps 2, 4, 8, 16 in both precisions.
+  const double e4 = std::abs(rep.rungs[1].error.at("peak_pitch_angle"));
+  const double e16 = std::abs(rep.rungs[2].error.at("peak_pitch_angle"));
+  EXPECT_GT(e4, 0.0);
+  EXPECT_GT(e16, 2 * e4);
   EXPECT_GT(rep.rungs[1].rel_rms.at("wheels/Fz:RL"), 0.0);
   const auto path = std::filesystem::temp_directory_path() / ("silodyn-conv-" + std::to_string(getpid()) + ".h5");
   convergence::write_report(path.string(), rec, rep);

@@ -116,6 +116,36 @@ TEST(Scene, DefaultsAreThePapersAndWritingThemOutReadsBackTheSame) {
   EXPECT_EQ(s.definition.at("base"), filled);
 }
 
+// A scene's contact precision defaults to "auto": float32 where the law has a float32 kernel
+// (the linear law without rolling resistance), double where only the double kernel runs; the
+// scene then says what runs, and an explicit choice is kept or refused.
+TEST(Scene, ContactPrecisionAutoIsFloat32ForTheLinearLawAndDoubleWhereOnlyDoubleRuns) {
+  auto precision = [](const json& base) {
+    const auto s = read(json{{"name", "p"}, {"base", base}});
+    return std::pair{s.cases[0].scene.solver.contact_precision,
+                     s.cases[0].scene_json.at("solver").at("contact_precision").get<std::string>()};
+  };
+  using dem::ContactPrecision;
+  EXPECT_EQ(precision(json::object()), std::pair(ContactPrecision::Float32, std::string("float32")));
+  EXPECT_EQ(precision(json::parse(R"({"solver": {"contact_precision": "auto"}})")).first, ContactPrecision::Float32);
+  EXPECT_EQ(precision(json::parse(R"({"solver": {"dem_dt_s": 1e-4}})")).first, ContactPrecision::Float32);
+  EXPECT_EQ(precision(json::parse(R"({"solver": {"contact_precision": "double"}})")),
+            std::pair(ContactPrecision::Double, std::string("double")));
+  EXPECT_EQ(precision(json::parse(R"({"cargo": {"material": {"contact_model": "hertz"}}})")),
+            std::pair(ContactPrecision::Double, std::string("double")));
+  EXPECT_EQ(precision(json::parse(R"({"cargo": {"material": {"rolling_mu": 0.1}}})")).first, ContactPrecision::Double);
+  // Explicit float32 where only double runs, and an unknown name, are refused with the choices.
+  auto ps = problems_of(json::parse(R"({"name": "h", "base": {"cargo": {"material": {"contact_model": "hertz"}},
+                                        "solver": {"contact_precision": "float32"}}})"));
+  ASSERT_EQ(ps.size(), 1u);
+  EXPECT_EQ(ps[0].pointer, "/base/solver/contact_precision");
+  EXPECT_NE(ps[0].found.find("Hertz"), std::string::npos) << ps[0].message();
+  ps = problems_of(json::parse(R"({"name": "q", "base": {"solver": {"contact_precision": "quad"}}})"));
+  ASSERT_EQ(ps.size(), 1u);
+  EXPECT_EQ(ps[0].pointer, "/base/solver/contact_precision");
+  EXPECT_NE(ps[0].allowed.find("auto"), std::string::npos) << ps[0].message();
+}
+
 TEST(Scene, EveryProblemIsListedAtOnceWithItsPointer) {
   const auto ps = problems_of(json::parse(R"({"name": "bad name!", "extra": 1,
       "base": {"cargo": {"mu": 0.3, "material": {"mu": 12, "radius_m": "big"}},

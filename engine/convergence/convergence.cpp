@@ -70,9 +70,14 @@ Plan read_plan(const json& j, const scene::ReadContext& ctx, const std::string& 
     problems.push_back({ptr, f, allowed});
   };
   if (!j.is_object()) throw scene::InvalidInput(source, {{"", found(j), "a convergence plan object"}});
-  static const std::set<std::string> keys = {"name", "description", "base", "ladders", "seeds", "metrics", "series"};
+  static const std::set<std::string> keys = {"name", "description", "base", "ladders", "seeds", "metrics", "series", "base_rung"};
   for (const auto& [k, v] : j.items())
-    if (!keys.count(k)) problem("/" + k, "unknown key", "name, description, base, ladders, seeds, metrics, series");
+    if (!keys.count(k)) problem("/" + k, "unknown key", "name, description, base, ladders, seeds, metrics, series, base_rung");
+  bool base_rung = false;
+  if (j.contains("base_rung")) {
+    if (j["base_rung"].is_boolean()) base_rung = j["base_rung"].get<bool>();
+    else problem("/base_rung", found(j["base_rung"]), "true or false (default false)");
+  }
   static const std::regex name_re("[A-Za-z0-9._-]{1,64}");
   std::string name = "convergence";
   if (!j.contains("name") || !j["name"].is_string() || !std::regex_match(j["name"].get<std::string>(), name_re))
@@ -107,8 +112,9 @@ Plan read_plan(const json& j, const scene::ReadContext& ctx, const std::string& 
       Ladder L;
       if (!l.contains("name") || !l["name"].is_string() || !std::regex_match(l["name"].get<std::string>(), std::regex("[A-Za-z0-9_]{1,32}")))
         problem(at + "/name", l.contains("name") ? found(l["name"]) : "missing", "1-32 characters [A-Za-z0-9_]");
-      else if (!names.insert(L.name = l["name"].get<std::string>()).second || L.name == "seed" || L.name == "reference")
-        problem(at + "/name", found(l["name"]), "a name no other ladder has, not \"seed\" or \"reference\"");
+      else if (!names.insert(L.name = l["name"].get<std::string>()).second || L.name == "seed" || L.name == "reference" ||
+               L.name == "base")
+        problem(at + "/name", found(l["name"]), "a name no other ladder has, not \"seed\", \"reference\" or \"base\"");
       if (!l.contains("path") || !l["path"].is_string() || l["path"].get<std::string>().empty() ||
           l["path"].get<std::string>()[0] != '/')
         problem(at + "/path", l.contains("path") ? found(l["path"]) : "missing", "a JSON pointer into the scene, e.g. \"/solver/dem_dt_s\"");
@@ -184,7 +190,7 @@ Plan read_plan(const json& j, const scene::ReadContext& ctx, const std::string& 
   std::vector<std::string> origin;  // per case: the plan pointer of the value that makes it
   const auto add_case = [&](const std::string& case_name, const std::string& path, const json& value,
                             const std::string& from, Rung rung) {
-    json set = reference_set;
+    json set = rung.ladder == "base" ? json::object() : reference_set;  // "base": as written
     if (!path.empty()) set[path] = value;
     cases.push_back({{"name", case_name}, {"set", set}});
     origin.push_back(from);
@@ -199,6 +205,13 @@ Plan read_plan(const json& j, const scene::ReadContext& ctx, const std::string& 
     r.value = seeds.values[k];
     r.position = int(k) + 1;
     add_case("seed-" + label_of(seeds.values[k]), seeds.path, seeds.values[k], "/seeds/" + std::to_string(k), r);
+  }
+  if (base_rung) {  // the base's own settings (a study's defaults) against the reference
+    Rung r;
+    r.ladder = "base";
+    r.value = "the base as written";
+    r.position = 1;
+    add_case("base", "", nullptr, "/base", r);
   }
   for (size_t i = 0; i < ladders.size(); ++i) {
     plan.ladders.push_back(ladders[i].name);

@@ -35,7 +35,10 @@ struct SeriesSpec {
 // What a case of the plan is.
 struct Rung {
   std::string case_name;
-  std::string ladder;  // "" reference, "seed" a seed rerun, else the ladder's name
+  // "" reference, "seed" a seed rerun, "base" the base as written (the plan's base_rung: the
+  // error at the base's own settings, several ladders away from the reference), else the
+  // ladder's name
+  std::string ladder;
   nlohmann::json value;
   double numeric = std::numeric_limits<double>::quiet_NaN();  // the value, when a number
   int position = 0;  // index of the value in its ladder (0 = the reference's)
@@ -67,7 +70,7 @@ struct RungReport {
 
 struct Report {
   std::string study_name, reference;
-  std::vector<RungReport> rungs;  // reference, seeds, then every ladder's rungs
+  std::vector<RungReport> rungs;  // reference, seeds, the base (base_rung), every ladder's rungs
   std::map<std::string, std::string> units;
   // Seeds: the standard deviation of each metric over the reference and its seed reruns, and
   // the largest relative RMS difference of each series between a seed rerun and the reference.

@@ -85,6 +85,13 @@ inline const char* float32_refusal(const ContactLaw& law) {
   if (law.rolling()) return "rolling resistance";
   return nullptr;
 }
+// What "auto" (a scene's and `bench dem`'s default) picks for `law`: float32 where the law has
+// a float32 kernel (the linear law without rolling resistance), double elsewhere. Both
+// convergence plans put float32's errors inside the seed spread (studies/README.md, "the
+// contact precision ladder"). DemSettings itself defaults to double, the reference arithmetic.
+inline ContactPrecision auto_precision(const ContactLaw& law) {
+  return float32_refusal(law) ? ContactPrecision::Double : ContactPrecision::Float32;
+}
 
 struct DemSettings {
   double dt = 1e-4;             // s

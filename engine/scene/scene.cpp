@@ -258,10 +258,12 @@ void read_maneuver(const json& m, const std::string& ptr, ManeuverSpec& k, JsonR
   }
 }
 
-void read_solver(const json& s, const std::string& ptr, SolverSpec& k, JsonReader& r) {
+// Returns whether contact_precision is "auto" (the default), which read_scene resolves with
+// the cargo's law.
+bool read_solver(const json& s, const std::string& ptr, SolverSpec& k, JsonReader& r) {
   if (!r.object(s, ptr, {"dem_dt_s", "truck_dt_s", "macro_steps", "coupling", "skin_fraction",
                          "contact_precision", "settle"}))
-    return;
+    return false;
   if (r.has(s, "dem_dt_s") && s.at("dem_dt_s").is_string()) {
     if (s.at("dem_dt_s") == "auto")
       k.dem_dt_auto = true;
@@ -274,9 +276,8 @@ void read_solver(const json& s, const std::string& ptr, SolverSpec& k, JsonReade
   k.truck_dt_s = r.number(s, ptr, "truck_dt_s", 1e-3, closed(1e-5, 1e-2));
   k.macro_steps = int(r.integer(s, ptr, "macro_steps", 1, 1, 1000));
   k.skin_fraction = r.number(s, ptr, "skin_fraction", 0.25, closed(0.01, 2));
-  k.contact_precision = r.choice(s, ptr, "contact_precision", "double", {"double", "float32"}) == "float32"
-                            ? dem::ContactPrecision::Float32
-                            : dem::ContactPrecision::Double;
+  const std::string precision = r.choice(s, ptr, "contact_precision", "auto", {"auto", "double", "float32"});
+  k.contact_precision = precision == "float32" ? dem::ContactPrecision::Float32 : dem::ContactPrecision::Double;
   if (r.has(s, "coupling")) {
     const json& c = s.at("coupling");
     const std::string cp = ptr + "/coupling";
@@ -309,6 +310,7 @@ void read_solver(const json& s, const std::string& ptr, SolverSpec& k, JsonReade
       k.settle.ke_per_weight = r.number(st, sp, "ke_per_weight", 1e-5, left_open(0, 1));
     }
   }
+  return precision == "auto";
 }
 
 void read_outputs(const json& o, const std::string& ptr, OutputSpec& k, JsonReader& r) {
@@ -329,8 +331,11 @@ Scene read_scene(const json& j, const std::string& prefix, const ReadContext& ct
   if (j.contains("tank")) read_tank(j.at("tank"), prefix + "/tank", ctx, s.tank, r);
   if (j.contains("cargo")) read_cargo(j.at("cargo"), prefix + "/cargo", s.cargo, r);
   if (j.contains("maneuver")) read_maneuver(j.at("maneuver"), prefix + "/maneuver", s.maneuver, r);
-  if (j.contains("solver")) read_solver(j.at("solver"), prefix + "/solver", s.solver, r);
+  const bool auto_precision =
+      !j.contains("solver") || read_solver(j.at("solver"), prefix + "/solver", s.solver, r);
   if (j.contains("outputs")) read_outputs(j.at("outputs"), prefix + "/outputs", s.outputs, r);
+  // "auto": the scene then says what runs (and write_scene writes it, not "auto")
+  if (auto_precision) s.solver.contact_precision = dem::auto_precision(s.cargo.material.law);
   if (const char* why = dem::float32_refusal(s.cargo.material.law);
       why && s.solver.contact_precision == dem::ContactPrecision::Float32 && s.needs_dem())
     r.problem(prefix + "/solver/contact_precision", std::string("\"float32\" with ") + why,

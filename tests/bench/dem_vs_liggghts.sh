@@ -16,8 +16,9 @@
 #               different speeds from minute to minute, an unpinned run's rate depends on the
 #               core it lands on; pinned, run i of each code (taken in turn) sees one core's
 #               level, and ratio_pairs (silodyn run i / LIGGGHTS run i) compares like with like
-#   --contact-precision P: silodyn's pair contacts in `double` (default) or `float32` (`bench dem
-#               --contact-precision`; LIGGGHTS is double either way)
+#   --contact-precision P: silodyn's pair contacts in `auto`, `double` or `float32` (`bench dem
+#               --contact-precision`; not given: bench dem's default, auto, which is float32 for
+#               this linear law; LIGGGHTS is double either way)
 # Environment:
 #   SILODYN   silodyn binary (default: build/bin/silodyn under the repository root)
 #   LIGGGHTS  LIGGGHTS binary (default: liggghts, else the first lmp_* on PATH)
@@ -71,7 +72,7 @@ while [[ $# -gt 0 ]]; do
     --bed=*)         bed_given="${1#*=}"; same_bed=1; shift ;;
     --cpu)           [[ $# -ge 2 ]] || die "--cpu needs a core number"; cpu="$2"; shift 2 ;;
     --cpu=*)         cpu="${1#*=}"; shift ;;
-    --contact-precision)   [[ $# -ge 2 ]] || die "--contact-precision needs double or float32"; contact_precision="$2"; shift 2 ;;
+    --contact-precision)   [[ $# -ge 2 ]] || die "--contact-precision needs auto, double or float32"; contact_precision="$2"; shift 2 ;;
     --contact-precision=*) contact_precision="${1#*=}"; shift ;;
     -h|--help)       usage; exit 0 ;;
     *)               die "unknown argument '$1' (try --help)" ;;
@@ -86,8 +87,8 @@ if [[ -n "$bed_given" ]]; then
   [[ -f "$bed_given" && -r "$bed_given" ]] || die "--bed: '$bed_given' is not a readable file"
 fi
 case "$contact_precision" in
-  ""|double|float32) ;;
-  *) die "--contact-precision must be double or float32, got '$contact_precision'" ;;
+  ""|auto|double|float32) ;;
+  *) die "--contact-precision must be auto, double or float32, got '$contact_precision'" ;;
 esac
 pin=()
 if [[ -n "$cpu" ]]; then
