@@ -1737,6 +1737,7 @@ struct DemSystem::Impl {
       for (uint32_t b = 0; b < n_blocks(); ++b) force(b), move(b);
       return;
     }
+    const bool f32 = float_kernel();  // which of the next chunk's arrays the face forces read
     ChunkClaims claims(nc);
     const std::unique_ptr<std::atomic<bool>[]> early_done(new std::atomic<bool>[nc]);
     for (int c = 0; c < nc; ++c) early_done[c].store(false, std::memory_order_relaxed);
@@ -1777,8 +1778,14 @@ struct DemSystem::Impl {
         // list (last read by the next chunk's thread) for writing
         const uint32_t k = b - b0, nl = lead_end - b0;
         const uint32_t p0 = f_lo + (f_hi - f_lo) * k / nl, p1 = f_lo + (f_hi - f_lo) * (k + 1) / nl;
-        for (const Buffer<double>* a : {&px, &py, &pz, &vx, &vy, &vz, &wx, &wy, &wz})
+        for (const Buffer<double>* a : {&px, &py, &pz})
           prefetch_lines(a->data() + p0, (p1 - p0) * sizeof(double), false);
+        if (f32)  // the float kernel reads the partners' velocities and spins from their records
+          prefetch_lines(records.data() + size_t(detail::kRecord) * p0,
+                         (p1 - p0) * detail::kRecord * sizeof(float), false);
+        else
+          for (const Buffer<double>* a : {&vx, &vy, &vz, &wx, &wy, &wz})
+            prefetch_lines(a->data() + p0, (p1 - p0) * sizeof(double), false);
         const size_t o0 = cross_bytes * k / nl, o1 = cross_bytes * (k + 1) / nl;
         prefetch_lines(cross_mem + o0, o1 - o0, true);
         body(b);
