@@ -786,6 +786,23 @@ class BenchDem(unittest.TestCase):
         self.assertTrue(second["bed_loaded"])
         self.assertEqual(second["state_hash"], first["state_hash"])  # 1 vs 2 threads, same bits
 
+    def test_contact_precision_defaults_to_float32_for_the_linear_law_and_double_is_asked_for(self):
+        bed = TMP / "bench_precision.h5"
+        # 400 spheres: a bed in contact (150 in this box lie in one layer and never touch)
+        args = ("--length", "1.2", "--particles", "400", "--time", "0.02", "--bed", bed)
+        default = self.bench(*args)
+        self.assertEqual(default["contact_precision"], "float32")  # auto: the paper's linear law
+        self.assertGreater(default["pair_contacts"], 0)
+        explicit = self.bench(*args, "--contact-precision", "float32")
+        self.assertEqual(explicit["state_hash"], default["state_hash"])
+        double = self.bench(*args, "--contact-precision", "Double")  # any case
+        self.assertEqual(double["contact_precision"], "double")
+        self.assertTrue(double["bed_loaded"])
+        self.assertNotEqual(double["state_hash"], default["state_hash"])  # other arithmetic, other bits
+        r = silodyn("bench", "dem", "--contact-precision", "quad")
+        self.assertEqual(r.returncode, 2, describe(r))
+        self.assertIn("auto,double,float32", r.stderr + r.stdout)
+
     def test_length_with_a_paper_tank_is_refused(self):
         r = silodyn("bench", "dem", "--length", "3", "--tank", "box-2")
         self.assertNotEqual(r.returncode, 0, describe(r))
