@@ -86,9 +86,10 @@ inline const char* float32_refusal(const ContactLaw& law) {
   return nullptr;
 }
 // What "auto" (a scene's and `bench dem`'s default) picks for `law`: float32 where the law has
-// a float32 kernel (the linear law without rolling resistance), double elsewhere. Both
-// convergence plans put float32's errors inside the seed spread (studies/README.md, "the
-// contact precision ladder"). DemSettings itself defaults to double, the reference arithmetic.
+// a float32 kernel (the linear law without rolling resistance), double elsewhere. In both
+// convergence plans float32's errors are of the size of the seed spread, and at the default
+// settings about those of double (studies/README.md, sessions 13 and 16). DemSettings itself
+// defaults to double, the reference arithmetic.
 inline ContactPrecision auto_precision(const ContactLaw& law) {
   return float32_refusal(law) ? ContactPrecision::Double : ContactPrecision::Float32;
 }
