@@ -169,7 +169,7 @@ void register_bench_dem(CLI::App& bench) {
                   "arithmetic of the pair contacts in the timed phase: auto (the default, as a "
                   "scene's: float32 for the linear law) | double | float32 "
                   "(engine/dem/README.md, \"Contact precision\")")
-      ->check(CLI::IsMember({"auto", "double", "float32"}, CLI::ignore_case));
+      ->transform(CLI::IsMember({"auto", "double", "float32"}, CLI::ignore_case));  // to lower case
   cmd->callback([opts] { exit_code = run_bench_dem(*opts); });
 }
 

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Regenerates the result tables' data and the figures in studies/figures/ that
-# studies/README.md shows: runs both paper studies (about 15 min on a 2-core machine) and
+# studies/README.md shows: runs both paper studies (about 2 min on a 2-core machine since session 16) and
 # draws the comparison and metric figures with studies/plot.py.
 #   studies/make_figures.sh [SILODYN]     (default: build/bin/silodyn)
 set -euo pipefail

@@ -98,6 +98,31 @@ TEST(ConvergencePlan, TheBaseRungIsTheBaseAsWrittenNotTheReference) {
   const auto& ref = plan.study.cases[0].scene;
   EXPECT_DOUBLE_EQ(ref.solver.dem_dt_s, 2.5e-5);
   EXPECT_EQ(ref.solver.contact_precision, dem::ContactPrecision::Double);
+  // The analysis: the base's error against the reference, outside the seeds' spread and the
+  // ladders' orders (records with known values; seeds 30.1 and 29.9 around 30.0).
+  {
+    json k = j;
+    k["metrics"] = {"stopping_distance"};
+    k["series"] = {"vehicle/speed"};
+    const auto p2 = convergence::read_plan(k, scene::ReadContext{});
+    const std::vector<double> speed = {10, 8, 6, 4, 2, 0};
+    io::StudyRecord rec;
+    rec.name = "p";
+    const std::vector<std::pair<std::string, double>> values = {
+        {"reference", 30.0}, {"seed-2", 30.1}, {"seed-3", 29.9}, {"base", 30.5}, {"dem_dt-5e-05", 30.2},
+        {"dem_dt-0.0001", 30.4}, {"scheme-jacobi", 30.0}, {"precision-float32", 30.05}};
+    for (size_t i = 0; i < values.size(); ++i)
+      rec.cases.push_back(record(values[i].first, int(i), {{"stopping_distance", values[i].second}}, speed));
+    rec.case_count = int(rec.cases.size());
+    const auto rep = convergence::analyse(p2, rec);
+    ASSERT_EQ(rep.rungs.size(), values.size());
+    EXPECT_EQ(rep.rungs[3].rung.ladder, "base");
+    EXPECT_NEAR(rep.rungs[3].error.at("stopping_distance"), 0.5, 1e-12);
+    EXPECT_TRUE(std::isnan(rep.rungs[3].order.at("stopping_distance")));  // no ladder to take an order in
+    EXPECT_EQ(rep.seeds, 2);                                               // the base is not a seed
+    EXPECT_NEAR(rep.seed_std.at("stopping_distance"), 0.1, 1e-12);
+    EXPECT_NE(convergence::markdown(rep).find("| base | base | the base as written |"), std::string::npos);
+  }
   // Off by default; a ladder cannot take the rung's name; base_rung must be a boolean.
   j.erase("base_rung");
   EXPECT_EQ(convergence::read_plan(j, scene::ReadContext{}).study.cases.size(), 7u);

@@ -113,7 +113,28 @@ TEST(Scene, DefaultsAreThePapersAndWritingThemOutReadsBackTheSame) {
   const scene::Scene again = scene::read_scene(filled, "", scene::ReadContext{}, problems);
   EXPECT_TRUE(problems.empty());
   EXPECT_EQ(scene::scene_to_json(again), filled);
-  EXPECT_EQ(s.definition.at("base"), filled);
+  // The definition's base is the same but for the contact precision, left to "auto" as given.
+  EXPECT_EQ(filled.at("solver").at("contact_precision"), "float32");
+  json base = filled;
+  base["solver"]["contact_precision"] = "auto";
+  EXPECT_EQ(s.definition.at("base"), base);
+}
+
+// A study's stored definition reads back to the same cases, also when its sweep changes the
+// contact law: the base's "auto" is kept there, since its resolved "float32" would refuse the
+// Hertz case; an explicit precision is kept as written.
+TEST(Scene, AStudysDefinitionReadsBackWhenItsSweepChangesTheLaw) {
+  const auto s = read(json::parse(R"({"name": "law", "sweep": {"grid": [
+      {"path": "/cargo/material/contact_model", "values": ["linear", "hertz"]}]}})"));
+  ASSERT_EQ(s.cases.size(), 2u);
+  EXPECT_EQ(s.cases[0].scene.solver.contact_precision, dem::ContactPrecision::Float32);
+  EXPECT_EQ(s.cases[1].scene.solver.contact_precision, dem::ContactPrecision::Double);
+  EXPECT_EQ(s.definition.at("base").at("solver").at("contact_precision"), "auto");
+  const auto again = read(s.definition);
+  ASSERT_EQ(again.cases.size(), 2u);
+  for (size_t i = 0; i < 2; ++i) EXPECT_EQ(again.cases[i].scene_json, s.cases[i].scene_json) << i;
+  const auto d = read(json::parse(R"({"name": "d", "base": {"solver": {"contact_precision": "double"}}})"));
+  EXPECT_EQ(d.definition.at("base").at("solver").at("contact_precision"), "double");
 }
 
 // A scene's contact precision defaults to "auto": float32 where the law has a float32 kernel

@@ -795,7 +795,9 @@ class BenchDem(unittest.TestCase):
         self.assertGreater(default["pair_contacts"], 0)
         explicit = self.bench(*args, "--contact-precision", "float32")
         self.assertEqual(explicit["state_hash"], default["state_hash"])
-        double = self.bench(*args, "--contact-precision", "Double")  # any case
+        for name in ("FLOAT32", "Auto"):  # any case, as the help says
+            self.assertEqual(self.bench(*args, "--contact-precision", name)["state_hash"], default["state_hash"], name)
+        double = self.bench(*args, "--contact-precision", "Double")
         self.assertEqual(double["contact_precision"], "double")
         self.assertTrue(double["bed_loaded"])
         self.assertNotEqual(double["state_hash"], default["state_hash"])  # other arithmetic, other bits

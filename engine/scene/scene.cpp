@@ -339,13 +339,20 @@ Scene read_scene(const json& j, const std::string& prefix, const ReadContext& ct
   if (const char* why = dem::float32_refusal(s.cargo.material.law);
       why && s.solver.contact_precision == dem::ContactPrecision::Float32 && s.needs_dem())
     r.problem(prefix + "/solver/contact_precision", std::string("\"float32\" with ") + why,
-              "\"double\", or \"float32\" with contact_model \"linear\" and rolling_mu 0 (the "
-              "Hertz and rolling kernels are double only)");
+              "\"auto\" (or no contact_precision: double for this law), \"double\", or \"float32\" "
+              "with contact_model \"linear\" and rolling_mu 0 (the Hertz and rolling kernels are "
+              "double only)");
   if (s.maneuver.kind == ManeuverKind::TankDeceleration && s.cargo.model != CargoModelKind::Granular)
     r.problem(prefix + "/cargo/model", "\"" + std::string(s.cargo.model == CargoModelKind::Rigid ? "rigid" : "none") +
                                            "\" with maneuver \"tank_deceleration\"",
               "\"granular\" (the tank-only maneuver moves particles, nothing else)");
   return s;
+}
+
+bool contact_precision_is_auto(const json& j) {
+  if (!j.is_object() || !j.contains("solver") || !j.at("solver").is_object()) return true;
+  const json& sv = j.at("solver");
+  return !sv.contains("contact_precision") || sv.at("contact_precision") == "auto";
 }
 
 json scene_to_json(const Scene& s) {

@@ -142,8 +142,13 @@ JsonFile load_json_file(const std::string& path, const std::string& what);
 // Problems are appended; the returned scene has defaults wherever a value was bad.
 Scene read_scene(const nlohmann::json& j, const std::string& prefix, const ReadContext& ctx,
                  std::vector<Problem>& problems);
-// The scene as JSON with every default filled in (the vehicle as it was referenced).
+// The scene as JSON with every default filled in (the vehicle as it was referenced). The
+// contact precision is the resolved one ("float32" or "double", never "auto"): what runs.
 nlohmann::json scene_to_json(const Scene& s);
+// Whether scene JSON `j` leaves the contact precision to "auto" (absent or "auto"). A study's
+// definition keeps "auto" for such a base, since the resolved value can be refused by a case
+// whose sweep changes the law (float32 with the Hertz law).
+bool contact_precision_is_auto(const nlohmann::json& j);
 
 // Checks that need built objects: the fill fits (estimate from the tank volume and a random
 // packing limit), the DEM step against the stability limit, the truck step limit.

@@ -300,9 +300,11 @@ Study read_study(const json& j, const scene::ReadContext& ctx, const std::string
     st.cases.push_back(std::move(c));
   }
   if (!problems.empty()) throw scene::InvalidInput(source, problems);
+  json definition_base = scene::scene_to_json(base_scene);
+  if (scene::contact_precision_is_auto(base)) definition_base["solver"]["contact_precision"] = "auto";
   st.definition = {{"name", st.name}, {"description", st.description},
                    {"invalid_cases", record ? "record" : "refuse"},
-                   {"base", scene::scene_to_json(base_scene)}};
+                   {"base", definition_base}};
   if (j.contains("sweep")) st.definition["sweep"] = j.at("sweep");
   return st;
 }

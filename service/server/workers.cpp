@@ -137,7 +137,9 @@ void Workers::run(const StudyRow& row) {
   const auto checkpoint = [&](int index) { return (case_dir / (std::to_string(index) + ".h5")).string(); };
 
   // Cases finished in an earlier attempt: their checkpoints are the results (a checkpoint that
-  // is missing or unreadable is run again).
+  // is missing or unreadable is run again, and so is one whose scene is not the scene this
+  // build reads from the stored study: a default changed by an upgrade, such as the contact
+  // precision's "auto" in session 16, must not leave one results file with two settings).
   study::RunOptions o;
   std::vector<io::CaseRecord> kept;
   std::vector<int> rerun;
@@ -145,11 +147,18 @@ void Workers::run(const StudyRow& row) {
     if (c.state != "ok" && c.state != "failed") continue;  // refused: recorded again at once
     try {
       io::StudyRecord r = io::read_results(checkpoint(c.index));
-      if (r.cases.size() == 1 && r.cases[0].index == c.index && r.cases[0].name == c.name) {
+      const auto sc = std::find_if(st.cases.begin(), st.cases.end(),
+                                   [&](const study::Case& k) { return k.index == c.index; });
+      const bool same_scene =
+          sc != st.cases.end() && r.cases.size() == 1 && r.cases[0].scene == sc->scene_json.dump();
+      if (r.cases.size() == 1 && r.cases[0].index == c.index && r.cases[0].name == c.name && same_scene) {
         kept.push_back(std::move(r.cases[0]));
         o.skip.insert(c.index);
         continue;
       }
+      if (r.cases.size() == 1 && !same_scene)
+        spdlog::warn("study {}: checkpoint of case {} holds another scene than this build reads "
+                     "(a default changed); running it again", row.id, c.name);
     } catch (const Error& e) {
       spdlog::warn("study {}: checkpoint of case {} unusable ({}); running it again", row.id, c.name, e.what());
     }

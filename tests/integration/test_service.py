@@ -1363,7 +1363,7 @@ class Restart(ServerTest):
             if before["state"] == "running":
                 running_since = running_since or time.monotonic()
                 self.assertEqual(b_state, "queued", "one worker: the second study waits")
-                if before["cases_finished"] >= 1 or time.monotonic() - running_since > 20:
+                if before["cases_finished"] >= 2 or time.monotonic() - running_since > 20:
                     break
             if before["state"] in FINISHED or time.monotonic() > deadline:
                 break
@@ -1375,6 +1375,24 @@ class Restart(ServerTest):
         finished_before = {c["name"]: c for c in before["cases"] if c["state"] == "ok"}
         print(f"[kill -9 with {len(finished_before)} of 4 cases finished]", file=sys.stderr)
         self.assertFalse((data / "studies" / a / "result.h5").exists(), "a result before the study finished")
+        # A checkpoint whose scene is not what this build reads from the stored study (as after
+        # an upgrade that changed a default) is run again, not kept: one finished case's
+        # checkpoint gets another contact precision written into its scene.
+        tampered = None
+        if len(finished_before) >= 2:
+            for ck in sorted((data / "studies" / a / "cases").glob("*.h5")):
+                with h5py.File(ck, "r+") as f:
+                    name = next(iter(f["cases"].keys()))
+                    if name not in finished_before:
+                        continue
+                    g = f["cases"][name]
+                    scene = json.loads(g.attrs["scene"])
+                    was = scene["solver"]["contact_precision"]
+                    scene["solver"]["contact_precision"] = "double" if was == "float32" else "float32"
+                    g.attrs["scene"] = json.dumps(scene)
+                    tampered = name
+                    break
+            self.assertIsNotNone(tampered, "no checkpoint of a finished case found")
 
         s2 = self.start("restart_2", data)
         st = s2.status(a)
@@ -1398,7 +1416,11 @@ class Restart(ServerTest):
         self.assertEqual(sa["attempts"], 2, "started twice")
         for name, c in finished_before.items():
             now = next(x for x in sa["cases"] if x["name"] == name)
-            self.assertEqual(now["wall_time_s"], c["wall_time_s"], f"{name} was run again (kept as a checkpoint?)")
+            if name == tampered:
+                self.assertNotEqual(now["wall_time_s"], c["wall_time_s"], f"{name}'s checkpoint held another scene: kept")
+                self.assertIn("holds another scene", s2.log_text(tail=10**7))
+            else:
+                self.assertEqual(now["wall_time_s"], c["wall_time_s"], f"{name} was run again (kept as a checkpoint?)")
         r = s2.get(f"/v1/studies/{a}/result")
         self.assertEqual(r.status, 200, r)
         quick_bytes = r.body
