@@ -2,7 +2,7 @@
 # dem_threads.sh -- how `silodyn bench dem` scales from 1 to 2 threads, against what this
 # machine's two cores give two independent processes (the ceiling for any 2-thread code).
 #
-# Usage: tests/bench/dem_threads.sh [--repeat N] [--bed FILE.h5] [-- EXTRA bench dem ARGS]
+# Usage: tests/bench/dem_threads.sh [--repeat N] [--bed FILE.h5] [--far NS] [-- EXTRA bench dem ARGS]
 # Each round runs, in turn: one 1-thread run alone; one 2-thread run; two 1-thread runs at the
 # same time (their throughputs added). Rounds alternate so that a drift of the machine's speed
 # hits all three alike; the ratios are taken round by round and their medians printed.
@@ -12,6 +12,9 @@
 # build/bin/core_lines (tests/bench/core_lines.cpp)
 # measures a cache line's round trip between the two cores: on a VM it depends on where the host
 # put the two vCPUs, and the two-thread figure follows it (engine/dem/README.md, "Session 9").
+# --far NS: before each round, wait (polling core_lines every 10 s, at most 30 min) until the
+# round trip is at least NS, so that rounds at the far vCPU placement can be collected on a VM
+# whose placement moves; each round's round trip is printed (round_trip_ns_per_round).
 # Environment: SILODYN (default build/bin/silodyn under the repository root), CORE_LINES
 # (default build/bin/core_lines; skipped when missing).
 # stdout: one JSON line; exit 0 ok, 1 a run failed, 2 bad usage.
@@ -22,6 +25,7 @@ silodyn="${SILODYN:-$root/build/bin/silodyn}"
 core_lines="${CORE_LINES:-$root/build/bin/core_lines}"
 repeat=5
 bed=""
+far=""
 extra=()
 while [[ $# -gt 0 ]]; do
   case "$1" in
@@ -29,12 +33,15 @@ while [[ $# -gt 0 ]]; do
               repeat="$2"; shift 2 ;;
     --bed)    [[ $# -ge 2 ]] || { echo "dem_threads: --bed needs a file" >&2; exit 2; }
               bed="$2"; shift 2 ;;
+    --far)    [[ $# -ge 2 && "$2" =~ ^[1-9][0-9]*$ ]] || { echo "dem_threads: --far needs a round trip in ns (a positive integer)" >&2; exit 2; }
+              far="$2"; shift 2 ;;
     --)       shift; extra=("$@"); break ;;
     -h|--help) sed -n '2,10p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; exit 0 ;;
     *)        echo "dem_threads: unknown argument '$1' (try --help)" >&2; exit 2 ;;
   esac
 done
 [[ -x "$silodyn" ]] || { echo "dem_threads: no silodyn at $silodyn (build it or set SILODYN)" >&2; exit 2; }
+[[ -z "$far" || -x "$core_lines" ]] || { echo "dem_threads: --far needs core_lines at $core_lines (build it or set CORE_LINES)" >&2; exit 2; }
 tmp="$(mktemp -d)"
 trap 'rm -rf "$tmp"' EXIT
 [[ -n "$bed" ]] || bed="$tmp/bed.h5"
@@ -67,8 +74,16 @@ core_ratio() {  # the slower core's one-thread rate over the faster's (runs pinn
 }
 rt_before="$(round_trip)"
 cr_before="$(core_ratio)"
-one=(); two=(); pair=()
+one=(); two=(); pair=(); rts=()
 for r in $(seq "$repeat"); do
+  if [[ -n "$far" ]]; then
+    waited=0
+    while rt="$(round_trip)"; /usr/bin/python3 -c "import sys; sys.exit(0 if $rt >= $far else 1)"; [[ $? -ne 0 ]]; do
+      [[ $waited -lt 1800 ]] || { echo "dem_threads: the round trip stayed under $far ns for 30 min (last $rt ns)" >&2; exit 1; }
+      sleep 10; waited=$((waited + 10))
+    done
+    rts+=("$rt")
+  fi
   echo "dem_threads: round $r/$repeat" >&2
   run 1 "$tmp/one.json"
   run 2 "$tmp/two.json"
@@ -81,11 +96,12 @@ for r in $(seq "$repeat"); do
 done
 rt_after="$(round_trip)"
 cr_after="$(core_ratio)"
-/usr/bin/python3 - "${one[*]}" "${two[*]}" "${pair[*]}" "$rt_before" "$rt_after" "$cr_before" "$cr_after" <<'PY'
+/usr/bin/python3 - "${one[*]}" "${two[*]}" "${pair[*]}" "$rt_before" "$rt_after" "$cr_before" "$cr_after" "${rts[*]+${rts[*]}}" <<'PY'
 import json, statistics as st, sys
 one, two, pair = ([float(x) for x in a.split()] for a in sys.argv[1:4])
 rt = [None if x == "null" else float(x) for x in sys.argv[4:6]]
 cr = [None if x == "null" else float(x) for x in sys.argv[6:8]]
+per_round = [float(x) for x in sys.argv[8].split()] if len(sys.argv) > 8 and sys.argv[8] else None
 if any(x is not None and x < 0.9 for x in cr):
     print("dem_threads: the two cores' one-thread speeds differ (slower / faster %s): the "
           "speed-up then depends on the core the one-thread runs land on; compare "
@@ -105,5 +121,6 @@ print(json.dumps({
     "two_threads_of_ceiling_median": st.median(frac),
     "core_round_trip_ns_before_after": rt,
     "core_speed_ratio_before_after": cr,
+    **({"round_trip_ns_per_round": per_round} if per_round else {}),
 }))
 PY
