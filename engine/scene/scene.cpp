@@ -258,12 +258,10 @@ void read_maneuver(const json& m, const std::string& ptr, ManeuverSpec& k, JsonR
   }
 }
 
-// Returns whether contact_precision is "auto" (the default), which read_scene resolves with
-// the cargo's law.
-bool read_solver(const json& s, const std::string& ptr, SolverSpec& k, JsonReader& r) {
+void read_solver(const json& s, const std::string& ptr, SolverSpec& k, JsonReader& r) {
   if (!r.object(s, ptr, {"dem_dt_s", "truck_dt_s", "macro_steps", "coupling", "skin_fraction",
                          "contact_precision", "settle"}))
-    return false;
+    return;
   if (r.has(s, "dem_dt_s") && s.at("dem_dt_s").is_string()) {
     if (s.at("dem_dt_s") == "auto")
       k.dem_dt_auto = true;
@@ -278,6 +276,7 @@ bool read_solver(const json& s, const std::string& ptr, SolverSpec& k, JsonReade
   k.skin_fraction = r.number(s, ptr, "skin_fraction", 0.25, closed(0.01, 2));
   const std::string precision = r.choice(s, ptr, "contact_precision", "auto", {"auto", "double", "float32"});
   k.contact_precision = precision == "float32" ? dem::ContactPrecision::Float32 : dem::ContactPrecision::Double;
+  k.contact_precision_auto = precision == "auto";  // read_scene resolves it with the cargo's law
   if (r.has(s, "coupling")) {
     const json& c = s.at("coupling");
     const std::string cp = ptr + "/coupling";
@@ -310,7 +309,6 @@ bool read_solver(const json& s, const std::string& ptr, SolverSpec& k, JsonReade
       k.settle.ke_per_weight = r.number(st, sp, "ke_per_weight", 1e-5, left_open(0, 1));
     }
   }
-  return precision == "auto";
 }
 
 void read_outputs(const json& o, const std::string& ptr, OutputSpec& k, JsonReader& r) {
@@ -331,11 +329,10 @@ Scene read_scene(const json& j, const std::string& prefix, const ReadContext& ct
   if (j.contains("tank")) read_tank(j.at("tank"), prefix + "/tank", ctx, s.tank, r);
   if (j.contains("cargo")) read_cargo(j.at("cargo"), prefix + "/cargo", s.cargo, r);
   if (j.contains("maneuver")) read_maneuver(j.at("maneuver"), prefix + "/maneuver", s.maneuver, r);
-  const bool auto_precision =
-      !j.contains("solver") || read_solver(j.at("solver"), prefix + "/solver", s.solver, r);
+  read_solver(j.contains("solver") ? j.at("solver") : json::object(), prefix + "/solver", s.solver, r);
   if (j.contains("outputs")) read_outputs(j.at("outputs"), prefix + "/outputs", s.outputs, r);
   // "auto": the scene then says what runs (and write_scene writes it, not "auto")
-  if (auto_precision) s.solver.contact_precision = dem::auto_precision(s.cargo.material.law);
+  if (s.solver.contact_precision_auto) s.solver.contact_precision = dem::auto_precision(s.cargo.material.law);
   if (const char* why = dem::float32_refusal(s.cargo.material.law);
       why && s.solver.contact_precision == dem::ContactPrecision::Float32 && s.needs_dem())
     r.problem(prefix + "/solver/contact_precision", std::string("\"float32\" with ") + why,
@@ -347,12 +344,6 @@ Scene read_scene(const json& j, const std::string& prefix, const ReadContext& ct
                                            "\" with maneuver \"tank_deceleration\"",
               "\"granular\" (the tank-only maneuver moves particles, nothing else)");
   return s;
-}
-
-bool contact_precision_is_auto(const json& j) {
-  if (!j.is_object() || !j.contains("solver") || !j.at("solver").is_object()) return true;
-  const json& sv = j.at("solver");
-  return !sv.contains("contact_precision") || sv.at("contact_precision") == "auto";
 }
 
 json scene_to_json(const Scene& s) {

@@ -97,6 +97,10 @@ struct SolverSpec {
   double skin_fraction = 0.25;
   // the pair contacts' arithmetic in the maneuver (dem::ContactPrecision; settling is double)
   dem::ContactPrecision contact_precision = dem::ContactPrecision::Double;
+  // The scene file left it to "auto" (its default): read_scene set contact_precision to
+  // dem::auto_precision of the cargo's law. scene_to_json writes the resolved value (what runs);
+  // a study's definition keeps "auto" (a sweep may change the law).
+  bool contact_precision_auto = false;
   dem::SettleSpec settle;
 };
 
@@ -145,10 +149,6 @@ Scene read_scene(const nlohmann::json& j, const std::string& prefix, const ReadC
 // The scene as JSON with every default filled in (the vehicle as it was referenced). The
 // contact precision is the resolved one ("float32" or "double", never "auto"): what runs.
 nlohmann::json scene_to_json(const Scene& s);
-// Whether scene JSON `j` leaves the contact precision to "auto" (absent or "auto"). A study's
-// definition keeps "auto" for such a base, since the resolved value can be refused by a case
-// whose sweep changes the law (float32 with the Hertz law).
-bool contact_precision_is_auto(const nlohmann::json& j);
 
 // Checks that need built objects: the fill fits (estimate from the tank volume and a random
 // packing limit), the DEM step against the stability limit, the truck step limit.

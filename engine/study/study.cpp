@@ -301,7 +301,7 @@ Study read_study(const json& j, const scene::ReadContext& ctx, const std::string
   }
   if (!problems.empty()) throw scene::InvalidInput(source, problems);
   json definition_base = scene::scene_to_json(base_scene);
-  if (scene::contact_precision_is_auto(base)) definition_base["solver"]["contact_precision"] = "auto";
+  if (base_scene.solver.contact_precision_auto) definition_base["solver"]["contact_precision"] = "auto";
   st.definition = {{"name", st.name}, {"description", st.description},
                    {"invalid_cases", record ? "record" : "refuse"},
                    {"base", definition_base}};

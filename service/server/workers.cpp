@@ -147,18 +147,16 @@ void Workers::run(const StudyRow& row) {
     if (c.state != "ok" && c.state != "failed") continue;  // refused: recorded again at once
     try {
       io::StudyRecord r = io::read_results(checkpoint(c.index));
-      const auto sc = std::find_if(st.cases.begin(), st.cases.end(),
-                                   [&](const study::Case& k) { return k.index == c.index; });
-      const bool same_scene =
-          sc != st.cases.end() && r.cases.size() == 1 && r.cases[0].scene == sc->scene_json.dump();
-      if (r.cases.size() == 1 && r.cases[0].index == c.index && r.cases[0].name == c.name && same_scene) {
-        kept.push_back(std::move(r.cases[0]));
-        o.skip.insert(c.index);
-        continue;
-      }
-      if (r.cases.size() == 1 && !same_scene)
+      if (r.cases.size() == 1 && r.cases[0].index == c.index && r.cases[0].name == c.name) {
+        // (a study's cases sit at their index: read_study numbers them in order)
+        if (size_t(c.index) < st.cases.size() && r.cases[0].scene == st.cases[size_t(c.index)].scene_json.dump()) {
+          kept.push_back(std::move(r.cases[0]));
+          o.skip.insert(c.index);
+          continue;
+        }
         spdlog::warn("study {}: checkpoint of case {} holds another scene than this build reads "
                      "(a default changed); running it again", row.id, c.name);
+      }
     } catch (const Error& e) {
       spdlog::warn("study {}: checkpoint of case {} unusable ({}); running it again", row.id, c.name, e.what());
     }

@@ -78,7 +78,7 @@ one=(); two=(); pair=(); rts=()
 for r in $(seq "$repeat"); do
   if [[ -n "$far" ]]; then
     waited=0
-    while rt="$(round_trip)"; /usr/bin/python3 -c "import sys; sys.exit(0 if $rt >= $far else 1)"; [[ $? -ne 0 ]]; do
+    until rt="$(round_trip)"; (( ${rt%.*} >= far )); do
       [[ $waited -lt 1800 ]] || { echo "dem_threads: the round trip stayed under $far ns for 30 min (last $rt ns)" >&2; exit 1; }
       sleep 10; waited=$((waited + 10))
     done
