@@ -58,6 +58,25 @@ with tempfile.TemporaryDirectory() as tmp:
     check(code == 0, f"plot.py --cases exit {code}: {err}")
     check_pngs(tmp / "lc1", ["LC1-granular.png", "LC1-rigid.png", "compare_braking.png", "metrics.png"], out)
 
+    # studies/tables.py: the README's tables, one per maneuver in the file, in case order; a
+    # rigid case has no cargo shift ("–"), the failed case no metrics (left out).
+    tables = subprocess.run([sys.executable, str(PLOT.parent / "tables.py"), str(results)],
+                            capture_output=True, text=True, timeout=120)
+    check(tables.returncode == 0, f"tables.py exit {tables.returncode}: {tables.stderr}")
+    blocks = tables.stdout.strip().split("\n\n")
+    check(len(blocks) == 2, f"tables.py: {len(blocks)} tables, expected braking and lane change:\n{tables.stdout}")
+    if len(blocks) == 2:
+        braking, lane = (b.splitlines() for b in blocks)
+        check(braking[0].startswith("| case | stopping_distance [m] |"), f"braking header: {braking[0]}")
+        check([r.split(" | ")[0] for r in braking[2:]] == ["| LC1-granular", "| LC1-rigid"],
+              f"braking rows: {braking[2:]}")
+        check(braking[3].split(" | ")[6] == "–", f"the rigid case's cargo shift: {braking[3]}")
+        check(lane[0].startswith("| case | peak_roll_angle [deg] |") and lane[2].startswith("| ISO1-rigid |"),
+              f"lane-change table: {lane}")
+    bad_tables = subprocess.run([sys.executable, str(PLOT.parent / "tables.py"), str(tmp / "missing.h5")],
+                                capture_output=True, text=True, timeout=60)
+    check(bad_tables.returncode == 2 and "missing.h5" in bad_tables.stderr, f"tables.py on a missing file: {bad_tables}")
+
     # Not a results file, missing file: exit 2 with a message.
     (tmp / "notes.txt").write_text("not HDF5\n")
     import h5py
