@@ -66,12 +66,31 @@ struct UninitAllocator : std::allocator<T> {
   void construct(U* p, A&&... a) {
     ::new (static_cast<void*>(p)) U(std::forward<A>(a)...);
   }
-  // on cache-line boundaries: a block's run of an array (256 elements) then starts a line,
-  // and the arrays' offsets from each other do not change with the allocator's mood
+  // On cache-line boundaries: a block's run of an array (256 elements) then starts a line,
+  // and the arrays' offsets from each other do not change with the allocator's mood. From a
+  // page on, also on pages of their own: a core's hardware prefetchers, streaming to an
+  // array's end, stop at the page's end instead of taking the first lines of whatever the
+  // allocator put next (another array's first block, which the other thread writes: on two
+  // threads at a far vCPU placement, the first block's force and move parts took 2 us more
+  // for it). Within its first page each array starts at its own offset, a multiple of 64 B
+  // (allocations in turn, 320 B apart): with every array at offset 0, a load and an earlier
+  // store 4 KiB apart wait for each other (one thread 0.98).
   T* allocate(size_t count) {
-    return static_cast<T*>(::operator new(count * sizeof(T), std::align_val_t(64)));
+    const size_t b = count * sizeof(T);
+    if (b < kPage) return static_cast<T*>(::operator new(b, std::align_val_t(64)));
+    static std::atomic<uint32_t> turn{0};
+    const size_t offset = (turn.fetch_add(1, std::memory_order_relaxed) * 320u) % kPage;
+    char* page = static_cast<char*>(::operator new(pages(offset + b), std::align_val_t(kPage)));
+    return reinterpret_cast<T*>(page + offset);
   }
-  void deallocate(T* p, size_t) noexcept { ::operator delete(p, std::align_val_t(64)); }
+  void deallocate(T* p, size_t count) noexcept {
+    const size_t b = count * sizeof(T);
+    if (b < kPage) return ::operator delete(p, std::align_val_t(64));
+    const size_t offset = reinterpret_cast<uintptr_t>(p) % kPage;
+    ::operator delete(reinterpret_cast<char*>(p) - offset, pages(offset + b), std::align_val_t(kPage));
+  }
+  static constexpr size_t kPage = 4096;
+  static size_t pages(size_t bytes) { return (bytes + kPage - 1) / kPage * kPage; }
 };
 template <class T>
 using Buffer = std::vector<T, UninitAllocator<T>>;

@@ -12,6 +12,11 @@ Usage:
       per part, as the geometric mean of the two runs, in which the cores' speeds cancel
   tests/bench/block_timers.py --base ONE.err RUN.err
       per block, RUN's force and move parts over ONE's (say a one-thread run)
+  tests/bench/block_timers.py --cores ONE0.err ONE1.err RUN.err
+      a two-thread run with the caller pinned to CPU 0 and the helper to CPU 1
+      (SILODYN_PIN_CALLER=0 SILODYN_PIN_HELPERS=1) against one-thread runs pinned to each
+      (taskset -c 0, taskset -c 1): per block, the microseconds its force and move parts take
+      over the same block on one thread on the CPU that ran it, and each chunk's totals
 
 The summary is what `build-timers/bin/silodyn bench dem ... 2> RUN.err` prints
 (engine/dem/step_timers.hpp; tests/bench/README.md, "Where a step's time goes").
@@ -71,6 +76,25 @@ def helper_over_caller(path):
     return {p: mean(parts[p], interior(first, 1)) / mean(parts[p], interior(first, 0)) for p in parts}
 
 
+def cores(one0, one1, run):
+    first, two = parse(run)
+    if len(first) != 3:
+        sys.exit(f"block_timers: {run} is not a two-chunk run")
+    ones = (parse(one0)[1], parse(one1)[1])
+    nb = first[-1]
+    if any(len(o["force"]) != nb for o in ones):
+        sys.exit("block_timers: the one-thread runs have another number of blocks than the two-thread run")
+    print(f"{run}: chunks at blocks {first[:-1]}, {nb} blocks; per block, force / move over one thread on its CPU (us)")
+    for c in range(2):
+        one, total2, total1 = ones[c], 0.0, 0.0
+        for k in range(first[c], first[c + 1]):
+            df, dm = two["force"][k] - one["force"][k], two["move"][k] - one["move"][k]
+            total2 += two["force"][k] + two["move"][k]
+            total1 += one["force"][k] + one["move"][k]
+            print(f"  block {k} (chunk {c}): {df:+.2f} / {dm:+.2f}")
+        print(f"  chunk {c}: {total2:.1f} us on two threads, {total1:.1f} on one ({total2 - total1:+.1f})")
+
+
 def main(argv):
     if len(argv) == 3 and argv[0] == "--swapped":
         a, b = helper_over_caller(argv[1]), helper_over_caller(argv[2])
@@ -82,6 +106,9 @@ def main(argv):
         first, run = parse(argv[2])
         for k in range(min(len(base["force"]), len(run["force"]))):
             print(f"  block {k}: force {run['force'][k] / base['force'][k]:.3f}, move {run['move'][k] / base['move'][k]:.3f}")
+        return 0
+    if len(argv) == 4 and argv[0] == "--cores":
+        cores(*argv[1:])
         return 0
     if not argv or argv[0].startswith("-"):
         print(__doc__, file=sys.stderr)
