@@ -6,6 +6,9 @@
 //   cmake -S . -B build-timers -DSILODYN_STEP_TIMERS=ON && cmake --build build-timers -j2 --target silodyn
 //   build-timers/bin/silodyn bench dem --threads 2 --time 1.0 --bed B.h5
 //
+// The summary also gives each block part's spread (median, p90, p99 over the first 20,000
+// sweeps) and the rebuild's time by phase (DemSystem::rebuild marks them).
+//
 // With SILODYN_STEP_TIMERS_CSV=FILE set, every sweep's figures are also written to FILE, one
 // row per sweep (sweep, gap before it, then each chunk's start and work in microseconds and
 // the CPU it ended on). With SILODYN_PIN_CALLER=C and SILODYN_PIN_HELPERS=C (this build only)
@@ -56,8 +59,18 @@ class StepTimers {
   void block(uint32_t b, int part, F&& f) {
     const auto t = clock::now();
     f();
-    block_us_[b].us[part] += us(t, clock::now());
+    const float d = us(t, clock::now());
+    BlockTimes& bt = block_us_[b];
+    bt.us[part] += d;
+    if (bt.samples[part].size() < kMaxSamples) bt.samples[part].push_back(d);
   }
+  // the rebuild's phase k (kRebuildPhases) took `us` microseconds; after its last phase, one
+  // rebuild more
+  void rebuild_phase(int k, double us) {
+    rebuild_us_[k] += us;
+    if (k == kRebuildPhases - 1) ++rebuilds_;
+  }
+  static constexpr int kRebuildPhases = 7;
   // chunk c of this sweep ran from start to end (each chunk by one thread per sweep)
   void chunk(int c, clock::time_point start, clock::time_point end) {
     chunk_start_us_[size_t(c)].push_back(us(t0_, start));
@@ -103,6 +116,21 @@ class StepTimers {
       }
       std::fprintf(stderr, "\n");
     }
+    // the spread of each block's parts: a cost in every sweep or a few long ones
+    for (size_t b = 0; b < block_us_.size(); ++b)
+      for (int part = 0; part < 2; ++part) {
+        char name[64];
+        std::snprintf(name, sizeof name, "block %zu %s", b, part == 0 ? "force" : "move");
+        stats(name, block_us_[b].samples[part]);
+      }
+    if (rebuilds_ > 0) {
+      static const char* phase[kRebuildPhases] = {"sort", "permute", "pair scan", "pair lists",
+                                                  "walls", "sums", "chunks"};
+      std::fprintf(stderr, "  rebuild, mean us per rebuild over %ld:", rebuilds_);
+      for (int k = 0; k < kRebuildPhases; ++k)
+        std::fprintf(stderr, " %s %.1f", phase[k], rebuild_us_[k] / double(rebuilds_));
+      std::fprintf(stderr, "\n");
+    }
     write_csv();
   }
   void write_csv() const {
@@ -133,10 +161,14 @@ class StepTimers {
   std::vector<std::vector<int16_t>> chunk_cpu_;  // the CPU each chunk ended on
   // each block's in a cache line of its own: as one array of doubles, the blocks at the
   // chunks' common face shared lines written by both threads, which slowed those blocks by a
-  // cross-core round trip per timing
+  // cross-core round trip per timing (the samples' vectors too: their heads are in the line)
+  static constexpr size_t kMaxSamples = 20000;  // per block part (the first sweeps')
   struct alignas(64) BlockTimes {
     double us[2] = {0.0, 0.0};
+    std::vector<float> samples[2];
   };
+  double rebuild_us_[kRebuildPhases] = {};
+  long rebuilds_ = 0;
   std::vector<BlockTimes> block_us_;
   long block_sweeps_ = 0;
 };

@@ -647,6 +647,16 @@ struct DemSystem::Impl {
       chunks.split(std::vector<double>(n_blocks(), 1.0));
       cross.resize(chunks.count());
     }
+#ifdef SILODYN_STEP_TIMERS
+    auto phase_start = detail::StepTimers::clock::now();
+    const auto phase = [&](int k) {  // the rebuild's phase k ends (step_timers.hpp)
+      const auto t = detail::StepTimers::clock::now();
+      timers.rebuild_phase(k, std::chrono::duration<double, std::micro>(t - phase_start).count());
+      phase_start = t;
+    };
+#else
+    const auto phase = [](int) {};
+#endif
     // 1. counting sort by cell (stable, so the order is a pure function of the state)
     std::vector<uint32_t> cell_of_old(n);
     for_particles([&](uint32_t p) { cell_of_old[p] = static_cast<uint32_t>(cell_of(p)); });
@@ -655,7 +665,9 @@ struct DemSystem::Impl {
     for (size_t c = 0; c < ncells; ++c) cell_start[c + 1] += cell_start[c];
     std::vector<uint32_t> old_of_new(n), fill(cell_start.begin(), cell_start.end() - 1);
     for (uint32_t p = 0; p < n; ++p) old_of_new[fill[cell_of_old[p]]++] = p;
+    phase(0);
     permute_particles(old_of_new);
+    phase(1);
 
     // 2. pair list: for each i, neighbours j > i within r_i + r_j + skin
     std::vector<uint32_t> count(n + 1, 0);
@@ -761,6 +773,7 @@ struct DemSystem::Impl {
     Buffer<float> new_hist_f(hist_f ? 3 * size_t(npairs) : 0);
     Buffer<double> new_roll(has_rolling ? 3 * size_t(npairs) : 0);
     Buffer<uint8_t> new_touch(npairs);
+    phase(2);
     pair_owner.resize(npairs);
     const bool had_pairs = pair_begin.size() == size_t(n) + 1;
     for_chunks(crew, chunks, [&](uint32_t b) {
@@ -801,6 +814,7 @@ struct DemSystem::Impl {
         }
       }
     });
+    phase(3);
     // 3. wall candidates: one scan into each block's buffer (as the pairs), then in place
     const auto scan_walls = [&](uint32_t i, std::vector<uint32_t>& found) {
       const Vec3 c(px[i], py[i], pz[i]);
@@ -881,6 +895,7 @@ struct DemSystem::Impl {
     wall_owner.swap(new_wowner);
     wall_hist.swap(new_whist);
     wall_roll.swap(new_wroll);
+    phase(4);
     // 4. force sums (zero between steps; the scale may change with r_max)
     force_q.resize(6 * size_t(n));
     set_force_units();
@@ -901,8 +916,10 @@ struct DemSystem::Impl {
     const double far =  // (no blocks: an empty cargo)
         far_of_block.empty() ? 0.0 : *std::max_element(far_of_block.begin(), far_of_block.end());
     disp_margin = std::sqrt(3.0) * far * 0x1p-24;
+    phase(5);
     // 6. the threads' chunks for the steps to the next rebuild
     rechunk();
+    phase(6);
     ++rebuilds;
     need_rebuild = false;
   }
