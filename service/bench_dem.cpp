@@ -26,6 +26,7 @@ struct BenchOptions {
   std::string tank = "box-1";
   double length = 0.0;  // > 0: a box of this length with the paper's cross-section (2 x 1.5 m)
   std::string bed_file;  // load if it exists, else settle and save
+  bool replace_bed = false;  // a bed_file of another scene: settle anew and overwrite it
   uint64_t seed = 1;
   double skin_fraction = dem::DemSettings{}.skin_fraction;
   uint32_t kernel_batch_pairs = dem::DemSettings{}.kernel_batch_pairs;
@@ -67,7 +68,20 @@ int run_bench_dem(const BenchOptions& o) {
     const std::string key = dem::bed_key(tank, fill, law, dem::SettleSpec{}, settings.dt);
     if (!o.bed_file.empty() && std::filesystem::exists(o.bed_file)) {
       bed = io::load_bed(o.bed_file);
-      loaded = bed.key == key;  // a bed file of another scene is settled anew and replaced
+      loaded = bed.key == key;
+      // another scene's bed (or an earlier settling protocol's) is kept unless asked: a large
+      // one took an hour to settle, and a mistyped option would have thrown it away
+      if (!loaded && !o.replace_bed)
+        throw Error("--bed " + o.bed_file,
+                    "holds a bed settled for another scene: " + std::to_string(bed.size()) +
+                        " particles in tank '" + bed.tank_name + "', fill seed " +
+                        std::to_string(bed.seed) + ", where this run asks for " +
+                        std::to_string(fill.count) + " particles in tank '" + tank.name +
+                        "', fill seed " + std::to_string(fill.seed) +
+                        " (if those agree: another radius, contact law or settling protocol); "
+                        "the file is kept",
+                    "the options it was settled with, another --bed path, or --replace-bed to "
+                    "settle this scene's bed and overwrite the file");
     }
     if (!loaded) {
       bed = dem::fill_tank(tank, fill);
@@ -157,7 +171,11 @@ void register_bench_dem(CLI::App& bench) {
                   "5000 fill 3 m)")
       ->check(CLI::PositiveNumber)
       ->excludes(cmd->get_option("--tank"));
-  cmd->add_option("--bed", opts->bed_file, "settled bed HDF5: loaded if present, else written");
+  cmd->add_option("--bed", opts->bed_file,
+                  "settled bed HDF5: loaded if present (and settled for this scene: otherwise an "
+                  "error, see --replace-bed), else written");
+  cmd->add_flag("--replace-bed", opts->replace_bed,
+                "a --bed file holding another scene's bed: settle this scene's and overwrite it");
   cmd->add_option("--seed", opts->seed, "fill seed");
   cmd->add_option("--skin", opts->skin_fraction, "Verlet skin as a fraction of the largest radius")
       ->check(CLI::Range(0.0, 10.0));

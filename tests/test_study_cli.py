@@ -805,6 +805,26 @@ class BenchDem(unittest.TestCase):
         self.assertEqual(r.returncode, 2, describe(r))
         self.assertIn("auto,double,float32", r.stderr + r.stdout)
 
+    def test_a_bed_file_of_another_scene_is_kept_unless_replace_bed(self):
+        bed = TMP / "bench_other_scene.h5"
+        if bed.exists():
+            bed.unlink()
+        args = ("--length", "1.2", "--time", "0.02", "--bed", bed)
+        self.assertFalse(self.bench(*args, "--particles", "150")["bed_loaded"])
+        before = bed.read_bytes()
+        r = silodyn("bench", "dem", *args, "--particles", "160")
+        self.assertEqual(r.returncode, 2, describe(r))
+        message = r.stderr + r.stdout
+        for part in ("--bed", "another scene", "150 particles", "160 particles", "--replace-bed"):
+            self.assertIn(part, message)
+        self.assertEqual(bed.read_bytes(), before)  # the other scene's bed is not touched
+        replaced = self.bench(*args, "--particles", "160", "--replace-bed")
+        self.assertFalse(replaced["bed_loaded"])
+        self.assertEqual(replaced["particles"], 160)
+        again = self.bench(*args, "--particles", "160")
+        self.assertTrue(again["bed_loaded"])
+        self.assertEqual(again["state_hash"], replaced["state_hash"])
+
     def test_length_with_a_paper_tank_is_refused(self):
         r = silodyn("bench", "dem", "--length", "3", "--tank", "box-2")
         self.assertNotEqual(r.returncode, 0, describe(r))
