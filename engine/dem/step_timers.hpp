@@ -7,7 +7,9 @@
 //   build-timers/bin/silodyn bench dem --threads 2 --time 1.0 --bed B.h5
 //
 // The summary also gives each block part's spread (median, p90, p99 over the first 20,000
-// sweeps) and the rebuild's time by phase (DemSystem::rebuild marks them).
+// sweeps) and the rebuild's time by phase (DemSystem::rebuild marks them). With
+// SILODYN_HOLD_CUT=B (this build only), two chunks always meet at block B (held_cut): the
+// per-block costs at the chunks' face can then be compared for any B.
 //
 // With SILODYN_STEP_TIMERS_CSV=FILE set, every sweep's figures are also written to FILE, one
 // row per sweep (sweep, gap before it, then each chunk's start and work in microseconds and
@@ -28,6 +30,19 @@
 #include <vector>
 
 namespace silodyn::dem::detail {
+
+// The rebuild's phases, in order (DemSystem::rebuild ends each with StepTimers::rebuild_phase).
+enum class RebuildPhase { Sort, Permute, PairScan, PairLists, Walls, Sums, Chunks, Count };
+
+// SILODYN_HOLD_CUT=B: the block at which two chunks meet, whatever the cost model says; 0 when
+// unset (Chunks::split, in the step-timers build only).
+inline uint32_t held_cut() {
+  static const uint32_t b = [] {
+    const char* v = std::getenv("SILODYN_HOLD_CUT");
+    return v ? uint32_t(std::strtoul(v, nullptr, 10)) : 0u;
+  }();
+  return b;
+}
 
 class StepTimers {
  public:
@@ -64,13 +79,16 @@ class StepTimers {
     bt.us[part] += d;
     if (bt.samples[part].size() < kMaxSamples) bt.samples[part].push_back(d);
   }
-  // the rebuild's phase k (kRebuildPhases) took `us` microseconds; after its last phase, one
-  // rebuild more
-  void rebuild_phase(int k, double us) {
-    rebuild_us_[k] += us;
-    if (k == kRebuildPhases - 1) ++rebuilds_;
+  // A rebuild begins; each rebuild_phase(k) then ends phase k (in order), the last one the
+  // rebuild.
+  void begin_rebuild() { phase_start_ = clock::now(); }
+  void rebuild_phase(RebuildPhase k) {
+    const auto t = clock::now();
+    rebuild_us_[int(k)] += us(phase_start_, t);
+    phase_start_ = t;
+    if (int(k) == kRebuildPhases - 1) ++rebuilds_;
   }
-  static constexpr int kRebuildPhases = 7;
+  static constexpr int kRebuildPhases = int(RebuildPhase::Count);
   // chunk c of this sweep ran from start to end (each chunk by one thread per sweep)
   void chunk(int c, clock::time_point start, clock::time_point end) {
     chunk_start_us_[size_t(c)].push_back(us(t0_, start));
@@ -167,6 +185,7 @@ class StepTimers {
     double us[2] = {0.0, 0.0};
     std::vector<float> samples[2];
   };
+  clock::time_point phase_start_;
   double rebuild_us_[kRebuildPhases] = {};
   long rebuilds_ = 0;
   std::vector<BlockTimes> block_us_;

@@ -18,9 +18,7 @@
 #include "dem/contact_batch.hpp"
 #include "dem/crew.hpp"
 #include "dem/dem.hpp"
-#ifdef SILODYN_STEP_TIMERS
-#include "dem/step_timers.hpp"
-#endif
+#include "dem/step_timers.hpp"  // (its timers exist only with SILODYN_STEP_TIMERS)
 
 namespace silodyn::dem {
 
@@ -149,6 +147,9 @@ struct Chunks {
       if (sum + cost[k] - target > target - sum && k > first[c - 1]) first[c++] = k;
       sum += cost[k];
     }
+#ifdef SILODYN_STEP_TIMERS
+    if (n_chunks == 2 && detail::held_cut() > 0 && detail::held_cut() < nb) first[1] = detail::held_cut();
+#endif
     model.swap(block_model);
     seconds.assign(n_chunks, 0.0);
     moved_late.assign(first.begin(), first.end() - 1);
@@ -647,15 +648,12 @@ struct DemSystem::Impl {
       chunks.split(std::vector<double>(n_blocks(), 1.0));
       cross.resize(chunks.count());
     }
+    using Phase = detail::RebuildPhase;
 #ifdef SILODYN_STEP_TIMERS
-    auto phase_start = detail::StepTimers::clock::now();
-    const auto phase = [&](int k) {  // the rebuild's phase k ends (step_timers.hpp)
-      const auto t = detail::StepTimers::clock::now();
-      timers.rebuild_phase(k, std::chrono::duration<double, std::micro>(t - phase_start).count());
-      phase_start = t;
-    };
+    timers.begin_rebuild();
+    const auto phase = [&](Phase k) { timers.rebuild_phase(k); };  // phase k ends
 #else
-    const auto phase = [](int) {};
+    const auto phase = [](Phase) {};
 #endif
     // 1. counting sort by cell (stable, so the order is a pure function of the state)
     std::vector<uint32_t> cell_of_old(n);
@@ -665,9 +663,9 @@ struct DemSystem::Impl {
     for (size_t c = 0; c < ncells; ++c) cell_start[c + 1] += cell_start[c];
     std::vector<uint32_t> old_of_new(n), fill(cell_start.begin(), cell_start.end() - 1);
     for (uint32_t p = 0; p < n; ++p) old_of_new[fill[cell_of_old[p]]++] = p;
-    phase(0);
+    phase(Phase::Sort);
     permute_particles(old_of_new);
-    phase(1);
+    phase(Phase::Permute);
 
     // 2. pair list: for each i, neighbours j > i within r_i + r_j + skin
     std::vector<uint32_t> count(n + 1, 0);
@@ -773,7 +771,7 @@ struct DemSystem::Impl {
     Buffer<float> new_hist_f(hist_f ? 3 * size_t(npairs) : 0);
     Buffer<double> new_roll(has_rolling ? 3 * size_t(npairs) : 0);
     Buffer<uint8_t> new_touch(npairs);
-    phase(2);
+    phase(Phase::PairScan);
     pair_owner.resize(npairs);
     const bool had_pairs = pair_begin.size() == size_t(n) + 1;
     for_chunks(crew, chunks, [&](uint32_t b) {
@@ -814,7 +812,7 @@ struct DemSystem::Impl {
         }
       }
     });
-    phase(3);
+    phase(Phase::PairLists);
     // 3. wall candidates: one scan into each block's buffer (as the pairs), then in place
     const auto scan_walls = [&](uint32_t i, std::vector<uint32_t>& found) {
       const Vec3 c(px[i], py[i], pz[i]);
@@ -895,7 +893,7 @@ struct DemSystem::Impl {
     wall_owner.swap(new_wowner);
     wall_hist.swap(new_whist);
     wall_roll.swap(new_wroll);
-    phase(4);
+    phase(Phase::Walls);
     // 4. force sums (zero between steps; the scale may change with r_max)
     force_q.resize(6 * size_t(n));
     set_force_units();
@@ -916,10 +914,10 @@ struct DemSystem::Impl {
     const double far =  // (no blocks: an empty cargo)
         far_of_block.empty() ? 0.0 : *std::max_element(far_of_block.begin(), far_of_block.end());
     disp_margin = std::sqrt(3.0) * far * 0x1p-24;
-    phase(5);
+    phase(Phase::Sums);
     // 6. the threads' chunks for the steps to the next rebuild
     rechunk();
-    phase(6);
+    phase(Phase::Chunks);
     ++rebuilds;
     need_rebuild = false;
   }
