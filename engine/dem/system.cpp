@@ -979,17 +979,24 @@ struct DemSystem::Impl {
   }
 
   void permute_particles(const std::vector<uint32_t>& old_of_new) {
-    // one array at a time: the freed buffer of one is the next one's (measured: faster than
-    // one pass over all of them into thirteen new buffers)
-    auto apply = [&](auto& v) {
-      std::decay_t<decltype(v)> out(v.size());  // (a Buffer: not zeroed first)
-      for_particles([&](uint32_t i) { out[i] = v[old_of_new[i]]; });  // by the thread that will run i
-      v.swap(out);
+    // One array at a time (measured: faster than one pass over all of them into thirteen new
+    // buffers), into a spare of its type, which then takes the array's old buffer: each gather
+    // after the first of a type writes lines that the same core wrote last, still in its
+    // cache. (Until session 19 each array went into a buffer of its own from the allocator,
+    // which seldom handed back the one just freed: most gathers wrote cold lines, on two
+    // threads at the far vCPU placement as slowly as one thread wrote them all.)
+    Buffer<double> spare_d(n);  // (not zeroed first)
+    Buffer<uint32_t> spare_u(n);
+    auto apply = [&](auto& v, auto& spare) {
+      for_particles([&](uint32_t i) { spare[i] = v[old_of_new[i]]; });  // by the thread that will run i
+      v.swap(spare);
     };
-    apply(px), apply(py), apply(pz), apply(vx), apply(vy), apply(vz);
-    apply(wx), apply(wy), apply(wz), apply(rad);
-    apply(id), apply(material);
-    for_particles([&](uint32_t i) { index_of_id[id[i]] = i; });  // ids are distinct
+    for (Buffer<double>* v : {&px, &py, &pz, &vx, &vy, &vz, &wx, &wy, &wz, &rad}) apply(*v, spare_d);
+    apply(id, spare_u), apply(material, spare_u);
+    // by one thread: the ids' order is not the particles', so with each thread taking its own
+    // particles both would write nearly every line of index_of_id (measured: two threads at
+    // the far vCPU placement took 60 us for what one does in a few)
+    for (uint32_t i = 0; i < n; ++i) index_of_id[id[i]] = i;  // ids are distinct
     records_fresh = false;
   }
 
