@@ -9,7 +9,12 @@
 // The summary also gives each block part's spread (median, p90, p99 over the first 20,000
 // sweeps) and the rebuild's time by phase (DemSystem::rebuild marks them). With
 // SILODYN_HOLD_CUT=B (this build only), two chunks always meet at block B (held_cut): the
-// per-block costs at the chunks' face can then be compared for any B.
+// per-block costs at the chunks' face can then be compared for any B. With
+// SILODYN_PAGE_SHIFT=K (this build only), each rebuild makes K more page-sized allocations
+// after the permutation (page_shift), which moves every later array's offset in its page (the
+// allocator gives each its own, in turn): a change to the rebuild is then measured over
+// several K, since the rebuild's phases depend on those offsets (engine/dem/README.md,
+// "Session 19").
 //
 // With SILODYN_STEP_TIMERS_CSV=FILE set, every sweep's figures are also written to FILE, one
 // row per sweep (sweep, gap before it, then each chunk's start and work in microseconds and
@@ -42,6 +47,14 @@ inline uint32_t held_cut() {
     return v ? uint32_t(std::strtoul(v, nullptr, 10)) : 0u;
   }();
   return b;
+}
+
+inline int page_shift() {
+  static const int k = [] {
+    const char* v = std::getenv("SILODYN_PAGE_SHIFT");
+    return v ? int(std::strtol(v, nullptr, 10)) : 0;
+  }();
+  return k;
 }
 
 class StepTimers {

@@ -665,6 +665,9 @@ struct DemSystem::Impl {
     for (uint32_t p = 0; p < n; ++p) old_of_new[fill[cell_of_old[p]]++] = p;
     phase(Phase::Sort);
     permute_particles(old_of_new);
+#ifdef SILODYN_STEP_TIMERS
+    for (int k = 0; k < detail::page_shift(); ++k) Buffer<char>(UninitAllocator<char>::kPage);
+#endif
     phase(Phase::Permute);
 
     // 2. pair list: for each i, neighbours j > i within r_i + r_j + skin
@@ -1755,8 +1758,12 @@ struct DemSystem::Impl {
   // pairs reach into later chunks and says so (early_done), then its other blocks in order,
   // then moves those last blocks (a face block's pairs touch only its own and later particles,
   // so the lead blocks may move before it). Its own first blocks with pairs from earlier chunks
-  // are moved as soon as the earlier chunks' early forces are in, which by then they nearly
-  // always are: no thread waits for another in the middle of a step. A thread waiting for an
+  // (the late blocks) are moved among its first blocks if the earlier chunks' early forces are
+  // in by then, else after its last block, when they nearly always are: no thread waits for
+  // another in the middle of a step. (With a single late block, the usual case, that is always
+  // after the last block. Moving it as soon as the forces are in instead, checked after every
+  // block: two threads 0.987 and 0.993 at the far vCPU placement, 10 A/B pairs each, session
+  // 19.) A thread waiting for an
   // earlier chunk that no thread has taken runs it itself, so the sweep finishes with any
   // number of threads. The bits are those of force part then move part, block by block.
   template <class Force, class Move>
