@@ -1763,9 +1763,9 @@ struct DemSystem::Impl {
   // another in the middle of a step. (With a single late block, the usual case, that is always
   // after the last block. Moving it as soon as the forces are in instead, checked after every
   // block: two threads 0.987 and 0.993 at the far vCPU placement, 10 A/B pairs each, session
-  // 19.) A thread waiting for an
-  // earlier chunk that no thread has taken runs it itself, so the sweep finishes with any
-  // number of threads. The bits are those of force part then move part, block by block.
+  // 19.) A thread waiting for an earlier chunk that no thread has taken runs it itself, so the
+  // sweep finishes with any number of threads. The bits are those of force part then move
+  // part, block by block.
   template <class Force, class Move>
   void sweep(Force&& force_part, Move&& move_part) {
     const int nc = chunks.count();
