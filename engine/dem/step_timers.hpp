@@ -39,21 +39,20 @@ namespace silodyn::dem::detail {
 // The rebuild's phases, in order (DemSystem::rebuild ends each with StepTimers::rebuild_phase).
 enum class RebuildPhase { Sort, Permute, PairScan, PairLists, Walls, Sums, Chunks, Count };
 
+// The environment variable `var` as a count; 0 when unset.
+inline uint32_t env_count(const char* var) {
+  const char* v = std::getenv(var);
+  return v ? uint32_t(std::strtoul(v, nullptr, 10)) : 0u;
+}
 // SILODYN_HOLD_CUT=B: the block at which two chunks meet, whatever the cost model says; 0 when
 // unset (Chunks::split, in the step-timers build only).
 inline uint32_t held_cut() {
-  static const uint32_t b = [] {
-    const char* v = std::getenv("SILODYN_HOLD_CUT");
-    return v ? uint32_t(std::strtoul(v, nullptr, 10)) : 0u;
-  }();
+  static const uint32_t b = env_count("SILODYN_HOLD_CUT");
   return b;
 }
-
-inline int page_shift() {
-  static const int k = [] {
-    const char* v = std::getenv("SILODYN_PAGE_SHIFT");
-    return v ? int(std::strtol(v, nullptr, 10)) : 0;
-  }();
+// SILODYN_PAGE_SHIFT=K: page-sized allocations each rebuild makes after the permutation.
+inline uint32_t page_shift() {
+  static const uint32_t k = env_count("SILODYN_PAGE_SHIFT");
   return k;
 }
 

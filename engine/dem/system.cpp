@@ -666,7 +666,7 @@ struct DemSystem::Impl {
     phase(Phase::Sort);
     permute_particles(old_of_new);
 #ifdef SILODYN_STEP_TIMERS
-    for (int k = 0; k < detail::page_shift(); ++k) Buffer<char>(UninitAllocator<char>::kPage);
+    for (uint32_t k = 0; k < detail::page_shift(); ++k) Buffer<char>(UninitAllocator<char>::kPage);
 #endif
     phase(Phase::Permute);
 
