@@ -135,6 +135,7 @@ int run_bench_dem(const BenchOptions& o) {
            {"particle_steps_per_s", wall > 0 ? double(sys.size()) * double(steps) / wall : 0.0},
            {"cog_x_shift_m", cog1.x() - cog0.x()},
            {"neighbor_rebuilds", sys.neighbor_rebuilds()},
+           {"thread_handoff_ns", sys.thread_handoff_ns()},
            {"contacts", last.pair_contacts + last.wall_contacts},
            {"pair_contacts", last.pair_contacts},
            {"wall_contacts", last.wall_contacts},

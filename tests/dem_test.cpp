@@ -875,6 +875,37 @@ TEST(DemCrew, EveryCallReturnsBeforeRunDoesAndAHelpersExceptionReachesTheCaller)
   });
 }
 
+// The crew times each job's hand-over to a helper that was waiting for it (handoff_ns, the
+// smallest of the last 16): none before a helper has joined a job or when every job runs on the
+// caller alone (-1); after jobs the helper joined, a time from publishing to its seeing the job,
+// well under the 50 ms the bodies wait here (a hand-over is one cache line between two cores,
+// 0.05 to 1 us on this kind of VM; a wrong clock or a start time never set gives 1e15 ns).
+TEST(DemCrew, AJobsHandOverToAWaitingHelperIsTimed) {
+  tbb::global_control gc(tbb::global_control::max_allowed_parallelism, 2);
+  tbb::task_arena arena(2);
+  arena.execute([] {
+    dem::detail::ChunkCrew crew;
+    EXPECT_EQ(crew.handoff_ns(), -1);
+    for (int job = 0; job < 10; ++job) crew.run(1, [] {});
+    EXPECT_EQ(crew.handoff_ns(), -1) << "jobs of width 1 have no helper";
+    int joined = 0;
+    for (int job = 0; job < 200; ++job) {
+      std::atomic<int> in{0};
+      crew.run(2, [&] {
+        in.fetch_add(1);
+        const auto t0 = std::chrono::steady_clock::now();
+        while (in.load() < 2 && std::chrono::steady_clock::now() - t0 < std::chrono::milliseconds(50))
+          dem::detail::cpu_relax();
+      });
+      joined += in.load() == 2;
+    }
+    ASSERT_GT(joined, 1) << "the helper never joined: nothing to time";
+    const int64_t h = crew.handoff_ns();
+    EXPECT_GE(h, 0);
+    EXPECT_LT(h, 50'000'000);
+  });
+}
+
 // An arena of two threads with no worker to give it (the process limited to one thread): the
 // caller does the whole job, and the crew's destructor returns, inside the arena and outside
 // it. (The crew now starts no helper under a limit of one; before, the helper task that never

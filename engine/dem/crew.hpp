@@ -12,6 +12,11 @@
 // itself (ChunkClaims in system.cpp), so the result never depends on how many threads came.
 // The helpers are ordinary TBB tasks of the caller's arena: nothing runs beyond the arena's
 // concurrency, and an arena of one thread never has a helper.
+//
+// Each job's hand-over is timed: from the caller's publishing it to a waiting helper's seeing
+// it, one cache line's trip between the two cores (handoff_ns: the smallest of the last
+// kHandoffs). On a VM it says where the host has put the two vCPUs, which decides what pays
+// across the threads' common face (system.cpp, `sweep`), and it changes within minutes.
 #pragma once
 
 #include <tbb/global_control.h>
@@ -26,6 +31,7 @@
 #include <sched.h>
 #endif
 #include <chrono>
+#include <cstdint>
 #include <exception>
 #include <optional>
 #include <thread>
@@ -54,8 +60,12 @@ class ChunkCrew {
  public:
   // How long a helper waits, spinning, for the next job before it returns to TBB.
   static constexpr std::chrono::microseconds kLinger{500};
+  // Hand-overs kept for handoff_ns().
+  static constexpr int kHandoffs = 16;
 
-  ChunkCrew() = default;
+  ChunkCrew() {
+    for (auto& h : handoffs_) h.store(-1, std::memory_order_relaxed);
+  }
   ChunkCrew(const ChunkCrew&) = delete;
   ChunkCrew& operator=(const ChunkCrew&) = delete;
   // Stops the helpers and waits for them, in their arena: a helper task that no worker has
@@ -64,6 +74,18 @@ class ChunkCrew {
     stop_.store(true, std::memory_order_relaxed);
     if (arena_) arena_->execute([this] { group_.wait(); });
     else group_.wait();
+  }
+
+  // The smallest of the last kHandoffs jobs' hand-overs to a helper, in ns (a job a helper was
+  // waiting for: one that had to start a helper task first takes far longer and so does not
+  // count); -1 before any. Read by any thread; a helper writes it as it joins a job.
+  int64_t handoff_ns() const {
+    int64_t best = -1;
+    for (const auto& h : handoffs_) {
+      const int64_t v = h.load(std::memory_order_relaxed);
+      if (v >= 0 && (best < 0 || v < best)) best = v;
+    }
+    return best;
   }
 
   // body() on this thread and on up to width - 1 helpers (at most the arena's concurrency);
@@ -84,6 +106,7 @@ class ChunkCrew {
     job.ctx = &body;
     job.seats = width - 1;
     job.seq = seq_.load(std::memory_order_relaxed) + 1;
+    job.published = now_ns();
     job_.store(&job, std::memory_order_seq_cst);
     seq_.store(job.seq, std::memory_order_release);
     for (int k = helpers_.load(std::memory_order_acquire); k < width - 1; ++k) {
@@ -110,6 +133,7 @@ class ChunkCrew {
     void (*call)(void*) = nullptr;
     void* ctx = nullptr;
     uint64_t seq = 0;
+    int64_t published = 0;            // now_ns() as it was published
     int seats = 0;                    // helpers that may join
     std::atomic<int> joined{0};
     std::atomic<bool> has_error{false};
@@ -127,9 +151,14 @@ class ChunkCrew {
     int polls = 0;
     while (!stop_.load(std::memory_order_relaxed)) {
       if (seq_.load(std::memory_order_acquire) >= next) {
+        const int64_t seen = now_ns();
         in_job_.fetch_add(1, std::memory_order_seq_cst);
         Job* j = job_.load(std::memory_order_seq_cst);
         if (j != nullptr && j->seq >= next) {
+          // (a job published before this helper started waiting for it is no hand-over)
+          if (j->seq == next && next != first)
+            handoffs_[j->seq % kHandoffs].store(std::max<int64_t>(0, seen - j->published),
+                                                std::memory_order_relaxed);
           next = j->seq + 1;
           if (j->joined.fetch_add(1, std::memory_order_relaxed) < j->seats) {
             try {
@@ -163,6 +192,13 @@ class ChunkCrew {
   }
 #endif
 
+  static int64_t now_ns() {
+    return std::chrono::duration_cast<std::chrono::nanoseconds>(
+               std::chrono::steady_clock::now().time_since_epoch())
+        .count();
+  }
+
+  std::atomic<int64_t> handoffs_[kHandoffs];  // by job number, in ns; -1: none yet
   std::atomic<Job*> job_{nullptr};
   std::atomic<uint64_t> seq_{0};
   std::atomic<int> in_job_{0};

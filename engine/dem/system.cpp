@@ -30,6 +30,12 @@ constexpr uint32_t kBlockSize = 256;  // particles per task; fixed so reductions
 // the order alone +2.2 %, with the prefetches +3 to 4 %; 2, 4, 6, 8 blocks: +2.8, 2.6, 4.1,
 // 3.1 %; all before the face: +1.4 %, the next chunk then waits for the face forces).
 constexpr uint32_t kLeadBlocks = 6;
+// The sweep drops the face's lines from the caches after use (evict_lines) while the threads'
+// hand-over (ChunkCrew::handoff_ns) takes at least this long: measured with the two vCPUs far
+// apart (a cache line's round trip 330-460 ns, hand-overs 290-300 ns), two threads +1.2 %; when
+// they are close a line comes faster from the other core than from memory, so it stays (not
+// measured there: the far placement lasted all of session 20).
+constexpr int64_t kDropFromHandoffNs = 200;
 // prefetch_ahead: from this many particles on (about 6 MB of arrays, six times a core's L2
 // here), the particle state this many blocks ahead. One thread, pinned pairs against none:
 // 1,000,000 spheres +23 % (two threads +16 %), 50,000 +1 % and +12 % (two runs an hour
@@ -226,6 +232,22 @@ inline void prefetch_lines(const void* p, size_t bytes, bool write) {
     else __builtin_prefetch(line, 0, 2);
 #endif
   }
+}
+
+// Drops the cache lines of [p, p + bytes) from every cache (written back first where changed):
+// for lines this thread has read and the other core will write next. A line the other core
+// wrote and this one read sits in both cores' caches, and the other core's next store to it
+// waits for this copy to be taken away, a round trip between the cores (0.3 to 0.9 us at the
+// far vCPU placement, build/bin/core_lines) for each; after the drop it fetches the line from
+// memory (about 0.17 us) and nothing waits here (clflushopt is not ordered with the later
+// stores; no fence: the lines' values do not depend on it, only where they are). Builds for a
+// CPU without CLFLUSHOPT (the portable build) skip it.
+inline void evict_lines([[maybe_unused]] const void* p, [[maybe_unused]] size_t bytes) {
+#if defined(__x86_64__) && defined(__CLFLUSHOPT__)
+  const uintptr_t begin = reinterpret_cast<uintptr_t>(p), end = begin + bytes;
+  for (uintptr_t a = begin & ~uintptr_t(63); a < end; a += 64)
+    asm volatile("clflushopt %0" : : "m"(*reinterpret_cast<const char*>(a)));
+#endif
 }
 
 // Triangle meshes: an edge or vertex hit duplicates a face hit of the same wall (or another
@@ -1786,6 +1808,7 @@ struct DemSystem::Impl {
       return;
     }
     const bool f32 = float_kernel();  // which of the next chunk's arrays the face forces read
+    const bool drop = crew.handoff_ns() >= kDropFromHandoffNs;  // the face's lines after use
     ChunkClaims claims(nc);
     const std::unique_ptr<std::atomic<bool>[]> early_done(new std::atomic<bool>[nc]);
     for (int c = 0; c < nc; ++c) early_done[c].store(false, std::memory_order_relaxed);
@@ -1812,6 +1835,9 @@ struct DemSystem::Impl {
           for (const detail::CrossReaction& e : cross[k])
             if (e.j >= lo && e.j < hi)
               for (int d = 0; d < 6; ++d) force_q[6 * size_t(e.j) + d] += e.q[d];
+        // the reactions just read, out of this core's caches: the earlier chunk's thread
+        // writes its list again in the next step (session 20: its face block 7.9 -> 7.0 us)
+        if (drop && c > 0) evict_lines(cross[c - 1].data(), cross[c - 1].size() * sizeof(detail::CrossReaction));
       };
       const auto body = [&](uint32_t b) {
         force(b);
@@ -1841,6 +1867,17 @@ struct DemSystem::Impl {
       cross[c].clear();
       for (uint32_t b = early; b < b1; ++b) force(b);  // the only blocks that add to cross[c]
       early_done[c].store(true, std::memory_order_release);
+      // the next chunk's state the face forces read, out of this core's caches: that chunk's
+      // thread rewrites it when it moves its first blocks (session 20: two threads at the far
+      // vCPU placement, that move 4.5 -> 3.9 us)
+      if (drop && f_hi > f_lo) {
+        for (const Buffer<double>* a : {&px, &py, &pz}) evict_lines(a->data() + f_lo, (f_hi - f_lo) * sizeof(double));
+        if (f32)
+          evict_lines(records.data() + size_t(detail::kRecord) * f_lo, (f_hi - f_lo) * detail::kRecord * sizeof(float));
+        else
+          for (const Buffer<double>* a : {&vx, &vy, &vz, &wx, &wy, &wz})
+            evict_lines(a->data() + f_lo, (f_hi - f_lo) * sizeof(double));
+      }
       for (uint32_t b = lead_end; b < early; ++b) body(b);
       // late blocks not yet moved, among them any early ones: wait for the earlier chunks
       double waited = 0.0;
@@ -2171,6 +2208,7 @@ double DemSystem::dt() const { return impl_->settings.dt; }
 size_t DemSystem::size() const { return impl_->n; }
 uint64_t DemSystem::steps() const { return impl_->step_count; }
 uint64_t DemSystem::neighbor_rebuilds() const { return impl_->rebuilds; }
+int64_t DemSystem::thread_handoff_ns() const { return impl_->crew.handoff_ns(); }
 uint64_t DemSystem::listed_pairs() const { return impl_->pair_j.size(); }
 uint32_t DemSystem::wall_blocks() const { return impl_->wall_blocks(false); }
 uint32_t DemSystem::plane_wall_blocks() const { return impl_->wall_blocks(true); }
