@@ -15,6 +15,8 @@
 # --far NS: before each round, wait (polling core_lines every 10 s, at most 30 min) until the
 # round trip is at least NS, so that rounds at the far vCPU placement can be collected on a VM
 # whose placement moves; each round's round trip is printed (round_trip_ns_per_round).
+# thread_handoff_ns_per_round: each two-thread run's own `thread_handoff_ns` (the placement seen
+# from inside that run; null from a build that does not print it).
 # Environment: SILODYN (default build/bin/silodyn under the repository root), CORE_LINES
 # (default build/bin/core_lines; skipped when missing).
 # stdout: one JSON line; exit 0 ok, 1 a run failed, 2 bad usage.
@@ -74,7 +76,7 @@ core_ratio() {  # the slower core's one-thread rate over the faster's (runs pinn
 }
 rt_before="$(round_trip)"
 cr_before="$(core_ratio)"
-one=(); two=(); pair=(); rts=()
+one=(); two=(); pair=(); rts=(); hos=()
 for r in $(seq "$repeat"); do
   if [[ -n "$far" ]]; then
     waited=0
@@ -92,16 +94,20 @@ for r in $(seq "$repeat"); do
   wait $pa; wait $pb
   one+=("$(rate "$tmp/one.json")")
   two+=("$(rate "$tmp/two.json")")
+  # the two-thread run's own hand-over figure (null from a build without it)
+  ho="$(grep -o '"thread_handoff_ns":-\{0,1\}[0-9]*' "$tmp/two.json" | cut -d: -f2 || true)"
+  hos+=("${ho:-null}")
   pair+=("$(/usr/bin/python3 -c "print($(rate "$tmp/pa.json") + $(rate "$tmp/pb.json"))")")
 done
 rt_after="$(round_trip)"
 cr_after="$(core_ratio)"
-/usr/bin/python3 - "${one[*]}" "${two[*]}" "${pair[*]}" "$rt_before" "$rt_after" "$cr_before" "$cr_after" "${rts[*]+${rts[*]}}" <<'PY'
+/usr/bin/python3 - "${one[*]}" "${two[*]}" "${pair[*]}" "$rt_before" "$rt_after" "$cr_before" "$cr_after" "${hos[*]}" "${rts[*]+${rts[*]}}" <<'PY'
 import json, statistics as st, sys
 one, two, pair = ([float(x) for x in a.split()] for a in sys.argv[1:4])
 rt = [None if x == "null" else float(x) for x in sys.argv[4:6]]
 cr = [None if x == "null" else float(x) for x in sys.argv[6:8]]
-per_round = [float(x) for x in sys.argv[8].split()] if len(sys.argv) > 8 and sys.argv[8] else None
+handoff = [None if x == "null" else int(x) for x in sys.argv[8].split()]
+per_round = [float(x) for x in sys.argv[9].split()] if len(sys.argv) > 9 and sys.argv[9] else None
 if any(x is not None and x < 0.9 for x in cr):
     print("dem_threads: the two cores' one-thread speeds differ (slower / faster %s): the "
           "speed-up then depends on the core the one-thread runs land on; compare "
@@ -121,6 +127,7 @@ print(json.dumps({
     "two_threads_of_ceiling_median": st.median(frac),
     "core_round_trip_ns_before_after": rt,
     "core_speed_ratio_before_after": cr,
+    "thread_handoff_ns_per_round": handoff,
     **({"round_trip_ns_per_round": per_round} if per_round else {}),
 }))
 PY
