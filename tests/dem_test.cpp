@@ -475,6 +475,33 @@ TEST(DemDeterminism, StateHashIsIdenticalOnOneAndTwoThreads) {
   EXPECT_EQ(h1, hash_after_run(1));  // and run to run
 }
 
+// While the threads' hand-over is slow (the two cores far apart), the sweep drops the chunks'
+// common face's lines from the caches after use (evict_lines, kDropFromHandoffNs in system.cpp).
+// Where a line sits cannot change a value: with the drops forced on (the crew's
+// handoff_override), both kernels (the float32 one drops the partners' records, the double one
+// their velocities and spins) give the bits of one thread, which never drops.
+TEST(DemDeterminism, DroppingTheFacesLinesLeavesTheBitsOfOneThread) {
+  tbb::global_control gc(tbb::global_control::max_allowed_parallelism, 2);
+  struct Override {
+    Override() { dem::detail::ChunkCrew::handoff_override.store(1'000'000); }
+    ~Override() { dem::detail::ChunkCrew::handoff_override.store(-1); }
+  };
+  for (ContactPrecision precision : {ContactPrecision::Double, ContactPrecision::Float32}) {
+    DemSettings st;
+    st.contact_precision = precision;
+    const uint64_t h1 = hash_after_run(1, ContactLaw{}, st);
+    const Override on;
+    tbb::task_arena arena(2);
+    arena.execute([&] {
+      const std::unique_ptr<DemSystem> sys = determinism_system(ContactLaw{}, st);
+      EXPECT_EQ(sys->thread_handoff_ns(), 1'000'000) << "the gate does not see the override";
+      run_steps([&](int, const FrameKinematics& f) { sys->step(f); });
+      EXPECT_EQ(sys->state_hash(), h1) << precision_name(precision);
+    });
+  }
+  EXPECT_EQ(dem::detail::ChunkCrew::handoff_override.load(), -1);
+}
+
 // From 20,000 spheres the sweep asks for the state and pair lists ahead (prefetch_ahead,
 // system.cpp). A prefetch cannot change a result, and whether it helps is the benchmark's
 // business (engine/dem/README.md, "Session 11"); this holds determinism at a size where that

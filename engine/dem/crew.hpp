@@ -14,9 +14,10 @@
 // concurrency, and an arena of one thread never has a helper.
 //
 // Each job's hand-over is timed: from the caller's publishing it to a waiting helper's seeing
-// it, one cache line's trip between the two cores (handoff_ns: the smallest of the last
-// kHandoffs). On a VM it says where the host has put the two vCPUs, which decides what pays
-// across the threads' common face (system.cpp, `sweep`), and it changes within minutes.
+// it, about one cache line's trip between the two cores (handoff_ns). On a VM it tells where
+// the host has put the two vCPUs (a proxy on its own scale: 290-300 ns while
+// tests/bench/core_lines.cpp's round trip was 433-443 ns), which decides what pays across the
+// threads' common face (system.cpp, `sweep`), and it changes within minutes.
 #pragma once
 
 #include <tbb/global_control.h>
@@ -76,10 +77,14 @@ class ChunkCrew {
     else group_.wait();
   }
 
-  // The smallest of the last kHandoffs jobs' hand-overs to a helper, in ns (a job a helper was
-  // waiting for: one that had to start a helper task first takes far longer and so does not
-  // count); -1 before any. Read by any thread; a helper writes it as it joins a job.
+  // The smallest recent hand-over of a job to a helper that was waiting for it, in ns: jobs go
+  // to kHandoffs slots by their number, each keeping the last reading made in it (a job that had
+  // to start a helper task first takes far longer and is not read); -1 before any. Read by any
+  // thread; a helper writes its slot after the job. handoff_override, when 0 or more, is
+  // returned instead (for tests, to put the hand-over-gated paths on or off).
+  static inline std::atomic<int64_t> handoff_override{-1};
   int64_t handoff_ns() const {
+    if (const int64_t o = handoff_override.load(std::memory_order_relaxed); o >= 0) return o;
     int64_t best = -1;
     for (const auto& h : handoffs_) {
       const int64_t v = h.load(std::memory_order_relaxed);
@@ -156,9 +161,9 @@ class ChunkCrew {
         Job* j = job_.load(std::memory_order_seq_cst);
         if (j != nullptr && j->seq >= next) {
           // (a job published before this helper started waiting for it is no hand-over)
-          if (j->seq == next && next != first)
-            handoffs_[j->seq % kHandoffs].store(std::max<int64_t>(0, seen - j->published),
-                                                std::memory_order_relaxed);
+          const bool timed = j->seq == next && next != first;
+          const int64_t handoff = std::max<int64_t>(0, seen - j->published);
+          const uint64_t slot = j->seq % kHandoffs;
           next = j->seq + 1;
           if (j->joined.fetch_add(1, std::memory_order_relaxed) < j->seats) {
             try {
@@ -167,6 +172,8 @@ class ChunkCrew {
               if (!j->has_error.exchange(true)) j->error = std::current_exception();
             }
           }
+          // after the job, not before it: the store's line is the caller's to read
+          if (timed) handoffs_[slot].store(handoff, std::memory_order_relaxed);
         } else {
           next = seq_.load(std::memory_order_acquire) + 1;  // missed it: wait for the next
         }
@@ -198,12 +205,13 @@ class ChunkCrew {
         .count();
   }
 
-  std::atomic<int64_t> handoffs_[kHandoffs];  // by job number, in ns; -1: none yet
-  std::atomic<Job*> job_{nullptr};
+  alignas(64) std::atomic<Job*> job_{nullptr};
   std::atomic<uint64_t> seq_{0};
   std::atomic<int> in_job_{0};
   std::atomic<int> helpers_{0};
   std::atomic<bool> stop_{false};
+  // by job number, in ns; -1: none yet (lines of their own, apart from the fields above)
+  alignas(64) std::atomic<int64_t> handoffs_[kHandoffs];
   std::optional<tbb::task_arena> arena_;  // where the helpers run (set at the first spawn)
   tbb::task_group group_;
 };

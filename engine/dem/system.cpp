@@ -244,6 +244,7 @@ inline void prefetch_lines(const void* p, size_t bytes, bool write) {
 // CPU without CLFLUSHOPT (the portable build) skip it.
 inline void evict_lines([[maybe_unused]] const void* p, [[maybe_unused]] size_t bytes) {
 #if defined(__x86_64__) && defined(__CLFLUSHOPT__)
+  if (bytes == 0) return;
   const uintptr_t begin = reinterpret_cast<uintptr_t>(p), end = begin + bytes;
   for (uintptr_t a = begin & ~uintptr_t(63); a < end; a += 64)
     asm volatile("clflushopt %0" : : "m"(*reinterpret_cast<const char*>(a)));
@@ -468,6 +469,7 @@ struct DemSystem::Impl {
   // order (the next step writes them all first).
   Buffer<float> records;
   bool records_fresh = false;
+  bool drop_face_lines = false;  // sweep: the face's lines dropped after use (kDropFromHandoffNs)
   // Each particle's sums of its contact forces and torques (6 per particle), in fixed point
   // (contact_batch.hpp, to_units): the force in units of fq_unit_f N, the torque in
   // fq_unit_t N m. Integer sums do not depend on the order of the additions, so a block adds
@@ -1808,7 +1810,10 @@ struct DemSystem::Impl {
       return;
     }
     const bool f32 = float_kernel();  // which of the next chunk's arrays the face forces read
-    const bool drop = crew.handoff_ns() >= kDropFromHandoffNs;  // the face's lines after use
+    // the face's lines dropped after use: decided every 64 steps (reading the hand-overs costs
+    // a line from the other core)
+    if (step_count % 64 == 0) drop_face_lines = crew.handoff_ns() >= kDropFromHandoffNs;
+    const bool drop = drop_face_lines;
     ChunkClaims claims(nc);
     const std::unique_ptr<std::atomic<bool>[]> early_done(new std::atomic<bool>[nc]);
     for (int c = 0; c < nc; ++c) early_done[c].store(false, std::memory_order_relaxed);
