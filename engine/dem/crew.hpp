@@ -15,9 +15,10 @@
 //
 // Each job's hand-over is timed: from the caller's publishing it to a waiting helper's seeing
 // it, about one cache line's trip between the two cores (handoff_ns). On a VM it tells where
-// the host has put the two vCPUs (a proxy on its own scale: 290-300 ns while
-// tests/bench/core_lines.cpp's round trip was 433-443 ns), which decides what pays across the
-// threads' common face (system.cpp, `sweep`), and it changes within minutes.
+// the host has put the two vCPUs (a proxy on its own scale: 290-340 ns while
+// tests/bench/core_lines.cpp's round trip was 380-450 ns, 60 ns at 87-130 ns), which decides
+// what pays across the threads' common face (system.cpp, `sweep`), and it changes within
+// minutes.
 #pragma once
 
 #include <tbb/global_control.h>

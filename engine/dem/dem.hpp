@@ -207,11 +207,11 @@ class DemSystem {
   size_t size() const;
   uint64_t steps() const;
   uint64_t neighbor_rebuilds() const;
-  // How long the last parallel jobs took to reach a waiting helper thread, in ns (the smallest
-  // of the last 16 hand-overs; -1 on one thread or before any): one cache line's trip between
-  // two cores. On a VM it tells where the host has put the vCPUs (tests/bench/core_lines.cpp
-  // measures the same thing), which decides how well two threads scale (engine/dem/README.md,
-  // "Session 20"); results never depend on it.
+  // How long recent parallel jobs took to reach a waiting helper thread, in ns (the smallest
+  // of up to 16 recent hand-overs; -1 on one thread or before any): about one cache line's trip
+  // between two cores. On a VM it tells where the host has put the vCPUs (a proxy for
+  // tests/bench/core_lines.cpp's round trip, on its own scale), which decides how well two
+  // threads scale (engine/dem/README.md, "Session 20"); results never depend on it.
   int64_t thread_handoff_ns() const;
   uint64_t listed_pairs() const;  // pairs in the current Verlet list (touching or within the skin)
   // Blocks of particles (of 256) with wall candidates in the current lists, and how many of

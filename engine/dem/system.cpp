@@ -32,9 +32,9 @@ constexpr uint32_t kBlockSize = 256;  // particles per task; fixed so reductions
 constexpr uint32_t kLeadBlocks = 6;
 // The sweep drops the face's lines from the caches after use (evict_lines) while the threads'
 // hand-over (ChunkCrew::handoff_ns) takes at least this long: measured with the two vCPUs far
-// apart (a cache line's round trip 330-460 ns, hand-overs 290-300 ns), two threads +1.2 to
-// 1.4 %; when they are close a line comes faster from the other core than from memory, so it
-// stays (not measured there: the far placement lasted all of session 20).
+// apart (a cache line's round trip 330-460 ns, hand-overs 290-340 ns), two threads +1.2 to
+// 2.3 %. With them close (87-130 ns, hand-overs 60 ns) a line comes faster from the other core
+// than from memory, so the lines stay (the drops forced on there: not measured, session 20).
 constexpr int64_t kDropFromHandoffNs = 200;
 // prefetch_ahead: from this many particles on (about 6 MB of arrays, six times a core's L2
 // here), the particle state this many blocks ahead. One thread, pinned pairs against none:

@@ -15,8 +15,8 @@
 # --far NS: before each round, wait (polling core_lines every 10 s, at most 30 min) until the
 # round trip is at least NS, so that rounds at the far vCPU placement can be collected on a VM
 # whose placement moves; each round's round trip is printed (round_trip_ns_per_round).
-# thread_handoff_ns_per_round: each two-thread run's own `thread_handoff_ns` (the placement seen
-# from inside that run; null from a build that does not print it).
+# thread_handoff_ns_per_round: each two-thread run's `thread_handoff_ns` at its end (the placement as
+# that run saw it; null from a build that does not print it).
 # Environment: SILODYN (default build/bin/silodyn under the repository root), CORE_LINES
 # (default build/bin/core_lines; skipped when missing).
 # stdout: one JSON line; exit 0 ok, 1 a run failed, 2 bad usage.
