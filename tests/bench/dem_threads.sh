@@ -38,7 +38,7 @@ while [[ $# -gt 0 ]]; do
     --far)    [[ $# -ge 2 && "$2" =~ ^[1-9][0-9]*$ ]] || { echo "dem_threads: --far needs a round trip in ns (a positive integer)" >&2; exit 2; }
               far="$2"; shift 2 ;;
     --)       shift; extra=("$@"); break ;;
-    -h|--help) sed -n '2,10p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    -h|--help) sed -n '2,22p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; exit 0 ;;
     *)        echo "dem_threads: unknown argument '$1' (try --help)" >&2; exit 2 ;;
   esac
 done
