@@ -1834,6 +1834,18 @@ struct DemSystem::Impl {
         while (ready < c && early_done[ready].load(std::memory_order_acquire)) ++ready;
         return ready == c;
       };
+      // op(address, bytes) for each range of the next chunk's state that the face forces read,
+      // particles [p0, p1): positions, and the partners' velocities and spins (the float
+      // kernel reads those from their records)
+      const auto face_state = [&](uint32_t p0, uint32_t p1, auto&& op) {
+        if (p1 <= p0) return;
+        for (const Buffer<double>* a : {&px, &py, &pz}) op(a->data() + p0, (p1 - p0) * sizeof(double));
+        if (f32)
+          op(records.data() + size_t(detail::kRecord) * p0, size_t(p1 - p0) * detail::kRecord * sizeof(float));
+        else
+          for (const Buffer<double>* a : {&vx, &vy, &vz, &wx, &wy, &wz})
+            op(a->data() + p0, (p1 - p0) * sizeof(double));
+      };
       const auto absorb = [&] {
         const uint32_t lo = b0 * kBlockSize, hi = std::min(n, b1 * kBlockSize);
         for (int k = 0; k < c; ++k)
@@ -1857,14 +1869,7 @@ struct DemSystem::Impl {
         // list (last read by the next chunk's thread) for writing
         const uint32_t k = b - b0, nl = lead_end - b0;
         const uint32_t p0 = f_lo + (f_hi - f_lo) * k / nl, p1 = f_lo + (f_hi - f_lo) * (k + 1) / nl;
-        for (const Buffer<double>* a : {&px, &py, &pz})
-          prefetch_lines(a->data() + p0, (p1 - p0) * sizeof(double), false);
-        if (f32)  // the float kernel reads the partners' velocities and spins from their records
-          prefetch_lines(records.data() + size_t(detail::kRecord) * p0,
-                         (p1 - p0) * detail::kRecord * sizeof(float), false);
-        else
-          for (const Buffer<double>* a : {&vx, &vy, &vz, &wx, &wy, &wz})
-            prefetch_lines(a->data() + p0, (p1 - p0) * sizeof(double), false);
+        face_state(p0, p1, [](const void* at, size_t bytes) { prefetch_lines(at, bytes, false); });
         const size_t o0 = cross_bytes * k / nl, o1 = cross_bytes * (k + 1) / nl;
         prefetch_lines(cross_mem + o0, o1 - o0, true);
         body(b);
@@ -1875,14 +1880,7 @@ struct DemSystem::Impl {
       // the next chunk's state the face forces read, out of this core's caches: that chunk's
       // thread rewrites it when it moves its first blocks (session 20: two threads at the far
       // vCPU placement, that move 4.5 -> 3.9 us)
-      if (drop && f_hi > f_lo) {
-        for (const Buffer<double>* a : {&px, &py, &pz}) evict_lines(a->data() + f_lo, (f_hi - f_lo) * sizeof(double));
-        if (f32)
-          evict_lines(records.data() + size_t(detail::kRecord) * f_lo, (f_hi - f_lo) * detail::kRecord * sizeof(float));
-        else
-          for (const Buffer<double>* a : {&vx, &vy, &vz, &wx, &wy, &wz})
-            evict_lines(a->data() + f_lo, (f_hi - f_lo) * sizeof(double));
-      }
+      if (drop) face_state(f_lo, f_hi, evict_lines);
       for (uint32_t b = lead_end; b < early; ++b) body(b);
       // late blocks not yet moved, among them any early ones: wait for the earlier chunks
       double waited = 0.0;
