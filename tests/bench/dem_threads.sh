@@ -56,13 +56,8 @@ run() {  # run THREADS OUT
   "$silodyn" "${args[@]}" --threads "$1" > "$2" || { echo "dem_threads: run failed: $silodyn ${args[*]} --threads $1" >&2; exit 1; }
 }
 
-round_trip() {  # the cores' round trip in ns, or null without core_lines
-  if [[ -x "$core_lines" ]]; then
-    "$core_lines" | grep -o '"round_trip_ns": *[0-9.]*' | sed 's/.*: *//' || echo null
-  else
-    echo null
-  fi
-}
+# round_trip, wait_round_trip
+source "$root/tests/bench/placement.sh"
 echo "dem_threads: settling or loading the bed ($bed) ..." >&2
 run 1 "$tmp/warm.json"
 core_ratio() {  # the slower core's one-thread rate over the faster's (runs pinned with taskset)
@@ -79,11 +74,7 @@ cr_before="$(core_ratio)"
 one=(); two=(); pair=(); rts=(); hos=()
 for r in $(seq "$repeat"); do
   if [[ -n "$far" ]]; then
-    waited=0
-    until rt="$(round_trip)"; (( ${rt%.*} >= far )); do
-      [[ $waited -lt 1800 ]] || { echo "dem_threads: the round trip stayed under $far ns for 30 min (last $rt ns)" >&2; exit 1; }
-      sleep 10; waited=$((waited + 10))
-    done
+    rt="$(wait_round_trip ge "$far")"
     rts+=("$rt")
   fi
   echo "dem_threads: round $r/$repeat" >&2
