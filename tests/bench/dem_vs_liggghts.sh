@@ -1,11 +1,13 @@
 #!/usr/bin/env bash
 # dem_vs_liggghts.sh -- run the paper-bed DEM scene in LIGGGHTS 3.8 and in `silodyn bench dem`,
-# both on one core, and print one JSON line comparing throughput (particle-steps/s) and the
-# cargo centre-of-mass x shift over the timed phase. See tests/bench/README.md.
+# both on one core (or both on N: --procs), and print one JSON line comparing throughput
+# (particle-steps/s) and the cargo centre-of-mass x shift over the timed phase. See
+# tests/bench/README.md.
 #
 # Usage: tests/bench/dem_vs_liggghts.sh [--repeat N] [--liggghts-only] [--particles N]
 #                                       [--length L] [--steps N] [--seed PRIME] [--same-bed]
-#                                       [--bed FILE] [--cpu C] [--contact-precision P] [--keep-tmp]
+#                                       [--bed FILE] [--cpu C] [--procs N]
+#                                       [--contact-precision P] [--keep-tmp]
 #   --length L: a box L m long with the paper's 2 x 1.5 m section (default 3, the paper's);
 #               50,000 spheres in 30 m or 1,000,000 in 600 m fill it as 5000 fill 3
 #   --same-bed: LIGGGHTS runs the timed phase from silodyn's settled bed (silodyn --bed,
@@ -16,6 +18,9 @@
 #               different speeds from minute to minute, an unpinned run's rate depends on the
 #               core it lands on; pinned, run i of each code (taken in turn) sees one core's
 #               level, and ratio_pairs (silodyn run i / LIGGGHTS run i) compares like with like
+#   --procs N:  both codes on N cores: LIGGGHTS as N MPI ranks (mpirun -np N, its own
+#               domain decomposition), silodyn with --threads N (default 1; not with --cpu).
+#               Each code's scaling is two calls, --procs 1 and --procs N, on the same --bed
 #   --contact-precision P: silodyn's pair contacts in `auto`, `double` or `float32` (`bench dem
 #               --contact-precision`; not given: bench dem's default, auto, which is float32 for
 #               this linear law; LIGGGHTS is double either way)
@@ -46,6 +51,7 @@ steps_set=0
 keep_tmp=0
 same_bed=0
 cpu=""
+procs=1
 contact_precision=""
 
 die() { echo "dem_vs_liggghts: $*" >&2; exit 2; }
@@ -72,6 +78,8 @@ while [[ $# -gt 0 ]]; do
     --bed=*)         bed_given="${1#*=}"; same_bed=1; shift ;;
     --cpu)           [[ $# -ge 2 ]] || die "--cpu needs a core number"; cpu="$2"; shift 2 ;;
     --cpu=*)         cpu="${1#*=}"; shift ;;
+    --procs)         [[ $# -ge 2 ]] || die "--procs needs a core count"; procs="$2"; shift 2 ;;
+    --procs=*)       procs="${1#*=}"; shift ;;
     --contact-precision)   [[ $# -ge 2 ]] || die "--contact-precision needs auto, double or float32"; contact_precision="$2"; shift 2 ;;
     --contact-precision=*) contact_precision="${1#*=}"; shift ;;
     -h|--help)       usage; exit 0 ;;
@@ -90,6 +98,15 @@ case "$contact_precision" in
   ""|auto|double|float32) ;;
   *) die "--contact-precision must be auto, double or float32, got '$contact_precision'" ;;
 esac
+is_posint "$procs" || die "--procs must be a positive integer (cores), got '$procs'"
+(( procs <= $(nproc) )) || die "--procs $procs: this machine has $(nproc) cores"
+[[ "$procs" -eq 1 || -z "$cpu" ]] || die "--cpu pins to one core: it cannot go with --procs $procs"
+mpi=()
+if [[ "$procs" -gt 1 ]]; then
+  command -v mpirun >/dev/null || die "--procs $procs runs LIGGGHTS under mpirun (Debian package openmpi-bin, installed with liggghts)"
+  # OpenMPI refuses root without both variables; each rank bound to its own core
+  mpi=(env OMPI_ALLOW_RUN_AS_ROOT=1 OMPI_ALLOW_RUN_AS_ROOT_CONFIRM=1 mpirun -np "$procs" --bind-to core)
+fi
 pin=()
 if [[ -n "$cpu" ]]; then
   [[ "$cpu" =~ ^[0-9]+$ ]] || die "--cpu must be a core number (0 to $(( $(nproc) - 1 )) here), got '$cpu'"
@@ -197,7 +214,7 @@ run_liggghts() {
   local TIMEFORMAT="%R %U %S"
   local bed_vars=()
   if [[ "$same_bed" -eq 1 ]]; then bed_vars=(-var from_bed 1 -var bed_data "$bed_data"); fi
-  if ! { time (cd "$dir" && OMP_NUM_THREADS=1 "${pin[@]}" stdbuf -oL -eL "$lig" -in "$input" \
+  if ! { time (cd "$dir" && OMP_NUM_THREADS=1 "${pin[@]}" "${mpi[@]}" stdbuf -oL -eL "$lig" -in "$input" \
           -var np "$particles" -var nsteps "$steps" -var seed "$seed" -var length "$length" "${bed_vars[@]}" \
           >"$dir/out.txt" 2>&1 </dev/null); } 2>"$dir/time.txt"; then
     log "LIGGGHTS run $i failed; last lines of $dir/out.txt:"
@@ -205,9 +222,9 @@ run_liggghts() {
     keep_for_failure
     return 1
   fi
-  "$PY" - "$dir/out.txt" "$dir/time.txt" >>"$samples" <<'PYEOF' || { keep_for_failure; return 1; }
+  "$PY" - "$dir/out.txt" "$dir/time.txt" "$procs" >>"$samples" <<'PYEOF' || { keep_for_failure; return 1; }
 import json, re, sys
-path, time_path = sys.argv[1:3]
+path, time_path, want_procs = sys.argv[1], sys.argv[2], int(sys.argv[3])
 text = open(path, errors="replace").read()
 try:
     real, user, sys_s = (float(v) for v in open(time_path).read().split()[-3:])
@@ -233,13 +250,14 @@ m = re.search(r"Loop time of ([0-9.eE+-]+) on (\d+) procs for (\d+) steps with (
 if not m:
     fail("no 'Loop time' line after the timed-phase marker")
 loop, procs, nsteps, natoms = float(m.group(1)), int(m.group(2)), int(m.group(3)), int(m.group(4))
-if procs != 1:
-    fail(f"LIGGGHTS ran on {procs} procs, expected 1")
+if procs != want_procs:
+    fail(f"LIGGGHTS ran on {procs} procs, expected {want_procs}")
 builds = re.search(r"Neighbor list builds = (\d+)", timed)
 dangerous = re.search(r"Dangerous builds = (\d+)", timed)
 ticks = dict((m.group(1), (int(m.group(2)) + int(m.group(3))) / int(m.group(4)))
              for m in re.finditer(r"^SILODYN_CPU_TICKS (begin|end) (\d+) (\d+) (\d+)\s*$", text, re.M))
-timed_cpu_s = ticks["end"] - ticks["begin"] if len(ticks) == 2 else None
+# (rank 0's process only: with more ranks the CPU figure would miss the others)
+timed_cpu_s = ticks["end"] - ticks["begin"] if len(ticks) == 2 and want_procs == 1 else None
 ins = tagged("SILODYN_INSERTED")
 if int(ins["particles"]) != int(ins["requested"]):
     fail(f"LIGGGHTS inserted only {ins['particles']} of {ins['requested']} particles "
@@ -263,7 +281,7 @@ PYEOF
 run_silodyn() {
   local i="$1" samples="$2" shares="$3" dir="$tmp/silodyn_$1"
   mkdir -p "$dir"
-  local args=(bench dem --threads 1)
+  local args=(bench dem --threads "$procs")
   # Pass the sizes only when asked for: the defaults of `silodyn bench dem` are the scene's.
   if [[ "$particles_set" -eq 1 ]]; then args+=(--particles "$particles"); fi
   if [[ "$length_set" -eq 1 ]]; then args+=(--length "$length"); fi
@@ -350,10 +368,11 @@ lig_version="$(grep -m1 -o 'LIGGGHTS-PUBLIC [0-9.]*' "$tmp/liggghts_1/out.txt" |
 loadavg_end="$(cut -d' ' -f1-3 /proc/loadavg 2>/dev/null || true)"
 
 "$PY" - "$lig_samples" "$sil_samples" "$sil_shares" "$liggghts_only" "$seed" "$repeat" \
-      "${lig_version:-unknown}" "$loadavg_start" "$loadavg_end" "$length" "$cpu" <<'PYEOF'
+      "${lig_version:-unknown}" "$loadavg_start" "$loadavg_end" "$length" "$cpu" "$procs" <<'PYEOF'
 import json, statistics, sys
 
-lig_path, sil_path, sil_shares_path, lig_only, seed, repeat, version, load0, load1, length, cpu = sys.argv[1:]
+lig_path, sil_path, sil_shares_path, lig_only, seed, repeat, version, load0, load1, length, cpu, procs = sys.argv[1:]
+procs = int(procs)
 lig_only = lig_only == "1"
 
 def warn(msg):
@@ -371,7 +390,8 @@ out = {
     "particles": lig[0]["particles"],
     "steps": lig[0]["steps"],
     "repeat": int(repeat),
-    "threads": 1,
+    "threads": procs,
+    "liggghts_mpi_ranks": procs,
     "pinned_cpu": int(cpu) if cpu else None,
     "loadavg_at_start": load0,
     "loadavg_at_end": load1,
@@ -399,9 +419,9 @@ out = {
     "liggghts_samples_process_cpu_share": [s["process_cpu_share"] for s in lig],
     "liggghts_samples_process_wall_s": [s["process_wall_s"] for s in lig],
 }
-if any(c is not None and c < 0.95 for c in out["liggghts_samples_process_cpu_share"]):
-    warn("a LIGGGHTS run got less than 95 % of a core (process_cpu_share): other work was "
-         "competing for the CPU and its loop time is suspect")
+if any(c is not None and c < 0.95 * procs for c in out["liggghts_samples_process_cpu_share"]):
+    warn(f"a LIGGGHTS run got less than 95 % of {procs} core(s) (process_cpu_share): other work "
+         "was competing for the CPU and its loop time is suspect")
 if not out["liggghts_settled"]:
     warn("the LIGGGHTS bed did not reach the kinetic-energy tolerance within the settle "
          "limit (settle_max in paper_bed.in); the timed phase started from a moving bed")
@@ -424,8 +444,8 @@ else:
     if any(s["particles"] != out["particles"] or s["steps"] != out["steps"] for s in sil):
         warn(f"silodyn ran {sil[0]['particles']} particles x {sil[0]['steps']} steps, LIGGGHTS "
              f"{out['particles']} x {out['steps']}: the scenes differ")
-    if any(int(s["threads"]) != 1 for s in sil):
-        warn("silodyn reports threads != 1")
+    if any(int(s["threads"]) != procs for s in sil):
+        warn(f"silodyn reports threads != {procs}")
     sp = med([float(s["particle_steps_per_s"]) for s in sil])
     out.update(
         silodyn_skipped=False,
@@ -448,9 +468,9 @@ else:
     )
     out["ratio_pairs_median"] = med(out["ratio_pairs"])
     shares = [c for c in out["silodyn_samples_process_cpu_share"] if c is not None]
-    if any(c > 1.1 for c in shares):
-        warn("silodyn used more than one core (process_cpu_share > 1.1) despite --threads 1")
-    if any(c < 0.95 for c in shares):
-        warn("a silodyn run got less than 95 % of a core: other work was competing for the CPU")
+    if any(c > procs + 0.1 for c in shares):
+        warn(f"silodyn used more than {procs} core(s) (process_cpu_share > {procs}.1) despite --threads {procs}")
+    if any(c < 0.95 * procs for c in shares):
+        warn(f"a silodyn run got less than 95 % of {procs} core(s): other work was competing for the CPU")
 print(json.dumps(out))
 PYEOF
