@@ -8,8 +8,12 @@
 # [before the one-core call, before the two-core call] for each round.
 #
 # Usage: tests/bench/peer_threads.sh [--repeat N] --bed FILE.h5 [-- EXTRA dem_vs_liggghts ARGS]
+#   --repeat N:    rounds (default 5; about 40 s each on the paper bed)
 #   --bed FILE.h5: a silodyn bed (`silodyn bench dem --bed FILE.h5` saves one); both codes
 #                  start every run from it (dem_vs_liggghts.sh --bed), so no run settles one
+#   EXTRA: the scene's size and steps (--particles, --length, --steps, --seed,
+#          --contact-precision); --procs, --cpu, --bed, --same-bed and --liggghts-only are
+#          this script's own and refused there
 #   e.g. tests/bench/peer_threads.sh --repeat 6 --bed B.h5
 # Environment: as dem_vs_liggghts.sh (SILODYN, LIGGGHTS); CORE_LINES (default
 # build/bin/core_lines; round trips null when missing).
@@ -24,17 +28,28 @@ bed=""
 extra=()
 while [[ $# -gt 0 ]]; do
   case "$1" in
-    --repeat) [[ $# -ge 2 && "$2" =~ ^[1-9][0-9]*$ ]] || { echo "peer_threads: --repeat needs a positive integer" >&2; exit 2; }
-              repeat="$2"; shift 2 ;;
-    --bed)    [[ $# -ge 2 ]] || { echo "peer_threads: --bed needs a file" >&2; exit 2; }
-              bed="$2"; shift 2 ;;
+    --repeat|--repeat=*)
+              if [[ "$1" == *=* ]]; then v="${1#*=}"; shift; else v="${2:-}"; shift $(( $# >= 2 ? 2 : 1 )); fi
+              [[ "$v" =~ ^[1-9][0-9]*$ ]] || { echo "peer_threads: --repeat needs a positive integer, got '$v'" >&2; exit 2; }
+              repeat="$v" ;;
+    --bed|--bed=*)
+              if [[ "$1" == *=* ]]; then bed="${1#*=}"; shift; else bed="${2:-}"; shift $(( $# >= 2 ? 2 : 1 )); fi
+              [[ -n "$bed" ]] || { echo "peer_threads: --bed needs a file" >&2; exit 2; } ;;
     --)       shift; extra=("$@"); break ;;
-    -h|--help) sed -n '2,16p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    -h|--help) awk 'NR > 1 && /^#/ { sub(/^# ?/, ""); print; next } NR > 1 { exit }' "${BASH_SOURCE[0]}"; exit 0 ;;
     *)        echo "peer_threads: unknown argument '$1' (try --help)" >&2; exit 2 ;;
   esac
 done
 [[ -n "$bed" ]] || { echo "peer_threads: --bed FILE.h5 is required (save one with: silodyn bench dem --bed FILE.h5)" >&2; exit 2; }
 [[ -f "$bed" && -r "$bed" ]] || { echo "peer_threads: --bed: '$bed' is not a readable file" >&2; exit 2; }
+for a in ${extra[@]+"${extra[@]}"}; do
+  case "$a" in
+    --procs|--procs=*|--cpu|--cpu=*|--bed|--bed=*|--same-bed|--liggghts-only)
+      echo "peer_threads: '$a' after -- is this script's own choice (each round runs --procs 1 and 2 on --bed); drop it" >&2; exit 2 ;;
+  esac
+done
+(( $(nproc) >= 2 )) || { echo "peer_threads: needs two cores, this machine has $(nproc)" >&2; exit 2; }
+command -v mpirun >/dev/null || { echo "peer_threads: LIGGGHTS' two-core runs need mpirun (apt-get install liggghts brings openmpi-bin)" >&2; exit 2; }
 tmp="$(mktemp -d)"
 trap 'rm -rf "$tmp"' EXIT
 
@@ -43,13 +58,16 @@ for r in $(seq "$repeat"); do
   for p in 1 2; do
     rts+=("$(round_trip)")
     echo "peer_threads: round $r/$repeat, $p core(s) ..." >&2
+    rc=0
     "$root/tests/bench/dem_vs_liggghts.sh" --procs "$p" --bed "$bed" ${extra[@]+"${extra[@]}"} \
-      > "$tmp/r${r}_p$p.json" || { echo "peer_threads: dem_vs_liggghts.sh --procs $p failed" >&2; exit 1; }
+      > "$tmp/r${r}_p$p.json" || rc=$?
+    # (its exit 2, bad usage or a missing binary, stays 2)
+    [[ $rc -eq 0 ]] || { echo "peer_threads: dem_vs_liggghts.sh --procs $p failed (exit $rc)" >&2; exit $(( rc == 2 ? 2 : 1 )); }
   done
 done
-/usr/bin/python3 - "$tmp" "$repeat" "${rts[*]}" <<'PY'
+/usr/bin/python3 - "$tmp" "$repeat" "${rts[@]}" <<'PY'
 import json, statistics as st, sys
-tmp, repeat, rts = sys.argv[1], int(sys.argv[2]), sys.argv[3].split()
+tmp, repeat, rts = sys.argv[1], int(sys.argv[2]), sys.argv[3:]
 runs = [[json.load(open(f"{tmp}/r{r}_p{p}.json")) for p in (1, 2)] for r in range(1, repeat + 1)]
 def rates(code, p):
     return [round_[p - 1][f"{code}_particle_steps_per_s"] for round_ in runs]
@@ -61,7 +79,12 @@ for code in ("liggghts", "silodyn"):
                 f"{code}_speedup_2": s, f"{code}_speedup_2_median": st.median(s)})
 out["silodyn_over_liggghts_two_cores_median"] = st.median(
     [s / l for s, l in zip(rates("silodyn", 2), rates("liggghts", 2))])
-rt = [None if x == "null" else float(x) for x in rts]
+def num(x):  # core_lines' reading; null when missing or unreadable
+    try:
+        return float(x)
+    except ValueError:
+        return None
+rt = [num(x) for x in rts]
 out["round_trip_ns_per_round"] = [rt[2 * k:2 * k + 2] for k in range(repeat)]
 print(json.dumps(out))
 PY
