@@ -7,8 +7,12 @@
 # put the VM's two vCPUs; engine/dem/README.md, "Session 9"): round_trip_ns_per_round holds
 # [before the one-core call, before the two-core call] for each round.
 #
-# Usage: tests/bench/peer_threads.sh [--repeat N] --bed FILE.h5 [-- EXTRA dem_vs_liggghts ARGS]
+# Usage: tests/bench/peer_threads.sh [--repeat N] [--below NS | --above NS] --bed FILE.h5
+#                                     [-- EXTRA dem_vs_liggghts ARGS]
 #   --repeat N:    rounds (default 5; about 40 s each on the paper bed)
+#   --below NS / --above NS: before each call, wait (polling core_lines every 10 s, at most 30
+#                  min: tests/bench/placement.sh) for a round trip under / at least NS, so that
+#                  rounds at one vCPU placement can be collected on a VM whose placement moves
 #   --bed FILE.h5: a silodyn bed (`silodyn bench dem --bed FILE.h5` saves one); both codes
 #                  start every run from it (dem_vs_liggghts.sh --bed), so no run settles one
 #   EXTRA: the scene's size and steps (--particles, --length, --steps, --seed,
@@ -22,8 +26,10 @@ set -euo pipefail
 
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
 core_lines="${CORE_LINES:-$root/build/bin/core_lines}"
-source "$root/tests/bench/placement.sh"  # round_trip
+source "$root/tests/bench/placement.sh"  # round_trip, wait_round_trip
 repeat=5
+place_op=""
+place_ns=""
 bed=""
 extra=()
 while [[ $# -gt 0 ]]; do
@@ -35,6 +41,10 @@ while [[ $# -gt 0 ]]; do
     --bed|--bed=*)
               if [[ "$1" == *=* ]]; then bed="${1#*=}"; shift; else bed="${2:-}"; shift $(( $# >= 2 ? 2 : 1 )); fi
               [[ -n "$bed" ]] || { echo "peer_threads: --bed needs a file" >&2; exit 2; } ;;
+    --below|--above)
+              [[ $# -ge 2 && "$2" =~ ^[1-9][0-9]*$ ]] || { echo "peer_threads: $1 needs a round trip in ns (a positive integer)" >&2; exit 2; }
+              place_op=lt; [[ "$1" == --above ]] && place_op=ge
+              place_ns="$2"; shift 2 ;;
     --)       shift; extra=("$@"); break ;;
     -h|--help) awk 'NR > 1 && /^#/ { sub(/^# ?/, ""); print; next } NR > 1 { exit }' "${BASH_SOURCE[0]}"; exit 0 ;;
     *)        echo "peer_threads: unknown argument '$1' (try --help)" >&2; exit 2 ;;
@@ -49,6 +59,7 @@ for a in ${extra[@]+"${extra[@]}"}; do
   esac
 done
 (( $(nproc) >= 2 )) || { echo "peer_threads: needs two cores, this machine has $(nproc)" >&2; exit 2; }
+[[ -z "$place_op" || -x "$core_lines" ]] || { echo "peer_threads: --below/--above need core_lines at $core_lines (build it or set CORE_LINES)" >&2; exit 2; }
 command -v mpirun >/dev/null || { echo "peer_threads: LIGGGHTS' two-core runs need mpirun (apt-get install liggghts brings openmpi-bin)" >&2; exit 2; }
 tmp="$(mktemp -d)"
 trap 'rm -rf "$tmp"' EXIT
@@ -56,7 +67,7 @@ trap 'rm -rf "$tmp"' EXIT
 rts=()
 for r in $(seq "$repeat"); do
   for p in 1 2; do
-    rts+=("$(round_trip)")
+    if [[ -n "$place_op" ]]; then rts+=("$(wait_round_trip "$place_op" "$place_ns")"); else rts+=("$(round_trip)"); fi
     echo "peer_threads: round $r/$repeat, $p core(s) ..." >&2
     rc=0
     "$root/tests/bench/dem_vs_liggghts.sh" --procs "$p" --bed "$bed" ${extra[@]+"${extra[@]}"} \
