@@ -16,21 +16,16 @@ set -euo pipefail
 
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
 core_lines="${CORE_LINES:-$root/build/bin/core_lines}"
-source "$root/tests/bench/placement.sh"  # round_trip, wait_round_trip
+source "$root/tests/bench/placement.sh"  # round_trip, placement_option, placement_reading
 pairs=8
 cpu=""
-place_op=""
-place_ns=""
 while [[ $# -gt 0 ]]; do
   case "$1" in
     --pairs) [[ $# -ge 2 && "$2" =~ ^[1-9][0-9]*$ ]] || { echo "dem_ab: --pairs needs a positive integer" >&2; exit 2; }
              pairs="$2"; shift 2 ;;
     --cpu)   [[ $# -ge 2 && "$2" =~ ^[0-9]+$ ]] || { echo "dem_ab: --cpu needs a core number" >&2; exit 2; }
              cpu="$2"; shift 2 ;;
-    --below|--above)
-             [[ $# -ge 2 && "$2" =~ ^[1-9][0-9]*$ ]] || { echo "dem_ab: $1 needs a round trip in ns (a positive integer)" >&2; exit 2; }
-             place_op=lt; [[ "$1" == --above ]] && place_op=ge
-             place_ns="$2"; shift 2 ;;
+    --below|--above) placement_option dem_ab "$1" "${2:-}"; shift 2 ;;
     -h|--help) sed -n '2,15p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; exit 0 ;;
     --) break ;;
     -*) echo "dem_ab: unknown option '$1' (try --help)" >&2; exit 2 ;;
@@ -42,7 +37,7 @@ a="$1"; b="$2"; shift 2
 [[ $# -eq 0 || "$1" == "--" ]] || { echo "dem_ab: unexpected '$1' (bench dem arguments go after --)" >&2; exit 2; }
 [[ $# -gt 0 ]] && shift
 for x in "$a" "$b"; do [[ -x "$x" ]] || { echo "dem_ab: '$x' is not an executable" >&2; exit 2; }; done
-[[ -z "$place_op" || -x "$core_lines" ]] || { echo "dem_ab: --below/--above need core_lines at $core_lines (build it or set CORE_LINES)" >&2; exit 2; }
+placement_check dem_ab
 pin=()
 if [[ -n "$cpu" ]]; then
   command -v taskset >/dev/null || { echo "dem_ab: --cpu needs taskset (util-linux)" >&2; exit 2; }
@@ -56,7 +51,7 @@ field() {  # field FILE NAME
 }
 ra=(); rb=(); ha=""; hb=""; rts=()
 for k in $(seq "$pairs"); do
-  if [[ -n "$place_op" ]]; then rt0="$(wait_round_trip "$place_op" "$place_ns")"; else rt0="$(round_trip)"; fi
+  rt0="$(placement_reading)"
   echo "dem_ab: pair $k/$pairs" >&2
   for side in a b; do
     bin="$a"; [[ "$side" == b ]] && bin="$b"

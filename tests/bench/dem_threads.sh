@@ -25,9 +25,9 @@ set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
 silodyn="${SILODYN:-$root/build/bin/silodyn}"
 core_lines="${CORE_LINES:-$root/build/bin/core_lines}"
+source "$root/tests/bench/placement.sh"  # round_trip, placement_option, placement_reading
 repeat=5
 bed=""
-far=""
 extra=()
 while [[ $# -gt 0 ]]; do
   case "$1" in
@@ -35,15 +35,14 @@ while [[ $# -gt 0 ]]; do
               repeat="$2"; shift 2 ;;
     --bed)    [[ $# -ge 2 ]] || { echo "dem_threads: --bed needs a file" >&2; exit 2; }
               bed="$2"; shift 2 ;;
-    --far)    [[ $# -ge 2 && "$2" =~ ^[1-9][0-9]*$ ]] || { echo "dem_threads: --far needs a round trip in ns (a positive integer)" >&2; exit 2; }
-              far="$2"; shift 2 ;;
+    --far)    placement_option dem_threads "$1" "${2:-}"; shift 2 ;;
     --)       shift; extra=("$@"); break ;;
     -h|--help) sed -n '2,22p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'; exit 0 ;;
     *)        echo "dem_threads: unknown argument '$1' (try --help)" >&2; exit 2 ;;
   esac
 done
 [[ -x "$silodyn" ]] || { echo "dem_threads: no silodyn at $silodyn (build it or set SILODYN)" >&2; exit 2; }
-[[ -z "$far" || -x "$core_lines" ]] || { echo "dem_threads: --far needs core_lines at $core_lines (build it or set CORE_LINES)" >&2; exit 2; }
+placement_check dem_threads
 tmp="$(mktemp -d)"
 trap 'rm -rf "$tmp"' EXIT
 [[ -n "$bed" ]] || bed="$tmp/bed.h5"
@@ -56,8 +55,6 @@ run() {  # run THREADS OUT
   "$silodyn" "${args[@]}" --threads "$1" > "$2" || { echo "dem_threads: run failed: $silodyn ${args[*]} --threads $1" >&2; exit 1; }
 }
 
-# round_trip, wait_round_trip
-source "$root/tests/bench/placement.sh"
 echo "dem_threads: settling or loading the bed ($bed) ..." >&2
 run 1 "$tmp/warm.json"
 core_ratio() {  # the slower core's one-thread rate over the faster's (runs pinned with taskset)
@@ -73,8 +70,8 @@ rt_before="$(round_trip)"
 cr_before="$(core_ratio)"
 one=(); two=(); pair=(); rts=(); hos=()
 for r in $(seq "$repeat"); do
-  if [[ -n "$far" ]]; then
-    rt="$(wait_round_trip ge "$far")"
+  if [[ -n "$place_op" ]]; then
+    rt="$(placement_reading)"
     rts+=("$rt")
   fi
   echo "dem_threads: round $r/$repeat" >&2

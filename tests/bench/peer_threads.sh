@@ -26,10 +26,8 @@ set -euo pipefail
 
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
 core_lines="${CORE_LINES:-$root/build/bin/core_lines}"
-source "$root/tests/bench/placement.sh"  # round_trip, wait_round_trip
+source "$root/tests/bench/placement.sh"  # round_trip, placement_option, placement_reading
 repeat=5
-place_op=""
-place_ns=""
 bed=""
 extra=()
 while [[ $# -gt 0 ]]; do
@@ -41,10 +39,7 @@ while [[ $# -gt 0 ]]; do
     --bed|--bed=*)
               if [[ "$1" == *=* ]]; then bed="${1#*=}"; shift; else bed="${2:-}"; shift $(( $# >= 2 ? 2 : 1 )); fi
               [[ -n "$bed" ]] || { echo "peer_threads: --bed needs a file" >&2; exit 2; } ;;
-    --below|--above)
-              [[ $# -ge 2 && "$2" =~ ^[1-9][0-9]*$ ]] || { echo "peer_threads: $1 needs a round trip in ns (a positive integer)" >&2; exit 2; }
-              place_op=lt; [[ "$1" == --above ]] && place_op=ge
-              place_ns="$2"; shift 2 ;;
+    --below|--above) placement_option peer_threads "$1" "${2:-}"; shift 2 ;;
     --)       shift; extra=("$@"); break ;;
     -h|--help) awk 'NR > 1 && /^#/ { sub(/^# ?/, ""); print; next } NR > 1 { exit }' "${BASH_SOURCE[0]}"; exit 0 ;;
     *)        echo "peer_threads: unknown argument '$1' (try --help)" >&2; exit 2 ;;
@@ -59,7 +54,7 @@ for a in ${extra[@]+"${extra[@]}"}; do
   esac
 done
 (( $(nproc) >= 2 )) || { echo "peer_threads: needs two cores, this machine has $(nproc)" >&2; exit 2; }
-[[ -z "$place_op" || -x "$core_lines" ]] || { echo "peer_threads: --below/--above need core_lines at $core_lines (build it or set CORE_LINES)" >&2; exit 2; }
+placement_check peer_threads
 command -v mpirun >/dev/null || { echo "peer_threads: LIGGGHTS' two-core runs need mpirun (apt-get install liggghts brings openmpi-bin)" >&2; exit 2; }
 tmp="$(mktemp -d)"
 trap 'rm -rf "$tmp"' EXIT
@@ -67,7 +62,7 @@ trap 'rm -rf "$tmp"' EXIT
 rts=()
 for r in $(seq "$repeat"); do
   for p in 1 2; do
-    if [[ -n "$place_op" ]]; then rts+=("$(wait_round_trip "$place_op" "$place_ns")"); else rts+=("$(round_trip)"); fi
+    rts+=("$(placement_reading)")
     echo "peer_threads: round $r/$repeat, $p core(s) ..." >&2
     rc=0
     "$root/tests/bench/dem_vs_liggghts.sh" --procs "$p" --bed "$bed" ${extra[@]+"${extra[@]}"} \
