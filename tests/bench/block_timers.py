@@ -18,9 +18,17 @@ Usage:
       (taskset -c 0, taskset -c 1): per block, the microseconds its force and move parts take
       over the same block on one thread on the CPU that ran it, and each chunk's totals
 
+  tests/bench/block_timers.py --sweeps ONE.csv [TWO.csv]
+      the per-sweep rows (SILODYN_STEP_TIMERS_CSV=FILE) of a one-thread and a two-thread run:
+      a step's time as sweep, rebuilds (gaps between sweeps over 100 us) and other gaps; the
+      slow sweeps (over 1.12 times the median: how often, how much longer); with two chunks,
+      when each ends, how often the last ends last, the helper's start and the join; with
+      both files, the two-thread step against half the one-thread one (engine/dem/README.md,
+      "Session 22")
+
 The summary is what `build-timers/bin/silodyn bench dem ... 2> RUN.err` prints
 (engine/dem/step_timers.hpp; tests/bench/README.md, "Where a step's time goes").
-Exit 0 ok, 2 bad usage or a file without the summary.
+Exit 0 ok, 1 a file without the summary (or the rows), 2 bad usage.
 """
 import math
 import sys
@@ -95,7 +103,61 @@ def cores(one0, one1, run):
         print(f"  chunk {c}: {total2:.1f} us on two threads, {total1:.1f} on one ({total2 - total1:+.1f})")
 
 
+def sweeps(path):
+    """A per-sweep CSV's figures, per step in us (the first sweep, the bed's first, left out)."""
+    import csv
+    import statistics as st
+    with open(path) as f:
+        rows = list(csv.DictReader(f))[1:]
+    if not rows or "sweep_us" not in rows[0]:
+        sys.exit(f"block_timers: {path} has no per-sweep rows (SILODYN_STEP_TIMERS_CSV's file)")
+    n = len(rows)
+    sw = [float(r["sweep_us"]) for r in rows]
+    gap = [float(r["gap_us"]) for r in rows]
+    rebuilds = [g for g in gap if g > 100.0]
+    med = st.median(sw)
+    t, slow = 0.0, []  # (time at the sweep's start, its excess over the median)
+    for s, g in zip(sw, gap):
+        t += g
+        if s > 1.12 * med:
+            slow.append((t, s - med))
+        t += s
+    out = {"sweeps": n, "sweep_mean": st.mean(sw), "sweep_median": med,
+           "rebuild": sum(rebuilds) / n, "rebuilds": len(rebuilds),
+           "rebuild_each": st.mean(rebuilds) if rebuilds else 0.0,
+           "other_gaps": (sum(gap) - sum(rebuilds)) / n, "step": (sum(sw) + sum(gap)) / n,
+           "slow_per_ms": len(slow) / (t / 1000.0), "slow_excess_median": st.median([e for _, e in slow]) if slow else 0.0,
+           "slow_per_sweep": sum(e for _, e in slow) / n}
+    intervals = [b[0] - a[0] for a, b in zip(slow, slow[1:])]
+    out["slow_interval_median"] = st.median(intervals) if intervals else 0.0
+    if rows[0].get("start1_us"):
+        end = [[float(r[f"start{c}_us"]) + float(r[f"work{c}_us"]) for r in rows] for c in (0, 1)]
+        out["end0_median"], out["end1_median"] = st.median(end[0]), st.median(end[1])
+        out["last_ends_last"] = sum(b > a for a, b in zip(*end)) / n
+        out["start_lag_median"] = st.median([float(r["start1_us"]) - float(r["start0_us"]) for r in rows])
+        out["join_median"] = st.median([s - max(a, b) for s, a, b in zip(sw, *end)])
+    print(f"{path}: {n} sweeps; per step {out['step']:.1f} us = sweep {out['sweep_mean']:.1f} (median "
+          f"{med:.1f}) + rebuilds {out['rebuild']:.2f} ({out['rebuilds']} of {out['rebuild_each']:.0f} us) + "
+          f"other gaps {out['other_gaps']:.2f}")
+    print(f"  slow sweeps: {out['slow_per_ms']:.2f} per ms, median interval {out['slow_interval_median']:.0f} us, "
+          f"{out['slow_excess_median']:.1f} us longer (median), {out['slow_per_sweep']:.2f} us per sweep")
+    if "end0_median" in out:
+        print(f"  chunk ends (medians) {out['end0_median']:.1f} and {out['end1_median']:.1f} us; the second last in "
+              f"{100 * out['last_ends_last']:.0f} % of sweeps; helper starts {out['start_lag_median']:.2f} us after "
+              f"the caller; end seen {out['join_median']:.2f} us after the last chunk's")
+    return out
+
+
 def main(argv):
+    if 2 <= len(argv) <= 3 and argv[0] == "--sweeps":
+        runs = [sweeps(p) for p in argv[1:]]
+        if len(runs) == 2:
+            one, two = runs
+            for k in ("sweep_mean", "slow_per_sweep", "rebuild", "other_gaps", "step"):
+                print(f"  {k}: one thread {one[k]:.2f}, half {one[k] / 2:.2f}, two threads {two[k]:.2f} "
+                      f"({two[k] - one[k] / 2:+.2f})")
+            print(f"  speed-up {one['step'] / two['step']:.3f}; 1.85x needs {one['step'] / 1.85:.1f} us a step")
+        return 0
     if len(argv) == 3 and argv[0] == "--swapped":
         a, b = helper_over_caller(argv[1]), helper_over_caller(argv[2])
         for p in ("force", "move"):
