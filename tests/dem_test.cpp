@@ -1372,7 +1372,8 @@ TEST(DemKernel, Float32KernelAgreesWithTheDoubleKernelToSinglePrecision) {
 // into double storage) and the float32 kernel's (N and N m in float, the history into float
 // storage); on AVX-512 eight contacts at a time, the history as rows with masked stores: each
 // particle's six sums to the unit, the reactions of particles at or beyond `split` in the cross
-// list in contact order, every touched pair's history as the kernel left it and no other pair's
+// list in contact order (the float32 kernel's as floats) and, added in by CrossList::add_to, to the
+// same units, every touched pair's history as the kernel left it and no other pair's
 // history changed; counts that leave every remainder.
 template <bool kFloat>
 void check_add_pair_results() {
@@ -1407,7 +1408,8 @@ void check_add_pair_results() {
     }
     std::vector<int64_t> q(6 * parts, 7), want_q = q;
     std::vector<H> hist(3 * (pairs + 2), H(-9)), want_hist = hist;
-    std::vector<detail::CrossReaction> far, want_far;
+    detail::CrossList far;
+    std::vector<detail::CrossReaction> want_far;
     if constexpr (kFloat) {
       const auto a = [&](int c) { return r[c].data(); };
       const detail::PairBatchOutF of{a(0),  a(1),  a(2),  a(3),  a(4),  a(5),  a(6),  a(7),  a(8),
@@ -1443,12 +1445,17 @@ void check_add_pair_results() {
     const char* what = kFloat ? "float32" : "double";
     EXPECT_EQ(q, want_q) << what << ", count " << count;
     EXPECT_EQ(hist, want_hist) << what << ", count " << count;
-    ASSERT_EQ(far.size(), want_far.size()) << what << ", count " << count;
-    for (size_t e = 0; e < far.size(); ++e) {
-      EXPECT_EQ(far[e].j, want_far[e].j) << what << ", count " << count << ", cross " << e;
-      for (int d = 0; d < 6; ++d)
-        EXPECT_EQ(far[e].q[d], want_far[e].q[d]) << what << ", count " << count << ", cross " << e;
-    }
+    // the cross list: the float32 kernel's as its floats (CrossReactionF), the double kernel's
+    // in units; either way the same particles in contact order, and added to the sums the
+    // same units as the plain loop's
+    ASSERT_EQ(far.q.size() + far.f.size(), want_far.size()) << what << ", count " << count;
+    EXPECT_EQ(kFloat ? far.q.size() : far.f.size(), 0u) << what << ", count " << count;
+    for (size_t e = 0; e < want_far.size(); ++e)
+      EXPECT_EQ(kFloat ? far.f[e].j : far.q[e].j, want_far[e].j) << what << ", count " << count << ", cross " << e;
+    for (const detail::CrossReaction& e : want_far)
+      for (int d = 0; d < 6; ++d) want_q[6 * e.j + d] += e.q[d];
+    far.add_to(q.data(), split, parts, sf, st);
+    EXPECT_EQ(q, want_q) << what << ", count " << count << ", the cross list added in";
   }
 }
 TEST(DemKernel, ResultsReachTheSumsTheCrossListAndTheHistoryAsAPlainLoopSaysForEveryCount) {

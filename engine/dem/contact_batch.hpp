@@ -750,20 +750,62 @@ struct CrossReaction {
   uint32_t j;
   int64_t q[6];
 };
+// The float32 kernel's reaction as it came out of the kernel (f: the force on i, t: the torque
+// on j, in N and N m): 28 bytes instead of 56. These lists are what one core writes and the
+// other reads every step, so half the bytes is half the cache lines that cross between them;
+// the receiving chunk turns them into units as add_pair_results does (to_units of the value
+// times the scale, the force negated in units), so the sums have the same bits.
+struct CrossReactionF {
+  uint32_t j;
+  float f[3];
+  float t[3];
+};
+// One chunk's reactions for particles of later chunks: in units (the double and the scalar
+// kernels) or as floats (the float32 kernel).
+struct CrossList {
+  std::vector<CrossReaction> q;
+  std::vector<CrossReactionF> f;
+  void clear() {
+    q.clear();
+    f.clear();
+  }
+  // op(address, bytes) for share k of nl of each list's memory (k = 0, nl = 1: all of it)
+  template <class Op>
+  void share(size_t k, size_t nl, Op&& op) const {
+    const auto part = [&](const char* at, size_t bytes) {
+      const size_t o0 = bytes * k / nl, o1 = bytes * (k + 1) / nl;
+      if (o1 > o0) op(at + o0, o1 - o0);
+    };
+    part(reinterpret_cast<const char*>(q.data()), q.size() * sizeof(CrossReaction));
+    part(reinterpret_cast<const char*>(f.data()), f.size() * sizeof(CrossReactionF));
+  }
+  // the reactions for particles [lo, hi) added to their sums (force_q, 6 per particle)
+  void add_to(int64_t* __restrict force_q, uint32_t lo, uint32_t hi, double scale_f,
+              double scale_t) const {
+    for (const CrossReaction& e : q)
+      if (e.j >= lo && e.j < hi)
+        for (int d = 0; d < 6; ++d) force_q[6 * size_t(e.j) + d] += e.q[d];
+    for (const CrossReactionF& e : f)
+      if (e.j >= lo && e.j < hi) {
+        int64_t* r = &force_q[6 * size_t(e.j)];
+        for (int d = 0; d < 3; ++d) r[d] -= to_units(double(e.f[d]) * scale_f);
+        for (int d = 0; d < 3; ++d) r[3 + d] += to_units(double(e.t[d]) * scale_t);
+      }
+  }
+};
 
 // One contact in units (q: force on i, torque on i, torque on j) to its particles' sums: the
 // force to i and its negative to j, each one's torque; j's share to `far` when j is at or
 // beyond `split` (another chunk's). Used by the batched loop below and the scalar kernel.
 inline void add_contact_units(int64_t* __restrict force_q, uint32_t i, uint32_t j,
-                              const int64_t (&q)[9], uint32_t split,
-                              std::vector<CrossReaction>& far) {
+                              const int64_t (&q)[9], uint32_t split, CrossList& far) {
   int64_t* a = &force_q[6 * size_t(i)];
   a[0] += q[0], a[1] += q[1], a[2] += q[2], a[3] += q[3], a[4] += q[4], a[5] += q[5];
   if (j < split) [[likely]] {
     int64_t* r = &force_q[6 * size_t(j)];
     r[0] -= q[0], r[1] -= q[1], r[2] -= q[2], r[3] += q[6], r[4] += q[7], r[5] += q[8];
   } else {
-    far.push_back({j, {-q[0], -q[1], -q[2], q[6], q[7], q[8]}});
+    far.q.push_back({j, {-q[0], -q[1], -q[2], q[6], q[7], q[8]}});
   }
 }
 
@@ -780,7 +822,7 @@ template <bool kTangential, class Out = PairBatchOut, class Hist = double>
 [[gnu::noinline]] void add_pair_results(uint32_t count, const uint32_t* __restrict ci,
                                         const uint32_t* __restrict cj, const uint32_t* __restrict cp,
                                         const Out& bo, int64_t* __restrict force_q,
-                                        uint32_t split, std::vector<CrossReaction>& far,
+                                        uint32_t split, CrossList& far,
                                         Hist* __restrict pair_hist, double scale_f = 1.0,
                                         double scale_t = 1.0) {
   using V = std::remove_cvref_t<decltype(*bo.f0)>;  // int64_t (units) or float
@@ -883,11 +925,14 @@ template <bool kTangential, class Out = PairBatchOut, class Hist = double>
       jr = _mm512_mask_sub_epi64(jr, 0x07, zero, jr);
       if (j < split) [[likely]] {
         add_row(force_q + 6 * size_t(j), jr);
-      } else {
+      } else if constexpr (kUnits) {
         CrossReaction e;
         e.j = j;
         _mm512_mask_storeu_epi64(e.q, 0x3f, jr);
-        far.push_back(e);
+        far.q.push_back(e);
+      } else {
+        const uint32_t at = k + c;
+        far.f.push_back({j, {f0[at], f1[at], f2[at]}, {tj0[at], tj1[at], tj2[at]}});
       }
       if constexpr (kRows) {
         const __m128 hc = c % 4 == 0   ? _mm512_castps512_ps128(hrow[c / 4])
@@ -910,7 +955,15 @@ template <bool kTangential, class Out = PairBatchOut, class Hist = double>
     const int64_t q[9] = {units(f0, k, scale_f),  units(f1, k, scale_f),  units(f2, k, scale_f),
                           units(ti0, k, scale_t), units(ti1, k, scale_t), units(ti2, k, scale_t),
                           units(tj0, k, scale_t), units(tj1, k, scale_t), units(tj2, k, scale_t)};
-    add_contact_units(force_q, ci[k], cj[k], q, split, far);
+    if constexpr (kUnits) {
+      add_contact_units(force_q, ci[k], cj[k], q, split, far);
+    } else if (cj[k] < split) [[likely]] {
+      add_contact_units(force_q, ci[k], cj[k], q, split, far);
+    } else {  // j's share as the kernel's floats (CrossReactionF); i's in units
+      int64_t* a = &force_q[6 * size_t(ci[k])];
+      for (int d = 0; d < 6; ++d) a[d] += q[d];
+      far.f.push_back({cj[k], {f0[k], f1[k], f2[k]}, {tj0[k], tj1[k], tj2[k]}});
+    }
     if constexpr (kTangential) {
       Hist* h = &pair_hist[3 * size_t(cp[k])];
       h[0] = h0[k], h[1] = h1[k], h[2] = h2[k];

@@ -480,7 +480,7 @@ struct DemSystem::Impl {
   double fq_scale_f = 1.0, fq_scale_t = 1.0, fq_unit_f = 1.0, fq_unit_t = 1.0;
   // per chunk: reactions for particles of later chunks (another thread's), from its last
   // blocks; added by the receiving chunk before it moves its first blocks
-  std::vector<std::vector<detail::CrossReaction>> cross;
+  std::vector<detail::CrossList> cross;
   uint32_t max_listed = 0;  // longest pair list of one particle
   // 0: apart, and the history is zero. One byte: the loops that store it take restrict
   // pointers (a char store may alias anything, and made the compiler reload every array pointer
@@ -570,7 +570,7 @@ struct DemSystem::Impl {
     add(m.wall_lists, wall_begin, wall_elem, wall_owner, planes_only);
     add(m.wall_history, wall_hist, wall_roll);
     add(m.grid, global_elems, elem_cell_begin, elem_cell_list);
-    for (const auto& c : cross) add(m.scratch, c);
+    for (const auto& c : cross) add(m.scratch, c.q, c.f);
     add(m.scratch, fsums, msums);
     for (const BatchScratch& sc : batch) m.scratch += sc.bytes;
     m.scratch += move_scratch.size() * sizeof(MoveScratch);
@@ -1314,7 +1314,7 @@ struct DemSystem::Impl {
     const uint32_t chunk = chunks.of_block[b];
     const uint32_t split = std::min(n, chunks.first[chunk + 1] * kBlockSize);
     prefetch_ahead(b, chunks.first[chunk + 1]);
-    std::vector<detail::CrossReaction>& far = cross[chunk];
+    detail::CrossList& far = cross[chunk];
     const double sf = fq_scale_f, st = fq_scale_t;
     constexpr bool kBatch = kModel == NormalModel::Linear && !kRolling;
     uint32_t n_batch = 0;
@@ -1825,8 +1825,6 @@ struct DemSystem::Impl {
       const auto t0 = clock::now();
       // with a face (blocks from `early` on), the first kLeadBlocks blocks go before it
       const uint32_t lead_end = early < b1 && c + 1 < nc ? std::min(early, b0 + kLeadBlocks) : b0;
-      const size_t cross_bytes = cross[c].size() * sizeof(detail::CrossReaction);
-      const char* cross_mem = reinterpret_cast<const char*>(cross[c].data());
       const uint32_t f_lo = b1 * kBlockSize, f_hi = std::max(f_lo, std::min(n, chunks.face_end[c]));
       uint32_t next_late = b0;  // the next of the blocks b0 .. late - 1 to move
       int ready = 0;            // early_done seen for the chunks before this one
@@ -1848,13 +1846,10 @@ struct DemSystem::Impl {
       };
       const auto absorb = [&] {
         const uint32_t lo = b0 * kBlockSize, hi = std::min(n, b1 * kBlockSize);
-        for (int k = 0; k < c; ++k)
-          for (const detail::CrossReaction& e : cross[k])
-            if (e.j >= lo && e.j < hi)
-              for (int d = 0; d < 6; ++d) force_q[6 * size_t(e.j) + d] += e.q[d];
+        for (int k = 0; k < c; ++k) cross[k].add_to(force_q.data(), lo, hi, fq_scale_f, fq_scale_t);
         // the reactions just read, out of this core's caches: the earlier chunk's thread
         // writes its list again in the next step (session 20: its face block 7.9 -> 7.0 us)
-        if (drop && c > 0) evict_lines(cross[c - 1].data(), cross[c - 1].size() * sizeof(detail::CrossReaction));
+        if (drop && c > 0) cross[c - 1].share(0, 1, evict_lines);
       };
       const auto body = [&](uint32_t b) {
         force(b);
@@ -1870,8 +1865,7 @@ struct DemSystem::Impl {
         const uint32_t k = b - b0, nl = lead_end - b0;
         const uint32_t p0 = f_lo + (f_hi - f_lo) * k / nl, p1 = f_lo + (f_hi - f_lo) * (k + 1) / nl;
         face_state(p0, p1, [](const void* at, size_t bytes) { prefetch_lines(at, bytes, false); });
-        const size_t o0 = cross_bytes * k / nl, o1 = cross_bytes * (k + 1) / nl;
-        prefetch_lines(cross_mem + o0, o1 - o0, true);
+        cross[c].share(k, nl, [](const char* at, size_t bytes) { prefetch_lines(at, bytes, true); });
         body(b);
       }
       cross[c].clear();
