@@ -1454,7 +1454,11 @@ void check_add_pair_results() {
       EXPECT_EQ(kFloat ? far.f[e].j : far.q[e].j, want_far[e].j) << what << ", count " << count << ", cross " << e;
     for (const detail::CrossReaction& e : want_far)
       for (int d = 0; d < 6; ++d) want_q[6 * e.j + d] += e.q[d];
-    far.add_to(q.data(), split, parts, sf, st);
+    // in two ranges of particles, as two later chunks would: each entry added once, by the
+    // range that holds its particle
+    const uint32_t mid = (split + parts) / 2;
+    far.add_to(q.data(), split, mid, sf, st);
+    far.add_to(q.data(), mid, parts, sf, st);
     EXPECT_EQ(q, want_q) << what << ", count " << count << ", the cross list added in";
   }
 }

@@ -752,9 +752,11 @@ struct CrossReaction {
 };
 // The float32 kernel's reaction as it came out of the kernel (f: the force on i, t: the torque
 // on j, in N and N m): 28 bytes instead of 56. These lists are what one core writes and the
-// other reads every step, so half the bytes is half the cache lines that cross between them;
-// the receiving chunk turns them into units as add_pair_results does (to_units of the value
-// times the scale, the force negated in units), so the sums have the same bits.
+// other reads every step, so half the bytes is half the cache lines that cross between them
+// (measured: the face 0.2-0.4 us a step shorter, the two-thread speed-up up by under 1 %;
+// engine/dem/README.md, "Session 23"); the receiving chunk turns them into units as
+// add_pair_results does (to_units of the value times the scale, the force negated in units),
+// so the sums have the same bits.
 struct CrossReactionF {
   uint32_t j;
   float f[3];
