@@ -50,11 +50,10 @@ void register_bench_truck(CLI::App& bench) {
   cmd->add_option("--dt", *dt, "The truck's own step, s")->check(CLI::Range(1e-5, 5e-3));
   cmd->callback([vehicle_path, repeat, dt] {
     const std::string path = find_vehicle_file(*vehicle_path);
-    std::ifstream f(path);
-    const nlohmann::json j = nlohmann::json::parse(f);
     vehicle::Scenario base;
-    base.truck = vehicle::truck_from_json(j);
-    base.rigid_cargo = vehicle::rigid_payload_from_json(j);
+    base.truck = vehicle::load_truck(path);
+    std::ifstream f(path);
+    base.rigid_cargo = vehicle::rigid_payload_from_json(parse_json_text(f));
     base.cargo = vehicle::CargoKind::Rigid;
     auto braking = [](double Tf, double Tr) {
       return [Tf, Tr](const vehicle::Scenario& s) {

@@ -1,5 +1,7 @@
 #include <gtest/gtest.h>
 
+#include <nlohmann/json.hpp>
+
 #include "core/core.hpp"
 
 using namespace silodyn;
@@ -41,4 +43,46 @@ TEST(Error, MessageNamesWhereWhatAndAllowed) {
   Error e("/scene/dt_s", "found -1", "a positive number");
   EXPECT_STREQ(e.what(), "/scene/dt_s: found -1 (allowed: a positive number)");
   EXPECT_EQ(e.where(), "/scene/dt_s");
+}
+
+namespace {
+// The Error parse_json_text throws for `text` (fails the test if it parses).
+Error json_error(const std::string& text) {
+  try {
+    parse_json_text(text);
+  } catch (const Error& e) {
+    return e;
+  }
+  ADD_FAILURE() << "parsed: " << text.substr(0, 80);
+  return Error("");
+}
+}  // namespace
+
+TEST(JsonText, ReadsJsonAndRefusesWhatWouldCrashOrBeAmbiguousNamingThePlace) {
+  EXPECT_EQ(parse_json_text(R"({"a": [1, {"b": 2.5}], "c": "x"})")["a"][1]["b"], 2.5);
+  // 64 levels of arrays and objects are read, 65 are not; far deeper text is refused
+  // without recursion (it overflowed the stack when printed)
+  const auto nested = [](int levels) { return std::string(size_t(levels), '[') + std::string(size_t(levels), ']'); };
+  EXPECT_TRUE(parse_json_text(nested(kMaxJsonDepth)).is_array());
+  Error e = json_error(nested(kMaxJsonDepth + 1));
+  std::string first_elements;  // the 65th array is element 0 of each of the 64 around it
+  for (int k = 0; k < kMaxJsonDepth; ++k) first_elements += "/0";
+  EXPECT_EQ(e.where(), first_elements);
+  EXPECT_NE(e.problem().find("nested more than 64 deep"), std::string::npos) << e.what();
+  EXPECT_NE(json_error(nested(100000)).problem().find("nested"), std::string::npos);
+  // a key twice in one object: the pointer names it (array indices and RFC 6901 escapes)
+  e = json_error(R"({"s": [0, {"a/b~": 1, "k": 2, "k": 3}]})");
+  EXPECT_EQ(e.where(), "/s/1/k");
+  EXPECT_NE(e.problem().find("\"k\" a second time"), std::string::npos) << e.what();
+  e = json_error(R"({"a/b~": {"x": 1, "x": 1}})");
+  EXPECT_EQ(e.where(), "/a~1b~0/x");
+  // the same key in two objects is fine
+  EXPECT_EQ(parse_json_text(R"([{"k": 1}, {"k": 2}])")[1]["k"], 2);
+  // a number beyond a double, and text that is not JSON (at its byte)
+  e = json_error(R"({"v": [1, 1e400]})");
+  EXPECT_EQ(e.where(), "/v/1");
+  EXPECT_NE(e.problem().find("1e400"), std::string::npos) << e.what();
+  e = json_error(R"({"v": tru})");
+  EXPECT_EQ(e.where().rfind("byte ", 0), 0u) << e.what();
+  EXPECT_NE(e.problem().find("not valid JSON"), std::string::npos);
 }

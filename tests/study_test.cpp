@@ -199,6 +199,26 @@ TEST(Scene, ImpossibleScenesAreRefusedWithTheLimitAndTheFix) {
   EXPECT_NE(ps[0].found.find("mu20"), std::string::npos);
 }
 
+TEST(Scene, TheParticleStepEstimateCountsTheSettleForEveryCaseWithParticles) {
+  // what a server's --max-particle-steps budget counts: a rigid case from the settled bed
+  // settles one too (it counted 0 before), and the settle runs up to its max_time_s
+  const auto one = [](const char* text) { return read(json::parse(text)).cases[0].scene; };
+  const scene::Scene g = one(R"({"name": "g", "base": {"cargo": {"particles": 1000},
+      "maneuver": {"type": "braking", "max_time_s": 4}, "solver": {"dem_dt_s": 1e-4, "settle": {"max_time_s": 6}}}})");
+  EXPECT_DOUBLE_EQ(scene::estimated_particle_steps(g), 1000.0 * (6.0 + 4.0) / 1e-4);
+  const scene::Scene r = one(R"({"name": "r", "base": {"cargo": {"model": "rigid", "particles": 1000},
+      "maneuver": {"type": "braking", "max_time_s": 4}, "solver": {"dem_dt_s": 1e-4, "settle": {"max_time_s": 6}}}})");
+  EXPECT_DOUBLE_EQ(scene::estimated_particle_steps(r), 1000.0 * 6.0 / 1e-4);
+  const scene::Scene u = one(R"({"name": "u", "base": {"cargo": {"model": "rigid", "mass_kg": 4700,
+      "rigid_mass_properties": "uniform_fill"}}})");
+  EXPECT_EQ(scene::estimated_particle_steps(u), 0.0);  // no DEM at all
+  // a count that follows from the mass is capped as cargo.particles is
+  const auto ps = problems_of(json::parse(R"({"name": "sand", "base": {"cargo": {"mass_kg": 4700,
+      "material": {"radius_m": 0.001}}, "solver": {"dem_dt_s": "auto"}}})"));
+  ASSERT_TRUE(has_pointer(ps, "/base/cargo/mass_kg"));
+  EXPECT_NE(ps[0].allowed.find("at most 2e+07 particles"), std::string::npos) << ps[0].message();
+}
+
 TEST(CaseRunner, RigidUniformFillBuildsNoDemAndGranularRecordsWhatItRanWith) {
   json j = {{"name", "parts"}, {"base", tiny_base()}};
   j["sweep"] = json::parse(R"({"cases": [{"name": "rigid", "set": {"/cargo/model": "rigid", "/cargo/rigid_mass_properties": "uniform_fill"}},

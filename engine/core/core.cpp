@@ -1,6 +1,9 @@
 #include "core/core.hpp"
 
 #include <cstdio>
+#include <istream>
+#include <nlohmann/json.hpp>
+#include <unordered_set>
 #include <ctime>
 
 namespace silodyn {
@@ -27,5 +30,84 @@ std::string utc_iso(double unix_s) {
   std::strftime(buf, sizeof buf, "%Y-%m-%dT%H:%M:%SZ", &tm);
   return buf;
 }
+
+namespace {
+
+// Follows the parser's events to know the JSON pointer of the place being read, so that a
+// duplicate key or a too-deep value can be named; throws from inside the parse.
+class JsonLimits {
+ public:
+  bool operator()(int /*depth*/, nlohmann::json::parse_event_t ev, nlohmann::json& parsed) {
+    using E = nlohmann::json::parse_event_t;
+    switch (ev) {
+      case E::object_start:
+      case E::array_start:
+        if (int(frames_.size()) >= kMaxJsonDepth)
+          throw Error(pointer(), "arrays and objects nested more than " + std::to_string(kMaxJsonDepth) + " deep",
+                      "at most " + std::to_string(kMaxJsonDepth) + " levels");
+        frames_.push_back({ev == E::array_start, 0, {}, {}});
+        break;
+      case E::key: {
+        Frame& f = frames_.back();
+        f.key = parsed.get<std::string>();
+        if (!f.keys.insert(f.key).second)
+          throw Error(pointer(), "the key \"" + f.key.substr(0, 60) + "\" a second time in one object",
+                      "each key once in an object");
+        break;
+      }
+      case E::object_end:
+      case E::array_end:
+        frames_.pop_back();
+        element_done();
+        break;
+      case E::value:
+        element_done();
+        break;
+    }
+    return true;
+  }
+
+  // the JSON pointer of the place being read ("/" at the top)
+  std::string pointer() const {
+    std::string p;
+    for (const Frame& f : frames_) {
+      std::string part = f.array ? std::to_string(f.index) : f.key;
+      for (size_t at = 0; (at = part.find_first_of("~/", at)) != std::string::npos; at += 2)
+        part.replace(at, 1, part[at] == '~' ? "~0" : "~1");  // RFC 6901
+      p += "/" + part;
+    }
+    return p.empty() ? "/" : p;
+  }
+
+ private:
+  struct Frame {
+    bool array;
+    size_t index;
+    std::string key;
+    std::unordered_set<std::string> keys;
+  };
+  void element_done() {
+    if (!frames_.empty() && frames_.back().array) ++frames_.back().index;
+  }
+  std::vector<Frame> frames_;
+};
+
+template <class Input>
+nlohmann::json parse_with_limits(Input&& in) {
+  JsonLimits limits;
+  try {
+    return nlohmann::json::parse(std::forward<Input>(in), std::ref(limits));
+  } catch (const nlohmann::json::parse_error& e) {
+    // e.byte: the byte at which the text stopped being JSON
+    throw Error("byte " + std::to_string(e.byte), std::string("not valid JSON: ") + e.what(), "a JSON document");
+  } catch (const nlohmann::json::exception& e) {  // out_of_range 406: a number beyond a double
+    throw Error(limits.pointer(), std::string("not valid JSON: ") + e.what(), "numbers within +-1.8e308");
+  }
+}
+
+}  // namespace
+
+nlohmann::json parse_json_text(std::istream& in) { return parse_with_limits(in); }
+nlohmann::json parse_json_text(const std::string& text) { return parse_with_limits(text); }
 
 }  // namespace silodyn

@@ -3,11 +3,14 @@
 //  - silodyn::Error: the one exception type at module boundaries (what, where, what is allowed)
 //  - Rng: a seeded, platform-independent random generator (xoshiro256**)
 //  - StateHasher: FNV-1a over raw bytes, for determinism checks across thread counts
+//  - parse_json_text: JSON text as every input file and request body is read (limits below)
 #pragma once
 
 #include <Eigen/Core>
 #include <Eigen/Geometry>
 #include <cmath>
+#include <iosfwd>
+#include <nlohmann/json_fwd.hpp>
 #include <cstdint>
 #include <cstring>
 #include <span>
@@ -113,6 +116,16 @@ std::string format_number(double v, int significant = 4);
 // A Unix time (s) in UTC, ISO 8601 to the second: "2026-12-13T14:05:00Z"; utc_now() for now.
 std::string utc_iso(double unix_s);
 std::string utc_now();
+
+// JSON text -> value, with the limits that every study, plan, vehicle file and request body
+// shares: nesting at most kMaxJsonDepth arrays and objects deep (a document nested 100,000 deep,
+// 200 KB of brackets, overflowed the stack when its value was printed in an error), no key
+// twice in one object (which of the two a reader would take is not defined by JSON), and
+// numbers that fit a double. Throws Error(where, what, allowed): `where` the JSON pointer of
+// the place, or "byte N" for text that is not JSON.
+inline constexpr int kMaxJsonDepth = 64;
+nlohmann::json parse_json_text(std::istream& in);
+nlohmann::json parse_json_text(const std::string& text);
 
 // The motion of a body frame B (the tank's) as seen by what it carries. All vectors are in B.
 // This is what the truck hands to the cargo each step.

@@ -195,7 +195,7 @@ void read_cargo(const json& c, const std::string& ptr, CargoSpec& k, JsonReader&
   if (r.has(c, "mass_kg") && r.has(c, "particles"))
     r.problem(ptr + "/particles", "both \"mass_kg\" and \"particles\"", "one of them");
   k.mass_kg = r.number(c, ptr, "mass_kg", 4700.0, closed(0, 1e6));
-  k.particles = uint32_t(r.integer(c, ptr, "particles", 0, 1, 20'000'000));
+  k.particles = uint32_t(r.integer(c, ptr, "particles", 0, 1, static_cast<long long>(kMaxParticles)));
   if (k.particles > 0) k.mass_kg = 0.0;
   k.seed = uint64_t(r.integer(c, ptr, "seed", 1, 0, (1LL << 53)));
   k.rigid_from_settled_bed =
@@ -494,6 +494,12 @@ double CargoSpec::particle_count_estimate() const {
   return particles > 0 ? double(particles) : particle_volume_m3() / mean_sphere_volume(material);
 }
 
+double estimated_particle_steps(const Scene& s) {
+  if (!s.needs_dem()) return 0.0;
+  const double t = s.solver.settle.max_time_s + (s.granular() ? s.maneuver.max_time_s() : 0.0);
+  return s.cargo.particle_count_estimate() * t / dem_dt(s);
+}
+
 bool Scene::needs_dem() const {
   return cargo.model == CargoModelKind::Granular ||
          (cargo.model == CargoModelKind::Rigid && cargo.rigid_from_settled_bed);
@@ -554,7 +560,12 @@ void check_scene(const Scene& s, const std::string& prefix, std::vector<Problem>
       const double r_max = m.radius_m * (1.0 + m.radius_spread);
       const Vec3 size = tank.hi - tank.lo;
       const double volume = s.cargo.particle_volume_m3();
-      if (2.0 * r_max >= size.minCoeff())
+      if (const double count = s.cargo.particle_count_estimate(); count > kMaxParticles)
+        r.problem(prefix + "/cargo/mass_kg",
+                  format_number(s.cargo.mass_kg) + " kg of " + format_number(m.radius_m) + " m particles: about " +
+                      format_number(count, 3) + " particles",
+                  "at most " + format_number(kMaxParticles, 3) + " particles (as for cargo.particles): larger particles or less mass");
+      else if (2.0 * r_max >= size.minCoeff())
         r.problem(prefix + "/cargo/material/radius_m",
                   format_number(m.radius_m) + " m (largest particle " + format_number(2 * r_max) +
                       " m across, tank " + format_number(size.minCoeff()) + " m in its smallest dimension)",
@@ -591,10 +602,13 @@ void check_scene(const Scene& s, const std::string& prefix, std::vector<Problem>
         r.problem(prefix + (s.granular() ? "/solver/macro_steps" : "/solver/truck_dt_s"),
                   "truck step " + format_number(h) + " s, above the truck's step limit " +
                       format_number(limit) + " s",
-                  s.granular() ? "macro_steps x dem_dt_s <= " + format_number(limit) + " s, i.e. macro_steps <= " +
-                                     std::to_string(long(std::floor(limit / dem_dt(s)))) + " at dem_dt_s " +
-                                     format_number(dem_dt(s)) + " s"
-                               : "truck_dt_s <= " + format_number(limit) + " s");
+                  !s.granular() ? "truck_dt_s <= " + format_number(limit) + " s"
+                  : limit < dem_dt(s)
+                      ? "macro_steps x dem_dt_s <= " + format_number(limit) + " s: no macro_steps fits at dem_dt_s " +
+                            format_number(dem_dt(s)) + " s; a DEM step of at most " + format_number(limit) + " s"
+                      : "macro_steps x dem_dt_s <= " + format_number(limit) + " s, i.e. macro_steps <= " +
+                            std::to_string(long(std::floor(limit / dem_dt(s)))) + " at dem_dt_s " +
+                            format_number(dem_dt(s)) + " s");
     } catch (const Error& e) {
       r.problem(prefix + "/vehicle", e.what(), "a vehicle that can be built");
     }
@@ -605,10 +619,12 @@ JsonFile load_json_file(const std::string& path, const std::string& what) {
   std::ifstream in(path);
   if (!in) throw InvalidInput(path, {{"", "cannot open " + path, "a readable " + what}});
   JsonFile f;
+  if (std::error_code ec; fs::is_directory(path, ec))
+    throw InvalidInput(path, {{"", path + " is a directory", "a readable " + what}});
   try {
-    f.json = nlohmann::json::parse(in);
-  } catch (const nlohmann::json::parse_error& e) {
-    throw InvalidInput(path, {{"", std::string("not valid JSON: ") + e.what(), "a JSON document: " + what}});
+    f.json = parse_json_text(in);
+  } catch (const Error& e) {  // not JSON, too deep, a key twice, a number beyond a double
+    throw InvalidInput(path, {{e.where(), e.problem(), e.allowed() + ", in a " + what}});
   }
   f.ctx.base_dir = fs::path(path).parent_path().string();
   return f;

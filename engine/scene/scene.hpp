@@ -39,6 +39,9 @@ class InvalidInput : public Error {
   std::vector<Problem> problems_;
 };
 
+// The most particles a case may have, given as cargo.particles or following from mass_kg.
+inline constexpr double kMaxParticles = 2e7;
+
 struct TankSpec {
   std::string preset = "box-1";  // "box-1" | "box-2" | "cylinder-3" | "" (own shape)
   std::string shape;             // "box" | "cylinder" | "mesh" when preset is ""
@@ -161,6 +164,10 @@ dem::FillSpec fill_spec(const CargoSpec& c);
 // The DEM step this scene runs at (auto resolved against the stability limit of its law and
 // smallest particle).
 double dem_dt(const Scene& s);
+// An upper bound of the DEM work of a case, particles x steps: the settle at its max_time_s
+// (a cached bed skips it) and, for granular cargo, the maneuver at its max_time_s; 0 for a
+// case without particles. What a server's --max-particle-steps budget counts.
+double estimated_particle_steps(const Scene& s);
 // Position of the truck's tank origin O (centre of the tank floor) in DEM coordinates.
 Vec3 tank_origin_in_dem(const dem::Tank& tank);
 

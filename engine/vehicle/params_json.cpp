@@ -153,9 +153,9 @@ TruckParams load_truck(const std::string& path) {
   if (!f) throw Error(path, "cannot open vehicle file", "a readable JSON file");
   json j;
   try {
-    j = json::parse(f);
-  } catch (const json::parse_error& e) {
-    throw Error(path, std::string("invalid JSON: ") + e.what(), "");
+    j = parse_json_text(f);
+  } catch (const Error& e) {
+    throw Error(path + " " + e.where(), e.problem(), e.allowed());
   }
   return truck_from_json(j);
 }

@@ -129,7 +129,7 @@ void Workers::run(const StudyRow& row) {
   }
   spdlog::info("study {} ({}): running, attempt {}", row.id, row.name, row.attempts);
   const study::Study st =
-      study::read_study(nlohmann::json::parse(row.definition), submitted_study_context(), "study " + row.id);
+      study::read_study(parse_json_text(row.definition), submitted_study_context(), "study " + row.id);
 
   const fs::path dir = study_dir(options_.data_dir, row.id);
   const fs::path case_dir = dir / "cases";
