@@ -4,6 +4,7 @@
 #include <tbb/task_arena.h>
 
 #include <chrono>
+#include <cmath>
 #include <filesystem>
 #include <iostream>
 #include <map>
@@ -155,6 +156,20 @@ int run_bench_dem(const BenchOptions& o) {
 
 }  // namespace
 
+// A number in (0, hi] (or [lo, hi] with lo given), finite: CLI11's PositiveNumber lets NaN
+// through (then --time nan asked for 9e18 steps) and its message prints DBL_MAX in full.
+CLI::Validator finite_in(double lo, double hi, bool lo_open) {
+  return CLI::Validator(
+      [=](std::string& text) -> std::string {
+        double v = 0;
+        if (!CLI::detail::lexical_cast(text, v) || !std::isfinite(v) || (lo_open ? v <= lo : v < lo) || v > hi)
+          return "found " + text + " (allowed: a number in " + (lo_open ? "(" : "[") + format_number(lo) + ", " +
+                 format_number(hi) + "])";
+        return "";
+      },
+      std::string("NUMBER in ") + (lo_open ? "(" : "[") + format_number(lo) + ", " + format_number(hi) + "]");
+}
+
 void register_bench_dem(CLI::App& bench) {
   auto opts = std::make_shared<BenchOptions>();
   auto* cmd = bench.add_subcommand(
@@ -162,15 +177,15 @@ void register_bench_dem(CLI::App& bench) {
              "deceleration for 2 s; prints one JSON line");
   cmd->add_option("--threads", opts->threads, "worker threads")->check(CLI::Range(1, 1024));
   cmd->add_option("--particles", opts->particles, "particle count")->check(CLI::Range(1u, 100000000u));
-  cmd->add_option("--radius", opts->radius, "particle radius, m")->check(CLI::PositiveNumber);
-  cmd->add_option("--time", opts->sim_time, "simulated maneuver time, s")->check(CLI::PositiveNumber);
-  cmd->add_option("--decel-g", opts->decel_g, "deceleration in g");
+  cmd->add_option("--radius", opts->radius, "particle radius, m")->check(finite_in(0, 1, true));
+  cmd->add_option("--time", opts->sim_time, "simulated maneuver time, s")->check(finite_in(0, 3600, true));
+  cmd->add_option("--decel-g", opts->decel_g, "deceleration in g")->check(finite_in(-5, 5, false));
   cmd->add_option("--tank", opts->tank, "paper tank: box-1 | box-2 | cylinder-3");
   cmd->add_option("--length", opts->length,
                   "box length, m: a one-compartment box with the paper's 2 x 1.5 m cross-section "
                   "(with --particles: 50,000 in 30 m or 1,000,000 in 600 m fill it as the paper's "
                   "5000 fill 3 m)")
-      ->check(CLI::PositiveNumber)
+      ->check(finite_in(0, 10000, true))
       ->excludes(cmd->get_option("--tank"));
   cmd->add_option("--bed", opts->bed_file,
                   "settled bed HDF5: loaded if present (and settled for this scene: otherwise an "
@@ -179,7 +194,7 @@ void register_bench_dem(CLI::App& bench) {
                 "a --bed file holding another scene's bed: settle this scene's and overwrite it");
   cmd->add_option("--seed", opts->seed, "fill seed");
   cmd->add_option("--skin", opts->skin_fraction, "Verlet skin as a fraction of the largest radius")
-      ->check(CLI::Range(0.0, 10.0));
+      ->check(finite_in(0, 10, false));
   cmd->add_option("--kernel-batch-pairs", opts->kernel_batch_pairs,
                   "listed pairs per batch of the contact kernel (bounds each thread's scratch; "
                   "results do not depend on it)")

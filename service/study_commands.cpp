@@ -146,8 +146,28 @@ void print_problems(const scene::InvalidInput& e) {
 }
 
 // Refuses an output we could not write before running anything: a study's results must not
-// be computed only to be lost at the end.
-bool output_writable(const std::string& out, const char* command) {
+// be computed only to be lost at the end. The file is written to a temporary name and renamed
+// over `out`, so `out` must be a regular file or not exist: a symbolic link is followed (out
+// becomes its target, which is then replaced), a device, pipe or socket is refused (as root,
+// -o /dev/null would otherwise have replaced the device with a file).
+bool output_writable(std::string& out, const char* command) {
+  std::error_code ec;
+  fs::path p = out;
+  for (int k = 0; fs::is_symlink(fs::symlink_status(p, ec)); ++k) {  // (its target need not exist yet)
+    const fs::path target = fs::read_symlink(p, ec);
+    if (ec || k == 40) {
+      std::cerr << "silodyn " << command << ": -o " << out << ": a link that cannot be followed ("
+                << (ec ? ec.message() : std::string("more than 40 links")) << ")\n";
+      return false;
+    }
+    p = target.is_absolute() ? target : p.parent_path() / target;
+  }
+  out = p.lexically_normal().string();
+  if (const fs::file_status st = fs::status(out, ec); fs::exists(st) && !fs::is_regular_file(st) && !fs::is_directory(st)) {
+    std::cerr << "silodyn " << command << ": -o " << out
+              << ": is not a regular file (a device, pipe or socket; allowed: a new or regular file's path)\n";
+    return false;
+  }
   const fs::path out_dir = fs::path(out).parent_path().empty() ? fs::path(".") : fs::path(out).parent_path();
   if (!fs::is_directory(out_dir)) {
     std::cerr << "silodyn " << command << ": -o " << out << ": directory " << out_dir.string() << " does not exist\n";
@@ -166,6 +186,20 @@ bool output_writable(const std::string& out, const char* command) {
   }
   std::fclose(f);
   fs::remove(probe);
+  return true;
+}
+
+// A --cache-dir the user names must be a directory we can make and write (the default one may
+// fail quietly: a bed that cannot be cached costs time, not results).
+bool cache_dir_usable(const std::string& dir, const char* command) {
+  std::error_code ec;
+  fs::create_directories(dir, ec);
+  if (ec || !fs::is_directory(dir)) {
+    std::cerr << "silodyn " << command << ": --cache-dir " << dir << ": "
+              << (ec ? "cannot be created (" + ec.message() + ")" : std::string("is not a directory"))
+              << " (allowed: a directory that exists or can be created)\n";
+    return false;
+  }
   return true;
 }
 
@@ -226,14 +260,15 @@ int run_study_command(const RunArgs& a) {
   study::RunOptions o;
   o.threads = a.threads;
   if (!a.shard.empty()) {
-    int i = 0, n = 0;
-    char tail = 0;
-    if (std::sscanf(a.shard.c_str(), "%d/%d%c", &i, &n, &tail) != 2 || n < 1 || i < 1 || i > n) {
-      std::cerr << "silodyn run: --shard: found \"" << a.shard << "\" (allowed: I/N with 1 <= I <= N)\n";
+    // the rule the results file's shard attribute is written under, checked before anything runs
+    const std::optional<io::ShardId> id = io::parse_shard(a.shard);
+    if (!id) {
+      std::cerr << "silodyn run: --shard: found \"" << a.shard.substr(0, 40)
+                << "\" (allowed: I/N with 1 <= I <= N, each at most 9 decimal digits)\n";
       return 2;
     }
-    o.shard_index = i;
-    o.shard_count = n;
+    o.shard_index = id->i;
+    o.shard_count = id->n;
   }
   std::string out = a.output;
   if (out.empty()) {
@@ -241,6 +276,7 @@ int run_study_command(const RunArgs& a) {
     fs::create_directories("results");
   }
   if (!output_writable(out, "run")) return 2;
+  if (!a.no_cache && !a.cache_dir.empty() && !cache_dir_usable(a.cache_dir, "run")) return 2;
   o.cache_dir = a.no_cache ? "" : (a.cache_dir.empty() ? study::BedCache::default_dir() : a.cache_dir);
   io::StudyRecord rec = run_with_progress(st, o, a.progress);
   out = write_or_rescue(out, rec, "run");
@@ -271,8 +307,9 @@ int convergence_command(const ConvergenceArgs& a) {
     out = "results/" + plan.study.name + ".h5";
     fs::create_directories("results");
   }
-  const std::string md = a.markdown.empty() ? (fs::path(out).replace_extension(".md")).string() : a.markdown;
+  std::string md = a.markdown.empty() ? (fs::path(out).replace_extension(".md")).string() : a.markdown;
   if (!output_writable(out, "convergence") || !output_writable(md, "convergence")) return 2;
+  if (!a.no_cache && !a.cache_dir.empty() && !cache_dir_usable(a.cache_dir, "convergence")) return 2;
   study::RunOptions o;
   o.threads = a.threads;
   o.cache_dir = a.no_cache ? "" : (a.cache_dir.empty() ? study::BedCache::default_dir() : a.cache_dir);
@@ -341,9 +378,11 @@ void register_study_commands(CLI::App& app) {
       try {
         // A convergence plan (it has "ladders") is checked as `silodyn convergence` reads it.
         bool plan = false;
-        if (std::ifstream f(path); f) {
-          const json j = json::parse(f, nullptr, false);
-          plan = j.is_object() && j.contains("ladders");
+        if (std::error_code ec; !std::filesystem::is_directory(path, ec)) {  // (loading says what is wrong)
+          if (std::ifstream f(path); f) {
+            const json j = json::parse(f, nullptr, false);
+            plan = j.is_object() && j.contains("ladders");
+          }
         }
         const study::Study st = plan ? convergence::load_plan(path).study : study::load_study(path);
         std::cout << path << ": valid, " << st.cases.size() << " case(s)";

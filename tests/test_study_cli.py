@@ -740,6 +740,50 @@ class Validate(unittest.TestCase):
                 self.assertIn("valid", r.stdout)
 
 
+    def test_json_text_limits(self):
+        # Each of these crashed, or was taken silently, before the shared JSON reader
+        # (core's parse_json_text): 100,000 levels overflowed the stack when the value was
+        # printed in a problem (SIGSEGV), a key given twice kept the last one, 1e400 was an
+        # exception without a file or place, a directory an I/O error without a name.
+        cases = {
+            "deep.json": ("[" * 100_000 + "]" * 100_000, "nested more than 64 deep"),
+            "deep_in_study.json": ('{"name": "x", "description": ' + "[" * 65 + "]" * 65 + "}",
+                                   "nested more than 64 deep"),
+            "key_twice.json": ('{"name": "a", "base": {"cargo": {"mass_kg": 1, "mass_kg": 2}}}',
+                               "/base/cargo/mass_kg: found the key \"mass_kg\" a second time"),
+            "key_twice_in_array.json": ('{"name": "a", "sweep": {"cases": [{"name": "p"}, {"name": "q", "name": "r"}]}}',
+                                        "/sweep/cases/1/name: found the key"),
+            "huge_number.json": ('{"name": "a", "base": {"maneuver": {"speed_m_s": 1e400}}}',
+                                 "/base/maneuver/speed_m_s: found not valid JSON"),
+        }
+        for name, (body, expected) in cases.items():
+            with self.subTest(name):
+                path = TMP / name
+                path.write_text(body)
+                r = silodyn("validate", path)
+                self.assertEqual(r.returncode, 2, describe(r))
+                self.assertIn(name, r.stderr)
+                self.assertIn(expected, r.stderr)
+        ok = TMP / "depth_64.json"  # 64 levels in all (the study object and 63 arrays) are allowed
+        ok.write_text('{"name": "x", "description": ' + "[" * 63 + "]" * 63 + "}")
+        r = silodyn("validate", ok)
+        self.assertEqual(r.returncode, 2, describe(r))  # description must be a string ...
+        self.assertIn("/description", r.stderr)          # ... but the text itself was read
+        self.assertNotIn("nested", r.stderr)
+        r = silodyn("validate", TMP)
+        self.assertEqual(r.returncode, 2, describe(r))
+        self.assertIn(f"{TMP} is a directory", r.stderr)
+
+    def test_particle_count_from_mass_is_capped(self):
+        path = TMP / "fine_sand.json"  # 4.7 t of 1 mm spheres: 4.5e8 particles
+        path.write_text(json.dumps({"name": "fine-sand", "base": {
+            "cargo": {"mass_kg": 4700, "material": {"radius_m": 0.001}}, "solver": {"dem_dt_s": "auto"}}}))
+        r = silodyn("validate", path)
+        self.assertEqual(r.returncode, 2, describe(r))
+        self.assertIn("/base/cargo/mass_kg", r.stderr)
+        self.assertIn("at most 2e+07 particles", r.stderr)
+
+
 # ---------------------------------------------------------------------------------------------
 # 6. Exit codes of run
 # ---------------------------------------------------------------------------------------------
@@ -760,6 +804,45 @@ class RunExitCodes(unittest.TestCase):
         self.assertEqual(r.returncode, 2, describe(r))
         self.assertIn("no_such_study.json", r.stderr)
         self.assertFalse(out.exists())
+
+
+    def test_arguments_checked_before_anything_runs(self):
+        # Each of these ran the study first (or as another one) before: an --shard the results
+        # writer refuses lost the results at the end, one past int's range ran the whole study.
+        lane = SOURCE / "studies" / "quick_lane_change.json"
+        for shard in ("1/1000000000", "1/4294967297", "0/2", "3/2", "1/2x", "-1/2"):
+            with self.subTest(shard=shard):
+                out = TMP / "shard_refused.h5"
+                t0 = time.monotonic()
+                r = silodyn("run", lane, "--shard", shard, "-o", out, "--progress", "none", "--no-cache")
+                self.assertEqual(r.returncode, 2, describe(r))
+                self.assertIn("--shard", r.stderr)
+                self.assertFalse(out.exists())
+                self.assertLess(time.monotonic() - t0, 10, "the study ran before --shard was refused")
+        a_file = TMP / "not_a_dir"
+        a_file.write_text("x")
+        r = silodyn("run", lane, "--cache-dir", a_file, "-o", TMP / "cache_refused.h5", "--progress", "none")
+        self.assertEqual(r.returncode, 2, describe(r))
+        self.assertIn("--cache-dir", r.stderr)
+        self.assertEqual(a_file.read_text(), "x")
+
+    def test_output_that_is_not_a_regular_file(self):
+        lane = SOURCE / "studies" / "quick_lane_change.json"
+        fifo = TMP / "a_fifo"
+        os.mkfifo(fifo)
+        r = silodyn("run", lane, "-o", fifo, "--progress", "none", "--no-cache")
+        self.assertEqual(r.returncode, 2, describe(r))
+        self.assertIn("not a regular file", r.stderr)
+        self.assertTrue(fifo.is_fifo(), "the pipe was replaced")
+        # a symbolic link is followed: its target gets the file, the link stays
+        target, link = TMP / "link_target.h5", TMP / "a_link.h5"
+        link.symlink_to(target.name)
+        r = silodyn("run", lane, "-o", link, "--progress", "none", "--no-cache")
+        self.assertEqual(r.returncode, 0, describe(r))
+        self.assertTrue(link.is_symlink(), "the link was replaced by a file")
+        self.assertTrue(target.is_file())
+        with h5py.File(target, "r") as f:
+            self.assertIn("cases", f)
 
 
 class BenchDem(unittest.TestCase):
@@ -832,6 +915,16 @@ class BenchDem(unittest.TestCase):
         r = silodyn("bench", "dem", "--length", "-1")
         self.assertNotEqual(r.returncode, 0, describe(r))
         self.assertIn("--length", r.stderr + r.stdout)
+
+    def test_times_and_sizes_must_be_finite(self):
+        # --time nan passed CLI11's PositiveNumber and asked for 9e18 steps (a hang)
+        for option, value in (("--time", "nan"), ("--time", "1e30"), ("--time", "-1"), ("--time", "inf"),
+                              ("--radius", "nan"), ("--length", "nan"), ("--decel-g", "nan"), ("--skin", "nan")):
+            with self.subTest(option=option, value=value):
+                r = silodyn("bench", "dem", "--particles", "10", option, value, timeout=30)
+                self.assertEqual(r.returncode, 2, describe(r))
+                self.assertIn(f"{option}: found {value} (allowed: a number in", r.stderr + r.stdout)
+                self.assertLess(len(r.stderr + r.stdout), 400, "the message is a page long")
 
 
 if __name__ == "__main__":

@@ -70,12 +70,8 @@ bool valid_name(const std::string& s) {
   });
 }
 
-struct ShardId {
-  int i = 0;  // 1-based
-  int n = 0;
-};
+}  // namespace
 
-// "I/N" with 1 <= I <= N, plain decimal digits.
 std::optional<ShardId> parse_shard(const std::string& s) {
   const size_t slash = s.find('/');
   const auto number = [](const std::string& t) -> std::optional<int> {
@@ -91,6 +87,8 @@ std::optional<ShardId> parse_shard(const std::string& s) {
   if (!i || !n || *i < 1 || *i > *n) return std::nullopt;
   return ShardId{*i, *n};
 }
+
+namespace {
 
 bool is_summary_field(const std::string& name) {
   if (name == "name" || name == "status") return true;

@@ -8,6 +8,7 @@
 #pragma once
 
 #include <cstdint>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -104,5 +105,13 @@ StudyRecord read_results(const std::string& path);
 // latest of the shards', silodyn_version the first shard's). Throws silodyn::Error saying
 // which shard is missing, duplicated or from another study.
 StudyRecord merge_results(const std::vector<StudyRecord>& shards);
+
+// A shard's name, "I/N" with 1 <= I <= N in plain decimal digits (at most 9 each): what a
+// results file's shard attribute holds, and so what `run --shard` accepts.
+struct ShardId {
+  int i = 0;  // 1-based
+  int n = 0;
+};
+std::optional<ShardId> parse_shard(const std::string& s);
 
 }  // namespace silodyn::io
