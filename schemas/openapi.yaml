@@ -86,7 +86,7 @@ paths:
             application/json:
               schema: {$ref: "#/components/schemas/StudyList"}
         "400":
-          description: "`bad_query` (limit out of 1..200 or not an integer, a malformed query) or `bad_id` (`before` is not an id)."
+          description: "`bad_query`: limit out of 1..200 or not an integer, `before` not the id of a listed study, an unknown parameter."
           content:
             application/json:
               schema: {$ref: "#/components/schemas/Error"}
@@ -102,7 +102,11 @@ paths:
         mesh tank's `stl_file` is an `invalid_study` problem at its pointer (vehicles by name,
         such as `paper_truck`, and inline vehicle objects are fine). The study must also fit
         the server's budget (`--max-cases`, `--max-particle-steps`: estimated particles x DEM
-        steps summed over the cases), else 422 `over_budget`.
+        steps summed over the cases, counting for every case with particles, granular or rigid
+        from the settled bed, the settle at its `max_time_s` and for granular cargo the
+        maneuver at its `max_time_s`), else 422 `over_budget`. The body must be JSON with no key
+        twice in one object, nested at most 64 deep, numbers within a double's range (else 400
+        `malformed_json`).
         The Content-Type is `application/json` or absent; any other media type answers 415
         `unsupported_media_type`.
       parameters:
@@ -190,7 +194,15 @@ paths:
       summary: The results file (HDF5, schemas/results.md).
       description: |
         Available when the study is done, failed or cancelled and a file was written: the
-        file `silodyn run` writes for the same study, equal except the timing fields.
+        file `silodyn run` writes for the same study, equal except the timing fields. One byte
+        range (`Range: bytes=FIRST-[LAST]` or `bytes=-SUFFIX`, to resume a download) answers
+        206 with that part; several ranges in one header answer 200 with the whole file; a
+        range that starts at or after the file's end answers 416.
+      parameters:
+        - name: Range
+          in: header
+          required: false
+          schema: {type: string}
       responses:
         "200":
           description: The results file.
@@ -201,6 +213,20 @@ paths:
               schema:
                 type: string
                 contentMediaType: application/x-hdf5
+        "206":
+          description: The byte range asked for, of the results file.
+          headers:
+            Content-Range: {required: true, schema: {type: string, pattern: "^bytes [0-9]+-[0-9]+/[0-9]+$"}}
+          content:
+            application/x-hdf5:
+              schema:
+                type: string
+                contentMediaType: application/x-hdf5
+        "416":
+          description: "`range_not_satisfiable`: the range lies outside the file, or the Range header cannot be read."
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Error"}
         "400": {$ref: "#/components/responses/BadId"}
         "401": {$ref: "#/components/responses/Unauthorized"}
         "404": {$ref: "#/components/responses/NotFoundOrNoResult"}
@@ -447,12 +473,14 @@ components:
       enum: [malformed_json, invalid_study, bad_id, bad_query, bad_idempotency_key, unauthorized,
              study_not_found, not_found, no_result, method_not_allowed, not_finished,
              payload_too_large, unsupported_media_type, over_budget, idempotency_key_reused,
-             internal, bad_request, length_required]
+             internal, bad_request, length_required, range_not_satisfiable, http_error]
       description: |
         HTTP status per code: malformed_json, invalid_study, bad_id, bad_query,
         bad_idempotency_key, bad_request (a request httplib could not read) 400; unauthorized 401; study_not_found, not_found, no_result 404;
         method_not_allowed 405; not_finished 409; length_required 411; payload_too_large 413;
-        unsupported_media_type 415; over_budget, idempotency_key_reused 422; internal 500.
+        unsupported_media_type 415; range_not_satisfiable 416; over_budget,
+        idempotency_key_reused 422; internal 500; http_error any other status httplib itself
+        answers (its message gives the status).
     Error:
       description: Every error body; invalid_study adds `problems`, over_budget adds `limits`.
       type: object

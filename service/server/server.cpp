@@ -1,20 +1,27 @@
 // The HTTP layer of silodyn serve (server.hpp): routes, authentication, limits, errors.
 #include "server/server.hpp"
 
+#include <fcntl.h>
 #include <pthread.h>
+#include <sys/file.h>
 #include <sys/socket.h>
+#include <unistd.h>
 #include <spdlog/sinks/stdout_color_sinks.h>
 #include <spdlog/spdlog.h>
 
+#include <algorithm>
 #include <cctype>
+#include <cerrno>
 #include <chrono>
 #include <csignal>
 #include <cstdio>
+#include <cstring>
 #include <filesystem>
 #include <fstream>
 #include <iostream>
 #include <nlohmann/json.hpp>
 #include <regex>
+#include <type_traits>
 
 #include "core/core.hpp"
 #include "io/results.hpp"
@@ -221,7 +228,12 @@ class Service {
         const std::string v = req.get_header_value("Content-Length");
         char* end = nullptr;
         const unsigned long long n = std::strtoull(v.c_str(), &end, 10);
-        if (v.empty() || *end || n > o_.max_body_bytes) {
+        if (v.empty() || *end || v[0] == '-' || v[0] == '+' || v[0] == ' ') {
+          res.set_header("Connection", "close");
+          send_error(res, 400, "bad_request", "Content-Length \"" + v.substr(0, 32) + "\" is not a number of bytes (allowed: digits only)");
+          return httplib::Server::HandlerResponse::Handled;
+        }
+        if (n > o_.max_body_bytes) {
           res.set_header("Connection", "close");
           send_error(res, 413, "payload_too_large",
                      "Content-Length " + v.substr(0, 32) + " is over this server's limit of " +
@@ -259,15 +271,20 @@ class Service {
       } else if (res.status == 413) {
         res.set_header("Connection", "close");
         send_error(res, 413, "payload_too_large", "the request body is larger than the limit of this server");
-      } else if (res.status == 400 && req.method != "GET" && req.method != "POST" && req.method != "DELETE") {
-        const std::string allow = allowed_methods(req.path);
+      } else if (const std::string allow = allowed_methods(req.path);
+                 res.status == 400 && ((req.method != "GET" && req.method != "POST" && req.method != "DELETE") ||
+                                       (!allow.empty() && !method_listed(allow, req.method)))) {
+        // httplib answers 400 before routing to a method it does not know, or to a POST with no
+        // body: that is a wrong method on a known path (405) or an unknown route (404)
         if (!allow.empty()) res.set_header("Allow", allow);
         if (allow.empty()) send_error(res, 404, "not_found", "no route " + req.method + " " + req.path + " (routes: schemas/openapi.yaml)");
         else send_error(res, 405, "method_not_allowed", req.method + " is not allowed on " + req.path + " (allowed: " + allow + ")");
       } else if (res.status == 400) {
         send_error(res, 400, "bad_request", "the request could not be read");
+      } else if (res.status == 416) {
+        send_error(res, 416, "range_not_satisfiable", "the Range header could not be read (allowed: one or more byte ranges, bytes=FIRST-[LAST] or bytes=-SUFFIX)");
       } else {
-        send_error(res, res.status, "http_" + std::to_string(res.status), "the request could not be served");
+        send_error(res, res.status, "http_error", "the request could not be served (HTTP " + std::to_string(res.status) + ")");
       }
     });
     svr.set_exception_handler([](const httplib::Request& req, httplib::Response& res, std::exception_ptr ep) {
@@ -287,6 +304,12 @@ class Service {
   }
 
  private:
+  static bool method_listed(const std::string& allow, const std::string& method) {  // "GET, POST"
+    for (size_t at = 0; (at = allow.find(method, at)) != std::string::npos; at += method.size())
+      if ((at == 0 || allow[at - 1] == ' ') && (at + method.size() == allow.size() || allow[at + method.size()] == ','))
+        return true;
+    return false;
+  }
   static std::string allowed_methods(const std::string& path) {
     static const std::regex study(R"(/v1/studies/[^/]+)"), sub(R"(/v1/studies/[^/]+/(result|summary))");
     if (path == "/v1/studies") return "GET, POST";
@@ -297,12 +320,14 @@ class Service {
 
   // Runs before the body is read: a client without the token cannot make us read 1 MB.
   bool authorize(const httplib::Request& req, httplib::Response& res) {
-    if (token_.empty() || (req.method == "GET" && req.path == "/v1/health")) return true;
+    if (token_.empty() || req.path == "/v1/health") return true;  // (its other methods get 405)
     const std::string h = req.get_header_value("Authorization");
-    const std::string prefix = "Bearer ";
-    if (h.size() > prefix.size() && h.compare(0, prefix.size(), prefix) == 0 &&
-        constant_time_equal(h.substr(prefix.size()), token_))
-      return true;
+    // the scheme's name is case-insensitive (RFC 7235), the token is not
+    const std::string prefix = "bearer ";
+    bool scheme = h.size() > prefix.size();
+    for (size_t k = 0; scheme && k < prefix.size(); ++k)
+      scheme = std::tolower(static_cast<unsigned char>(h[k])) == prefix[k];
+    if (scheme && constant_time_equal(h.substr(prefix.size()), token_)) return true;
     res.set_header("WWW-Authenticate", "Bearer realm=\"silodyn\"");
     res.set_header("Connection", "close");
     send_error(res, 401, "unauthorized",
@@ -387,9 +412,9 @@ class Service {
       return send_error(res, 400, "malformed_json", "the body is not UTF-8 (byte " + std::to_string(at) + ")");
     json j;
     try {
-      j = json::parse(req.body);
-    } catch (const json::parse_error& e) {
-      return send_error(res, 400, "malformed_json", std::string("the body is not JSON: ") + e.what());
+      j = parse_json_text(req.body);  // also refuses nesting over 64 deep, a key twice, 1e400
+    } catch (const Error& e) {
+      return send_error(res, 400, "malformed_json", "the body at " + e.where() + ": " + e.problem() + " (allowed: " + e.allowed() + ")");
     }
     study::Study st;
     try {
@@ -404,8 +429,8 @@ class Service {
     }
     double particle_steps = 0;
     for (const auto& c : st.cases)
-      if (c.scene.granular() && !c.refused())  // a refused case never runs
-        particle_steps += c.scene.cargo.particle_count_estimate() * c.scene.maneuver.max_time_s() / scene::dem_dt(c.scene);
+      if (!c.refused())  // a refused case never runs
+        particle_steps += scene::estimated_particle_steps(c.scene);
     if (int(st.cases.size()) > o_.max_cases || particle_steps > o_.max_particle_steps) {
       return send_error(res, 422, "over_budget",
                         "the study is larger than this server accepts (" + std::to_string(st.cases.size()) +
@@ -481,6 +506,33 @@ class Service {
     std::error_code ec;
     const auto size = fs::file_size(*path, ec);
     if (!*file || ec) return send_error(res, 500, "internal", "the result file of study " + row->id + " cannot be read");
+    // Byte ranges. httplib (0.11) parses the Range header into req.ranges, then mishandles
+    // some: a start at or past the end got 206 with a length that wraps around, an end past the
+    // file a length it never sent, several ranges parts with a total length of 0. So one range
+    // is checked and clamped here (RFC 9110: past the end 416; an end past the file is its
+    // end), several are ignored (the whole file, as RFC 9110 allows). httplib reads req.ranges
+    // only after this handler, hence the const_cast.
+    auto& ranges = const_cast<httplib::Request&>(req).ranges;
+    if (ranges.size() > 1) ranges.clear();
+    if (ranges.size() == 1) {
+      auto& [first, last] = ranges.front();
+      using Offset = std::decay_t<decltype(last)>;
+      bool satisfiable = true;
+      if (first < 0) {  // bytes=-N: the last N bytes
+        satisfiable = last > 0 && size > 0;
+        last = std::min(last, Offset(size));
+      } else {
+        satisfiable = uintmax_t(first) < size && (last < 0 || last >= first);
+        if (last >= 0 && uintmax_t(last) >= size) last = Offset(size) - 1;
+      }
+      if (!satisfiable) {
+        ranges.clear();  // (else httplib would cut this error's own body to the range)
+        res.set_header("Content-Range", "bytes */" + std::to_string(size));
+        return send_error(res, 416, "range_not_satisfiable",
+                          "the range is outside the result file (allowed: byte offsets 0 to " +
+                              std::to_string(size > 0 ? size - 1 : 0) + ")");
+      }
+    }
     res.set_header("Content-Disposition", "attachment; filename=\"" + row->name + ".h5\"");
     res.set_content_provider(size_t(size), "application/x-hdf5",
                              [file](size_t offset, size_t length, httplib::DataSink& sink) {
@@ -554,6 +606,18 @@ int serve(const ServeOptions& o) {
   sigaddset(&signals, SIGTERM);
   pthread_sigmask(SIG_BLOCK, &signals, nullptr);
 
+  // One server per data directory: a second one would queue the first one's running studies
+  // again (recover) and run them twice. The lock goes with the process (flock), so a server
+  // killed with -9 leaves none behind.
+  const std::string lock_path = (fs::path(o.data_dir) / "serve.lock").string();
+  const int lock_fd = ::open(lock_path.c_str(), O_RDWR | O_CREAT | O_CLOEXEC, 0644);
+  if (lock_fd < 0) throw Error("--data " + o.data_dir, std::string("cannot open ") + lock_path + ": " + std::strerror(errno), "a writable directory");
+  struct Lock {
+    int fd;
+    ~Lock() { ::close(fd); }  // (so that a server started again in one process can take it)
+  } lock{lock_fd};
+  if (::flock(lock_fd, LOCK_EX | LOCK_NB) != 0)
+    throw Error("--data " + o.data_dir, "another silodyn serve is using this data directory", "one server per data directory");
   JobStore store((fs::path(o.data_dir) / "silodyn.db").string());
   if (const int n = store.recover(); n > 0) spdlog::info("{} interrupted stud{} queued again", n, n == 1 ? "y" : "ies");
   Workers workers(store, {o.data_dir, o.workers, o.threads_per_worker, o.version});
@@ -571,8 +635,12 @@ int serve(const ServeOptions& o) {
   // httplib listens with a backlog of 5, so a burst of clients gets refused connections and
   // retries (1 s and more); the socket is listened on again with the system's maximum.
   int listen_fd = -1;
+  // Not httplib's default options: its SO_REUSEPORT let a second server bind the same port and
+  // take half of the connections (one of them perhaps without a token). SO_REUSEADDR only lets
+  // a restarted server bind while old connections wait out TIME_WAIT.
   svr.set_socket_options([&listen_fd](socket_t sock) {
-    httplib::default_socket_options(sock);
+    int yes = 1;
+    ::setsockopt(sock, SOL_SOCKET, SO_REUSEADDR, &yes, sizeof yes);
     listen_fd = sock;
   });
 

@@ -76,7 +76,8 @@ CODE_STATUS = {
     "bad_idempotency_key": 400, "unauthorized": 401, "study_not_found": 404, "not_found": 404,
     "no_result": 404, "method_not_allowed": 405, "not_finished": 409, "payload_too_large": 413,
     "unsupported_media_type": 415, "over_budget": 422, "idempotency_key_reused": 422,
-    "internal": 500, "bad_request": 400, "length_required": 411,
+    "internal": 500, "bad_request": 400, "length_required": 411, "range_not_satisfiable": 416,
+    "http_error": None,  # any other status httplib answers itself (its message names it)
 }
 STATUS_KEYS = {"id", "name", "state", "submitted_utc", "started_utc", "finished_utc", "case_count",
                "cases_finished", "cases_failed", "cases_refused", "attempts", "error", "wall_time_s", "simulated_s",
@@ -200,7 +201,7 @@ def spec_problems(method, path, resp):
             out.append(f"an error answer that is not a JSON object (Content-Type {ctype!r}, body {resp.body[:200]!r})")
         else:
             code = body.get("code")
-            if CODE_STATUS.get(code) != resp.status:
+            if code != "http_error" and CODE_STATUS.get(code) != resp.status:
                 out.append(f"error code {code!r} with HTTP {resp.status} (the contract: {CODE_STATUS.get(code)})")
             if SPEC is not None:
                 out += [f"error body {e}" for e in schema_errors({"$ref": "#/components/schemas/Error"}, body)]
@@ -640,7 +641,7 @@ class OpenApiDocument(unittest.TestCase):
                                          "OpenAPI ignores this header parameter")
                 for status in op["responses"]:
                     if status != "default":
-                        self.assertIn(int(status), set(CODE_STATUS.values()) | {200, 202, 204}, status)
+                        self.assertIn(int(status), set(CODE_STATUS.values()) | {200, 202, 204, 206}, status)
 
     def test_security(self):
         schemes = SPEC["components"]["securitySchemes"]
@@ -827,6 +828,24 @@ class Lifecycle(ServerTest):
         if diffs:
             self.fail("the served file (B) differs from `silodyn run`'s (A) beyond the timing fields:\n  "
                       + "\n  ".join(diffs[:40]))
+        # one byte range (resuming a download); several ranges: the whole file; past the end: 416
+        whole, size = r.body, len(r.body)
+        path = f"/v1/studies/{self.tiny_id}/result"
+        for rng, first, last in (("bytes=0-9", 0, 9), (f"bytes={size - 5}-", size - 5, size - 1),
+                                 ("bytes=-7", size - 7, size - 1), (f"bytes=100-{size + 50}", 100, size - 1)):
+            with self.subTest(rng):
+                p = self.server.get(path, headers={"Range": rng})
+                self.assertEqual(p.status, 206, p)
+                self.assertEqual(p.header("Content-Range"), f"bytes {first}-{last}/{size}")
+                self.assertEqual(p.body, whole[first:last + 1])
+        p = self.server.get(path, headers={"Range": "bytes=0-9,20-29"})
+        self.assertEqual(p.status, 200, p)
+        self.assertEqual(p.body, whole)
+        for rng in (f"bytes={size}-", "bytes=999999999-", f"bytes={size + 10}-{size + 20}"):
+            with self.subTest(rng):
+                p = self.server.get(path, headers={"Range": rng})
+                self.assertError(p, 416, "range_not_satisfiable", rng)
+                self.assertEqual(p.header("Content-Range"), f"bytes */{size}")
 
     def test_06_summary_equals_inspect(self):
         self.tiny()
@@ -1085,6 +1104,26 @@ CORPUS = [
      study(name="huge", base={"cargo": {"particles": 20000000, "material": {"radius_m": 0.0001}},
                               "maneuver": {"type": "braking", "max_time_s": 3600},
                               "solver": {"dem_dt_s": "auto"}}), [(422, "over_budget")], None),
+    # a rigid case from the settled bed settles one (it counted 0), and the settle runs up to
+    # its max_time_s (it was not counted): both about 1.2e11 particle-steps, over 1e11
+    ("over --max-particle-steps, rigid from the settled bed", "POST", "/v1/studies", JSON_CT,
+     study(name="rigid-big", base={"cargo": {"model": "rigid", "particles": 20000, "material": {"radius_m": 0.02}},
+                                   "solver": {"dem_dt_s": "auto", "settle": {"max_time_s": 600}}}),
+     [(422, "over_budget")], None),
+    ("over --max-particle-steps, the settle", "POST", "/v1/studies", JSON_CT,
+     study(name="settle-big", base={"cargo": {"particles": 20000, "material": {"radius_m": 0.02}},
+                                    "maneuver": {"type": "braking", "max_time_s": 1},
+                                    "solver": {"dem_dt_s": "auto", "settle": {"max_time_s": 600}}}),
+     [(422, "over_budget")], None),
+    # JSON that crashed the server (1e5 levels: SIGSEGV printing it) or was read ambiguously
+    ("nested 1000 deep", "POST", "/v1/studies", JSON_CT,
+     b'{"name": "x", "description": ' + b"[" * 1000 + b"]" * 1000 + b"}", [(400, "malformed_json")], None),
+    ("a key twice", "POST", "/v1/studies", JSON_CT, b'{"name": "a", "name": "b"}', [(400, "malformed_json")], None),
+    ("a number beyond a double", "POST", "/v1/studies", JSON_CT,
+     b'{"name": "x", "base": {"maneuver": {"speed_m_s": 1e400}}}', [(400, "malformed_json")], None),
+    ("Content-Length not a number", "POST", "/v1/studies", dict(JSON_CT, **{"Content-Length": "abc"}), b"{}",
+     [(400, "bad_request")], None),
+    ("POST on health without a body", "POST", "/v1/health", {}, None, [(405, "method_not_allowed")], None),
     ("text/plain", "POST", "/v1/studies", {"Content-Type": "text/plain"}, light_study("ct"),
      [(415, "unsupported_media_type")], None),
     ("form", "POST", "/v1/studies", {"Content-Type": "application/x-www-form-urlencoded"}, b"name=x",
@@ -1139,7 +1178,7 @@ CORPUS = [
     ("limit -1", "GET", "/v1/studies?limit=-1", {}, None, [(400, "bad_query")], None),
     ("limit abc", "GET", "/v1/studies?limit=abc", {}, None, [(400, "bad_query")], None),
     ("limit 1.5", "GET", "/v1/studies?limit=1.5", {}, None, [(400, "bad_query")], None),
-    ("before not an id", "GET", "/v1/studies?before=xyz", {}, None, [(400, "bad_id"), (400, "bad_query")], None),
+    ("before not an id", "GET", "/v1/studies?before=xyz", {}, None, [(400, "bad_query")], None),
 ]
 
 
@@ -1240,6 +1279,31 @@ class Token(ServerTest):
     def test_health_needs_no_token(self):
         r = self.server.get("/v1/health", token=None)
         self.assertEqual(r.status, 200, r)
+
+    def test_health_with_other_methods_and_the_scheme_in_any_case(self):
+        self.assertError(self.server.request("POST", "/v1/health", token=None), 405, "method_not_allowed", "POST")
+        for scheme in ("bearer", "BEARER", "BeArEr"):  # RFC 7235: the scheme's name is case-insensitive
+            with self.subTest(scheme):
+                r = self.server.get("/v1/studies", headers={"Authorization": f"{scheme} {self.TOKEN}"})
+                self.assertEqual(r.status, 200, r)
+        self.assertError(self.server.get("/v1/studies", headers={"Authorization": f"Bearer {self.TOKEN.upper()}"}),
+                         401, "unauthorized", "the token itself is case-sensitive")
+
+    def test_one_server_per_port_and_per_data_directory(self):
+        # httplib's SO_REUSEPORT let a second server (here without a token) take half the
+        # connections of the first; and two servers on one directory run a study twice
+        for what, data, bind, message in (
+                ("same port", TMP / "data_second", f"127.0.0.1:{self.server.port}", "cannot bind"),
+                ("same data", self.server.data, "127.0.0.1:0", "another silodyn serve")):
+            with self.subTest(what):
+                p = subprocess.run([str(BIN), "serve", "--data", str(data), "--bind", bind], capture_output=True,
+                                   text=True, timeout=15, env=ENV, cwd=TMP, stdin=subprocess.DEVNULL)
+                self.assertEqual(p.returncode, 2, f"{what}: {p.stdout[:300]} {p.stderr[-800:]}")
+                self.assertIn(message, p.stderr)
+                self.assertNotIn("listening", p.stdout)
+        self.assertEqual(self.server.get("/v1/health", token=None).status, 200)
+        for _ in range(8):  # every connection still reaches the one server, which wants the token
+            self.assertEqual(self.server.get("/v1/studies", token=None).status, 401)
 
     def test_missing_and_wrong_tokens(self):
         for what, headers in (("no token", {}), ("wrong token", {"Authorization": "Bearer wrong-token-0123456789"}),
