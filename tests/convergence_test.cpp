@@ -249,3 +249,24 @@ TEST(ConvergenceRun, ASmallPlanRunsAndWritesOneGroupPerRung) {
   EXPECT_EQ(back.cases.size(), 3u);
   std::filesystem::remove(path);
 }
+
+TEST(ConvergencePlan, EveryDefaultMetricOfALaneChangeIsOneItsResultsHold) {
+  // max_path_deviation_m was a default that no lane change recorded (its rungs showed "-")
+  json j = plan_json();
+  j["base"] = json::parse(R"({"cargo": {"model": "rigid", "rigid_mass_properties": "uniform_fill"},
+                               "maneuver": {"type": "lane_change"}})");
+  j["ladders"] = json::parse(R"([{"name": "truck_dt", "path": "/solver/truck_dt_s", "values": [5e-4, 1e-3]}])");
+  j.erase("seeds");
+  const auto plan = convergence::read_plan(j, scene::ReadContext{});
+  ASSERT_FALSE(plan.metrics.empty());
+  study::Study one = plan.study;
+  one.cases.resize(1);
+  const io::StudyRecord rec = study::run_study(one, study::RunOptions{});
+  ASSERT_EQ(rec.cases.at(0).status, "ok") << rec.cases[0].error;
+  for (const std::string& m : plan.metrics) {
+    if (m.rfind("cargo_", 0) == 0) continue;  // granular cargo's (this case is rigid)
+    bool found = false;
+    for (const auto& cm : rec.cases[0].metrics) found = found || cm.name == m;
+    EXPECT_TRUE(found) << m;
+  }
+}

@@ -43,7 +43,7 @@ std::string label_of(const json& v) {
 std::vector<std::string> default_metrics(const std::string& maneuver) {
   if (maneuver == "lane_change" || maneuver == "steady_circle" || maneuver == "step_steer")
     return {"peak_roll_angle", "peak_load_transfer_ratio", "min_normal_load", "peak_lateral_acceleration",
-            "max_path_deviation_m", "cargo_cog_y_shift"};
+            "max_path_deviation", "cargo_cog_y_shift"};
   if (maneuver == "tank_deceleration") return {"cargo_cog_x_shift", "max_overlap_fraction"};
   return {"stopping_distance", "mfdd", "min_rear_normal_load", "rear_lock_onset", "peak_pitch_angle",
           "cargo_cog_x_shift"};

@@ -97,6 +97,8 @@ void maneuver_metrics(const vehicle::RunResult& r, ManeuverKind kind, io::CaseRe
     double fz_min = 1e300;
     for (double f : l.min_Fz_N) fz_min = std::min(fz_min, f);
     add_metric(rec, "min_normal_load", fz_min, "N", "smallest normal load of any wheel");
+    add_metric(rec, "max_path_deviation", l.max_path_deviation_m, "m",
+               "largest lateral distance of the driver's reference point from the course's path, from the first lane to the end");
     add_metric(rec, "cones_hit", l.cones_hit, "1", "cones the vehicle outline touched");
     add_metric(rec, "completed", l.completed ? 1 : 0, "1", "1 if the course was completed");
     add_metric(rec, "rollover", l.rollover ? 1 : 0, "1", "1 if the vehicle rolled over");
