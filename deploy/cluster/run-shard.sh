@@ -49,20 +49,21 @@ study="${args[0]}"
 outdir="${args[1]}"
 count_arg="${args[2]:-}"
 
-is_int() { [[ "$1" =~ ^[0-9]+$ ]]; }
+# at most 9 digits, as silodyn's --shard takes them (bash arithmetic wraps at 2^63 silently)
+is_int() { [[ "$1" =~ ^[0-9]{1,9}$ ]]; }
 
 # --- the shard index (1-based) and where it came from
 if [ -n "${SLURM_ARRAY_TASK_ID:-}" ]; then
   src="SLURM_ARRAY_TASK_ID"
-  is_int "$SLURM_ARRAY_TASK_ID" || die "SLURM_ARRAY_TASK_ID=\"$SLURM_ARRAY_TASK_ID\" is not a whole number"
+  is_int "$SLURM_ARRAY_TASK_ID" || die "SLURM_ARRAY_TASK_ID=\"$SLURM_ARRAY_TASK_ID\" is not a whole number of at most 9 digits"
   index=$((10#$SLURM_ARRAY_TASK_ID))
 elif [ -n "${JOB_COMPLETION_INDEX:-}" ]; then
   src="JOB_COMPLETION_INDEX"
-  is_int "$JOB_COMPLETION_INDEX" || die "JOB_COMPLETION_INDEX=\"$JOB_COMPLETION_INDEX\" is not a whole number"
+  is_int "$JOB_COMPLETION_INDEX" || die "JOB_COMPLETION_INDEX=\"$JOB_COMPLETION_INDEX\" is not a whole number of at most 9 digits"
   index=$((10#$JOB_COMPLETION_INDEX + 1))
 elif [ -n "${SHARD_INDEX:-}" ]; then
   src="SHARD_INDEX"
-  is_int "$SHARD_INDEX" || die "SHARD_INDEX=\"$SHARD_INDEX\" is not a whole number"
+  is_int "$SHARD_INDEX" || die "SHARD_INDEX=\"$SHARD_INDEX\" is not a whole number of at most 9 digits"
   index=$((10#$SHARD_INDEX))
 else
   die "no shard index: set SLURM_ARRAY_TASK_ID (1-based, sbatch --array=1-N), JOB_COMPLETION_INDEX (0-based, Kubernetes Indexed Job) or SHARD_INDEX (1-based)"
@@ -81,7 +82,7 @@ elif [ -n "${SHARD_COUNT:-}" ]; then
 else
   die "no shard count: pass COUNT ($usage) or set SLURM_ARRAY_TASK_COUNT (set by sbatch --array) or SHARD_COUNT"
 fi
-is_int "$count" || die "shard count from $csrc is \"$count\", not a whole number"
+is_int "$count" || die "shard count from $csrc is \"$count\", not a whole number of at most 9 digits"
 count=$((10#$count))
 [ "$count" -ge 1 ] || die "shard count from $csrc is $count (allowed: 1 or more)"
 
@@ -117,7 +118,11 @@ echo "$prog: shard $index of $count (index from $src, count from $csrc) -> $out"
 # or SIGINT make silodyn stop its cases, mark them cancelled and still write the shard file.
 # (Forwarded as SIGTERM: a background child of a non-interactive shell starts with SIGINT ignored.)
 set +e
-rm -f "$out"  # what is there afterwards is this run's
+# Which file is this run's: silodyn writes to a temporary name and renames it over $out, so a
+# file this run wrote is a new inode. (Not removed first: a rerun refused for a bad option must
+# leave the shard an earlier run wrote.)
+identity() { stat -c '%d:%i:%Y:%s' "$1" 2>/dev/null || echo none; }
+before="$(identity "$out")"
 child=""
 interrupted=0
 trap 'interrupted=1; [ -z "$child" ] || kill -TERM "$child" 2>/dev/null' TERM INT
@@ -136,8 +141,8 @@ done
 trap - TERM INT
 set -e
 
-if { [ "$rc" -eq 0 ] || [ "$rc" -eq 1 ]; } && [ ! -f "$out" ]; then
-  echo "$prog: silodyn run exited $rc but $out was not written (its output says where the results went)" >&2
+if { [ "$rc" -eq 0 ] || [ "$rc" -eq 1 ]; } && { [ ! -f "$out" ] || [ "$(identity "$out")" = "$before" ]; }; then
+  echo "$prog: silodyn run exited $rc but $out was not written by it (its output says where the results went)" >&2
   exit 1
 fi
 case "$rc" in
@@ -152,11 +157,12 @@ case "$rc" in
     fi
     cancelled=$(grep -Ec '"status" *: *"cancelled"' <<<"$summary" || true)
     failed=$(grep -Ec '"status" *: *"failed"' <<<"$summary" || true)
+    refused=$(grep -Ec '"status" *: *"refused"' <<<"$summary" || true)
     if [ "$cancelled" -gt 0 ]; then
       echo "$prog: shard $index of $count interrupted: $cancelled case(s) cancelled; rerun this index" >&2
       exit 1
     fi
-    echo "$prog: shard $index of $count written: $failed case(s) failed (recorded in $out with their message; the merge keeps them)" >&2
+    echo "$prog: shard $index of $count written: $failed case(s) failed, $refused refused (recorded in $out with their message; the merge keeps them)" >&2
     exit 0
     ;;
   *) exit "$rc" ;;

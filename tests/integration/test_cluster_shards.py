@@ -284,6 +284,29 @@ class Refusals(unittest.TestCase):
         err = self.refused(base_env(SHARD_INDEX=1), "many")
         self.assertIn("COUNT", err)
 
+    def test_numbers_past_nine_digits(self):
+        # bash arithmetic wrapped 2^64 + 1 to 1: this ran as shard 1 of 2
+        err = self.refused(base_env(SHARD_INDEX="18446744073709551617"), "18446744073709551618")
+        self.assertIn("at most 9 digits", err)
+        err = self.refused(base_env(SHARD_INDEX=1, SHARD_COUNT="99999999999999999999"))
+        self.assertIn("at most 9 digits", err)
+
+    def test_a_refused_rerun_keeps_the_shard_an_earlier_run_wrote(self):
+        # run-shard.sh removed the shard file before silodyn had read its options
+        outdir = TMP / "rerun"
+        env = base_env(SHARD_INDEX=2, SHARD_COUNT=2)
+        first = run([RUN_SHARD, TINY, outdir], env)
+        path = outdir / f"{STEM}.shard-2-of-2.h5"
+        self.assertIn(first.returncode, (0, 1), describe(first))
+        self.assertTrue(path.is_file(), describe(first))
+        data = path.read_bytes()
+        for what, e, extra in (("an unknown option", env, ["--", "--thread", "2"]),
+                               ("bad threads", base_env(SHARD_INDEX=2, SHARD_COUNT=2, SILODYN_THREADS="abc"), [])):
+            with self.subTest(what):
+                r = run([RUN_SHARD, TINY, outdir, *extra], e)
+                self.assertEqual(r.returncode, 2, describe(r))
+                self.assertEqual(path.read_bytes(), data, "the earlier shard file was removed or changed")
+
     def test_slurm_first(self):
         # SLURM_ARRAY_TASK_ID is read before JOB_COMPLETION_INDEX and SHARD_INDEX.
         err = self.refused(base_env(SLURM_ARRAY_TASK_ID=7, JOB_COMPLETION_INDEX=0, SHARD_INDEX=1), 2)
