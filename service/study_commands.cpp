@@ -150,13 +150,13 @@ void print_problems(const scene::InvalidInput& e) {
 // over `out`, so `out` must be a regular file or not exist: a symbolic link is followed (out
 // becomes its target, which is then replaced), a device, pipe or socket is refused (as root,
 // -o /dev/null would otherwise have replaced the device with a file).
-bool output_writable(std::string& out, const char* command) {
+bool output_writable(std::string& out, const char* command, const char* option = "-o") {
   std::error_code ec;
   fs::path p = out;
   for (int k = 0; fs::is_symlink(fs::symlink_status(p, ec)); ++k) {  // (its target need not exist yet)
     const fs::path target = fs::read_symlink(p, ec);
     if (ec || k == 40) {
-      std::cerr << "silodyn " << command << ": -o " << out << ": a link that cannot be followed ("
+      std::cerr << "silodyn " << command << ": " << option << " " << out << ": a link that cannot be followed ("
                 << (ec ? ec.message() : std::string("more than 40 links")) << ")\n";
       return false;
     }
@@ -164,23 +164,23 @@ bool output_writable(std::string& out, const char* command) {
   }
   out = p.lexically_normal().string();
   if (const fs::file_status st = fs::status(out, ec); fs::exists(st) && !fs::is_regular_file(st) && !fs::is_directory(st)) {
-    std::cerr << "silodyn " << command << ": -o " << out
+    std::cerr << "silodyn " << command << ": " << option << " " << out
               << ": is not a regular file (a device, pipe or socket; allowed: a new or regular file's path)\n";
     return false;
   }
   const fs::path out_dir = fs::path(out).parent_path().empty() ? fs::path(".") : fs::path(out).parent_path();
   if (!fs::is_directory(out_dir)) {
-    std::cerr << "silodyn " << command << ": -o " << out << ": directory " << out_dir.string() << " does not exist\n";
+    std::cerr << "silodyn " << command << ": " << option << " " << out << ": directory " << out_dir.string() << " does not exist\n";
     return false;
   }
   if (fs::is_directory(out)) {
-    std::cerr << "silodyn " << command << ": -o " << out << ": is a directory (allowed: a file path)\n";
+    std::cerr << "silodyn " << command << ": " << option << " " << out << ": is a directory (allowed: a file path)\n";
     return false;
   }
   const fs::path probe = out_dir / (".silodyn-probe-" + std::to_string(getpid()));
   std::FILE* f = std::fopen(probe.c_str(), "wb");
   if (!f) {
-    std::cerr << "silodyn " << command << ": -o " << out << ": cannot write in " << out_dir.string() << " ("
+    std::cerr << "silodyn " << command << ": " << option << " " << out << ": cannot write in " << out_dir.string() << " ("
               << std::strerror(errno) << ")\n";
     return false;
   }
@@ -308,7 +308,13 @@ int convergence_command(const ConvergenceArgs& a) {
     fs::create_directories("results");
   }
   std::string md = a.markdown.empty() ? (fs::path(out).replace_extension(".md")).string() : a.markdown;
-  if (!output_writable(out, "convergence") || !output_writable(md, "convergence")) return 2;
+  if (!output_writable(out, "convergence") || !output_writable(md, "convergence", "--markdown")) return 2;
+  if (std::error_code ec; fs::weakly_canonical(out, ec) == fs::weakly_canonical(md, ec)) {  // (the table would replace the results)
+    std::cerr << "silodyn convergence: --markdown " << md << " is the file -o names"
+              << (a.markdown.empty() ? " (the table's default is the results' path with .md)" : "")
+              << " (allowed: two different files)\n";
+    return 2;
+  }
   if (!a.no_cache && !a.cache_dir.empty() && !cache_dir_usable(a.cache_dir, "convergence")) return 2;
   study::RunOptions o;
   o.threads = a.threads;

@@ -270,3 +270,33 @@ TEST(ConvergencePlan, EveryDefaultMetricOfALaneChangeIsOneItsResultsHold) {
     EXPECT_TRUE(found) << m;
   }
 }
+
+TEST(ConvergencePlan, MetricsNoCaseRecordsAndUnknownSeedKeysAreRefusedWithTheirPointer) {
+  json j = plan_json();
+  j["metrics"] = {"stopping_distance", "nonexistent_metric", "peak_roll_angle"};  // the last: a lane change's
+  j["seeds"] = json::parse(R"({"path": "/cargo/seed", "values": [2], "x": 1})");
+  try {
+    convergence::read_plan(j, scene::ReadContext{});
+    FAIL() << "read";
+  } catch (const scene::InvalidInput& e) {
+    std::vector<std::string> ptrs;
+    for (const auto& p : e.problems()) ptrs.push_back(p.pointer);
+    EXPECT_EQ(ptrs, (std::vector<std::string>{"/seeds/x"})) << e.what();  // checked with the plan's own keys
+  }
+  j["seeds"] = {2};
+  try {
+    convergence::read_plan(j, scene::ReadContext{});
+    FAIL() << "read";
+  } catch (const scene::InvalidInput& e) {
+    std::vector<std::string> ptrs;
+    for (const auto& p : e.problems()) ptrs.push_back(p.pointer);
+    EXPECT_EQ(ptrs, (std::vector<std::string>{"/metrics/1", "/metrics/2"})) << e.what();
+    EXPECT_NE(e.problems()[0].allowed.find("mfdd"), std::string::npos);
+  }
+  // the defaults keep what applies: a rigid plan has no cargo metrics
+  j.erase("metrics");
+  j["base"]["cargo"] = json::parse(R"({"model": "rigid", "rigid_mass_properties": "uniform_fill"})");
+  const auto plan = convergence::read_plan(j, scene::ReadContext{});
+  EXPECT_EQ(std::count(plan.metrics.begin(), plan.metrics.end(), "cargo_cog_x_shift"), 0);
+  EXPECT_EQ(std::count(plan.metrics.begin(), plan.metrics.end(), "stopping_distance"), 1);
+}

@@ -219,6 +219,31 @@ TEST(Scene, TheParticleStepEstimateCountsTheSettleForEveryCaseWithParticles) {
   EXPECT_NE(ps[0].allowed.find("at most 2e+07 particles"), std::string::npos) << ps[0].message();
 }
 
+TEST(CaseRunner, EveryMetricACaseRecordsIsOneMetricNamesLists) {
+  // metric_names is what a convergence plan's "metrics" are checked against: a metric the
+  // runner records but the list lacks would be refused in a plan
+  const json rigid = {{"model", "rigid"}, {"rigid_mass_properties", "uniform_fill"}};
+  const json granular = json::parse(R"({"model": "granular", "particles": 60,
+      "material": {"radius_m": 0.12, "k_n_N_m": 1.12e6, "k_t_N_m": 1.12e6, "c_n_Ns_m": 7, "c_t_Ns_m": 7}})");
+  const std::vector<std::pair<json, json>> cases = {
+      {rigid, {{"type", "braking"}, {"speed_m_s", 10}}},
+      {rigid, {{"type", "lane_change"}, {"speed_m_s", 15}}},
+      {rigid, {{"type", "steady_circle"}, {"max_time_s", 8}}},
+      {rigid, {{"type", "step_steer"}}},
+      {granular, {{"type", "braking"}, {"speed_m_s", 4}}},
+      {granular, {{"type", "tank_deceleration"}, {"duration_s", 0.2}}}};
+  for (const auto& [cargo, maneuver] : cases) {
+    const study::Study st = read({{"name", "m"}, {"base", {{"cargo", cargo}, {"maneuver", maneuver}}}});
+    const io::StudyRecord rec = study::run_study(st, study::RunOptions{});
+    const io::CaseRecord& c = rec.cases.at(0);
+    ASSERT_EQ(c.status, "ok") << maneuver.dump() << ": " << c.error;
+    const std::vector<std::string> listed = study::metric_names(st.cases[0].scene);
+    EXPECT_GE(c.metrics.size(), 3u) << maneuver.dump();
+    for (const auto& m : c.metrics)
+      EXPECT_NE(std::find(listed.begin(), listed.end(), m.name), listed.end()) << m.name << " in " << maneuver.dump();
+  }
+}
+
 TEST(CaseRunner, RigidUniformFillBuildsNoDemAndGranularRecordsWhatItRanWith) {
   json j = {{"name", "parts"}, {"base", tiny_base()}};
   j["sweep"] = json::parse(R"({"cases": [{"name": "rigid", "set": {"/cargo/model": "rigid", "/cargo/rigid_mass_properties": "uniform_fill"}},

@@ -81,6 +81,21 @@ class Convergence(unittest.TestCase):
         self.assertIn("/x", r.stderr)
         self.assertFalse((self.dir / "b.h5").exists())
 
+    def test_the_table_may_not_replace_the_results(self):
+        # -o X.md made the table's default path the results' own: the table overwrote them
+        for args in (["-o", str(self.dir / "same.md")],
+                     ["-o", str(self.dir / "same.h5"), "--markdown", str(self.dir / "same.h5")]):
+            with self.subTest(args=args):
+                r = subprocess.run([str(BIN), "convergence", str(PLAN), *args, "--progress", "none", "--no-cache"],
+                                   capture_output=True, text=True, timeout=60)
+                self.assertEqual(r.returncode, 2, r.stderr)
+                self.assertIn("is the file -o names", r.stderr)
+                self.assertFalse(Path(args[1]).exists(), "the plan ran")
+        r = subprocess.run([str(BIN), "convergence", str(PLAN), "-o", str(self.dir / "t.h5"), "--markdown",
+                            "/nonexistent-dir/x.md", "--no-cache"], capture_output=True, text=True, timeout=60)
+        self.assertEqual(r.returncode, 2, r.stderr)
+        self.assertIn("--markdown /nonexistent-dir/x.md", r.stderr)
+
 
 if __name__ == "__main__":
     unittest.main(verbosity=2)

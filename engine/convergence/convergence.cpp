@@ -41,9 +41,12 @@ std::string label_of(const json& v) {
 
 // Default metrics per maneuver: what a user of each maneuver reads first.
 std::vector<std::string> default_metrics(const std::string& maneuver) {
-  if (maneuver == "lane_change" || maneuver == "steady_circle" || maneuver == "step_steer")
+  if (maneuver == "lane_change")
     return {"peak_roll_angle", "peak_load_transfer_ratio", "min_normal_load", "peak_lateral_acceleration",
             "max_path_deviation", "cargo_cog_y_shift"};
+  if (maneuver == "steady_circle") return {"lateral_acceleration", "yaw_rate", "steer_angle", "cargo_cog_y_shift"};
+  if (maneuver == "step_steer")
+    return {"steady_yaw_rate", "peak_yaw_rate", "yaw_rate_rise_time", "yaw_rate_overshoot", "cargo_cog_y_shift"};
   if (maneuver == "tank_deceleration") return {"cargo_cog_x_shift", "max_overlap_fraction"};
   return {"stopping_distance", "mfdd", "min_rear_normal_load", "rear_lock_onset", "peak_pitch_angle",
           "cargo_cog_x_shift"};
@@ -135,6 +138,8 @@ Plan read_plan(const json& j, const scene::ReadContext& ctx, const std::string& 
       seeds.values = s;
     } else if (s.is_object() && s.contains("values") && s["values"].is_array()) {
       seeds.values = s["values"];
+      for (auto it = s.begin(); it != s.end(); ++it)
+        if (it.key() != "values" && it.key() != "path") problem("/seeds/" + it.key(), "unknown key", "path, values");
       if (s.contains("path")) {
         if (s["path"].is_string()) seeds.path = s["path"].get<std::string>();
         else problem("/seeds/path", found(s["path"]), "a JSON pointer, default \"/cargo/seed\"");
@@ -244,6 +249,23 @@ Plan read_plan(const json& j, const scene::ReadContext& ctx, const std::string& 
       mapped.push_back(p);
     }
     throw scene::InvalidInput(source, mapped);
+  }
+  // The metrics: each one the plan names must be one some case of it can record (a name that
+  // none records only printed a column of "-"); the defaults keep those that apply (no cargo
+  // metrics for rigid cargo).
+  std::set<std::string> known;
+  for (const auto& c : plan.study.cases)
+    for (const std::string& m : study::metric_names(c.scene)) known.insert(m);
+  if (j.contains("metrics")) {
+    std::string list;
+    for (const std::string& m : known) list += (list.empty() ? "" : ", ") + m;
+    for (size_t i = 0; i < plan.metrics.size(); ++i)
+      if (!known.count(plan.metrics[i]))
+        problem("/metrics/" + std::to_string(i), "\"" + plan.metrics[i] + "\", which no case of this plan records",
+                "a metric of its maneuver and cargo (schemas/results.md): " + list);
+    if (!problems.empty()) throw scene::InvalidInput(source, problems);
+  } else {
+    std::erase_if(plan.metrics, [&](const std::string& m) { return !known.count(m); });
   }
   // Remember each ladder's reference value for the report.
   for (auto& r : plan.rungs)

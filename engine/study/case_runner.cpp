@@ -115,6 +115,36 @@ void maneuver_metrics(const vehicle::RunResult& r, ManeuverKind kind, io::CaseRe
   }
 }
 
+}  // namespace
+
+std::vector<std::string> metric_names(const scene::Scene& s) {
+  std::vector<std::string> m;
+  switch (s.maneuver.kind) {
+    case ManeuverKind::Braking:
+      m = {"stopping_distance", "stopping_time", "distance", "mfdd", "peak_deceleration", "front_axle_locked",
+           "front_lock_onset", "min_front_normal_load", "rear_axle_locked", "rear_lock_onset", "min_rear_normal_load",
+           "peak_pitch_angle"};
+      break;
+    case ManeuverKind::LaneChange:
+      m = {"peak_roll_angle", "peak_load_transfer_ratio", "peak_ltr_front", "peak_ltr_rear", "peak_lateral_acceleration",
+           "min_normal_load", "max_path_deviation", "cones_hit", "completed", "rollover", "wheel_lift_off"};
+      break;
+    case ManeuverKind::SteadyCircle: m = {"lateral_acceleration", "yaw_rate", "steer_angle"}; break;
+    case ManeuverKind::StepSteer: m = {"steady_yaw_rate", "peak_yaw_rate", "yaw_rate_rise_time", "yaw_rate_overshoot"}; break;
+    case ManeuverKind::TankDeceleration: break;
+  }
+  if (s.granular()) {
+    for (const char* g : {"cargo_cog_x_shift", "cargo_cog_y_shift", "max_overlap_fraction", "cargo_energy_damping",
+                          "cargo_energy_friction", "cargo_energy_frame_work", "cargo_energy_residual",
+                          "cargo_energy_residual_relative"})
+      m.push_back(g);
+    if (s.maneuver.has_truck()) m.push_back("coupling_energy_residual");
+  }
+  return m;
+}
+
+namespace {
+
 // The granular part of a case: the DEM system on the cached bed, its records and metrics.
 struct Granular {
   std::unique_ptr<cargo::GranularCargo> cargo;

@@ -122,6 +122,11 @@ struct CaseContext {
 };
 
 io::CaseRecord run_case(const Case& c, const CaseContext& ctx);
+
+// Every metric a case of this scene can record (schemas/results.md; a metric is present only
+// when the case reached it): its maneuver's, the granular cargo's, the coupling's. What a
+// convergence plan's "metrics" may name.
+std::vector<std::string> metric_names(const scene::Scene& s);
 io::StudyRecord run_study(const Study& s, const RunOptions& options);
 
 // A results record as JSON: the study, and per case its status, error, timing, components and
