@@ -597,6 +597,25 @@ TEST(CaseRunner, ASingleSphereInABrakingTruckRunsThroughItsKnockOnTheWall) {
 
 // Stops of the DEM and failures of the fill say what to change in the study file, not in the
 // engine's API (guards.max_overlap_fraction, max_fill_height_fraction, zeta).
+TEST(CaseRunner, AStoppedCaseKeepsTheSnapshotsTakenBeforeItStopped) {
+  // 60 soft spheres of 0.12 m braked from 4 m/s: the overlap guard stops the run at 0.85 s.
+  // The snapshots until then are what shows why; they were dropped with the failure.
+  const auto s = read(json::parse(R"({"name": "stop", "base": {"tank": {"preset": "box-1"},
+      "cargo": {"model": "granular", "particles": 60, "seed": 2, "material": {"radius_m": 0.12}},
+      "maneuver": {"type": "braking", "speed_m_s": 4},
+      "outputs": {"interval_s": 0.01, "snapshots_interval_s": 0.2}}})"));
+  const io::CaseRecord c = study::run_case(s.cases[0], {});
+  ASSERT_EQ(c.status, "failed");
+  ASSERT_NE(c.error.find("maneuver: t = "), std::string::npos) << c.error;
+  ASSERT_GE(c.snapshots.size(), 2u);
+  for (size_t k = 0; k < c.snapshots.size(); ++k) {
+    EXPECT_NEAR(c.snapshots[k].time_s, 0.2 * double(k), 1e-9);
+    EXPECT_EQ(c.snapshots[k].radius.size(), 60u);
+  }
+  EXPECT_LE(c.snapshots.back().time_s, c.simulated_time_s);
+  EXPECT_TRUE(c.metrics.empty());  // a failed case's metrics stay out
+}
+
 TEST(CaseRunner, StopsAndFillFailuresNameTheStudyKeysToChange) {
   json j = {{"name", "msg"}, {"invalid_cases", "record"}};
   j["base"] = json::parse(R"({"tank": {"preset": "box-1"}, "cargo": {"model": "granular", "particles": 400},

@@ -548,11 +548,13 @@ io::CaseRecord run_case(const Case& c, const CaseContext& ctx) {
         run_truck_maneuver(c.scene, c.name, parts, run, rec);
       else
         run_tank_deceleration(c.scene, parts, run);
-    } catch (const dem::SimulationStopped& e) {
+    } catch (const dem::SimulationStopped& e) {  // (the snapshots up to the stop show why)
       components = parts.components;
+      rec.snapshots = std::move(parts.g.snapshots);
       throw in_scene_terms(e, c.scene, Phase::Maneuver, rec.particles);
-    } catch (...) {
+    } catch (...) {  // failed or cancelled: the snapshots taken are kept, as the series are
       components = parts.components;
+      rec.snapshots = std::move(parts.g.snapshots);
       throw;
     }
     components = parts.components;
