@@ -213,6 +213,7 @@ def download(study_id, out, url=DEFAULT_URL, token=None, timeout=300):
                 os.fsync(f.fileno())
             if expected is not None and int(expected) != n:
                 raise OSError(f"result of {study_id}: {n} bytes received, {expected} announced")
+            os.chmod(tmp, 0o666 & ~_umask())  # (mkstemp made it 0600; a saved file gets the usual mode)
             os.replace(tmp, out)
         except BaseException:
             try:
@@ -290,6 +291,12 @@ def print_table(s, out=sys.stdout):
             print(f"    {c['error']}", file=out)
 
 
+def _umask():
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description="Run a study on a silodyn server: submit, follow, "
                                  "save the results file, print the summary table.")
@@ -300,8 +307,19 @@ def main(argv=None):
     ap.add_argument("--poll-s", type=float, default=1.0, help="seconds between status polls (default 1)")
     ap.add_argument("--timeout-s", type=float, help="give up waiting after this long (the study goes on)")
     args = ap.parse_args(argv)
-    if args.poll_s <= 0:
-        ap.error("--poll-s must be positive")
+    if not (math.isfinite(args.poll_s) and 0 < args.poll_s <= 3600):
+        ap.error(f"--poll-s: found {args.poll_s} (allowed: seconds in (0, 3600])")
+    if args.timeout_s is not None and not (math.isfinite(args.timeout_s) and args.timeout_s > 0):
+        ap.error(f"--timeout-s: found {args.timeout_s} (allowed: a positive number of seconds)")
+    parsed = urllib.parse.urlsplit(args.url)
+    if parsed.scheme not in ("http", "https") or not parsed.netloc:
+        ap.error(f"--url: found {args.url!r} (allowed: http://HOST:PORT or https://HOST:PORT)")
+    # where the file goes, checked before the study is submitted (not after it has run)
+    if args.output.is_dir():
+        ap.error(f"-o {args.output}: is a directory (allowed: a file path)")
+    out_dir = args.output.parent if str(args.output.parent) else Path(".")
+    if out_dir.exists() and not (out_dir.is_dir() and os.access(out_dir, os.W_OK | os.X_OK)):
+        ap.error(f"-o {args.output}: cannot write in {out_dir}")
 
     try:
         body = args.study.read_bytes()

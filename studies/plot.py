@@ -376,7 +376,14 @@ def main(argv=None):
         palette = plt.get_cmap("tab10").colors
         cases = [Case(n, g, palette[i % len(palette)]) for i, (n, g) in enumerate(groups)]
         outdir = args.outdir or args.result.parent / f"{args.result.stem}_plots"
-        outdir.mkdir(parents=True, exist_ok=True)
+        try:
+            outdir.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            fail(f"-o {outdir}: cannot make the output directory ({e.strerror}; allowed: a directory that exists "
+                 "or can be created)")
+        def figures():  # what is in outdir, so that "nothing plotted" can be told
+            return {p: p.stat().st_mtime_ns for p in outdir.glob("*.png")}
+        before = figures()
         plotted = []
         for c in cases:
             if c.t is None or len(c.t) == 0:
@@ -388,6 +395,10 @@ def main(argv=None):
         plot_metrics(f, cases, outdir)
         if "convergence" in f:
             plot_work_precision(f, outdir)
+        if figures() == before:
+            print(f"plot.py: nothing to plot in {args.result} (cases {args.cases!r}: no time series, no metrics)",
+                  file=sys.stderr)
+            return 1
     return 0
 
 

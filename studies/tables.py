@@ -48,6 +48,9 @@ def table(cases, columns, key):
 
 
 def main():
+    if len(sys.argv) == 2 and sys.argv[1] in ("-h", "--help"):
+        print(__doc__.strip())
+        return 0
     if len(sys.argv) != 2:
         print(__doc__.strip().split("\n\n")[1], file=sys.stderr)
         return 2

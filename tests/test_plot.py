@@ -87,5 +87,24 @@ with tempfile.TemporaryDirectory() as tmp:
         check(code == 2 and str(bad) in err, f"{bad.name}: exit {code}, stderr {err!r} (expected 2 and a message)")
     check(not (tmp / "bad").exists() or not any((tmp / "bad").iterdir()), "wrote plots for a bad file")
 
+    # An output path that cannot be a directory: exit 2 and a message (a traceback before).
+    (tmp / "a_file").write_text("x")
+    for out_path in (tmp / "a_file", tmp / "a_file" / "below"):
+        code, out, err = plot(results, "-o", out_path)
+        check(code == 2 and "-o" in err and "Traceback" not in err, f"-o {out_path}: exit {code}, {err[-300:]!r}")
+    # Only a case without series or metrics (the failed one): nothing to plot, exit 1 (it was 0).
+    code, out, err = plot(results, "-o", tmp / "broken", "--cases", "LC1-broken")
+    check(code == 1 and "nothing to plot" in err, f"--cases LC1-broken: exit {code}, {err!r}")
+
+    # lock_margin.py: a missing or non-HDF5 file is exit 2 with a message (a traceback before).
+    for bad in (tmp / "notes.txt", tmp / "missing.h5"):
+        r = subprocess.run([sys.executable, str(PLOT.parent / "lock_margin.py"), str(bad)], capture_output=True,
+                           text=True, timeout=60)
+        check(r.returncode == 2 and str(bad) in r.stderr and "Traceback" not in r.stderr,
+              f"lock_margin.py {bad.name}: exit {r.returncode}, {r.stderr[-300:]!r}")
+    r = subprocess.run([sys.executable, str(PLOT.parent / "tables.py"), "--help"], capture_output=True, text=True,
+                       timeout=60)
+    check(r.returncode == 0 and "Usage:" in r.stdout, f"tables.py --help: exit {r.returncode}, {r.stdout[:200]!r}")
+
 print("FAILED" if failures else "ok", f"({len(failures)} failure(s))" if failures else "")
 sys.exit(1 if failures else 0)

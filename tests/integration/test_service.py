@@ -247,6 +247,12 @@ def spec_problems(method, path, resp):
     return out
 
 
+def current_umask():
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 # ---------------------------------------------------------------------------------------------
 # A server process and HTTP
 # ---------------------------------------------------------------------------------------------
@@ -972,6 +978,20 @@ class Lifecycle(ServerTest):
         self.assertEqual(r2.returncode, 1, describe(r2))
         self.assertIn(f"following the study submitted before {m.group(1)}", r2.stderr)
         self.assertEqual(compare_files(cli_result(TINY), out), [])
+        self.assertEqual(out.stat().st_mode & 0o777, 0o666 & ~current_umask(), "the saved file's mode")
+        # bad arguments: exit 2 at once, before anything is submitted (a traceback, a 7 s retry,
+        # or a finished study whose file could not be saved, before)
+        for what, extra in (("--poll-s nan", ["--poll-s", "nan"]), ("--poll-s inf", ["--poll-s", "inf"]),
+                            ("--timeout-s -5", ["--timeout-s", "-5"]), ("no scheme", ["--url", "localhost:1"]),
+                            ("-o a directory", ["-o", str(TMP)])):
+            with self.subTest(what):
+                args = ["/usr/bin/python3", str(CLIENT), str(TINY), "-o", str(TMP / "client" / "bad.h5"),
+                        "--url", self.server.url, *extra]
+                t0 = time.monotonic()
+                r = subprocess.run(args, capture_output=True, text=True, timeout=60, env=ENV, cwd=TMP)
+                self.assertEqual(r.returncode, 2, describe(r))
+                self.assertNotIn("Traceback", r.stderr)
+                self.assertLess(time.monotonic() - t0, 5)
 
     def test_11_client_refused_study(self):
         bad = TMP / "client_bad.json"
