@@ -5,6 +5,7 @@
 // the truck's own step; the line at dt = 1e-4 s shows the truck's cost per DEM step.
 #include <algorithm>
 #include <chrono>
+#include <cmath>
 #include <ctime>
 #include <filesystem>
 #include <fstream>
@@ -15,19 +16,19 @@
 #include <vector>
 
 #include "commands.hpp"
+#include "scene/scene.hpp"
 #include "vehicle/vehicle.hpp"
 
 namespace silodyn::cli {
 namespace {
 
+// A name as a study gives it ("paper_truck", the default) or a path, found as a study finds it.
 std::string find_vehicle_file(const std::string& given) {
-  namespace fs = std::filesystem;
-  if (!given.empty()) return given;
-  for (const char* c : {"studies/vehicles/paper_truck.json", "../studies/vehicles/paper_truck.json",
-                        "../../studies/vehicles/paper_truck.json"})
-    if (fs::exists(c)) return c;
-  throw Error("--vehicle", "studies/vehicles/paper_truck.json not found from the working directory",
-              "run from the repository root or pass --vehicle PATH");
+  try {
+    return scene::vehicle_file(given.empty() ? "paper_truck" : given, scene::ReadContext{});
+  } catch (const Error& e) {
+    throw Error("--vehicle", e.problem(), e.allowed() + ", or a vehicle file's path");
+  }
 }
 
 struct Case {
@@ -44,10 +45,15 @@ void register_bench_truck(CLI::App& bench) {
   auto repeat = std::make_shared<int>(3);
   auto dt = std::make_shared<double>(1e-3);
   cmd->add_option("--vehicle", *vehicle_path,
-                  "Vehicle file (default studies/vehicles/paper_truck.json)");
+                  "Vehicle: a name as a study gives it (default paper_truck, from studies/vehicles) or a file path");
   cmd->add_option("--repeat", *repeat, "Runs per maneuver; the median wall time is reported")
       ->check(CLI::Range(1, 100));
-  cmd->add_option("--dt", *dt, "The truck's own step, s")->check(CLI::Range(1e-5, 5e-3));
+  cmd->add_option("--dt", *dt, "The truck's own step, s")->check(CLI::Range(1e-5, 5e-3))->check(CLI::Validator(
+      [](std::string& text) -> std::string {  // (CLI::Range lets nan through)
+        double v = 0;
+        return CLI::detail::lexical_cast(text, v) && std::isfinite(v) ? "" : "found " + text + " (allowed: a number)";
+      },
+      "FINITE"));
   cmd->callback([vehicle_path, repeat, dt] {
     const std::string path = find_vehicle_file(*vehicle_path);
     vehicle::Scenario base;

@@ -845,6 +845,20 @@ class RunExitCodes(unittest.TestCase):
             self.assertIn("cases", f)
 
 
+class BenchTruck(unittest.TestCase):
+    def test_vehicle_by_name_and_bad_arguments(self):
+        r = silodyn("bench", "truck", "--vehicle", "paper_truck", "--repeat", "1")  # by name, as a study names it
+        self.assertEqual(r.returncode, 0, describe(r))
+        self.assertIn('"bench":"truck"', r.stdout)
+        for args, expected in ((["--dt", "nan"], "--dt: found nan"),  # passed CLI11's Range
+                               (["--vehicle", str(TMP)], "is a directory"),  # an I/O error without a name
+                               (["--vehicle", "no_such_truck"], "no_such_truck.json")):
+            with self.subTest(args=args):
+                r = silodyn("bench", "truck", *args)
+                self.assertEqual(r.returncode, 2, describe(r))
+                self.assertIn(expected, r.stderr + r.stdout)
+
+
 class BenchDem(unittest.TestCase):
     """`silodyn bench dem --length`: the long box for large beds, settled once, then loaded."""
 

@@ -62,6 +62,20 @@ std::vector<std::string> vehicle_search_dirs(const ReadContext& ctx) {
   return dirs;
 }
 
+}  // namespace
+
+std::string vehicle_file(const std::string& name, const ReadContext& ctx) {
+  if (name.find('/') != std::string::npos || name.ends_with(".json")) return resolve(ctx.base_dir, name);
+  for (const auto& d : vehicle_search_dirs(ctx)) {
+    const fs::path candidate = fs::path(d) / (name + ".json");
+    if (fs::is_regular_file(candidate)) return candidate.string();
+  }
+  throw Error(name, "\"" + name + "\" (no " + name + ".json in " + detail::join(vehicle_search_dirs(ctx), ", ") + ")",
+              "the name of a vehicle file in studies/vehicles, e.g. \"paper_truck\"");
+}
+
+namespace {
+
 void read_vehicle(const json& v, const std::string& ptr, const ReadContext& ctx, Scene& s,
                   JsonReader& r) {
   s.vehicle_ref = v;
@@ -83,22 +97,15 @@ void read_vehicle(const json& v, const std::string& ptr, const ReadContext& ctx,
                 "a vehicle name from studies/vehicles, e.g. \"paper_truck\", or a vehicle object");
       return;
     }
-    if (is_path) {
-      path = resolve(ctx.base_dir, name);
-    } else {
-      for (const auto& d : vehicle_search_dirs(ctx)) {
-        const fs::path candidate = fs::path(d) / (name + ".json");
-        if (fs::exists(candidate)) {
-          path = candidate.string();
-          break;
-        }
-      }
-      if (path.empty()) {
-        r.problem(ptr, "\"" + name + "\" (no " + name + ".json in " +
-                           detail::join(vehicle_search_dirs(ctx), ", ") + ")",
-                  "the name of a vehicle file in studies/vehicles, e.g. \"paper_truck\"");
+    if (!is_path) {
+      try {
+        path = vehicle_file(name, ctx);
+      } catch (const Error& e) {
+        r.problem(ptr, e.problem(), e.allowed());
         return;
       }
+    } else {
+      path = resolve(ctx.base_dir, name);
     }
     s.truck = vehicle::load_truck(path);
   } catch (const Error& e) {

@@ -136,6 +136,12 @@ struct ReadContext {
   bool files_allowed = true;
 };
 
+// The file of a vehicle given by name ("paper_truck": <name>.json in <base_dir>/vehicles, the
+// base directory, ctx.vehicle_dirs, this build's studies/vehicles, the installed share
+// directory) or by path (one with a "/" or ending in .json, relative to base_dir). Throws Error
+// (the directories searched) for a name that is in none of them.
+std::string vehicle_file(const std::string& name_or_path, const ReadContext& ctx);
+
 // A study or plan file read as JSON, with the ReadContext its relative paths resolve in (its
 // own directory). A file that cannot be read or is not JSON is an InvalidInput naming `what`
 // the file should be.

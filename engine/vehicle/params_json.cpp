@@ -1,5 +1,6 @@
 // Vehicle files (studies/vehicles/*.json) -> TruckParams. Every number is required, so a file
 // states every parameter; errors name the JSON pointer and the allowed range.
+#include <filesystem>
 #include <fstream>
 #include <limits>
 #include <nlohmann/json.hpp>
@@ -149,6 +150,8 @@ TruckParams truck_from_json(const json& j) {
 }
 
 TruckParams load_truck(const std::string& path) {
+  if (std::error_code ec; std::filesystem::is_directory(path, ec))
+    throw Error(path, "is a directory", "a vehicle file (JSON, studies/vehicles/README.md)");
   std::ifstream f(path);
   if (!f) throw Error(path, "cannot open vehicle file", "a readable JSON file");
   json j;
