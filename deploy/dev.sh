@@ -1,13 +1,15 @@
 #!/usr/bin/env bash
 # silodyn developer entry point.
 #   deploy/dev.sh setup          install the Debian packages the project needs (apt-get, as root)
-#   deploy/dev.sh build          configure + build the Release tree in build/ (build/bin/silodyn)
+#   deploy/dev.sh build          setup + configure + build the Release tree in build/ (build/bin/silodyn)
 #   deploy/dev.sh test           setup + build + every test (ctest: C++ and Python)
-#   deploy/dev.sh run STUDY.json setup + build + run a study / scene file
+#   deploy/dev.sh run STUDY.json setup + build + run a study file (silodyn run; STUDY.json and
+#                                -o are taken from the directory dev.sh was called from)
 # Environment: SILODYN_NATIVE=OFF for a portable build, SILODYN_WERROR=ON to fail on warnings,
 # JOBS=N for parallel build jobs (default: nproc).
 set -euo pipefail
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+caller="$PWD"
 cd "$here"
 
 packages=(
@@ -53,10 +55,14 @@ case "$cmd" in
     [ $# -ge 1 ] || { echo "usage: deploy/dev.sh run STUDY.json [silodyn run options]" >&2; exit 2; }
     setup
     build
-    exec build/bin/silodyn run "$@"
+    cd "$caller"  # (relative paths are the caller's; results/ is made there)
+    exec "$here/build/bin/silodyn" run "$@"
+    ;;
+  -h|--help)
+    sed -n '2,9p' "$here/deploy/dev.sh" | sed 's/^# \{0,1\}//'
     ;;
   *)
-    echo "usage: deploy/dev.sh setup|build|test|run STUDY.json" >&2
+    echo "usage: deploy/dev.sh setup|build|test|run STUDY.json (deploy/dev.sh --help)" >&2
     exit 2
     ;;
 esac

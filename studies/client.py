@@ -270,7 +270,8 @@ def fmt(v):
 
 
 def print_table(s, out=sys.stdout):
-    """The summary JSON (silodyn inspect --json) as the table `silodyn inspect` prints."""
+    """The summary JSON (silodyn inspect --json) as the table `silodyn inspect` prints, with the metric
+    columns in the order the JSON holds them (alphabetical; `inspect` keeps the study's order)."""
     cases = s.get("cases", [])
     metrics, units = [], {}
     for c in cases:

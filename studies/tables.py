@@ -5,7 +5,8 @@ Usage: /usr/bin/python3 studies/tables.py RESULT.h5
 Prints one Markdown table per maneuver found in the file: braking cases (those with a
 stopping_distance) and lane-change cases (those with a peak_roll_angle), in case order, with the
 columns and units studies/README.md shows (angles in degrees, loads in kN). A case without the
-metric of its column shows "–". Exit 0 ok, 2 a missing or unreadable file.
+metric of its column shows "–"; a case with no metrics at all (failed, refused) is left out.
+Exit 0 ok, 2 a missing or unreadable file.
 """
 import math
 import sys

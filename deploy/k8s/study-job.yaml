@@ -15,8 +15,8 @@
 # timeout; `kubectl get job silodyn-study-shards` and `kubectl logs job/...` say why.)
 # The results stay on the silodyn-results volume: /results/<STUDY_NAME>/<STUDY_NAME>.h5.
 #
-# Another study or shard count: the ConfigMap, STUDY_NAME, and N in three places (completions,
-# parallelism, and SHARD_COUNT in both Jobs). Before rerunning with the same names, delete the
+# Another study or shard count: the ConfigMap, STUDY_NAME, and N in four places (completions,
+# parallelism, and SHARD_COUNT in each of the two Jobs). Before rerunning with the same names, delete the
 # old Jobs (kubectl delete job silodyn-study-shards silodyn-study-merge): a Job's pod template
 # cannot be changed.
 ---
