@@ -221,6 +221,12 @@ TEST(ConvergenceAnalysis, ErrorsOrdersAndSeedSpreadAreExactOnKnownRecords) {
   const std::string md = convergence::markdown(rep);
   EXPECT_NE(md.find("| dem_dt-8e-05 |"), std::string::npos) << md;
   EXPECT_NE(md.find("p=" + format_number(p8, 2)), std::string::npos) << md;
+  EXPECT_NE(md.find("seed spread (std of 3 runs)"), std::string::npos) << md;
+  // a rerun that failed is not one of the runs the spread is over (the label counted it)
+  r.cases[2].status = "failed";
+  r.cases[2].metrics.clear();
+  const std::string md_failed = convergence::markdown(convergence::analyse(plan, r));
+  EXPECT_NE(md_failed.find("seed spread (std of 2 runs, of 3 started)"), std::string::npos) << md_failed;
 }
 
 TEST(ConvergenceRun, ASmallPlanRunsAndWritesOneGroupPerRung) {
@@ -299,4 +305,21 @@ TEST(ConvergencePlan, MetricsNoCaseRecordsAndUnknownSeedKeysAreRefusedWithTheirP
   const auto plan = convergence::read_plan(j, scene::ReadContext{});
   EXPECT_EQ(std::count(plan.metrics.begin(), plan.metrics.end(), "cargo_cog_x_shift"), 0);
   EXPECT_EQ(std::count(plan.metrics.begin(), plan.metrics.end(), "stopping_distance"), 1);
+}
+
+TEST(ConvergencePlan, AScenePathNoSceneHasIsReportedAtEachLadderValueWithTheKey) {
+  json j = plan_json();
+  j["ladders"] = json::parse(R"([{"name": "a", "path": "/solver/nonexistent", "values": [1, 2]}])");
+  j.erase("seeds");
+  try {
+    convergence::read_plan(j, scene::ReadContext{});
+    FAIL() << "read";
+  } catch (const scene::InvalidInput& e) {
+    ASSERT_EQ(e.problems().size(), 2u) << e.what();
+    // the reference's problem at the ladder's first value (it was "/ladders"), each naming the key once
+    EXPECT_EQ(e.problems()[0].pointer, "/ladders/0/values/0");
+    EXPECT_EQ(e.problems()[1].pointer, "/ladders/0/values/1");
+    EXPECT_EQ(e.problems()[0].found, "case reference, /solver/nonexistent: unknown key");
+    EXPECT_EQ(e.problems()[1].found, "case a-2, /solver/nonexistent: unknown key");
+  }
 }

@@ -242,9 +242,24 @@ Plan read_plan(const json& j, const scene::ReadContext& ctx, const std::string& 
       if (std::regex_match(p.pointer, m, case_ptr)) {
         const size_t k = std::stoul(m[1]);
         if (k < origin.size()) {
-          p.found = "case " + plan.rungs[k].case_name + ": " + p.found;
-          p.pointer = origin[k] + (m[2].str().rfind("/set", 0) == 0 ? "" : m[2].str());
+          const std::string prefix = "case " + plan.rungs[k].case_name;
+          if (p.found.rfind(prefix, 0) != 0) p.found = prefix + ": " + p.found;  // (read_study may have named it)
+          const std::string rest = m[2].str();
+          p.pointer = origin[k] + (rest.rfind("/set", 0) == 0 ? "" : rest);
+          // the reference sets every ladder's first value: the ladder whose path it was
+          if (origin[k] == "/ladders" && rest.rfind("/set/", 0) == 0) {
+            std::string path = rest.substr(4);  // "/~1solver~1x" -> "/solver/x" (RFC 6901)
+            path = path.substr(1);
+            for (size_t at = 0; (at = path.find('~', at)) != std::string::npos; ++at)
+              path.replace(at, 2, path.compare(at, 2, "~1") == 0 ? "/" : "~");
+            for (size_t i = 0; i < ladders.size(); ++i)
+              if (path == ladders[i].path || path.rfind(ladders[i].path + "/", 0) == 0)
+                p.pointer = "/ladders/" + std::to_string(i) + "/values/0";
+          }
         }
+      } else if (p.pointer == "/sweep") {  // the case count: reference, seeds, one per further value
+        p.pointer = "/ladders";
+        p.found += " (the reference, its seed reruns and one case per further ladder value)";
       }
       mapped.push_back(p);
     }
@@ -476,7 +491,10 @@ std::string markdown(const Report& rep) {
     os << "\n";
   }
   if (rep.seeds > 0) {
-    os << "| seed spread (std of " << rep.seeds + 1 << " runs) | | | | | |";
+    int ok = 0;  // the runs the spread is over: the reference and its reruns that ran to the end
+    for (const auto& r : rep.rungs) ok += (r.rung.ladder.empty() || r.rung.ladder == "seed") && r.status == "ok";
+    os << "| seed spread (std of " << ok << " runs"
+       << (ok < rep.seeds + 1 ? ", of " + std::to_string(rep.seeds + 1) + " started" : std::string()) << ") | | | | | |";
     for (const auto& m : metrics) os << " " << num(rep.seed_std.count(m) ? rep.seed_std.at(m) : kNaN) << " |";
     os << "\n";
   }

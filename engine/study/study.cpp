@@ -206,7 +206,7 @@ Problem locate(const Problem& p, const CaseDraft& d) {
     const std::string& path = d.set[i].first;
     if (rel == path || rel.rfind(path + "/", 0) == 0 || path.rfind(rel + "/", 0) == 0) {
       q.pointer = d.origin[i] + (rel.size() > path.size() ? rel.substr(path.size()) : "");
-      q.found = "case " + d.name + ": " + p.found;
+      q.found = "case " + d.name + ", " + rel + ": " + p.found;  // (the scene's place: the key that is wrong)
       return q;
     }
   }
