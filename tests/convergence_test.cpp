@@ -52,6 +52,23 @@ io::CaseRecord record(const std::string& name, int index, std::vector<std::pair<
   return c;
 }
 
+// The problems read_plan refuses j with (a failure if it reads it).
+std::vector<scene::Problem> plan_problems(const json& j) {
+  try {
+    convergence::read_plan(j, scene::ReadContext{});
+  } catch (const scene::InvalidInput& e) {
+    return e.problems();
+  }
+  ADD_FAILURE() << "the plan was read: " << j.dump().substr(0, 200);
+  return {};
+}
+
+std::vector<std::string> pointers(const std::vector<scene::Problem>& ps) {
+  std::vector<std::string> out;
+  for (const auto& p : ps) out.push_back(p.pointer);
+  return out;
+}
+
 }  // namespace
 
 TEST(ConvergencePlan, ReferenceSeedsAndOneRungPerFurtherValue) {
@@ -281,24 +298,12 @@ TEST(ConvergencePlan, MetricsNoCaseRecordsAndUnknownSeedKeysAreRefusedWithTheirP
   json j = plan_json();
   j["metrics"] = {"stopping_distance", "nonexistent_metric", "peak_roll_angle"};  // the last: a lane change's
   j["seeds"] = json::parse(R"({"path": "/cargo/seed", "values": [2], "x": 1})");
-  try {
-    convergence::read_plan(j, scene::ReadContext{});
-    FAIL() << "read";
-  } catch (const scene::InvalidInput& e) {
-    std::vector<std::string> ptrs;
-    for (const auto& p : e.problems()) ptrs.push_back(p.pointer);
-    EXPECT_EQ(ptrs, (std::vector<std::string>{"/seeds/x"})) << e.what();  // checked with the plan's own keys
-  }
+  // checked with the plan's own keys, before the metrics
+  EXPECT_EQ(pointers(plan_problems(j)), (std::vector<std::string>{"/seeds/x"}));
   j["seeds"] = {2};
-  try {
-    convergence::read_plan(j, scene::ReadContext{});
-    FAIL() << "read";
-  } catch (const scene::InvalidInput& e) {
-    std::vector<std::string> ptrs;
-    for (const auto& p : e.problems()) ptrs.push_back(p.pointer);
-    EXPECT_EQ(ptrs, (std::vector<std::string>{"/metrics/1", "/metrics/2"})) << e.what();
-    EXPECT_NE(e.problems()[0].allowed.find("mfdd"), std::string::npos);
-  }
+  const auto ps = plan_problems(j);
+  ASSERT_EQ(pointers(ps), (std::vector<std::string>{"/metrics/1", "/metrics/2"}));
+  EXPECT_NE(ps[0].allowed.find("mfdd"), std::string::npos) << ps[0].message();
   // the defaults keep what applies: a rigid plan has no cargo metrics
   j.erase("metrics");
   j["base"]["cargo"] = json::parse(R"({"model": "rigid", "rigid_mass_properties": "uniform_fill"})");
@@ -311,15 +316,9 @@ TEST(ConvergencePlan, AScenePathNoSceneHasIsReportedAtEachLadderValueWithTheKey)
   json j = plan_json();
   j["ladders"] = json::parse(R"([{"name": "a", "path": "/solver/nonexistent", "values": [1, 2]}])");
   j.erase("seeds");
-  try {
-    convergence::read_plan(j, scene::ReadContext{});
-    FAIL() << "read";
-  } catch (const scene::InvalidInput& e) {
-    ASSERT_EQ(e.problems().size(), 2u) << e.what();
-    // the reference's problem at the ladder's first value (it was "/ladders"), each naming the key once
-    EXPECT_EQ(e.problems()[0].pointer, "/ladders/0/values/0");
-    EXPECT_EQ(e.problems()[1].pointer, "/ladders/0/values/1");
-    EXPECT_EQ(e.problems()[0].found, "case reference, /solver/nonexistent: unknown key");
-    EXPECT_EQ(e.problems()[1].found, "case a-2, /solver/nonexistent: unknown key");
-  }
+  const auto ps = plan_problems(j);
+  // the reference's problem at the ladder's first value (it was "/ladders"), each naming the key once
+  ASSERT_EQ(pointers(ps), (std::vector<std::string>{"/ladders/0/values/0", "/ladders/0/values/1"}));
+  EXPECT_EQ(ps[0].found, "case reference, /solver/nonexistent: unknown key");
+  EXPECT_EQ(ps[1].found, "case a-2, /solver/nonexistent: unknown key");
 }
