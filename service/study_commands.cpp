@@ -1,4 +1,6 @@
 // silodyn run / validate / merge / inspect / schema: studies from the command line.
+#include <fcntl.h>
+#include <sys/wait.h>
 #include <unistd.h>
 
 #include <chrono>
@@ -187,6 +189,59 @@ bool output_writable(std::string& out, const char* command, const char* option =
   std::fclose(f);
   fs::remove(probe);
   return true;
+}
+
+// Reads a results file the user names (inspect, merge). A file whose bytes were damaged in
+// place can crash libhdf5 itself (engine/io/README.md, "Known limit"), during the read or
+// after it has been refused (its cleanup at exit), so the file is read first in a child process
+// (these commands run no threads yet): a child killed by a signal is reported as a damaged
+// file, a refusal comes back with its message through a pipe, and only a file the child read
+// whole is read again here.
+io::StudyRecord read_results_checked(const std::string& path) {
+  int fds[2];
+  if (::pipe(fds) != 0) return io::read_results(path);  // (no pipe: read here, unguarded)
+  std::cout.flush();
+  std::cerr.flush();
+  const pid_t pid = ::fork();
+  if (pid == 0) {
+    ::close(fds[0]);
+    const int null = ::open("/dev/null", O_WRONLY);  // (the library's or glibc's last words)
+    if (null >= 0) ::dup2(null, 1), ::dup2(null, 2);
+    int code = 0;
+    try {
+      io::read_results(path);
+    } catch (const std::exception& e) {
+      const std::string what = e.what();
+      for (size_t at = 0; at < what.size();) {
+        const ssize_t n = ::write(fds[1], what.data() + at, what.size() - at);
+        if (n <= 0) break;
+        at += size_t(n);
+      }
+      code = 3;
+    }
+    ::_exit(code);
+  }
+  ::close(fds[1]);
+  if (pid < 0) {
+    ::close(fds[0]);
+    return io::read_results(path);  // (no child: read here, unguarded)
+  }
+  std::string message;
+  char buf[4096];
+  for (ssize_t n; (n = ::read(fds[0], buf, sizeof buf)) != 0;) {
+    if (n < 0 && errno == EINTR) continue;
+    if (n < 0) break;
+    message.append(buf, size_t(n));
+  }
+  ::close(fds[0]);
+  int status = 0;
+  while (::waitpid(pid, &status, 0) < 0 && errno == EINTR) {
+  }
+  if (WIFSIGNALED(status))
+    throw Error(path, std::string("damaged: reading it crashed the HDF5 library (") + ::strsignal(WTERMSIG(status)) + ")",
+                "a results file as silodyn wrote it");
+  if (WIFEXITED(status) && WEXITSTATUS(status) == 3) throw Error(message);
+  return io::read_results(path);
 }
 
 // A --cache-dir the user names must be a directory we can make and write (the default one may
@@ -419,7 +474,7 @@ void register_study_commands(CLI::App& app) {
   merge->callback([mparts, mout] {
     try {
       std::vector<io::StudyRecord> shards;
-      for (const auto& p : *mparts) shards.push_back(io::read_results(p));
+      for (const auto& p : *mparts) shards.push_back(read_results_checked(p));
       io::StudyRecord merged = io::merge_results(shards);
       merged.silodyn_version = SILODYN_VERSION;
       merged.created_utc = utc_now();
@@ -439,7 +494,7 @@ void register_study_commands(CLI::App& app) {
   inspect->add_flag("--json", *ijson, "the summary as JSON instead of a table");
   inspect->callback([ipath, ijson] {
     try {
-      const io::StudyRecord r = io::read_results(*ipath);
+      const io::StudyRecord r = read_results_checked(*ipath);
       if (*ijson) {
         const json j = study::summary_json(r);
         std::cout << j.dump(2) << "\n";

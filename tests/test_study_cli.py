@@ -410,6 +410,31 @@ class Inspect(unittest.TestCase):
         self.assertNotEqual(r.returncode, 0)
         self.assertNotEqual(r.returncode, 1, "a missing file is not 'a case failed'")
 
+    def test_damaged_files_end_in_a_message_not_a_signal(self):
+        # Bytes damaged in place could crash libhdf5 inside the read (a review: 3 of 60 such
+        # files ended inspect with SIGSEGV or SIGABRT; here 5 of 400 seeds on a quick_braking
+        # file did, one of them after the read had been refused). inspect and merge read a
+        # file in a child first.
+        import random
+        data = SINGLE.read_bytes()
+        damaged = TMP / "damaged.h5"
+        signals = []
+        for seed in range(150):
+            rnd = random.Random(seed)
+            b = bytearray(data)
+            for _ in range(20):
+                b[rnd.randrange(len(b))] = rnd.randrange(256)
+            damaged.write_bytes(bytes(b))
+            r = subprocess.run([str(BIN), "inspect", str(damaged)], capture_output=True, timeout=60, env=ENV, cwd=TMP)
+            if r.returncode not in (0, 1, 2):
+                signals.append((seed, r.returncode, r.stderr[-200:]))
+            elif r.returncode == 2:
+                self.assertIn(str(damaged).encode(), r.stderr, f"seed {seed}: the message does not name the file")
+        self.assertEqual(signals, [], "inspect ended by a signal (a negative code) on damaged files")
+        r = subprocess.run([str(BIN), "merge", str(damaged), str(SINGLE), "-o", str(TMP / "merged_damaged.h5")],
+                           capture_output=True, timeout=60, env=ENV, cwd=TMP)
+        self.assertIn(r.returncode, (0, 2), r.stderr[-300:])
+
 
 # ---------------------------------------------------------------------------------------------
 # 3. Shards and merge
