@@ -237,10 +237,13 @@ io::StudyRecord read_results_checked(const std::string& path) {
   int status = 0;
   while (::waitpid(pid, &status, 0) < 0 && errno == EINTR) {
   }
-  if (WIFSIGNALED(status))
-    throw Error(path, std::string("damaged: reading it crashed the HDF5 library (") + ::strsignal(WTERMSIG(status)) + ")",
-                "a results file as silodyn wrote it");
   if (WIFEXITED(status) && WEXITSTATUS(status) == 3) throw Error(message);
+  if (!WIFEXITED(status) || WEXITSTATUS(status) != 0)  // a signal (or a sanitizer's exit code in its place)
+    throw Error(path,
+                "damaged: reading it crashed the HDF5 library (" +
+                    (WIFSIGNALED(status) ? std::string(::strsignal(WTERMSIG(status)))
+                                         : "exit " + std::to_string(WEXITSTATUS(status))) + ")",
+                "a results file as silodyn wrote it");
   return io::read_results(path);
 }
 
