@@ -312,6 +312,22 @@ TEST(ConvergencePlan, MetricsNoCaseRecordsAndUnknownSeedKeysAreRefusedWithTheirP
   EXPECT_EQ(std::count(plan.metrics.begin(), plan.metrics.end(), "stopping_distance"), 1);
 }
 
+TEST(ConvergencePlan, SeriesNoCaseRecordsAreRefusedWithTheirPointer) {
+  // each of these was accepted, and its column printed "-"
+  json j = plan_json();
+  j["series"] = {"vehicle/speed", "vehicle/nonexistent", "wheels/Fz:ZZ", "wheels/Fz", "vehicle/speed:x", "cargo/cog:y"};
+  const auto ps = plan_problems(j);
+  ASSERT_EQ(pointers(ps), (std::vector<std::string>{"/series/1", "/series/2", "/series/3", "/series/4"}));
+  EXPECT_NE(ps[0].found.find("no case of this plan records vehicle/nonexistent"), std::string::npos) << ps[0].message();
+  EXPECT_NE(ps[1].found.find("no column ZZ"), std::string::npos) << ps[1].message();
+  EXPECT_NE(ps[2].found.find("needs one"), std::string::npos) << ps[2].message();
+  EXPECT_NE(ps[0].allowed.find("wheels/Fz:FL|FR|RL|RR"), std::string::npos) << ps[0].message();
+  // a rigid plan has no granular cargo series: cargo/kinetic_energy is refused there
+  j["series"] = {"cargo/kinetic_energy"};
+  j["base"]["cargo"] = json::parse(R"({"model": "rigid", "rigid_mass_properties": "uniform_fill"})");
+  EXPECT_EQ(pointers(plan_problems(j)), (std::vector<std::string>{"/series/0"}));
+}
+
 TEST(ConvergencePlan, AScenePathNoSceneHasIsReportedAtEachLadderValueWithTheKey) {
   json j = plan_json();
   j["ladders"] = json::parse(R"([{"name": "a", "path": "/solver/nonexistent", "values": [1, 2]}])");

@@ -219,7 +219,7 @@ TEST(Scene, TheParticleStepEstimateCountsTheSettleForEveryCaseWithParticles) {
   EXPECT_NE(ps[0].allowed.find("at most 2e+07 particles"), std::string::npos) << ps[0].message();
 }
 
-TEST(CaseRunner, EveryMetricACaseRecordsIsOneMetricNamesLists) {
+TEST(CaseRunner, EveryMetricAndSeriesACaseRecordsIsOneMetricNamesAndSeriesLayoutList) {
   // metric_names is what a convergence plan's "metrics" are checked against: a metric the
   // runner records but the list lacks would be refused in a plan
   const json rigid = {{"model", "rigid"}, {"rigid_mass_properties", "uniform_fill"}};
@@ -241,6 +241,15 @@ TEST(CaseRunner, EveryMetricACaseRecordsIsOneMetricNamesLists) {
     EXPECT_GE(c.metrics.size(), 3u) << maneuver.dump();
     for (const auto& m : c.metrics)
       EXPECT_NE(std::find(listed.begin(), listed.end(), m.name), listed.end()) << m.name << " in " << maneuver.dump();
+    // and series_layout, what a plan's "series" are checked against: every recorded series, with its columns
+    const std::vector<io::Series> layout = study::series_layout(st.cases[0].scene);
+    EXPECT_GE(c.series.size(), 2u) << maneuver.dump();
+    for (const auto& x : c.series) {
+      const auto it = std::find_if(layout.begin(), layout.end(),
+                                   [&](const io::Series& l) { return l.group == x.group && l.name == x.name; });
+      ASSERT_NE(it, layout.end()) << x.group << "/" << x.name << " in " << maneuver.dump();
+      EXPECT_EQ(it->column_names, x.column_names) << x.group << "/" << x.name;
+    }
   }
 }
 

@@ -6,6 +6,7 @@
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
+#include <map>
 #include <regex>
 #include <set>
 #include <sstream>
@@ -281,6 +282,37 @@ Plan read_plan(const json& j, const scene::ReadContext& ctx, const std::string& 
     if (!problems.empty()) throw scene::InvalidInput(source, problems);
   } else {
     std::erase_if(plan.metrics, [&](const std::string& m) { return !known.count(m); });
+  }
+  // The series likewise: group/name one that some case records, the column one of its columns
+  // (a series of several columns needs one); the defaults keep those that apply.
+  std::map<std::string, std::vector<std::string>> columns;  // "group/name" -> its column names
+  for (const auto& c : plan.study.cases)
+    for (const io::Series& x : study::series_layout(c.scene)) columns[x.group + "/" + x.name] = x.column_names;
+  const auto series_problem = [&](const SeriesSpec& sp) -> std::string {
+    const auto it = columns.find(sp.group + "/" + sp.name);
+    if (it == columns.end()) return "no case of this plan records " + sp.group + "/" + sp.name;
+    const auto& cols = it->second;
+    if (sp.column.empty() && cols.size() > 1) return "a series of " + std::to_string(cols.size()) + " columns needs one";
+    if (!sp.column.empty() && std::find(cols.begin(), cols.end(), sp.column) == cols.end())
+      return cols.empty() ? "a series of one column has no column " + sp.column : "no column " + sp.column;
+    return "";
+  };
+  if (j.contains("series")) {
+    std::string list;
+    for (const auto& [k, cols] : columns) {
+      list += (list.empty() ? "" : ", ") + k;
+      if (!cols.empty()) {
+        list += ":";
+        for (size_t c = 0; c < cols.size(); ++c) list += (c ? "|" : "") + cols[c];
+      }
+    }
+    for (size_t i = 0; i < plan.series.size(); ++i)
+      if (const std::string why = series_problem(plan.series[i]); !why.empty())
+        problem("/series/" + std::to_string(i), "\"" + plan.series[i].label + "\" (" + why + ")",
+                "a series some case records (schemas/results.md): " + list);
+    if (!problems.empty()) throw scene::InvalidInput(source, problems);
+  } else {
+    std::erase_if(plan.series, [&](const SeriesSpec& sp) { return !series_problem(sp).empty(); });
   }
   // Remember each ladder's reference value for the report.
   for (auto& r : plan.rungs)

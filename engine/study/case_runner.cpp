@@ -315,6 +315,21 @@ struct TruckSeries {
   }
 };
 
+}  // namespace
+
+std::vector<io::Series> series_layout(const scene::Scene& s) {
+  Recorder out;  // as the runners below lay them out (run_tank_deceleration, run_truck_maneuver)
+  if (s.maneuver.has_truck()) {
+    TruckSeries truck(out);
+    CargoSeries cargo(out, s.cargo.model != CargoModelKind::None, s.granular());
+  } else {
+    CargoSeries cargo(out, true, true);
+  }
+  return out.take();
+}
+
+namespace {
+
 // What the builder made for a case: only the parts its scene needs.
 struct Parts {
   std::optional<dem::Tank> tank;

@@ -127,6 +127,11 @@ io::CaseRecord run_case(const Case& c, const CaseContext& ctx);
 // when the case reached it): its maneuver's, the granular cargo's, the coupling's. What a
 // convergence plan's "metrics" may name.
 std::vector<std::string> metric_names(const scene::Scene& s);
+
+// The time series a case of this scene records (group, name, units, column names; no values):
+// the truck's vehicle/ and wheels/ series and the cargo/ ones. What a convergence plan's
+// "series" may name.
+std::vector<io::Series> series_layout(const scene::Scene& s);
 io::StudyRecord run_study(const Study& s, const RunOptions& options);
 
 // A results record as JSON: the study, and per case its status, error, timing, components and
