@@ -916,7 +916,12 @@ TEST(DemCrew, AJobsHandOverToAWaitingHelperIsTimed) {
     for (int job = 0; job < 10; ++job) crew.run(1, [] {});
     EXPECT_EQ(crew.handoff_ns(), -1) << "jobs of width 1 have no helper";
     int joined = 0;
-    for (int job = 0; job < 200; ++job) {
+    // 200 jobs, and more (up to 5000, 3 s) until one hand-over was timed: on a loaded machine the
+    // helper can lose its core for longer than its linger, and a job it then joins as a newly
+    // started task is not timed (a ctest -j2 run beside a compile failed here once)
+    const auto until = std::chrono::steady_clock::now() + std::chrono::seconds(3);  // (for the extra jobs)
+    for (int job = 0; job < 5000 && (job < 200 || (crew.handoff_ns() < 0 && std::chrono::steady_clock::now() < until));
+         ++job) {
       std::atomic<int> in{0};
       crew.run(2, [&] {
         in.fetch_add(1);
