@@ -442,10 +442,11 @@ void register_study_commands(CLI::App& app) {
       try {
         // A convergence plan (it has "ladders") is checked as `silodyn convergence` reads it.
         bool plan = false;
-        if (std::error_code ec; !std::filesystem::is_directory(path, ec)) {  // (loading says what is wrong)
-          if (std::ifstream f(path); f) {
-            const json j = json::parse(f, nullptr, false);
+        if (std::ifstream f(path); f) {
+          try {
+            const json j = parse_json_text(f);
             plan = j.is_object() && j.contains("ladders");
+          } catch (const Error&) {  // (loading it below says what is wrong)
           }
         }
         const study::Study st = plan ? convergence::load_plan(path).study : study::load_study(path);

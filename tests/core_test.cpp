@@ -1,5 +1,6 @@
 #include <gtest/gtest.h>
 
+#include <fstream>
 #include <nlohmann/json.hpp>
 
 #include "core/core.hpp"
@@ -82,6 +83,13 @@ TEST(JsonText, ReadsJsonAndRefusesWhatWouldCrashOrBeAmbiguousNamingThePlace) {
   e = json_error(R"({"v": [1, 1e400]})");
   EXPECT_EQ(e.where(), "/v/1");
   EXPECT_NE(e.problem().find("1e400"), std::string::npos) << e.what();
+  std::ifstream dir(".");  // a directory opens as a stream but cannot be read: an Error, not std::ios_base::failure
+  try {
+    parse_json_text(dir);
+    ADD_FAILURE() << "a directory parsed";
+  } catch (const Error& d) {
+    EXPECT_NE(d.problem().find("cannot be read"), std::string::npos) << d.what();
+  }
   e = json_error(R"({"v": tru})");
   EXPECT_EQ(e.where().rfind("byte ", 0), 0u) << e.what();
   EXPECT_NE(e.problem().find("not valid JSON"), std::string::npos);

@@ -411,10 +411,10 @@ class Inspect(unittest.TestCase):
         self.assertNotEqual(r.returncode, 1, "a missing file is not 'a case failed'")
 
     def test_damaged_files_end_in_a_message_not_a_signal(self):
-        # Bytes damaged in place could crash libhdf5 inside the read (a review: 3 of 60 such
-        # files ended inspect with SIGSEGV or SIGABRT; here 5 of 400 seeds on a quick_braking
-        # file did, one of them after the read had been refused). inspect and merge read a
-        # file in a child first.
+        # Bytes damaged in place could crash libhdf5 inside the read, or after it had been
+        # refused. inspect and merge read a file in a child first. (With the build before that,
+        # 3d3169c, 3 of these 150 copies ended inspect by SIGSEGV: run this test with SILODYN_BIN
+        # set to such a build to see them.)
         import random
         data = SINGLE.read_bytes()
         damaged = TMP / "damaged.h5"
@@ -797,7 +797,8 @@ class Validate(unittest.TestCase):
         self.assertNotIn("nested", r.stderr)
         r = silodyn("validate", TMP)
         self.assertEqual(r.returncode, 2, describe(r))
-        self.assertIn(f"{TMP} is a directory", r.stderr)
+        self.assertIn(f"{TMP}: 1 problem", r.stderr)
+        self.assertIn("the text cannot be read (Is a directory)", r.stderr)
 
     def test_particle_count_from_mass_is_capped(self):
         path = TMP / "fine_sand.json"  # 4.7 t of 1 mm spheres: 4.5e8 particles
@@ -876,7 +877,7 @@ class BenchTruck(unittest.TestCase):
         self.assertEqual(r.returncode, 0, describe(r))
         self.assertIn('"bench":"truck"', r.stdout)
         for args, expected in ((["--dt", "nan"], "--dt: found nan"),  # passed CLI11's Range
-                               (["--vehicle", str(TMP)], "is a directory"),  # an I/O error without a name
+                               (["--vehicle", str(TMP)], f"{TMP}: the text cannot be read (Is a directory)"),  # (an I/O error without a name)
                                (["--vehicle", "no_such_truck"], "no_such_truck.json")):
             with self.subTest(args=args):
                 r = silodyn("bench", "truck", *args)

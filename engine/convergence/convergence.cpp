@@ -249,10 +249,9 @@ Plan read_plan(const json& j, const scene::ReadContext& ctx, const std::string& 
           p.pointer = origin[k] + (rest.rfind("/set", 0) == 0 ? "" : rest);
           // the reference sets every ladder's first value: the ladder whose path it was
           if (origin[k] == "/ladders" && rest.rfind("/set/", 0) == 0) {
-            std::string path = rest.substr(4);  // "/~1solver~1x" -> "/solver/x" (RFC 6901)
-            path = path.substr(1);
-            for (size_t at = 0; (at = path.find('~', at)) != std::string::npos; ++at)
-              path.replace(at, 2, path.compare(at, 2, "~1") == 0 ? "/" : "~");
+            json::json_pointer key(rest);  // "/set/~1solver~1x[/...]": the set's key, "/solver/x"
+            while (key.parent_pointer() != json::json_pointer("/set")) key = key.parent_pointer();
+            const std::string path = key.back();
             for (size_t i = 0; i < ladders.size(); ++i)
               if (path == ladders[i].path || path.rfind(ladders[i].path + "/", 0) == 0)
                 p.pointer = "/ladders/" + std::to_string(i) + "/values/0";

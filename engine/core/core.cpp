@@ -69,14 +69,9 @@ class JsonLimits {
 
   // the JSON pointer of the place being read ("/" at the top)
   std::string pointer() const {
-    std::string p;
-    for (const Frame& f : frames_) {
-      std::string part = f.array ? std::to_string(f.index) : f.key;
-      for (size_t at = 0; (at = part.find_first_of("~/", at)) != std::string::npos; at += 2)
-        part.replace(at, 1, part[at] == '~' ? "~0" : "~1");  // RFC 6901
-      p += "/" + part;
-    }
-    return p.empty() ? "/" : p;
+    nlohmann::json::json_pointer p;  // (escapes each token, RFC 6901)
+    for (const Frame& f : frames_) p = f.array ? p / f.index : p / f.key;
+    return p.empty() ? "/" : p.to_string();
   }
 
  private:
@@ -102,6 +97,8 @@ nlohmann::json parse_with_limits(Input&& in) {
     throw Error("byte " + std::to_string(e.byte), std::string("not valid JSON: ") + e.what(), "a JSON document");
   } catch (const nlohmann::json::exception& e) {  // out_of_range 406: a number beyond a double
     throw Error(limits.pointer(), std::string("not valid JSON: ") + e.what(), "numbers within +-1.8e308");
+  } catch (const std::ios_base::failure& e) {  // a stream that cannot be read (a directory opened as a file)
+    throw Error("", "the text cannot be read (" + e.code().message() + ")", "a readable file of JSON text");
   }
 }
 

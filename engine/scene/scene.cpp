@@ -97,15 +97,11 @@ void read_vehicle(const json& v, const std::string& ptr, const ReadContext& ctx,
                 "a vehicle name from studies/vehicles, e.g. \"paper_truck\", or a vehicle object");
       return;
     }
-    if (!is_path) {
-      try {
-        path = vehicle_file(name, ctx);
-      } catch (const Error& e) {
-        r.problem(ptr, e.problem(), e.allowed());
-        return;
-      }
-    } else {
-      path = resolve(ctx.base_dir, name);
+    try {
+      path = vehicle_file(name, ctx);
+    } catch (const Error& e) {  // a name in none of the vehicle directories
+      r.problem(ptr, e.problem(), e.allowed());
+      return;
     }
     s.truck = vehicle::load_truck(path);
   } catch (const Error& e) {
@@ -626,11 +622,9 @@ JsonFile load_json_file(const std::string& path, const std::string& what) {
   std::ifstream in(path);
   if (!in) throw InvalidInput(path, {{"", "cannot open " + path, "a readable " + what}});
   JsonFile f;
-  if (std::error_code ec; fs::is_directory(path, ec))
-    throw InvalidInput(path, {{"", path + " is a directory", "a readable " + what}});
   try {
     f.json = parse_json_text(in);
-  } catch (const Error& e) {  // not JSON, too deep, a key twice, a number beyond a double
+  } catch (const Error& e) {  // not JSON, too deep, a key twice, beyond a double, not readable (a directory)
     throw InvalidInput(path, {{e.where(), e.problem(), e.allowed() + ", in a " + what}});
   }
   f.ctx.base_dir = fs::path(path).parent_path().string();

@@ -1,6 +1,5 @@
 // Vehicle files (studies/vehicles/*.json) -> TruckParams. Every number is required, so a file
 // states every parameter; errors name the JSON pointer and the allowed range.
-#include <filesystem>
 #include <fstream>
 #include <limits>
 #include <nlohmann/json.hpp>
@@ -150,15 +149,13 @@ TruckParams truck_from_json(const json& j) {
 }
 
 TruckParams load_truck(const std::string& path) {
-  if (std::error_code ec; std::filesystem::is_directory(path, ec))
-    throw Error(path, "is a directory", "a vehicle file (JSON, studies/vehicles/README.md)");
   std::ifstream f(path);
   if (!f) throw Error(path, "cannot open vehicle file", "a readable JSON file");
   json j;
   try {
     j = parse_json_text(f);
   } catch (const Error& e) {
-    throw Error(path + " " + e.where(), e.problem(), e.allowed());
+    throw Error(e.where().empty() ? path : path + " " + e.where(), e.problem(), e.allowed());
   }
   return truck_from_json(j);
 }
