@@ -156,20 +156,6 @@ int run_bench_dem(const BenchOptions& o) {
 
 }  // namespace
 
-// A number in (0, hi] (or [lo, hi] with lo given), finite: CLI11's PositiveNumber lets NaN
-// through (then --time nan asked for 9e18 steps) and its message prints DBL_MAX in full.
-CLI::Validator finite_in(double lo, double hi, bool lo_open) {
-  return CLI::Validator(
-      [=](std::string& text) -> std::string {
-        double v = 0;
-        if (!CLI::detail::lexical_cast(text, v) || !std::isfinite(v) || (lo_open ? v <= lo : v < lo) || v > hi)
-          return "found " + text + " (allowed: a number in " + (lo_open ? "(" : "[") + format_number(lo) + ", " +
-                 format_number(hi) + "])";
-        return "";
-      },
-      std::string("NUMBER in ") + (lo_open ? "(" : "[") + format_number(lo) + ", " + format_number(hi) + "]");
-}
-
 void register_bench_dem(CLI::App& bench) {
   auto opts = std::make_shared<BenchOptions>();
   auto* cmd = bench.add_subcommand(

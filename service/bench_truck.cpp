@@ -5,7 +5,6 @@
 // the truck's own step; the line at dt = 1e-4 s shows the truck's cost per DEM step.
 #include <algorithm>
 #include <chrono>
-#include <cmath>
 #include <ctime>
 #include <filesystem>
 #include <fstream>
@@ -48,18 +47,13 @@ void register_bench_truck(CLI::App& bench) {
                   "Vehicle: a name as a study gives it (default paper_truck, from studies/vehicles) or a file path");
   cmd->add_option("--repeat", *repeat, "Runs per maneuver; the median wall time is reported")
       ->check(CLI::Range(1, 100));
-  cmd->add_option("--dt", *dt, "The truck's own step, s")->check(CLI::Range(1e-5, 5e-3))->check(CLI::Validator(
-      [](std::string& text) -> std::string {  // (CLI::Range lets nan through)
-        double v = 0;
-        return CLI::detail::lexical_cast(text, v) && std::isfinite(v) ? "" : "found " + text + " (allowed: a number)";
-      },
-      "FINITE"));
+  cmd->add_option("--dt", *dt, "The truck's own step, s")->check(finite_in(1e-5, 5e-3, false));
   cmd->callback([vehicle_path, repeat, dt] {
     const std::string path = find_vehicle_file(*vehicle_path);
     vehicle::Scenario base;
-    base.truck = vehicle::load_truck(path);
-    std::ifstream f(path);
-    base.rigid_cargo = vehicle::rigid_payload_from_json(parse_json_text(f));
+    const nlohmann::json j = vehicle::read_vehicle_file(path);  // (one read for both)
+    base.truck = vehicle::truck_from_json(j);
+    base.rigid_cargo = vehicle::rigid_payload_from_json(j);
     base.cargo = vehicle::CargoKind::Rigid;
     auto braking = [](double Tf, double Tr) {
       return [Tf, Tr](const vehicle::Scenario& s) {

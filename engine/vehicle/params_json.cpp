@@ -148,17 +148,17 @@ TruckParams truck_from_json(const json& j) {
   return p;
 }
 
-TruckParams load_truck(const std::string& path) {
+json read_vehicle_file(const std::string& path) {
   std::ifstream f(path);
   if (!f) throw Error(path, "cannot open vehicle file", "a readable JSON file");
-  json j;
   try {
-    j = parse_json_text(f);
+    return parse_json_text(f);
   } catch (const Error& e) {
     throw Error(e.where().empty() ? path : path + " " + e.where(), e.problem(), e.allowed());
   }
-  return truck_from_json(j);
 }
+
+TruckParams load_truck(const std::string& path) { return truck_from_json(read_vehicle_file(path)); }
 
 cargo::MassProperties rigid_payload_from_json(const nlohmann::json& j) {
   return cargo::settled_box_load(

@@ -133,6 +133,9 @@ struct TruckParams {
 
 // Read a vehicle file (studies/vehicles/*.json). Throws silodyn::Error naming the JSON pointer.
 TruckParams truck_from_json(const nlohmann::json& j);
+// A vehicle file's JSON (Error naming the file and the place for one that cannot be read or is
+// not JSON), and the truck it describes.
+nlohmann::json read_vehicle_file(const std::string& path);
 TruckParams load_truck(const std::string& path);
 // The vehicle file's "payload" block as a rigid load settled on the tank floor (in T).
 cargo::MassProperties rigid_payload_from_json(const nlohmann::json& j);

@@ -226,14 +226,12 @@ class Service {
       }
       if (req.has_header("Content-Length")) {
         const std::string v = req.get_header_value("Content-Length");
-        char* end = nullptr;
-        const unsigned long long n = std::strtoull(v.c_str(), &end, 10);
-        if (v.empty() || *end || v[0] == '-' || v[0] == '+' || v[0] == ' ') {
+        if (v.empty() || v.find_first_not_of("0123456789") != std::string::npos) {  // (strtoull takes signs, spaces)
           res.set_header("Connection", "close");
           send_error(res, 400, "bad_request", "Content-Length \"" + v.substr(0, 32) + "\" is not a number of bytes (allowed: digits only)");
           return httplib::Server::HandlerResponse::Handled;
         }
-        if (n > o_.max_body_bytes) {
+        if (std::strtoull(v.c_str(), nullptr, 10) > o_.max_body_bytes) {  // (too many digits: ULLONG_MAX)
           res.set_header("Connection", "close");
           send_error(res, 413, "payload_too_large",
                      "Content-Length " + v.substr(0, 32) + " is over this server's limit of " +
