@@ -60,75 +60,117 @@ const std::vector<double>& series(const io::CaseRecord& c, const std::string& g,
 
 }  // namespace
 
+// A granular braking case built by hand (truck without drag and rolling resistance), so that
+// a test can step the coupling itself and look at the truck between steps. `vx` is given to
+// every particle relative to the tank at the start.
+struct HandCoupled {
+  vehicle::TruckParams tp;
+  dem::Tank tank;
+  std::unique_ptr<cargo::GranularCargo> cargo;
+  std::unique_ptr<vehicle::ManeuverSession> session;
+  std::unique_ptr<cosim::Coupler> coupler;
+  HandCoupled(double front_Nm, double rear_Nm, double vx, bool inertia_split, study::BedCache& beds) {
+    json truck = paper_truck();
+    truck["aero"]["drag_area_m2"] = 0.0;
+    truck["tyre"]["rolling_resistance"] = 0.0;
+    tp = vehicle::truck_from_json(truck);
+    json sc = make_scene(150, 4700, 10, front_Nm, rear_Nm);
+    sc["vehicle"] = truck;
+    const study::Study st = study::read_study({{"name", "m"}, {"base", sc}}, scene::ReadContext{});
+    const scene::Scene& s = st.cases[0].scene;
+    tank = scene::build_tank(s.tank);
+    std::string source;
+    dem::DemSettings settings;
+    dem::Bed bed = beds.get(tank, scene::fill_spec(s.cargo), s.cargo.material.law, s.solver.settle, settings, source);
+    for (auto& v : bed.vx) v = vx;
+    cosim::CouplingSettings cs;
+    cs.inertia_split = inertia_split;
+    cargo = std::make_unique<cargo::GranularCargo>(std::make_unique<dem::DemSystem>(tank, s.cargo.material.law, settings, bed),
+                                                   scene::tank_origin_in_dem(tank), cs.inertia_split);
+    vehicle::Scenario scn;
+    scn.truck = tp;
+    scn.record = false;
+    scn.dt_s = settings.dt;
+    const cosim::SessionCargo sc_cargo = cosim::session_cargo(*cargo);
+    scn.cargo = sc_cargo.kind;
+    scn.rigid_cargo = sc_cargo.lumped;
+    session = std::make_unique<vehicle::ManeuverSession>(scn, vehicle::BrakingManeuver{10.0, front_Nm, rear_Nm, 1.5},
+                                                         sc_cargo.static_extra);
+    coupler = std::make_unique<cosim::Coupler>(*session, *cargo, cs, 1e6);
+  }
+  const vehicle::Truck& truck() const { return session->truck(); }
+};
+
 // Brakes off, no drag, no rolling resistance, level road: the only horizontal forces on the
 // truck-plus-cargo system are the tyres', which carry only what the wheels' spin changes
-// need. So truck momentum + wheel spin momentum (J omega / r) + the cargo's momentum stay
-// constant while the cargo, thrown forward at 1 m/s relative to the tank, sloshes.
+// need. So the whole vehicle's momentum (from its centre of mass, the cargo where it is now)
+// plus the wheels' spin momentum (J omega / r) stays constant while the cargo, thrown forward
+// at 1 m/s relative to the tank, sloshes: with the cargo left where it was at rest, the
+// centre of mass would miss its 4700 kg m/s.
 TEST(Coupled, MomentumOfTruckPlusCargoIsConservedWhileTheCargoSloshes) {
-  json truck = paper_truck();
-  truck["aero"]["drag_area_m2"] = 0.0;
-  truck["tyre"]["rolling_resistance"] = 0.0;
-  const vehicle::TruckParams tp = vehicle::truck_from_json(truck);
-  json sc = make_scene(150, 4700, 10, 0, 0);
-  sc["vehicle"] = truck;
-  const study::Study st = study::read_study({{"name", "m"}, {"base", sc}}, scene::ReadContext{});
-  const scene::Scene& s = st.cases[0].scene;
-  const dem::Tank tank = scene::build_tank(s.tank);
   study::BedCache beds;
-  std::string source;
-  dem::DemSettings settings;
-  dem::Bed bed = beds.get(tank, scene::fill_spec(s.cargo), s.cargo.material.law, s.solver.settle, settings, source);
-  for (auto& vx : bed.vx) vx = 1.0;  // the whole bed moves forward relative to the tank
-  cosim::CouplingSettings cs;
-  cargo::GranularCargo cargo(std::make_unique<dem::DemSystem>(tank, s.cargo.material.law, settings, bed),
-                             scene::tank_origin_in_dem(tank), cs.inertia_split);
-  vehicle::Scenario scn;
-  scn.truck = tp;
-  scn.record = false;
-  scn.dt_s = settings.dt;
-  const cosim::SessionCargo sc_cargo = cosim::session_cargo(cargo);
-  scn.cargo = sc_cargo.kind;
-  scn.rigid_cargo = sc_cargo.lumped;
-  vehicle::BrakingManeuver m{10.0, 0.0, 0.0, 1.5};
-  vehicle::ManeuverSession session(scn, m, sc_cargo.static_extra);
-  cosim::Coupler coupler(session, cargo, cs, 1e6);
-  const double m_c = cargo.at_rest().mass_kg;
-  const auto momentum = [&] {
-    const vehicle::Truck& t = session.truck();
-    double spin = 0;
+  HandCoupled c(0.0, 0.0, 1.0, false, beds);
+  const vehicle::Truck& t = c.truck();
+  const double m_c = c.cargo->at_rest().mass_kg;
+  ASSERT_NEAR(t.vehicle_mass() - t.total_mass(), m_c, 1e-9 * m_c);
+  const auto spin = [&] {
+    double p = 0;
     for (int k = 0; k < vehicle::kWheels; ++k) {
-      const auto& tyre = k < 2 ? tp.front.tyre : tp.rear.tyre;
-      spin += tyre.spin_inertia_kg_m2 * tyre.tyres_per_wheel * t.wheels()[k].omega / t.wheels()[k].loaded_radius;
+      const auto& tyre = k < 2 ? c.tp.front.tyre : c.tp.rear.tyre;
+      p += tyre.spin_inertia_kg_m2 * tyre.tyres_per_wheel * t.wheels()[k].omega / t.wheels()[k].loaded_radius;
     }
-    double rel = 0;  // cargo momentum relative to the tank, x
-    const dem::DemSystem& d = cargo.system();
-    for (uint32_t i = 0; i < d.size(); ++i) rel += m_c / d.size() * d.velocity(i).x();
-    // Without the inertia split the truck's mass excludes the cargo: the cargo's momentum is
-    // m_c (velocity of the tank origin) + its momentum relative to the tank.
-    const Vec3 v_o = t.velocity_B() + t.omega_B().cross(tp.tank_origin_m);
-    return spin + rel + (cs.inertia_split ? 0.0 : m_c * v_o.x());
+    return p;
   };
-  // The truck's momentum from its whole centre of mass (lumped cargo included), by central
-  // differences over two macro steps.
-  const double h = coupler.macro_step();
-  for (int k = 0; k < 200; ++k) coupler.step();  // let the tyres' transient pass (20 ms)
-  double x_prev = session.truck().whole_com_W().x();
-  coupler.step();
-  double x_mid = session.truck().whole_com_W().x(), other_mid = momentum();
+  // The whole vehicle's momentum by central differences of its centre of mass over two macro
+  // steps.
+  const double h = c.coupler->macro_step();
+  for (int k = 0; k < 200; ++k) c.coupler->step();  // let the tyres' transient pass (20 ms)
+  double x_prev = t.whole_com_W().x();
+  c.coupler->step();
+  double x_mid = t.whole_com_W().x(), spin_mid = spin();
   double p0 = NAN, worst = 0;
-  while (coupler.step()) {
-    const double x_next = session.truck().whole_com_W().x();
-    const double p = session.truck().total_mass() * (x_next - x_prev) / (2 * h) + other_mid;
+  while (c.coupler->step()) {
+    const double x_next = t.whole_com_W().x();
+    const double p = t.vehicle_mass() * (x_next - x_prev) / (2 * h) + spin_mid;
     if (std::isnan(p0)) p0 = p;
     worst = std::max(worst, std::abs(p - p0));
     x_prev = x_mid;
     x_mid = x_next;
-    other_mid = momentum();
+    spin_mid = spin();
   }
   // The cargo's momentum relative to the tank is m_c x 1 m/s = 4700 kg m/s at the start and
   // goes into the truck when the bed hits the front wall; conservation to 3 % of it.
   EXPECT_LT(worst, 0.03 * m_c * 1.0) << "p0 = " << p0;
-  EXPECT_GT(session.truck().time(), 1.4);
+  EXPECT_GT(t.time(), 1.4);
+}
+
+// Full braking with the cargo sloshing forward: Newton's law for the whole vehicle. With no
+// drag and no rolling resistance on a level road, the tyres' longitudinal forces (horizontal,
+// along the heading, which stays 0) are the only horizontal forces, so the reported
+// longitudinal acceleration (the whole vehicle's, cargo included) times the whole mass equals
+// their sum. Without the cargo's own momentum in it, the figure is the truck's alone, about
+// 30 % off while the bed is held by the front wall. With and without the inertia split.
+TEST(Coupled, ReportedDecelerationIsTheWholeVehiclesWithTheCargo) {
+  study::BedCache beds;
+  for (const bool split : {false, true}) {
+    HandCoupled c(16000.0, 8000.0, 0.0, split, beds);
+    const vehicle::Truck& t = c.truck();
+    double worst = 0, peak = 0;
+    int steps = 0;
+    while (c.coupler->step() && t.time() < 1.5) {
+      double fx = 0;
+      for (const auto& w : t.wheels()) fx += w.Fx;
+      const double ma = t.vehicle_mass() * t.longitudinal_accel();
+      worst = std::max(worst, std::abs(ma - fx));
+      peak = std::max(peak, std::abs(fx));
+      ++steps;
+    }
+    EXPECT_GT(steps, 10000) << "split " << split;
+    EXPECT_GT(peak, 0.4 * t.vehicle_mass() * kStandardGravity) << "split " << split;  // it braked
+    // 0.5 % of the peak braking force: what the truck's own approximation of its axles'
+    // accelerations (bounce and roll relative to the body left out) leaves.
+    EXPECT_LT(worst, 0.005 * peak) << "split " << split;
+  }
 }
 
 // Default coupling (Gauss-Seidel, hold, average, macro step = DEM step) for cargo-to-truck

@@ -111,6 +111,7 @@ bool Coupler::step() {
                                format_number(contact) + " N)" +
                                (finest() ? "" : ": the explicit coupling is unstable"),
                            fix());
+  session_.set_cargo_com(cargo_.cog());
   const bool more = session_.step(h_, applied_);
   // Interface energy residual: work the truck received (its own tank velocity, midpoint) minus
   // the work the cargo gave (the velocity its held or extrapolated kinematics imply).

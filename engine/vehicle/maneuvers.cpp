@@ -665,6 +665,9 @@ ManeuverSession::~ManeuverSession() = default;
 bool ManeuverSession::step(double dt, const Wrench& w) {
   return impl_->advance(dt, w);
 }
+void ManeuverSession::set_cargo_com(const Vec3& com_T) {
+  impl_->truck.set_cargo_com(com_T);
+}
 bool ManeuverSession::done() const {
   return impl_->done;
 }

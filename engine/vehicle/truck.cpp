@@ -82,7 +82,9 @@ double rolling_radius(double R0, double r_s) {
 
 Truck::Truck(const TruckParams& p, const cargo::MassProperties& lumped, double v0,
              const cargo::MassProperties& extra)
-    : p_(p) {
+    : p_(p), lumped_(lumped), extra_mass_(extra.mass_kg),
+      cargo_com_T_(lumped.mass_kg > 0 ? lumped.com_m : extra.com_m),
+      cargo_force_B_(Vec3(0, 0, -kStandardGravity * extra.mass_kg)) {
   // Sprung body with the rigid cargo lumped in (exact: one rigid body).
   const Vec3 c_l = p.tank_origin_m + lumped.com_m;
   m_s_ = p.sprung_mass_kg + lumped.mass_kg;
@@ -168,6 +170,7 @@ void Truck::step(double dt, const Wrench& W_tank) {
     F_c += Fa;
     T_c += (pa - c_s_).cross(Fa);
     // cargo wrench on the tank (about O, in T = B axes)
+    cargo_force_B_ = W_tank.force;
     F_c += W_tank.force;
     T_c += W_tank.torque + (p_.tank_origin_m - c_s_).cross(W_tank.force);
   }
@@ -280,7 +283,8 @@ void Truck::step(double dt, const Wrench& W_tank) {
       wo.slip_x = sx;
       wo.slip_y = sy;
       wo.omega = spin_[i];
-      wo.brake_torque = -tau_fric;
+      // the brake's share of the friction torque (the rest is rolling resistance)
+      wo.brake_torque = cap > 0.0 ? -tau_fric * std::max(0.0, wc.brake_torque_Nm) / cap : 0.0;
       wo.rolling_speed = vx;
       wo.loaded_radius = r_lever;
       cw_B[i] = cw;
@@ -363,15 +367,20 @@ FrameKinematics Truck::tank_kinematics() const {
 }
 
 Vec3 Truck::accel_com_B() const {
-  // sprung CoM acceleration dominates; axles move with the frame up to their bounce/roll.
-  const double M = total_mass();
-  Vec3 a = m_s_ * (a_P_ + alpha_.cross(c_s_) + w_.cross(w_.cross(c_s_)));
+  // The truck's bodies, the lumped cargo with the sprung body: the sprung CoM's acceleration
+  // dominates; axles move with the frame up to their bounce/roll.
+  Vec3 p = m_s_ * (a_P_ + alpha_.cross(c_s_) + w_.cross(w_.cross(c_s_)));
   for (int ax = 0; ax < 2; ++ax) {
     const AxleParams& A = axle_of(p_, ax);
     const Vec3 pa(A.x_m, 0, A.roll_centre_height_m - pivot_drop_[ax]);
-    a += A.mass_kg * (a_P_ + alpha_.cross(pa) + w_.cross(w_.cross(pa)));
+    p += A.mass_kg * (a_P_ + alpha_.cross(pa) + w_.cross(w_.cross(pa)));
   }
-  return a / M;
+  // The cargo that is not lumped: m a = m g - F, F its force on the tank (a granular bed; with
+  // the inertia split, the rest of the bed's force beyond its lumped rigid equivalent, mass 0;
+  // rigid cargo applies none).
+  const Vec3 gB = rotation().transpose() * Vec3(0, 0, -kStandardGravity);
+  p += extra_mass_ * gB - cargo_force_B_;
+  return p / vehicle_mass();
 }
 
 Vec3 Truck::whole_com_W() const {
@@ -381,7 +390,10 @@ Vec3 Truck::whole_com_W() const {
     const double z = qa_[2 * ax], phi = qa_[2 * ax + 1], d = pivot_drop_[ax];
     c += A.mass_kg * Vec3(A.x_m, d * std::sin(phi), A.roll_centre_height_m + z - d * std::cos(phi));
   }
-  return r_ + rotation() * (c / total_mass());
+  // The cargo where it is now, in place of where it was lumped.
+  const Vec3& o = p_.tank_origin_m;
+  c += (lumped_.mass_kg + extra_mass_) * (o + cargo_com_T_) - lumped_.mass_kg * (o + lumped_.com_m);
+  return r_ + rotation() * (c / vehicle_mass());
 }
 
 Vec3 Truck::attitude() const {

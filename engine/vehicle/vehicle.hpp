@@ -187,15 +187,22 @@ class Truck {
   Vec3 velocity_B() const { return v_; }                   // of P, in B
   Vec3 omega_B() const { return w_; }
   Vec3 accel_P_B() const { return a_P_; }  // inertial acceleration of P, in B
-  Vec3 accel_com_B() const;                // of the whole truck's CoM (incl. cargo lumped)
+  // Acceleration of the whole vehicle's CoM, cargo included: the truck's bodies (with the
+  // lumped cargo) plus the cargo that is not lumped (granular), whose momentum changes by its
+  // weight less the force it puts on the tank (the wrench of the last step). In B.
+  Vec3 accel_com_B() const;
   // Roll, pitch, yaw (ISO 8855 z-y-x Cardan angles), rad.
   Vec3 attitude() const;
   double forward_speed() const;       // of P along the heading in the road plane
   double lateral_accel() const;       // of the whole CoM, perpendicular to heading
   double longitudinal_accel() const;  // of the whole CoM, along heading
-  Vec3 whole_com_W() const;           // CoM of truck + lumped cargo
+  Vec3 whole_com_W() const;           // CoM of truck + all cargo, the cargo where it is now
   double whole_com_height() const { return whole_com_W().z(); }
-  double total_mass() const { return m_s_ + p_.front.mass_kg + p_.rear.mass_kg; }
+  // Where the cargo's centre of mass is now (m, in T), for whole_com_W: a granular bed moves in
+  // the tank (the coupling sets it every macro step). Until set: where the cargo was at rest.
+  void set_cargo_com(const Vec3& com_T) { cargo_com_T_ = com_T; }
+  double total_mass() const { return m_s_ + p_.front.mass_kg + p_.rear.mass_kg; }  // lumped cargo incl.
+  double vehicle_mass() const { return total_mass() + extra_mass_; }               // all cargo incl.
   const TruckParams& params() const { return p_; }
   double steer() const { return controls_.steer_rad; }
   // Static (t = 0) loads per wheel, N.
@@ -214,6 +221,12 @@ class Truck {
   double m_s_ = 0;
   Vec3 c_s_ = Vec3::Zero();
   Mat3 I_s_ = Mat3::Zero();
+  // cargo: the lumped part (in m_s_), the mass that is not lumped, the cargo's CoM now (in T)
+  // and the force the cargo put on the tank in the last step (in T = B axes)
+  cargo::MassProperties lumped_;
+  double extra_mass_ = 0;
+  Vec3 cargo_com_T_ = Vec3::Zero();
+  Vec3 cargo_force_B_ = Vec3::Zero();
   // state
   double t_ = 0;
   Vec3 r_ = Vec3::Zero();                                  // P in W
@@ -381,6 +394,8 @@ class ManeuverSession {
   // One fixed step dt (s) with the cargo's wrench on the tank for this step (about O, in T).
   // Returns false once the maneuver has ended (stopped, course done, rolled over, diverged).
   bool step(double dt, const Wrench& cargo_wrench = {});
+  // Where a cargo that moves in the tank has its centre of mass now (m, in T): Truck::set_cargo_com.
+  void set_cargo_com(const Vec3& com_T);
   bool done() const;
   const Truck& truck() const;
   FrameKinematics tank_kinematics() const { return truck().tank_kinematics(); }
