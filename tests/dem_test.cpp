@@ -357,6 +357,42 @@ TEST(DemConservation, SettledBedPushesWeightAndDecelerationOnTank) {
   EXPECT_NEAR(steady.z(), -m * kStandardGravity, 0.005 * m * kStandardGravity);
 }
 
+// A settled bed keeps its contact history (Bed::pair_spring, wall_spring): a system built
+// from it starts with the friction forces that held it at rest, so it stays at rest. Without
+// them the bed slips at once and settles again over about half a second (the paper's light
+// damping), its kinetic energy tens of times the settle's threshold and the floor carrying
+// 1 to 3 % less than the weight while it sinks. Checked at every step, not on average, for
+// 0.3 s, in both contact precisions.
+TEST(DemConservation, ASettledBedStaysAtRestWhenAManeuverStarts) {
+  const Tank tank = make_paper_tank("box-1");
+  ContactLaw law;  // the paper's, mu = 0.5
+  const Bed bed = settled_box_bed(tank, 800, 0.0448 * 1.5, law);
+  ASSERT_GT(bed.pair_first.size(), bed.size());  // a dense bed: more contacts than spheres
+  ASSERT_GT(bed.wall_particle.size(), 0u);
+  for (const ContactPrecision precision : {ContactPrecision::Double, ContactPrecision::Float32}) {
+    SCOPED_TRACE(precision == ContactPrecision::Double ? "double" : "float32");
+    DemSettings settings;
+    settings.contact_precision = precision;
+    DemSystem sys(tank, law, settings, bed);
+    const double mg = sys.total_mass() * kStandardGravity;
+    const double threshold = SettleSpec{}.ke_per_weight * mg * 0.0448 * 1.5;  // settle's, per bed
+    double ke_max = 0, load_off = 0;
+    for (int s = 0; s < 3000; ++s) {
+      const StepOutput o = sys.step(FrameKinematics{});
+      ke_max = std::max(ke_max, o.kinetic_energy);
+      load_off = std::max(load_off, std::abs(o.wall_wrench.force.z() + mg) / mg);
+    }
+    EXPECT_LT(ke_max, 2.0 * threshold);
+    EXPECT_LT(load_off, 0.005);
+    // The history round-trips through the system: what a new system holds before its first
+    // step is what it was given.
+    const Bed again = DemSystem(tank, law, settings, bed).bed();
+    EXPECT_EQ(again.pair_first, bed.pair_first);
+    EXPECT_EQ(again.pair_spring, bed.pair_spring);
+    EXPECT_EQ(again.wall_element, bed.wall_element);
+  }
+}
+
 // Fictitious forces: a free particle seen from a frame spinning up about z
 // (omega(t) = w0 + alpha t) moves on a straight line in the inertial frame:
 // r_B(t) = Rz(-theta(t)) (r0 + v_I0 t), theta = w0 t + alpha t^2 / 2, v_I0 = v_rel0 + w0 x r0.

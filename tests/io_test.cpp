@@ -49,6 +49,17 @@ Bed random_bed(size_t n, uint64_t seed) {
     bed.radius.push_back(rng.uniform(0.002, 0.004));
     bed.material.push_back(static_cast<uint32_t>(rng.next_u64() % bed.densities.size()));
   }
+  // contact history: pairs of neighbours, every fifth particle on a wall, with rolling springs
+  for (size_t i = 0; i + 1 < n; i += 2) {
+    bed.pair_first.push_back(uint32_t(i));
+    bed.pair_second.push_back(uint32_t(i + 1));
+    for (int d = 0; d < 3; ++d) bed.pair_spring.push_back(1e-5 * rng.normal()), bed.pair_rolling.push_back(1e-4 * rng.normal());
+  }
+  for (size_t i = 0; i < n; i += 5) {
+    bed.wall_particle.push_back(uint32_t(i));
+    bed.wall_element.push_back(uint32_t(i % 7));
+    for (int d = 0; d < 3; ++d) bed.wall_spring.push_back(1e-5 * rng.normal()), bed.wall_rolling.push_back(1e-4 * rng.normal());
+  }
   bed.tank_name = "Feldbinder EUT 35.3 \xc3\xbc";  // UTF-8 survives
   bed.seed = 0xfedcba9876543210ULL;                // needs all 64 bits
   bed.key = silodyn::hex64(rng.next_u64()) + silodyn::hex64(rng.next_u64());
@@ -74,6 +85,14 @@ void expect_identical(const Bed& a, const Bed& b) {
   EXPECT_TRUE(same_bits(a.radius, b.radius));
   EXPECT_TRUE(same_bits(a.material, b.material));
   EXPECT_TRUE(same_bits(a.densities, b.densities));
+  EXPECT_TRUE(same_bits(a.pair_first, b.pair_first));
+  EXPECT_TRUE(same_bits(a.pair_second, b.pair_second));
+  EXPECT_TRUE(same_bits(a.pair_spring, b.pair_spring));
+  EXPECT_TRUE(same_bits(a.pair_rolling, b.pair_rolling));
+  EXPECT_TRUE(same_bits(a.wall_particle, b.wall_particle));
+  EXPECT_TRUE(same_bits(a.wall_element, b.wall_element));
+  EXPECT_TRUE(same_bits(a.wall_spring, b.wall_spring));
+  EXPECT_TRUE(same_bits(a.wall_rolling, b.wall_rolling));
   EXPECT_EQ(a.tank_name, b.tank_name);
   EXPECT_EQ(a.seed, b.seed);
   EXPECT_EQ(a.key, b.key);
@@ -189,7 +208,7 @@ TEST_F(BedIo, FileHasTheDocumentedLayout) {
   const hid_t file = H5Fopen(path.c_str(), H5F_ACC_RDONLY, H5P_DEFAULT);
   ASSERT_GE(file, 0);
   EXPECT_EQ(read_string_attr(file, "format"), "silodyn-bed");
-  EXPECT_EQ(read_u64_attr(file, "format_version"), 1u);
+  EXPECT_EQ(read_u64_attr(file, "format_version"), 2u);
   EXPECT_EQ(read_string_attr(file, "tank_name"), bed.tank_name);
   EXPECT_EQ(read_u64_attr(file, "seed"), bed.seed);
   EXPECT_EQ(read_string_attr(file, "key"), bed.key);
@@ -209,6 +228,17 @@ TEST_F(BedIo, FileHasTheDocumentedLayout) {
       {"/particles/radius", H5T_FLOAT, 8, 1, "m", true},
       {"/particles/material", H5T_INTEGER, 4, 1, "1", true},
       {"/materials/density", H5T_FLOAT, 8, 1, "kg/m^3", false},
+      {"/contacts/pairs", H5T_INTEGER, 4, 2, "1", true},
+      {"/contacts/pair_spring", H5T_FLOAT, 8, 2, "m", true},
+      {"/contacts/pair_rolling", H5T_FLOAT, 8, 2, "m", true},
+      {"/contacts/walls", H5T_INTEGER, 4, 2, "1", true},
+      {"/contacts/wall_spring", H5T_FLOAT, 8, 2, "m", true},
+      {"/contacts/wall_rolling", H5T_FLOAT, 8, 2, "m", true},
+  };
+  const auto rows = [&](const std::string& name) -> hsize_t {
+    if (name.rfind("/contacts/pair", 0) == 0) return bed.pair_first.size();
+    if (name.rfind("/contacts/wall", 0) == 0) return bed.wall_particle.size();
+    return name.rfind("/particles/", 0) == 0 ? 40000u : bed.densities.size();
   };
   for (const auto& e : expected) {
     SCOPED_TRACE(e.name);
@@ -226,9 +256,12 @@ TEST_F(BedIo, FileHasTheDocumentedLayout) {
     hsize_t dims[2] = {0, 0};
     EXPECT_EQ(H5Sget_simple_extent_ndims(space), e.rank);
     H5Sget_simple_extent_dims(space, dims, nullptr);
-    EXPECT_EQ(dims[0], e.compressed ? 40000u : bed.densities.size());
+    EXPECT_EQ(dims[0], rows(e.name));
     if (e.rank == 2) {
-      EXPECT_EQ(dims[1], 3u);
+      EXPECT_EQ(dims[1], std::string(e.name).find("pairs") != std::string::npos ||
+                                 std::string(e.name).find("walls") != std::string::npos
+                             ? 2u
+                             : 3u);
     }
     H5Sclose(space);
     EXPECT_EQ(read_string_attr(dset, "units"), e.units);
@@ -258,7 +291,8 @@ TEST_F(BedIo, FileHasTheDocumentedLayout) {
   H5Dclose(dset);
   H5Fclose(file);
   // Compression pays: the shuffled, deflated file is smaller than the raw numbers.
-  EXPECT_LT(fs::file_size(path), 40000u * (10 * 8 + 4));
+  const size_t contacts = bed.pair_first.size() + bed.wall_particle.size();  // 2 indices, 6 springs
+  EXPECT_LT(fs::file_size(path), 40000u * (10 * 8 + 4) + contacts * (2 * 4 + 6 * 8));
 }
 
 TEST_F(BedIo, SaveOverExistingFileReplacesIt) {
@@ -321,8 +355,36 @@ TEST_F(BedIo, LoadOfHdf5FileWithWrongOrMissingFormatThrows) {
 TEST_F(BedIo, LoadOfUnsupportedVersionThrows) {
   const std::string path = dir_ / "bed.h5";
   save_bed(path, random_bed(10, 4));
-  edit_file(path, [](hid_t f) { set_u32_attr(f, "format_version", 2); });
-  expect_error([&] { load_bed(path); }, {path, "format_version 2"});
+  edit_file(path, [](hid_t f) { set_u32_attr(f, "format_version", 3); });
+  expect_error([&] { load_bed(path); }, {path, "format_version 3", "1 to 2"});
+}
+
+// A file of format version 1 (before the contact history) is still read, with no history.
+TEST_F(BedIo, VersionOneFileLoadsWithoutContacts) {
+  const std::string path = dir_ / "bed.h5";
+  const Bed bed = random_bed(10, 4);
+  save_bed(path, bed);
+  edit_file(path, [](hid_t f) {
+    set_u32_attr(f, "format_version", 1);
+    ASSERT_GE(H5Ldelete(f, "/contacts", H5P_DEFAULT), 0);
+  });
+  const Bed loaded = load_bed(path);
+  EXPECT_TRUE(same_bits(loaded.x, bed.x));
+  EXPECT_TRUE(loaded.pair_first.empty() && loaded.pair_spring.empty() && loaded.wall_particle.empty());
+}
+
+TEST_F(BedIo, LoadAndSaveRejectContactsThatDoNotFit) {
+  const std::string path = dir_ / "bed.h5";
+  Bed bed = random_bed(10, 4);
+  bed.pair_second[1] = bed.pair_first[1];  // a particle paired with itself
+  expect_error([&] { save_bed(path, bed); }, {path, "pair contact 1", "first < second"});
+  bed = random_bed(10, 4);
+  bed.wall_spring.pop_back();
+  expect_error([&] { save_bed(path, bed); }, {path, "wall contacts have lists of different lengths"});
+  bed = random_bed(10, 4);
+  save_bed(path, bed);
+  edit_file(path, [](hid_t f) { ASSERT_GE(H5Ldelete(f, "/contacts/pair_spring", H5P_DEFAULT), 0); });
+  expect_error([&] { load_bed(path); }, {path, "missing dataset /contacts/pair_spring"});
 }
 
 TEST_F(BedIo, LoadOfMismatchedDatasetLengthsThrows) {

@@ -155,8 +155,8 @@ std::string bed_key(const Tank& tank, const FillSpec& fill, const ContactLaw& la
                     const SettleSpec& settle, double dt) {
   StateHasher h;
   // The settle protocol's version: a bed settled by an earlier protocol is not this one (2: at
-  // rest also needs the walls to carry the bed's weight).
-  const char protocol[] = "settle-2";
+  // rest also needs the walls to carry the bed's weight; 3: the bed keeps its contact history).
+  const char protocol[] = "settle-3";
   h.add_bytes(protocol, sizeof protocol - 1);
   h.add_bytes(tank.name.data(), tank.name.size());
   for (const WallElement& w : tank.elements) {

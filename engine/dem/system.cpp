@@ -493,6 +493,19 @@ struct DemSystem::Impl {
   // tests them in one flat loop
   Buffer<uint8_t> wall_owner;
   std::vector<uint8_t> planes_only;
+  // The contact history a bed came with (Bed::pair_*, Bed::wall_*; particle ids, sorted), for
+  // the first rebuild to take over; emptied by it.
+  struct BedContact {
+    uint32_t a, b;  // pair: ids, a < b; wall: id, element
+    double h[3], r[3];
+    bool operator<(const BedContact& o) const { return a != o.a ? a < o.a : b < o.b; }
+  };
+  std::vector<BedContact> bed_pairs, bed_walls;
+  static const BedContact* find(const std::vector<BedContact>& v, uint32_t a, uint32_t b) {
+    const BedContact key{a, b, {}, {}};
+    const auto it = std::lower_bound(v.begin(), v.end(), key);
+    return it != v.end() && it->a == a && it->b == b ? &*it : nullptr;
+  }
 
   // ---- grid fixed to the tank ----
   double cell = 0.0;
@@ -828,6 +841,12 @@ struct DemSystem::Impl {
               }
               break;
             }
+          } else if (!bed_pairs.empty()) {  // the bed's, held by the lower id
+            const uint32_t a = id[i], b2 = id[new_j[p]];
+            if (const BedContact* c = find(bed_pairs, std::min(a, b2), std::max(a, b2))) {
+              const double sign = a < b2 ? 1.0 : -1.0;
+              for (int d = 0; d < 3; ++d) h[d] = sign * c->h[d], hr[d] = sign * c->r[d];
+            }
           }
           for (int d = 0; d < 3; ++d) {
             if (has_tangential) {
@@ -901,6 +920,9 @@ struct DemSystem::Impl {
             }
             break;
           }
+          if (!had_walls && !bed_walls.empty())  // the bed's
+            if (const BedContact* c = find(bed_walls, id[i], new_welem[p]))
+              for (int d = 0; d < 3; ++d) h[d] = c->h[d], hr[d] = c->r[d];
           for (int d = 0; d < 3; ++d) {
             if (has_tangential) new_whist[3 * size_t(p) + d] = h[d];
             if (has_rolling) new_wroll[3 * size_t(p) + d] = hr[d];
@@ -909,6 +931,8 @@ struct DemSystem::Impl {
       }
       planes_only[b] = planes;
     });
+    std::vector<BedContact>().swap(bed_pairs);  // taken over
+    std::vector<BedContact>().swap(bed_walls);
     pair_begin.swap(new_begin);
     pair_j.swap(new_j);
     pair_hist.swap(new_hist);
@@ -1025,6 +1049,97 @@ struct DemSystem::Impl {
     // the far vCPU placement took 60 us for what one does in a few)
     for (uint32_t i = 0; i < n; ++i) index_of_id[id[i]] = i;  // ids are distinct
     records_fresh = false;
+  }
+
+  // The bed's contact history (Bed::pair_*, Bed::wall_*), checked, for the first rebuild.
+  // Springs of a law without them are dropped (a bed settled with friction, run without).
+  void take_bed_contacts(const Bed& bed) {
+    const size_t np = bed.pair_first.size(), nw = bed.wall_particle.size();
+    const auto fail = [](const std::string& what) {
+      throw Error("bed contacts", what, "the contact history a settled bed was saved with");
+    };
+    if (bed.pair_second.size() != np || bed.pair_spring.size() != 3 * np ||
+        (bed.pair_rolling.size() != 3 * np && !bed.pair_rolling.empty()))
+      fail("pair lists of different lengths");
+    if (bed.wall_element.size() != nw || bed.wall_spring.size() != 3 * nw ||
+        (bed.wall_rolling.size() != 3 * nw && !bed.wall_rolling.empty()))
+      fail("wall contact lists of different lengths");
+    const auto take = [&](std::vector<BedContact>& out, size_t count, const std::vector<uint32_t>& a,
+                          const std::vector<uint32_t>& b, const std::vector<double>& h,
+                          const std::vector<double>& r, bool pairs) {
+      out.clear();
+      if (!has_tangential && !has_rolling) return;
+      out.reserve(count);
+      for (size_t k = 0; k < count; ++k) {
+        const std::string where = (pairs ? "pair " : "wall contact ") + std::to_string(k);
+        if (a[k] >= n || (pairs ? b[k] >= n || a[k] >= b[k] : b[k] >= tank.elements.size()))
+          fail(where + ": index out of range" + (pairs ? " or not first < second" : ""));
+        BedContact c{a[k], b[k], {0, 0, 0}, {0, 0, 0}};
+        for (int d = 0; d < 3; ++d) {
+          if (has_tangential) c.h[d] = h[3 * k + d];
+          if (has_rolling && !r.empty()) c.r[d] = r[3 * k + d];
+          if (!std::isfinite(c.h[d]) || !std::isfinite(c.r[d])) fail(where + ": a non-finite spring");
+        }
+        out.push_back(c);
+      }
+      std::sort(out.begin(), out.end());
+    };
+    take(bed_pairs, np, bed.pair_first, bed.pair_second, bed.pair_spring, bed.pair_rolling, true);
+    take(bed_walls, nw, bed.wall_particle, bed.wall_element, bed.wall_spring, bed.wall_rolling, false);
+  }
+
+  // The contact history now, by particle id (Bed::pair_*, Bed::wall_*): the springs of the
+  // contacts that hold one, the pairs' as the lower id holds them; before the first step,
+  // what the bed came with.
+  void give_bed_contacts(Bed& b) const {
+    if (!has_tangential && !has_rolling) return;
+    std::vector<BedContact> pairs, walls;
+    if (pair_begin.size() != size_t(n) + 1) {
+      pairs = bed_pairs, walls = bed_walls;
+    } else {
+      const auto nonzero = [](const BedContact& c) {
+        for (int d = 0; d < 3; ++d)
+          if (c.h[d] != 0.0 || c.r[d] != 0.0) return true;
+        return false;
+      };
+      const bool hist_f = float_history();
+      for (uint32_t i = 0; i < n; ++i) {
+        for (uint32_t p = pair_begin[i]; p < pair_begin[i + 1]; ++p) {
+          if (!pair_touch[p]) continue;
+          const uint32_t a = id[i], o = id[pair_j[p]];
+          const double sign = a < o ? 1.0 : -1.0;
+          BedContact c{std::min(a, o), std::max(a, o), {0, 0, 0}, {0, 0, 0}};
+          for (int d = 0; d < 3; ++d) {
+            if (has_tangential)
+              c.h[d] = sign * (hist_f ? double(pair_hist_f[3 * size_t(p) + d]) : pair_hist[3 * size_t(p) + d]);
+            if (has_rolling) c.r[d] = sign * pair_roll[3 * size_t(p) + d];
+          }
+          if (nonzero(c)) pairs.push_back(c);
+        }
+        for (uint32_t p = wall_begin[i]; p < wall_begin[i + 1]; ++p) {
+          BedContact c{id[i], wall_elem[p], {0, 0, 0}, {0, 0, 0}};
+          for (int d = 0; d < 3; ++d) {
+            if (has_tangential) c.h[d] = wall_hist[3 * size_t(p) + d];
+            if (has_rolling) c.r[d] = wall_roll[3 * size_t(p) + d];
+          }
+          if (nonzero(c)) walls.push_back(c);
+        }
+      }
+      std::sort(pairs.begin(), pairs.end());
+      std::sort(walls.begin(), walls.end());
+    }
+    const auto put = [&](const std::vector<BedContact>& v, std::vector<uint32_t>& a, std::vector<uint32_t>& o,
+                         std::vector<double>& h, std::vector<double>& r) {
+      for (const BedContact& c : v) {
+        a.push_back(c.a), o.push_back(c.b);
+        for (int d = 0; d < 3; ++d) {
+          h.push_back(c.h[d]);
+          if (has_rolling) r.push_back(c.r[d]);
+        }
+      }
+    };
+    put(pairs, b.pair_first, b.pair_second, b.pair_spring, b.pair_rolling);
+    put(walls, b.wall_particle, b.wall_element, b.wall_spring, b.wall_rolling);
   }
 
   detail::LawParams params() const {
@@ -2169,6 +2284,7 @@ DemSystem::DemSystem(const Tank& tank, const ContactLaw& law, const DemSettings&
                 "dt <= " + fmt(s.limit.dt_max) + " s; fix: lower dt (or use dt \"auto\", which picks " +
                     fmt(auto_dt(s.limit)) + " s), or soften the contact");
   }
+  s.take_bed_contacts(bed);
   s.skin = settings.skin_fraction * s.r_max;
   s.init_grid();
   s.fsums.resize(s.n_blocks());
@@ -2237,6 +2353,7 @@ uint64_t DemSystem::state_hash() const {
 Bed DemSystem::bed() const {
   const Impl& s = *impl_;
   Bed b;
+  s.give_bed_contacts(b);
   b.densities = s.densities;
   b.tank_name = s.tank.name;
   auto out = [&](std::vector<double>& dst, const Buffer<double>& src) {

@@ -29,7 +29,9 @@ using detail::Site;
 using detail::write_string_attr;
 
 constexpr const char* kFormat = "silodyn-bed";
-constexpr uint32_t kFormatVersion = 1;
+// 2: the contact history (/contacts); files of version 1 have none and are still read.
+constexpr uint32_t kFormatVersion = 2;
+constexpr uint32_t kOldestFormatVersion = 1;
 // Rows per chunk of a particle dataset: 16384 x 3 doubles = 384 KiB, inside HDF5's default
 // 1 MiB chunk cache.
 constexpr hsize_t kChunkRows = 16384;
@@ -68,6 +70,35 @@ void validate(const Site& site, const dem::Bed& b) {
       site.fail("material " + std::to_string(m) + " has density " + format_double(b.densities[m]) +
                     " kg/m^3",
                 "positive and finite");
+    }
+  }
+  const size_t np = b.pair_first.size(), nw = b.wall_particle.size();
+  if (b.pair_second.size() != np || b.pair_spring.size() != 3 * np ||
+      (!b.pair_rolling.empty() && b.pair_rolling.size() != 3 * np)) {
+    site.fail("the bed's pair contacts have lists of different lengths",
+              "one first and second index and 3 spring components per pair");
+  }
+  if (b.wall_element.size() != nw || b.wall_spring.size() != 3 * nw ||
+      (!b.wall_rolling.empty() && b.wall_rolling.size() != 3 * nw)) {
+    site.fail("the bed's wall contacts have lists of different lengths",
+              "one particle and element index and 3 spring components per contact");
+  }
+  for (size_t q = 0; q < np; ++q) {
+    if (!(b.pair_first[q] < b.pair_second[q] && b.pair_second[q] < n)) {
+      site.fail("pair contact " + std::to_string(q) + " joins particles " + std::to_string(b.pair_first[q]) +
+                    " and " + std::to_string(b.pair_second[q]),
+                "first < second < particle_count");
+    }
+  }
+  for (size_t q = 0; q < nw; ++q) {
+    if (b.wall_particle[q] >= n) {
+      site.fail("wall contact " + std::to_string(q) + " has particle " + std::to_string(b.wall_particle[q]),
+                "an index below particle_count");
+    }
+  }
+  for (const auto* v : {&b.pair_spring, &b.pair_rolling, &b.wall_spring, &b.wall_rolling}) {
+    for (double x : *v) {
+      if (!std::isfinite(x)) site.fail("a contact spring is not finite");
     }
   }
   for (size_t i = 0; i < n; ++i) {
@@ -176,6 +207,24 @@ void write_bed_file(const Site& site, const std::string& file_path, const dem::B
                 bed.material.data(), "1", true);
   write_dataset(site, root, "/materials/density", f64, dbl, {k}, bed.densities.data(), "kg/m^3",
                 false);
+  site.own(H5Gcreate2(root, "contacts", H5P_DEFAULT, H5P_DEFAULT, H5P_DEFAULT), H5Gclose,
+           "creating group /contacts");
+  const auto index_pairs = [](const std::vector<uint32_t>& a, const std::vector<uint32_t>& b) {
+    std::vector<uint32_t> out(2 * a.size());
+    for (size_t i = 0; i < a.size(); ++i) out[2 * i] = a[i], out[2 * i + 1] = b[i];
+    return out;
+  };
+  const hsize_t np = bed.pair_first.size(), nw = bed.wall_particle.size();
+  const std::vector<uint32_t> pairs = index_pairs(bed.pair_first, bed.pair_second);
+  const std::vector<uint32_t> walls = index_pairs(bed.wall_particle, bed.wall_element);
+  write_dataset(site, root, "/contacts/pairs", H5T_STD_U32LE, H5T_NATIVE_UINT32, {np, 2}, pairs.data(), "1", true);
+  write_dataset(site, root, "/contacts/pair_spring", f64, dbl, {np, 3}, bed.pair_spring.data(), "m", true);
+  if (!bed.pair_rolling.empty())
+    write_dataset(site, root, "/contacts/pair_rolling", f64, dbl, {np, 3}, bed.pair_rolling.data(), "m", true);
+  write_dataset(site, root, "/contacts/walls", H5T_STD_U32LE, H5T_NATIVE_UINT32, {nw, 2}, walls.data(), "1", true);
+  write_dataset(site, root, "/contacts/wall_spring", f64, dbl, {nw, 3}, bed.wall_spring.data(), "m", true);
+  if (!bed.wall_rolling.empty())
+    write_dataset(site, root, "/contacts/wall_rolling", f64, dbl, {nw, 3}, bed.wall_rolling.data(), "m", true);
   site.check(file.close(), "closing (flushing) temporary file " + file_path);
 }
 
@@ -217,7 +266,8 @@ OpenDataset open_dataset(const Site& site, hid_t group, const char* name, const 
   hsize_t dims[2] = {0, 0};
   if (rank == want_rank) H5Sget_simple_extent_dims(space.get(), dims, nullptr);
   if (rank != want_rank || (want_rank == 2 && dims[1] != static_cast<hsize_t>(want_columns))) {
-    site.fail("dataset " + w + " has the wrong shape", want_rank == 1 ? "(n)" : "(n, 3)");
+    site.fail("dataset " + w + " has the wrong shape",
+              want_rank == 1 ? "(n)" : "(n, " + std::to_string(want_columns) + ")");
   }
   // Guard the element count against overflow before anything is allocated from it.
   const hsize_t max_rows = std::numeric_limits<size_t>::max() / (8 * 3);
@@ -251,7 +301,7 @@ dem::Bed read_bed_file(const Site& site, const std::string& path) {
   Hid file =
       site.own(H5Fopen(path.c_str(), H5F_ACC_RDONLY, H5P_DEFAULT), H5Fclose, "opening the file");
   const hid_t root = file.get();
-  detail::check_format(site, root, kFormat, kFormatVersion, "bed");
+  const uint64_t version = detail::check_format(site, root, kFormat, kFormatVersion, "bed", kOldestFormatVersion);
   dem::Bed bed;
   bed.tank_name = read_string_attr(site, root, "/", "tank_name");
   bed.seed = read_uint_attr(site, root, "/", "seed");
@@ -321,6 +371,47 @@ dem::Bed read_bed_file(const Site& site, const std::string& path) {
         open_dataset(site, materials.get(), "density", "/materials/density", H5T_FLOAT, 0);
     read_doubles(site, ds, "/materials/density", bed.densities, 1);
   }
+  if (version >= 2) {
+    Hid contacts = open_group(site, root, "contacts");
+    const hid_t c = contacts.get();
+    const auto read_indices = [&](const char* name, const char* where, std::vector<uint32_t>& a,
+                                  std::vector<uint32_t>& b) {
+      const OpenDataset ds = open_dataset(site, c, name, where, H5T_INTEGER, 2);
+      std::vector<uint64_t> raw(static_cast<size_t>(ds.rows) * 2);
+      if (!raw.empty()) {
+        site.check(H5Dread(ds.dset.get(), H5T_NATIVE_UINT64, H5S_ALL, H5S_ALL, H5P_DEFAULT, raw.data()),
+                   std::string("reading dataset ") + where);
+      }
+      for (uint64_t v : raw) {
+        if (v > std::numeric_limits<uint32_t>::max()) {
+          site.fail("dataset " + std::string(where) + " holds index " + std::to_string(v),
+                    "an index below particle_count");
+        }
+      }
+      a.resize(ds.rows), b.resize(ds.rows);
+      for (size_t i = 0; i < ds.rows; ++i) a[i] = uint32_t(raw[2 * i]), b[i] = uint32_t(raw[2 * i + 1]);
+      return ds.rows;
+    };
+    const auto read_springs = [&](const char* name, const char* where, hsize_t rows, std::vector<double>& out,
+                                  bool optional) {
+      const htri_t exists = H5Lexists(c, name, H5P_DEFAULT);
+      if (exists < 0) site.hdf5_fail(std::string("looking for dataset ") + where);
+      if (exists == 0 && optional) return;
+      const OpenDataset ds = open_dataset(site, c, name, where, H5T_FLOAT, 3);
+      if (ds.rows != rows) {
+        site.fail("dataset " + std::string(where) + " has " + std::to_string(ds.rows) + " rows but its contacts " +
+                      std::to_string(rows),
+                  "one row per contact");
+      }
+      read_doubles(site, ds, where, out, 3);
+    };
+    const hsize_t np = read_indices("pairs", "/contacts/pairs", bed.pair_first, bed.pair_second);
+    read_springs("pair_spring", "/contacts/pair_spring", np, bed.pair_spring, false);
+    read_springs("pair_rolling", "/contacts/pair_rolling", np, bed.pair_rolling, true);
+    const hsize_t nw = read_indices("walls", "/contacts/walls", bed.wall_particle, bed.wall_element);
+    read_springs("wall_spring", "/contacts/wall_spring", nw, bed.wall_spring, false);
+    read_springs("wall_rolling", "/contacts/wall_rolling", nw, bed.wall_rolling, true);
+  }
   return bed;
 }
 
@@ -352,7 +443,7 @@ dem::Bed load_bed(const std::string& path) {
   const detail::QuietHdf5 quiet;
   const Site site(path);
   detail::check_is_hdf5_file(site, "bed");
-  dem::Bed bed = read_bed_file(site, path);
+  dem::Bed bed = detail::read_guarded(site, [&] { return read_bed_file(site, path); });
   validate(site, bed);
   return bed;
 }

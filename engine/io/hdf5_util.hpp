@@ -17,6 +17,8 @@
 #include <filesystem>
 #include <memory>
 #include <mutex>
+#include <new>
+#include <stdexcept>
 #include <string>
 #include <type_traits>
 #include <utility>
@@ -302,9 +304,25 @@ inline uint64_t read_uint_attr(const Site& site, hid_t loc, const std::string& w
   return read_integer_attr<uint64_t>(site, loc, where, name);
 }
 
+// Runs a file's whole read: a damaged file whose sizes ask for more memory than there is
+// (std::bad_alloc, std::length_error) ends in an Error naming the file, not in the bare
+// exception.
+template <class Read>
+auto read_guarded(const Site& site, Read&& read) {
+  try {
+    return read();
+  } catch (const std::bad_alloc&) {
+    site.fail("damaged: a size it holds is beyond what can be allocated");
+  } catch (const std::length_error&) {
+    site.fail("damaged: a size it holds is beyond what can be allocated");
+  }
+  throw std::logic_error("unreachable");  // (Site::fail throws)
+}
+
 // Checks the root attributes `format` and `format_version` that every silodyn file has.
-inline void check_format(const Site& site, hid_t root, const std::string& format, uint64_t version,
-                         const std::string& kind) {
+// Versions from `oldest` (0: only `version`) up to `version` are read; returns the file's.
+inline uint64_t check_format(const Site& site, hid_t root, const std::string& format, uint64_t version,
+                             const std::string& kind, uint64_t oldest = 0) {
   if (!has_attr(site, root, "/", "format")) {
     site.fail("missing attribute /format (not a silodyn " + kind + " file?)");
   }
@@ -314,10 +332,12 @@ inline void check_format(const Site& site, hid_t root, const std::string& format
               "\"" + format + "\"");
   }
   const uint64_t found_version = read_uint_attr(site, root, "/", "format_version");
-  if (found_version != version) {
+  const uint64_t low = oldest == 0 ? version : oldest;
+  if (found_version < low || found_version > version) {
     site.fail("unsupported format_version " + std::to_string(found_version),
-              std::to_string(version));
+              low == version ? std::to_string(version) : std::to_string(low) + " to " + std::to_string(version));
   }
+  return found_version;
 }
 
 }  // namespace silodyn::io::detail

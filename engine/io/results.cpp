@@ -949,7 +949,7 @@ StudyRecord read_results(const std::string& path) {
   const detail::QuietHdf5 quiet;
   const Site site(path);
   detail::check_is_hdf5_file(site, "results");
-  StudyRecord st = read_results_file(site);
+  StudyRecord st = detail::read_guarded(site, [&] { return read_results_file(site); });
   validate(site, st);
   return st;
 }
