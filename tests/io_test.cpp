@@ -359,6 +359,24 @@ TEST_F(BedIo, LoadOfUnsupportedVersionThrows) {
   expect_error([&] { load_bed(path); }, {path, "format_version 3", "1 to 2"});
 }
 
+// A damaged shape that asks for far more than the file stores is refused at once, before
+// anything is allocated from it (a results file's did the same: gigabytes zeroed, then minutes).
+TEST_F(BedIo, ADatasetShapeBeyondItsStoredBytesIsRefused) {
+  const std::string path = dir_ / "bed.h5";
+  save_bed(path, random_bed(10, 4));
+  edit_file(path, [](hid_t f) {
+    ASSERT_GE(H5Ldelete(f, "/particles/radius", H5P_DEFAULT), 0);
+    const hsize_t dims[1] = {hsize_t(1) << 32}, chunk[1] = {1024};
+    const hid_t space = H5Screate_simple(1, dims, nullptr);
+    const hid_t dcpl = H5Pcreate(H5P_DATASET_CREATE);
+    H5Pset_chunk(dcpl, 1, chunk);
+    const hid_t d = H5Dcreate2(f, "/particles/radius", H5T_IEEE_F64LE, space, H5P_DEFAULT, dcpl, H5P_DEFAULT);
+    ASSERT_GE(d, 0);  // no chunk written: 32 GiB of shape, 0 bytes stored
+    H5Dclose(d), H5Pclose(dcpl), H5Sclose(space);
+  });
+  expect_error([&] { load_bed(path); }, {path, "damaged: dataset /particles/radius", "stores 0"});
+}
+
 // A file of format version 1 (before the contact history) is still read, with no history.
 TEST_F(BedIo, VersionOneFileLoadsWithoutContacts) {
   const std::string path = dir_ / "bed.h5";

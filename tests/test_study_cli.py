@@ -153,7 +153,9 @@ class TinyStudyFile(unittest.TestCase):
         self.assertEqual(base["cargo"]["material"]["k_n_N_m"], 1.12e5)
         self.assertEqual(base["cargo"]["material"]["mu"], 0.5)
         self.assertEqual(base["maneuver"]["max_time_s"], 15)
-        self.assertEqual(base["vehicle"], "paper_truck")
+        # The vehicle as read from studies/vehicles/paper_truck.json (the default), not its name.
+        with open(SOURCE / "studies" / "vehicles" / "paper_truck.json") as vf:
+            self.assertEqual(base["vehicle"], json.load(vf))
         # What the file said.
         self.assertEqual(base["cargo"]["particles"], 150)
         self.assertEqual(base["tank"]["preset"], "box-2")

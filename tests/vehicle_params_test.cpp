@@ -61,6 +61,28 @@ TEST(VehicleFile, BrokenFilesAreRefusedWithPointerAndAllowedRange) {
   EXPECT_THROW(load_truck("/nonexistent/truck.json"), Error);
 }
 
+// A misspelt key is refused with its pointer, at any depth, instead of leaving its parameter
+// at the file's other value or the default ("road_friction" ran the dry road before).
+TEST(VehicleFile, UnknownKeysAreRefusedWithTheirPointer) {
+  auto j = paper_json();
+  j["road_friction"] = 0.5;
+  std::string e = error_of(j);
+  EXPECT_NE(e.find("/road_friction: unknown key \"road_friction\""), std::string::npos) << e;
+  EXPECT_NE(e.find("road_friction_scale"), std::string::npos) << e;  // the allowed keys are listed
+  j = paper_json();
+  j["tyre"]["tmeasy"]["x"]["Fm_pm"] = 0.8;
+  e = error_of(j);
+  EXPECT_NE(e.find("/tyre/tmeasy/x/Fm_pm: unknown key"), std::string::npos) << e;
+  j = paper_json();
+  j["rear_axle"]["anti_roll_Nm_rad"] = 1e5;
+  e = error_of(j);
+  EXPECT_NE(e.find("/rear_axle/anti_roll_Nm_rad: unknown key"), std::string::npos) << e;
+  j = paper_json();
+  j["driver"] = 3;
+  EXPECT_NE(error_of(j).find("/driver: not an object"), std::string::npos) << error_of(j);
+  EXPECT_EQ(error_of(paper_json()), "");  // every key of the shipped file is known
+}
+
 // Twin rear tyres (`rear_twin_tyres`): the paper truck's loaded rear tyres then stay within the
 // 315/80R22.5 load index 156 rating (4000 kg per single tyre); with single rears they would not.
 // The front axle has single tyres.

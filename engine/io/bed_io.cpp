@@ -272,6 +272,8 @@ OpenDataset open_dataset(const Site& site, hid_t group, const char* name, const 
   // Guard the element count against overflow before anything is allocated from it.
   const hsize_t max_rows = std::numeric_limits<size_t>::max() / (8 * 3);
   if (dims[0] > max_rows) site.fail("dataset " + w + " is too large");
+  detail::check_stored(site, out.dset.get(), w,
+                       double(dims[0]) * std::max(1, want_columns) * double(H5Tget_size(type.get())));
   out.rows = dims[0];
   return out;
 }

@@ -304,6 +304,18 @@ inline uint64_t read_uint_attr(const Site& site, hid_t loc, const std::string& w
   return read_integer_attr<uint64_t>(site, loc, where, name);
 }
 
+// A dataset's shape must fit the bytes the file stores for it: no filter silodyn writes packs
+// more than 1032 bytes into one (deflate's limit), so a damaged shape that asks for more is
+// refused before anything is allocated from it (a huge allocation, zeroed, took minutes and
+// gigabytes before the read could fail).
+inline void check_stored(const Site& site, hid_t dset, const std::string& where, double bytes_wanted) {
+  const double stored = static_cast<double>(H5Dget_storage_size(dset));
+  if (bytes_wanted > 1032.0 * stored + 65536.0) {
+    site.fail("damaged: dataset " + where + " has a shape of " + std::to_string(static_cast<uint64_t>(bytes_wanted)) +
+              " bytes but stores " + std::to_string(static_cast<uint64_t>(stored)));
+  }
+}
+
 // Runs a file's whole read: a damaged file whose sizes ask for more memory than there is
 // (std::bad_alloc, std::length_error) ends in an Error naming the file, not in the bare
 // exception.

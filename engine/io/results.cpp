@@ -790,6 +790,7 @@ std::pair<size_t, size_t> read_array(const Site& site, hid_t dset, const std::st
   if (dims[1] == 0 || dims[0] > std::numeric_limits<size_t>::max() / sizeof(T) / dims[1]) {
     site.fail("dataset " + where + " has a bad shape");
   }
+  detail::check_stored(site, dset, where, double(dims[0]) * double(dims[1]) * double(H5Tget_size(type.get())));
   out.resize(static_cast<size_t>(dims[0] * dims[1]));
   const hid_t mem = sizeof(T) == sizeof(float) ? H5T_NATIVE_FLOAT : H5T_NATIVE_DOUBLE;
   if (!out.empty()) {

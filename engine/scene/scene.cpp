@@ -103,14 +103,25 @@ void read_vehicle(const json& v, const std::string& ptr, const ReadContext& ctx,
       r.problem(ptr, e.problem(), e.allowed());
       return;
     }
-    s.truck = vehicle::load_truck(path);
+    // The scene records the file's content, not its name: which truck ran stays in the
+    // results (a file of the same name elsewhere, or an edited one, is another truck).
+    const json file = vehicle::read_vehicle_file(path);
+    s.truck = vehicle::truck_from_json(file);
+    s.vehicle_ref = file;
   } catch (const Error& e) {
     const bool parts = !e.problem().empty();
     if (v.is_object())
       r.problem(ptr + e.where(), parts ? e.problem() : e.what(),
                 parts ? e.allowed() : "a valid vehicle (studies/vehicles/README.md)");
-    else
+    else if (parts) {
+      // "FILE /pointer: problem", with the reader's own allowed values (one "allowed" only)
+      const std::string& w = e.where();
+      const std::string place = w.rfind(path, 0) == 0 ? w : path + (w.empty() ? "" : " " + w);
+      r.problem(ptr, place + ": " + e.problem(),
+                e.allowed().empty() ? "a valid vehicle file (studies/vehicles/README.md)" : e.allowed());
+    } else {
       r.problem(ptr, path + ": " + e.what(), "a valid vehicle file (studies/vehicles/README.md)");
+    }
   }
 }
 

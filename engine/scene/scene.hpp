@@ -113,7 +113,9 @@ struct OutputSpec {
 };
 
 struct Scene {
-  nlohmann::json vehicle_ref = "paper_truck";  // as written: a name, a path or an object
+  // The vehicle as read: the object written inline, or the content of the file a name or path
+  // named (so a recorded scene says which truck ran, whatever files lie where it is read again).
+  nlohmann::json vehicle_ref = "paper_truck";
   vehicle::TruckParams truck;                  // the vehicle it names, read
   TankSpec tank;
   CargoSpec cargo;

@@ -108,9 +108,59 @@ AxleParams axle(const json& j, const std::string& b, const TyreParams& t) {
   a.tyre = t;
   return a;
 }
+// The keys a vehicle file may have (studies/vehicles/README.md), as a tree: an object lists
+// its keys, a leaf is null. Anything else is refused, as in study files: a misspelt key would
+// otherwise leave its parameter at the file's other value or default without a word.
+const json& vehicle_keys() {
+  static const json keys = [] {
+    const auto leaves = [](std::initializer_list<const char*> names) {
+      json o = json::object();
+      for (const char* n : names) o[n] = nullptr;
+      return o;
+    };
+    const json axle = leaves({"x_m", "mass_kg", "roll_inertia_kg_m2", "pitch_inertia_kg_m2", "yaw_inertia_kg_m2",
+                              "track_m", "roll_centre_height_m", "spring_track_m", "spring_stiffness_N_per_m",
+                              "damping_Ns_per_m", "anti_roll_Nm_per_rad", "steered", "driven"});
+    const json curve = leaves({"dF0_pn", "Fm_pn", "sm_pn", "Fs_pn", "ss_pn", "dF0_2pn", "Fm_2pn", "sm_2pn", "Fs_2pn",
+                               "ss_2pn"});
+    json tyre = leaves({"unloaded_radius_m", "vertical_stiffness_N_per_m", "vertical_damping_Ns_per_m",
+                        "spin_inertia_kg_m2", "nominal_load_N", "mu_x0", "mu_x_load", "kx0", "kx_load", "shape_x",
+                        "curvature_x", "mu_y0", "mu_y_load", "ky0", "ky_load", "shape_y", "curvature_y",
+                        "relaxation_length_x_m", "relaxation_length_y_m", "contact_damping_x_Ns_per_m",
+                        "contact_damping_y_Ns_per_m", "rolling_resistance", "slip_speed_floor_m_per_s", "model"});
+    tyre["tmeasy"] = {{"x", curve}, {"y", curve}};
+    json k = leaves({"name", "wheelbase_m", "rear_twin_tyres", "road_friction_scale", "tank_origin_m"});
+    k["sprung"] = leaves({"mass_kg", "com_m", "inertia_kg_m2"});
+    k["front_axle"] = axle;
+    k["rear_axle"] = axle;
+    k["tyre"] = tyre;
+    k["outline"] = leaves({"width_m", "front_overhang_m", "rear_overhang_m"});
+    k["aero"] = leaves({"drag_area_m2", "air_density_kg_m3", "drag_height_m"});
+    k["brakes"] = leaves({"build_up_s"});
+    k["driver"] = leaves({"preview_time_s", "preview_min_m", "steer_lag_s", "steer_max_rad", "steer_rate_max_rad_s",
+                          "speed_kp_Nm_per_m_s", "speed_ki_Nm_per_m", "drive_torque_max_Nm"});
+    k["payload"] = leaves({"mass_kg", "bulk_density_kg_m3", "tank_length_m", "tank_width_m", "floor_centre_in_tank_m"});
+    return k;
+  }();
+  return keys;
+}
+
+void check_keys(const json& j, const json& allowed, const std::string& ptr) {
+  if (!j.is_object()) throw Error(ptr.empty() ? "/" : ptr, "not an object", "a JSON object");
+  for (const auto& [key, value] : j.items()) {
+    const std::string at_key = (json::json_pointer(ptr) / key).to_string();  // (RFC 6901)
+    if (!allowed.contains(key)) {
+      std::string names;
+      for (const auto& [name, sub] : allowed.items()) names += (names.empty() ? "" : ", ") + name;
+      throw Error(at_key, "unknown key \"" + key + "\"", "one of " + names + " (studies/vehicles/README.md)");
+    }
+    if (allowed[key].is_object()) check_keys(value, allowed[key], at_key);
+  }
+}
 }  // namespace
 
 TruckParams truck_from_json(const json& j) {
+  check_keys(j, vehicle_keys(), "");
   TruckParams p;
   if (j.contains("name") && j["name"].is_string()) p.name = j["name"].get<std::string>();
   p.wheelbase_m = num(j, "/wheelbase_m", 0.5, 20);
