@@ -2,7 +2,10 @@
 // stand-in for a bed at rest, input checks.
 #include <gtest/gtest.h>
 
+#include <cmath>
+
 #include "cargo/cargo.hpp"
+#include "dem/walls.hpp"
 
 using namespace silodyn;
 using namespace silodyn::cargo;
@@ -82,4 +85,36 @@ TEST(SettledBoxLoad, GeometryAndInertiaOfAUniformBox) {
   EXPECT_NEAR(p.inertia_com_kg_m2(2, 2), 4700.0 / 12 * (9 + 4), 1e-9);
   EXPECT_NEAR(p.inertia_com_kg_m2(0, 0), 4700.0 / 12 * (4 + h * h), 1e-9);
   EXPECT_THROW(settled_box_load(1, 0, 1, 1, Vec3::Zero()), Error);
+}
+
+// The uniform fill of a tank's real interior: in the paper's box it is the uniform box
+// (exact: the grid's top layer is cut at the fill level); in the paper's cylinder its centre of
+// mass is the circular segment's (analytic centroid of a segment of height h, whose area times
+// the length is the load's volume) to 0.5 %, and a load that does not fit is refused.
+TEST(UniformFillLoad, FillsTheTanksInteriorFromTheBottom) {
+  const dem::Tank box = dem::make_paper_tank("box-1");
+  const Vec3 floor(0.5 * (box.lo.x() + box.hi.x()), 0.5 * (box.lo.y() + box.hi.y()), box.lo.z());
+  const MassProperties u = uniform_fill_load(box, 4700, 1500, floor);
+  const MassProperties b = settled_box_load(4700, 1500, 3.0, 2.0, Vec3::Zero());
+  EXPECT_DOUBLE_EQ(u.mass_kg, 4700);
+  EXPECT_NEAR(u.com_m.z(), b.com_m.z(), 1e-9);
+  EXPECT_NEAR((u.com_m - b.com_m).norm(), 0.0, 1e-9);
+  EXPECT_LT((u.inertia_com_kg_m2 - b.inertia_com_kg_m2).norm(), 1e-6 * b.inertia_com_kg_m2.norm());
+
+  const dem::Tank cyl = dem::make_paper_tank("cylinder-3");
+  const double R = cyl.cylinder_radius, L = 2 * cyl.cylinder_half_length;
+  const MassProperties c = uniform_fill_load(cyl, 4700, 1500, Vec3(0, 0, cyl.lo.z()));
+  const double area = 4700.0 / 1500.0 / L;
+  const auto segment = [R](double h) { return R * R * std::acos((R - h) / R) - (R - h) * std::sqrt(2 * R * h - h * h); };
+  double lo = 0, hi = 2 * R;
+  for (int k = 0; k < 100; ++k) ((segment(0.5 * (lo + hi)) < area) ? lo : hi) = 0.5 * (lo + hi);
+  const double h = 0.5 * (lo + hi);
+  const double half_chord = std::sqrt(2 * R * h - h * h);
+  const double centroid_below_axis = 2.0 * half_chord * half_chord * half_chord / (3.0 * area);  // of a segment
+  const double z_from_bottom = R - centroid_below_axis;
+  EXPECT_NEAR(c.com_m.z(), z_from_bottom, 0.005 * z_from_bottom) << "fill height " << h;
+  EXPECT_NEAR(c.com_m.x(), 0.0, 1e-9);
+  EXPECT_NEAR(c.com_m.y(), 0.0, 1e-9);
+  EXPECT_GT(c.com_m.z(), b.com_m.z());  // the narrow bottom puts it higher than the box's
+  EXPECT_THROW(uniform_fill_load(box, 1500.0 * 9.1, 1500, floor), Error);  // 9.1 m^3 in 9 m^3
 }

@@ -649,3 +649,32 @@ TEST(CaseRunner, StopsAndFillFailuresNameTheStudyKeysToChange) {
   EXPECT_NE(s.cases[2].refusal().find("macro_steps <= 89 at dem_dt_s 0.0001 s"), std::string::npos)
       << s.cases[2].refusal();
 }
+
+// Scenes that could only fail late, or never end, are refused by validate with the key to
+// change: a rigid uniform fill larger than the tank (50 t in the 9 m^3 box passed and ran with
+// its centre of mass far above the roof), particles wider than a compartment (the fill's
+// "35 %" message pointed elsewhere), and dem_dt_s "auto" picking a step below the 1e-7 s a
+// number may have (a run that would never finish).
+TEST(StudyRead, ScenesThatCannotRunAreRefusedBeforeRunning) {
+  json big = tiny_base();
+  big["cargo"] = {{"model", "rigid"}, {"mass_kg", 50000}, {"rigid_mass_properties", "uniform_fill"}};
+  auto p = problems_of({{"name", "x"}, {"base", big}});
+  ASSERT_TRUE(has_pointer(p, "/base/cargo/mass_kg")) << (p.empty() ? "" : p[0].found);
+  EXPECT_NE(p[0].found.find("more than the tank's"), std::string::npos) << p[0].found;
+  big["cargo"]["mass_kg"] = 13000;  // 8.7 m^3 at 1500 kg/m^3: fits
+  EXPECT_TRUE(problems_of({{"name", "x"}, {"base", big}}).empty());
+
+  json narrow = tiny_base();
+  narrow["tank"] = {{"shape", "box"}, {"length_m", 3.0}, {"width_m", 2.0}, {"height_m", 1.5}, {"compartments", 20}};
+  narrow["cargo"]["material"]["radius_m"] = 0.1;  // 0.2 m across, compartments 0.15 m long
+  p = problems_of({{"name", "x"}, {"base", narrow}});
+  ASSERT_TRUE(has_pointer(p, "/base/cargo/material/radius_m"));
+  EXPECT_NE(p[0].found.find("compartments"), std::string::npos) << p[0].found;
+
+  json tiny_dt = tiny_base();
+  tiny_dt["cargo"]["material"] = {{"radius_m", 1e-4}, {"k_n_N_m", 1e9}};
+  tiny_dt["cargo"]["particles"] = 10;
+  tiny_dt["solver"] = {{"dem_dt_s", "auto"}};
+  p = problems_of({{"name", "x"}, {"base", tiny_dt}});
+  ASSERT_TRUE(has_pointer(p, "/base/solver/dem_dt_s"));
+}

@@ -1,5 +1,11 @@
 #include "cargo/cargo.hpp"
 
+#include <algorithm>
+#include <cmath>
+#include <vector>
+
+#include "dem/walls.hpp"
+
 #include <Eigen/Eigenvalues>
 
 namespace silodyn::cargo {
@@ -29,6 +35,73 @@ Wrench RigidCargo::inertial_wrench(const MassProperties& p, const FrameKinematic
 Wrench RigidCargo::step(const FrameKinematics& kin, double) {
   last_ = inertial_wrench(props_, kin);
   return {};  // the whole effect is in lumped()
+}
+
+MassProperties uniform_fill_load(const dem::Tank& tank, double mass_kg, double rho, const Vec3& origin_m) {
+  if (!(rho > 0 && std::isfinite(rho) && mass_kg >= 0 && std::isfinite(mass_kg)))
+    throw Error("uniform fill", "bulk density " + format_number(rho) + " kg/m^3, mass " + format_number(mass_kg) + " kg",
+                "a positive bulk density and a mass >= 0");
+  MassProperties p;
+  p.mass_kg = mass_kg;
+  if (mass_kg == 0) return p;
+  const Vec3 size = tank.hi - tank.lo;
+  const double h = std::max({size.x(), size.y(), size.z()}) / 96.0;
+  int n[3];
+  for (int a = 0; a < 3; ++a) n[a] = std::max(1, int(std::ceil(size[a] / h - 1e-9)));
+  const Vec3 d(size.x() / n[0], size.y() / n[1], size.z() / n[2]);
+  const double cell = d.x() * d.y() * d.z();
+  // the interior's cells, layer by layer from the bottom
+  std::vector<std::vector<Vec3>> layers(n[2]);
+  for (int k = 0; k < n[2]; ++k)
+    for (int j = 0; j < n[1]; ++j)
+      for (int i = 0; i < n[0]; ++i) {
+        const Vec3 c = tank.lo + Vec3((i + 0.5) * d.x(), (j + 0.5) * d.y(), (k + 0.5) * d.z());
+        if (tank.contains(c, 0.0)) layers[k].push_back(c);
+      }
+  double interior = 0;
+  for (const auto& l : layers) interior += cell * double(l.size());
+  const double volume = mass_kg / rho;
+  if (!(volume <= interior))
+    throw Error("uniform fill",
+                format_number(mass_kg) + " kg at a bulk density of " + format_number(rho) + " kg/m^3 is " +
+                    format_number(volume) + " m^3, more than the tank's interior of " + format_number(interior) + " m^3",
+                "a load that fits the tank: mass <= " + format_number(interior * rho) + " kg");
+  // Fill whole layers, then the fraction f of the next one (its cells' centres at f / 2 of it).
+  struct Piece {
+    Vec3 c;
+    double dz;  // height of the piece
+  };
+  std::vector<Piece> pieces;
+  double left = volume;
+  for (int k = 0; k < n[2] && left > 0; ++k) {
+    const double v = cell * double(layers[k].size());
+    if (v == 0) continue;
+    const double f = std::min(1.0, left / v);
+    const double z = tank.lo.z() + (k + 0.5 * f) * d.z();
+    for (const Vec3& c : layers[k]) pieces.push_back({Vec3(c.x(), c.y(), z), f * d.z()});
+    left -= f * v;
+  }
+  double vol = 0;
+  Vec3 moment = Vec3::Zero();
+  for (const Piece& q : pieces) {
+    const double v = d.x() * d.y() * q.dz;
+    vol += v;
+    moment += v * q.c;
+  }
+  const Vec3 com = moment / vol;
+  Mat3 I = Mat3::Zero();
+  const double rho_v = mass_kg / vol;  // (= rho, up to rounding)
+  for (const Piece& q : pieces) {
+    const double m = rho_v * d.x() * d.y() * q.dz;
+    const Vec3 r = q.c - com;
+    // the piece's own inertia (a small box) and its offset
+    const Vec3 own(m / 12 * (d.y() * d.y() + q.dz * q.dz), m / 12 * (d.x() * d.x() + q.dz * q.dz),
+                   m / 12 * (d.x() * d.x() + d.y() * d.y()));
+    I += Mat3(own.asDiagonal()) + m * (r.squaredNorm() * Mat3::Identity() - r * r.transpose());
+  }
+  p.com_m = com - origin_m;
+  p.inertia_com_kg_m2 = I;
+  return p;
 }
 
 MassProperties settled_box_load(double mass_kg, double bulk_density_kg_m3, double length_m,

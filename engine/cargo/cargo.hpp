@@ -23,6 +23,7 @@
 
 namespace silodyn::dem {
 class DemSystem;
+struct Tank;
 struct StepOutput;
 }  // namespace silodyn::dem
 
@@ -125,6 +126,16 @@ class GranularCargo final : public CargoModel {
   std::unique_ptr<dem::StepOutput> out_;
   uint64_t particle_steps_ = 0;
 };
+
+// A uniform load of bulk material filling the tank's interior (any tank: boxes with baffles,
+// cylinders, meshes; dem::Tank::contains) from its lowest point up to a level surface, mass
+// m at bulk density rho: mass, centre of mass and inertia, in the tank's coordinates less
+// `origin_m` (pass the tank frame origin O in DEM coordinates to get T). Integrated on a grid
+// of 96 cells along the tank's longest side, the top layer cut at the exact fill level (exact
+// for a box; a cylinder's circle in steps of 1/96 of the length). Throws silodyn::Error when
+// the load's volume m / rho does not fit the interior, or the tank has none.
+MassProperties uniform_fill_load(const dem::Tank& tank, double mass_kg, double bulk_density_kg_m3,
+                                 const Vec3& origin_m);
 
 // A uniform solid box of bulk material resting on the tank floor: mass m, floor footprint
 // length x width, fill height m / (bulk density * length * width); the centre of mass is at

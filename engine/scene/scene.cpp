@@ -504,6 +504,9 @@ double mean_sphere_volume(const MaterialSpec& m) {
 double CargoSpec::particle_volume_m3() const {
   return particles > 0 ? particles * mean_sphere_volume(material) : mass_kg / material.density_kg_m3;
 }
+double CargoSpec::load_mass_kg() const {
+  return particles > 0 ? particle_volume_m3() * material.density_kg_m3 : mass_kg;
+}
 double CargoSpec::particle_count_estimate() const {
   return particles > 0 ? double(particles) : particle_volume_m3() / mean_sphere_volume(material);
 }
@@ -564,6 +567,21 @@ Vec3 tank_origin_in_dem(const dem::Tank& tank) {
 
 void check_scene(const Scene& s, const std::string& prefix, std::vector<Problem>& problems) {
   JsonReader r(problems);
+  if (s.cargo.model == CargoModelKind::Rigid && !s.cargo.rigid_from_settled_bed) {
+    try {
+      const dem::Tank tank = build_tank(s.tank);
+      const double volume = s.cargo.load_mass_kg() / s.cargo.bulk_density_kg_m3();
+      if (volume > tank.interior_volume)
+        r.problem(prefix + (s.cargo.particles > 0 ? "/cargo/particles" : "/cargo/mass_kg"),
+                  format_number(s.cargo.load_mass_kg()) + " kg at the bulk density " +
+                      format_number(s.cargo.bulk_density_kg_m3()) + " kg/m^3 (0.6 x the material's) is " +
+                      format_number(volume) + " m^3, more than the tank's " + format_number(tank.interior_volume) + " m^3",
+                  "a uniform fill that fits the tank: at most " +
+                      format_number(tank.interior_volume * s.cargo.bulk_density_kg_m3()) + " kg");
+    } catch (const Error& e) {
+      r.problem(prefix + "/tank", e.what(), "a tank that can be built");
+    }
+  }
   if (s.needs_dem()) {
     // Random sequential insertion of equal spheres jams near a solid fraction of 0.38; the
     // fill itself is the exact test, this catches the hopeless cases before anything runs.
@@ -584,6 +602,14 @@ void check_scene(const Scene& s, const std::string& prefix, std::vector<Problem>
                   format_number(m.radius_m) + " m (largest particle " + format_number(2 * r_max) +
                       " m across, tank " + format_number(size.minCoeff()) + " m in its smallest dimension)",
                   "particles smaller than the tank");
+      else if (const auto baffles = std::count_if(tank.wall_names.begin(), tank.wall_names.end(),
+                                                  [](const std::string& w) { return w.rfind("baffle-", 0) == 0; });
+               baffles > 0 && 2.0 * r_max >= size.x() / double(baffles + 1))
+        r.problem(prefix + "/cargo/material/radius_m",
+                  format_number(m.radius_m) + " m (largest particle " + format_number(2 * r_max) + " m across, each of the " +
+                      std::to_string(baffles + 1) + " compartments " + format_number(size.x() / double(baffles + 1)) +
+                      " m long)",
+                  "particles smaller than a compartment: fewer compartments or smaller particles");
       else if (volume > kInsertionLimit * tank.interior_volume)
         r.problem(prefix + (s.cargo.particles > 0 ? "/cargo/particles" : "/cargo/mass_kg"),
                   format_number(volume) + " m^3 of particles for a " +
@@ -601,6 +627,11 @@ void check_scene(const Scene& s, const std::string& prefix, std::vector<Problem>
       defaulted = "; k_t_N_m is k_n_N_m unless given";
     else if (lim.reason.rfind("tangential dashpot", 0) == 0 && law.c_t == law.c_n)
       defaulted = "; c_t_Ns_m is c_n_Ns_m unless given";
+    if (s.solver.dem_dt_auto && dem::auto_dt(lim) < 1e-7)
+      r.problem(prefix + "/solver/dem_dt_s",
+                "\"auto\", which picks " + format_number(dem::auto_dt(lim)) + " s for these particles (" + lim.reason +
+                    defaulted + ")",
+                "a contact whose step is at least 1e-7 s, as for a number: softer contacts or larger particles");
     if (!s.solver.dem_dt_auto && s.solver.dem_dt_s > lim.dt_max)
       r.problem(prefix + "/solver/dem_dt_s",
                 format_number(s.solver.dem_dt_s) + " s, above the stability limit " +

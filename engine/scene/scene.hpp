@@ -70,6 +70,11 @@ struct CargoSpec {
   // the mean particle volume (uniform radius spread) for a target mass.
   double particle_volume_m3() const;
   double particle_count_estimate() const;
+  // Rigid "uniform_fill": the load's mass (mass_kg, or the particles' for a count) and its bulk
+  // density, the material's at a random dense packing (solid fraction 0.6, as the paper's
+  // settled bed: 1500 kg/m^3 for its 2500 kg/m^3 spheres).
+  double load_mass_kg() const;
+  double bulk_density_kg_m3() const { return 0.6 * material.density_kg_m3; }
 };
 
 enum class ManeuverKind { Braking, LaneChange, SteadyCircle, StepSteer, TankDeceleration };

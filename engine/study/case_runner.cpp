@@ -387,8 +387,7 @@ Parts build_parts(const scene::Scene& s, const CaseContext& ctx, io::CaseRecord&
     p.components.push_back("cargo:rigid(settled_bed)");
   } else if (s.cargo.model == CargoModelKind::Rigid) {
     const dem::Tank t = scene::build_tank(s.tank);
-    const Vec3 size = t.hi - t.lo;
-    p.rigid = cargo::settled_box_load(s.cargo.mass_kg, 1500.0, size.x(), size.y(), Vec3::Zero());
+    p.rigid = cargo::uniform_fill_load(t, s.cargo.load_mass_kg(), s.cargo.bulk_density_kg_m3(), scene::tank_origin_in_dem(t));
     p.components.push_back("cargo:rigid(uniform_fill)");
   } else {
     p.components.push_back("cargo:none");

@@ -1121,7 +1121,7 @@ CORPUS = [
      study(name="big", description="x" * 5000), [(413, "payload_too_large")], None),
     ("over --max-cases", "POST", "/v1/studies", JSON_CT, None, [(422, "over_budget")], None),  # body: tiny
     ("over --max-particle-steps", "POST", "/v1/studies", JSON_CT,
-     study(name="huge", base={"cargo": {"particles": 20000000, "material": {"radius_m": 0.0001}},
+     study(name="huge", base={"cargo": {"particles": 20000000, "material": {"radius_m": 0.001}},
                               "maneuver": {"type": "braking", "max_time_s": 3600},
                               "solver": {"dem_dt_s": "auto"}}), [(422, "over_budget")], None),
     # a rigid case from the settled bed settles one (it counted 0), and the settle runs up to
