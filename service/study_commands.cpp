@@ -405,7 +405,7 @@ void register_study_commands(CLI::App& app) {
   run->add_option("--progress", ra->progress, "auto (bar on a terminal, JSON lines otherwise) | bar | json | none")
       ->check(CLI::IsMember({"auto", "bar", "json", "none"}));
   run->add_option("--cache-dir", ra->cache_dir, "settled-bed cache directory (default $SILODYN_CACHE_DIR or ~/.cache/silodyn/beds)");
-  run->add_flag("--no-cache", ra->no_cache, "do not read or write the on-disk bed cache");
+  run->add_flag("--no-cache", ra->no_cache, "do not read or write the on-disk bed cache")->excludes("--cache-dir");
   run->callback([ra] {
     try {
       exit_code = run_study_command(*ra);
@@ -423,7 +423,7 @@ void register_study_commands(CLI::App& app) {
   conv->add_option("--threads", ca->threads, "worker threads (default: all cores)")->check(CLI::Range(1, 1024));
   conv->add_option("--progress", ca->progress, "auto | bar | json | none")->check(CLI::IsMember({"auto", "bar", "json", "none"}));
   conv->add_option("--cache-dir", ca->cache_dir, "settled-bed cache directory");
-  conv->add_flag("--no-cache", ca->no_cache, "do not read or write the on-disk bed cache");
+  conv->add_flag("--no-cache", ca->no_cache, "do not read or write the on-disk bed cache")->excludes("--cache-dir");
   conv->callback([ca] {
     try {
       exit_code = convergence_command(*ca);

@@ -678,3 +678,43 @@ TEST(StudyRead, ScenesThatCannotRunAreRefusedBeforeRunning) {
   p = problems_of({{"name", "x"}, {"base", tiny_dt}});
   ASSERT_TRUE(has_pointer(p, "/base/solver/dem_dt_s"));
 }
+
+// Settings that contradict each other are refused with the key to change: a sweep axis that
+// overwrites an earlier axis's path (two case names, one scene), a settle whose minimum time
+// is longer than its maximum (it failed later with "not at rest"), and a mesh tank a thousand
+// times too large (an STL in millimetres without stl_scale settled for 35 s, then failed).
+TEST(StudyRead, ContradictorySettingsAreRefused) {
+  json st = {{"name", "x"}, {"base", tiny_base()},
+             {"sweep", {{"grid", json::array({{{"path", "/maneuver/speed_m_s"}, {"values", {3, 4}}},
+                                              {{"path", "/maneuver/speed_m_s"}, {"values", {5}}}})}}}};
+  auto p = problems_of(st);
+  ASSERT_TRUE(has_pointer(p, "/sweep/grid/1/path")) << (p.empty() ? "" : p[0].found);
+  st["sweep"]["grid"][1]["path"] = "/maneuver";  // contains the first axis's path
+  st["sweep"]["grid"][1]["values"] = json::array({{{"type", "braking"}}});
+  EXPECT_TRUE(has_pointer(problems_of(st), "/sweep/grid/1/path"));
+  st["sweep"]["grid"][1] = {{"path", "/maneuver/max_time_s"}, {"values", {5}}};  // another part: fine
+  EXPECT_TRUE(problems_of(st).empty());
+
+  json settle = tiny_base();
+  settle["solver"] = {{"settle", {{"min_time_s", 5}, {"max_time_s", 1}}}};
+  EXPECT_TRUE(has_pointer(problems_of({{"name", "x"}, {"base", settle}}), "/base/solver/settle/min_time_s"));
+
+  const std::string stl = (std::filesystem::temp_directory_path() / ("silodyn-mm-" + std::to_string(getpid()) + ".stl")).string();
+  {
+    const Vec3 lo(0, 0, 0), hi(3000, 2000, 1500);  // the paper box in millimetres
+    std::vector<dem::StlTriangle> t;
+    const auto quad = [&](Vec3 a, Vec3 b, Vec3 c, Vec3 d) { t.push_back({a, b, c}), t.push_back({a, c, d}); };
+    const Vec3 p000 = lo, p100(hi.x(), 0, 0), p110(hi.x(), hi.y(), 0), p010(0, hi.y(), 0);
+    const Vec3 p001(0, 0, hi.z()), p101(hi.x(), 0, hi.z()), p111 = hi, p011(0, hi.y(), hi.z());
+    quad(p000, p010, p110, p100), quad(p001, p101, p111, p011), quad(p000, p100, p101, p001);
+    quad(p010, p011, p111, p110), quad(p000, p001, p011, p010), quad(p100, p110, p111, p101);
+    dem::write_stl_binary(stl, t);
+  }
+  json mesh = tiny_base();
+  mesh["tank"] = {{"shape", "mesh"}, {"stl_file", stl}};
+  p = problems_of({{"name", "x"}, {"base", mesh}});
+  ASSERT_TRUE(has_pointer(p, "/base/tank/stl_scale"));
+  mesh["tank"]["stl_scale"] = 0.001;
+  EXPECT_FALSE(has_pointer(problems_of({{"name", "x"}, {"base", mesh}}), "/base/tank/stl_scale"));
+  std::filesystem::remove(stl);
+}

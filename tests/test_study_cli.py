@@ -853,6 +853,12 @@ class RunExitCodes(unittest.TestCase):
         self.assertEqual(r.returncode, 2, describe(r))
         self.assertIn("--cache-dir", r.stderr)
         self.assertEqual(a_file.read_text(), "x")
+        # --no-cache silently won over an explicit --cache-dir
+        for cmd, plan in (("run", lane), ("convergence", SOURCE / "studies" / "convergence_braking.json")):
+            r = silodyn(cmd, plan, "--cache-dir", TMP, "--no-cache", "-o", TMP / "both.h5", "--progress", "none")
+            self.assertEqual(r.returncode, 2, describe(r))
+            self.assertIn("--no-cache", r.stderr)
+            self.assertFalse((TMP / "both.h5").exists())
 
     def test_output_that_is_not_a_regular_file(self):
         lane = SOURCE / "studies" / "quick_lane_change.json"

@@ -321,6 +321,10 @@ void read_solver(const json& s, const std::string& ptr, SolverSpec& k, JsonReade
       k.settle.min_time_s = r.number(st, sp, "min_time_s", 0.3, closed(0, 60));
       k.settle.max_time_s = r.number(st, sp, "max_time_s", 10.0, left_open(0, 600));
       k.settle.ke_per_weight = r.number(st, sp, "ke_per_weight", 1e-5, left_open(0, 1));
+      if (k.settle.min_time_s > k.settle.max_time_s)
+        r.problem(sp + "/min_time_s",
+                  format_number(k.settle.min_time_s) + " s, longer than max_time_s " + format_number(k.settle.max_time_s) + " s",
+                  "min_time_s <= max_time_s");
     }
   }
 }
@@ -567,6 +571,21 @@ Vec3 tank_origin_in_dem(const dem::Tank& tank) {
 
 void check_scene(const Scene& s, const std::string& prefix, std::vector<Problem>& problems) {
   JsonReader r(problems);
+  if (s.tank.preset.empty() && s.tank.shape == "mesh") {
+    // The box and cylinder sizes are read up to 100 m; a mesh's comes from its file, where a
+    // drawing in millimetres without stl_scale makes a tank a thousand times too large.
+    try {
+      const dem::Tank tank = build_tank(s.tank);
+      const double across = (tank.hi - tank.lo).maxCoeff();
+      if (across > 100.0)
+        r.problem(prefix + "/tank/stl_scale",
+                  format_number(s.tank.stl_scale) + ": the mesh is " + format_number(across) +
+                      " m across (an STL drawn in millimetres needs stl_scale 0.001)",
+                  "a tank at most 100 m across, as for a box or cylinder");
+    } catch (const Error&) {
+      // (the DEM checks below report a mesh that does not build)
+    }
+  }
   if (s.cargo.model == CargoModelKind::Rigid && !s.cargo.rigid_from_settled_bed) {
     try {
       const dem::Tank tank = build_tank(s.tank);

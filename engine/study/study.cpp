@@ -156,6 +156,18 @@ std::vector<CaseDraft> expand(const json& sweep, scene::detail::JsonReader& r) {
     axes.push_back(read_axis(list[i], "/sweep/" + kind + "/" + std::to_string(i), r));
   for (const auto& a : axes)
     if (a.values.empty()) return cases;
+  // An axis that writes where an earlier one wrote (the same path, or a path that contains the
+  // earlier one's) would make cases of different names with the same scene.
+  for (size_t j = 1; j < axes.size(); ++j)
+    for (size_t i = 0; i < j; ++i) {
+      const std::string& a = axes[i].path;
+      const std::string& b = axes[j].path;
+      if (a == b || (a.size() > b.size() && a.compare(0, b.size(), b) == 0 && a[b.size()] == '/')) {
+        r.problem(axes[j].pointer + "/path", "\"" + b + "\", which overwrites axis " + std::to_string(i) + "'s \"" + a + "\"",
+                  "axes that set different parts of the scene");
+        return cases;
+      }
+    }
   if (!grid) {
     for (size_t i = 1; i < axes.size(); ++i)
       if (axes[i].values.size() != axes[0].values.size()) {
