@@ -2,12 +2,15 @@
 """tables.py -- the paper studies' result tables of studies/README.md, from a results file.
 
 Usage: /usr/bin/python3 studies/tables.py RESULT.h5
-Prints one Markdown table per maneuver found in the file: braking cases (those with a
-stopping_distance) and lane-change cases (those with a peak_roll_angle), in case order, with the
-columns and units studies/README.md shows (angles in degrees, loads in kN). A case without the
-metric of its column shows "–"; a case with no metrics at all (failed, refused) is left out.
-Exit 0 ok, 2 a missing or unreadable file.
+Prints one Markdown table per maneuver found in the file (the case's scene says which):
+braking cases and lane-change cases, in case order, with the columns and units
+studies/README.md shows (angles in degrees, loads in kN). A case without the metric of its
+column shows "–" (a braking case that did not stop has no stopping_distance); a case with no
+metrics at all (failed, refused) is left out. Cases of other maneuvers (steady circle, step
+steer, tank deceleration) have no table here: a note on stderr counts them (plot.py draws
+them). Exit 0 ok, 2 a missing or unreadable file.
 """
+import json
 import math
 import sys
 
@@ -33,8 +36,8 @@ LANE_CHANGE = [
 ]
 
 
-def table(cases, columns, key):
-    rows = [c for c in cases if key in c["metrics"]]
+def table(cases, columns, maneuver):
+    rows = [c for c in cases if c["maneuver"] == maneuver and c["metrics"]]
     if not rows:
         return None
     out = ["| case | " + " | ".join(h for h, *_ in columns) + " | wall time [s] |",
@@ -60,14 +63,20 @@ def main():
             cases = []
             for name, g in f["cases"].items():
                 metrics = {m: float(d[()]) for m, d in g["metrics"].items()} if "metrics" in g else {}
-                cases.append({"name": name, "index": int(g.attrs["index"]),
+                scene = g.attrs["scene"]
+                scene = json.loads(scene.decode() if isinstance(scene, bytes) else scene)
+                cases.append({"name": name, "index": int(g.attrs["index"]), "maneuver": scene["maneuver"]["type"],
                               "wall_time_s": float(g.attrs["wall_time_s"]), "metrics": metrics})
-    except (OSError, KeyError) as e:
+    except (OSError, KeyError, ValueError, TypeError) as e:
         print(f"tables.py: {sys.argv[1]}: not a silodyn results file ({e})", file=sys.stderr)
         return 2
     cases.sort(key=lambda c: c["index"])
-    tables = [t for t in (table(cases, BRAKING, "stopping_distance"),
-                          table(cases, LANE_CHANGE, "peak_roll_angle")) if t]
+    tables = [t for t in (table(cases, BRAKING, "braking"),
+                          table(cases, LANE_CHANGE, "lane_change")) if t]
+    others = [c["name"] for c in cases if c["maneuver"] not in ("braking", "lane_change")]
+    if others:
+        print(f"tables.py: {len(others)} case(s) of other maneuvers have no table here: " + ", ".join(others[:5])
+              + (" ..." if len(others) > 5 else ""), file=sys.stderr)
     print("\n\n".join(tables))
     return 0
 

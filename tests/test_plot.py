@@ -73,6 +73,19 @@ with tempfile.TemporaryDirectory() as tmp:
         check(braking[3].split(" | ")[6] == "–", f"the rigid case's cargo shift: {braking[3]}")
         check(lane[0].startswith("| case | peak_roll_angle [deg] |") and lane[2].startswith("| ISO1-rigid |"),
               f"lane-change table: {lane}")
+    # A braking case that did not stop has no stopping_distance: it stays in the table with "–"
+    # (the table used to be keyed on that metric and dropped it).
+    import shutil
+    import h5py
+    nostop = tmp / "nostop.h5"
+    shutil.copy(results, nostop)
+    with h5py.File(nostop, "r+") as f:
+        del f["cases/LC1-rigid/metrics/stopping_distance"]
+    t2 = subprocess.run([sys.executable, str(PLOT.parent / "tables.py"), str(nostop)],
+                        capture_output=True, text=True, timeout=120)
+    rows = [r for r in t2.stdout.splitlines() if r.startswith("| LC1-rigid |")]
+    check(t2.returncode == 0 and len(rows) == 1 and rows[0].split(" | ")[1] == "–",
+          f"tables.py with a braking case that did not stop: {t2.stdout} {t2.stderr}")
     bad_tables = subprocess.run([sys.executable, str(PLOT.parent / "tables.py"), str(tmp / "missing.h5")],
                                 capture_output=True, text=True, timeout=60)
     check(bad_tables.returncode == 2 and "missing.h5" in bad_tables.stderr, f"tables.py on a missing file: {bad_tables}")
