@@ -120,13 +120,29 @@ paths:
         "202":
           description: |
             Accepted and queued (or, with a replayed Idempotency-Key, the study submitted
-            before with the same key and body). The body is the study's status object.
+            before with the same key and body). The body is the study's status object and
+            `notes`: the settings the study gives that have no effect (a Hertz law's
+            `k_n_N_m`, a mass for cargo `none`, ...), each with the pointer where it was
+            written; empty when there are none. The study runs as given.
           headers:
             Location: {$ref: "#/components/headers/Location"}
             Idempotent-Replayed: {$ref: "#/components/headers/IdempotentReplayed"}
           content:
             application/json:
-              schema: {$ref: "#/components/schemas/Status"}
+              schema:
+                allOf:
+                  - {$ref: "#/components/schemas/Status"}
+                  - type: object
+                    required: [notes]
+                    properties:
+                      notes:
+                        type: array
+                        items:
+                          type: object
+                          required: [pointer, note]
+                          properties:
+                            pointer: {type: string, description: "JSON pointer into the submitted study"}
+                            note: {type: string}
         "400":
           description: "`malformed_json` (not JSON), `invalid_study` (with `problems`) or `bad_idempotency_key`."
           content:

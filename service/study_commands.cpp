@@ -315,6 +315,8 @@ int run_study_command(const RunArgs& a) {
     print_problems(e);
     return 2;
   }
+  for (const auto& n : st.notes)
+    std::cerr << "silodyn run: note: " << n.pointer << ": " << n.allowed << " (no effect)\n";
   study::RunOptions o;
   o.threads = a.threads;
   if (!a.shard.empty()) {
@@ -460,6 +462,7 @@ void register_study_commands(CLI::App& app) {
           std::cout << "  " << c.name << (c.refused() ? ": refused" : "") << "\n";
           for (const auto& p : c.problems) std::cout << "      " << p.message() << "\n";
         }
+        for (const auto& n : st.notes) std::cout << "  note: " << n.pointer << ": " << n.allowed << " (no effect)\n";
       } catch (const scene::InvalidInput& e) {
         print_problems(e);
         exit_code = 2;

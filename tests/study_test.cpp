@@ -718,3 +718,32 @@ TEST(StudyRead, ContradictorySettingsAreRefused) {
   EXPECT_FALSE(has_pointer(problems_of({{"name", "x"}, {"base", mesh}}), "/base/tank/stl_scale"));
   std::filesystem::remove(stl);
 }
+
+// Settings that have no effect are notes, not problems: the study runs, and validate / run say
+// which keys do nothing (a Hertz law's k_n_N_m, ISO 3888-1's offset on ISO 3888-2, a baffle
+// height with one compartment, a mass for cargo "none"), once each, where they were written.
+TEST(StudyRead, SettingsWithoutEffectAreNotedNotRefused) {
+  json base = tiny_base();
+  base["cargo"]["material"]["contact_model"] = "hertz";
+  base["cargo"]["material"]["k_n_N_m"] = 1e6;
+  base["tank"]["baffle_height_fraction"] = 0.5;  // box-1: one compartment
+  const study::Study st = read({{"name", "x"}, {"base", base},
+                                {"sweep", {{"grid", json::array({{{"path", "/maneuver/speed_m_s"}, {"values", {3, 4}}}})}}}});
+  ASSERT_EQ(st.cases.size(), 2u);
+  std::vector<std::string> where;
+  for (const auto& n : st.notes) where.push_back(n.pointer);
+  EXPECT_EQ(where, (std::vector<std::string>{"/base/cargo/material/k_n_N_m", "/base/tank/baffle_height_fraction"}));
+  json lane = tiny_base();
+  lane["maneuver"] = {{"type", "lane_change"}, {"standard", "iso3888-2"}, {"speed_m_s", 10}, {"iso1_offset_m", 3}};
+  lane["cargo"] = {{"model", "none"}, {"mass_kg", 3000}};
+  const study::Study st2 = read({{"name", "x"}, {"base", lane}});
+  where.clear();
+  for (const auto& n : st2.notes) where.push_back(n.pointer);
+  EXPECT_EQ(where, (std::vector<std::string>{"/base/cargo/mass_kg", "/base/maneuver/iso1_offset_m"}));
+  EXPECT_TRUE(read({{"name", "x"}, {"base", tiny_base()}}).notes.empty());
+  // A base key that only some cases leave unused is used by the others: no note. (A sweep that
+  // switches one case to cargo "none" on a base with particles.)
+  const study::Study mixed = read({{"name", "x"}, {"base", tiny_base()},
+                                   {"sweep", {{"grid", json::array({{{"path", "/cargo/model"}, {"values", {"granular", "none"}}}})}}}});
+  EXPECT_TRUE(mixed.notes.empty()) << mixed.notes.size() << (mixed.notes.empty() ? "" : ": " + mixed.notes[0].pointer);
+}

@@ -757,6 +757,20 @@ class Validate(unittest.TestCase):
         for pointer in ("/base/cargo/colour", "/base/cargo/mass_kg", "/base/maneuver/speed_m_s"):
             self.assertIn(pointer, r.stderr, f"{pointer} not reported\n{r.stderr}")
 
+    def test_settings_without_effect_are_notes(self):
+        # valid (exit 0), but validate and run say which keys do nothing
+        path = TMP / "no_effect.json"
+        path.write_text(json.dumps({
+            "name": "no-effect",
+            "base": {"cargo": {"model": "none", "mass_kg": 3000},
+                     "maneuver": {"type": "braking", "speed_m_s": 5}}}))
+        r = silodyn("validate", path)
+        self.assertEqual(r.returncode, 0, describe(r))
+        self.assertIn("note: /base/cargo/mass_kg", r.stdout)
+        r = silodyn("run", path, "-o", TMP / "no_effect.h5", "--progress", "none", "--no-cache")
+        self.assertEqual(r.returncode, 0, describe(r))
+        self.assertIn("note: /base/cargo/mass_kg", r.stderr)
+
     def test_shipped_studies(self):
         studies = sorted((SOURCE / "studies").glob("*.json"))
         self.assertIn(QUICK, studies)

@@ -569,6 +569,38 @@ Vec3 tank_origin_in_dem(const dem::Tank& tank) {
   return Vec3(0.5 * (tank.lo.x() + tank.hi.x()), 0.5 * (tank.lo.y() + tank.hi.y()), tank.lo.z());
 }
 
+std::vector<Problem> unused_settings(const json& j, const Scene& s, const std::string& prefix) {
+  std::vector<Problem> out;
+  const auto given = [&](const std::string& ptr) {
+    const json::json_pointer p(ptr);
+    return j.contains(p) && !j.at(p).is_null();
+  };
+  const auto note = [&](const std::string& ptr, const std::string& why) {
+    if (given(ptr)) out.push_back({prefix + ptr, "a setting that has no effect", why});
+  };
+  if (s.cargo.model == CargoModelKind::None) {
+    for (const char* k : {"mass_kg", "particles", "material", "rigid_mass_properties", "seed"})
+      note(std::string("/cargo/") + k, "cargo \"none\" carries nothing");
+  } else {
+    const bool hertz = s.cargo.material.law.model == dem::NormalModel::Hertz;
+    const bool dem_cargo = s.needs_dem();
+    for (const char* k : {"k_n_N_m", "k_t_N_m", "c_n_Ns_m", "c_t_Ns_m"})
+      if (hertz) note(std::string("/cargo/material/") + k, "the Hertz law takes youngs_modulus_Pa, poisson_ratio and restitution");
+    for (const char* k : {"youngs_modulus_Pa", "poisson_ratio", "restitution"})
+      if (!hertz) note(std::string("/cargo/material/") + k, "the linear law takes k_n_N_m, k_t_N_m, c_n_Ns_m and c_t_Ns_m");
+    if (!dem_cargo)
+      for (const char* k : {"material/radius_m", "material/radius_spread", "seed"})
+        note(std::string("/cargo/") + k, "rigid cargo from a uniform fill has no particles");
+  }
+  if (s.maneuver.kind == ManeuverKind::LaneChange && s.maneuver.lane_change.standard == vehicle::LaneChangeStandard::Iso3888_2)
+    note("/maneuver/iso1_offset_m", "it is ISO 3888-1's lane offset; this is ISO 3888-2");
+  const bool one_compartment = s.tank.preset.empty() ? s.tank.compartments == 1 : s.tank.preset == "box-1";
+  if (one_compartment) note("/tank/baffle_height_fraction", "one compartment has no baffle");
+  if (s.outputs.snapshots_interval_s > 0 && s.cargo.model != CargoModelKind::Granular)
+    note("/outputs/snapshots_interval_s", "snapshots are of the granular bed; this cargo has none");
+  return out;
+}
+
 void check_scene(const Scene& s, const std::string& prefix, std::vector<Problem>& problems) {
   JsonReader r(problems);
   if (s.tank.preset.empty() && s.tank.shape == "mesh") {

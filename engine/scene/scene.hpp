@@ -162,13 +162,18 @@ JsonFile load_json_file(const std::string& path, const std::string& what);
 // Problems are appended; the returned scene has defaults wherever a value was bad.
 Scene read_scene(const nlohmann::json& j, const std::string& prefix, const ReadContext& ctx,
                  std::vector<Problem>& problems);
-// The scene as JSON with every default filled in (the vehicle as it was referenced). The
+// The scene as JSON with every default filled in (the vehicle as read: its object). The
 // contact precision is the resolved one ("float32" or "double", never "auto"): what runs.
 nlohmann::json scene_to_json(const Scene& s);
 
 // Checks that need built objects: the fill fits (estimate from the tank volume and a random
 // packing limit), the DEM step against the stability limit, the truck step limit.
 void check_scene(const Scene& s, const std::string& prefix, std::vector<Problem>& problems);
+// Notes, not problems: keys the scene as written (`j`) gives that this scene does not use (a
+// linear-law stiffness with the Hertz law, iso1_offset_m with ISO 3888-2, a baffle height with
+// one compartment, snapshots without granular cargo, a mass for cargo "none"). The scene runs;
+// validate and run say which settings have no effect. `found` names the key, `allowed` why.
+std::vector<Problem> unused_settings(const nlohmann::json& j, const Scene& s, const std::string& prefix);
 
 // ---- builder pieces (the study's case runner assembles them) ------------------------------
 

@@ -2,6 +2,7 @@
 #include <filesystem>
 #include <fstream>
 #include <regex>
+#include <map>
 #include <set>
 #include <sstream>
 
@@ -265,7 +266,10 @@ Study read_study(const json& j, const scene::ReadContext& ctx, const std::string
   if (drafts.size() > size_t(kMaxCases))
     r.problem("/sweep", std::to_string(drafts.size()) + " cases", "at most " + std::to_string(kMaxCases));
 
-  std::set<std::string> names, seen_messages;
+  std::set<std::string> names, seen_messages, seen_notes;
+  std::vector<Problem> notes;
+  std::map<std::string, int> note_count;
+  int note_cases = 0;
   for (const auto& p : problems) seen_messages.insert(p.message());
   for (size_t i = 0; i < drafts.size() && i < size_t(kMaxCases); ++i) {
     const CaseDraft& d = drafts[i];
@@ -307,11 +311,25 @@ Study read_study(const json& j, const scene::ReadContext& ctx, const std::string
         if (seen_messages.insert(q.message()).second) problems.push_back(q);
       }
     }
+    if (!c.refused()) {
+      ++note_cases;
+      for (const auto& p : scene::unused_settings(scene_j, c.scene, "/base")) {
+        const Problem q = locate(p, d);
+        const std::string key = q.pointer + "\n" + q.allowed;
+        if (seen_notes.insert(key).second) notes.push_back(q);
+        ++note_count[key];
+      }
+    }
     // A refused scene has defaults where its values were bad: keep it as written instead.
     c.scene_json = c.refused() ? scene_j : scene::scene_to_json(c.scene);
     st.cases.push_back(std::move(c));
   }
   if (!problems.empty()) throw scene::InvalidInput(source, problems);
+  // A key of the base that has no effect in some cases only (a sweep switching cargo "none" on
+  // a base with particles) is used by the others: a note only when no case uses it. A key a
+  // case's sweep value set is noted where it was set.
+  for (const auto& q : notes)
+    if (q.pointer.rfind("/base", 0) != 0 || note_count[q.pointer + "\n" + q.allowed] == note_cases) st.notes.push_back(q);
   json definition_base = scene::scene_to_json(base_scene);
   if (base_scene.solver.contact_precision_auto) definition_base["solver"]["contact_precision"] = "auto";
   st.definition = {{"name", st.name}, {"description", st.description},

@@ -55,6 +55,9 @@ struct Study {
   nlohmann::json definition;  // the study with defaults filled (base expanded)
   InvalidCases invalid_cases = InvalidCases::Refuse;
   std::vector<Case> cases;
+  // Settings the study gives that have no effect (scene::unused_settings), once each, with
+  // the pointer into the study where they were written. Not problems: the study runs.
+  std::vector<scene::Problem> notes;
   int refused_count() const;
 };
 

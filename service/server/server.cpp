@@ -448,7 +448,12 @@ class Service {
     workers_.wake();
     res.set_header("Location", "/v1/studies/" + s.row.id);
     const auto row = store_.get(s.row.id);
-    send_json(res, 202, status_json(row ? *row : s.row, true));
+    json accepted = status_json(row ? *row : s.row, true);
+    // settings the study gives that have no effect (scene::unused_settings): it runs, but says so
+    json notes = json::array();
+    for (const auto& n : st.notes) notes.push_back({{"pointer", n.pointer}, {"note", n.allowed + " (no effect)"}});
+    accepted["notes"] = notes;
+    send_json(res, 202, accepted);
   }
 
   void list(const httplib::Request& req, httplib::Response& res) {

@@ -778,7 +778,8 @@ class Lifecycle(ServerTest):
         self.assertRegex(st["id"], ID_RE)
         self.assertEqual(r.header("Location"), f"/v1/studies/{st['id']}")
         self.assertIsNone(r.header("Idempotent-Replayed"), "a first submission is no replay")
-        self.assertEqual(set(st), STATUS_KEYS)
+        self.assertEqual(set(st), STATUS_KEYS | {"notes"})  # the answer to a submission has notes
+        self.assertEqual(st["notes"], [])
         self.assertEqual(st["name"], "tiny")
         self.assertIn(st["state"], ("queued", "running"))
         self.assertEqual(st["case_count"], 4)
@@ -792,6 +793,13 @@ class Lifecycle(ServerTest):
         self.assertRegex(st["submitted_utc"], UTC_RE)
         self.assertIsNone(st["finished_utc"])
         self.assertEqual(st["error"], "")
+
+    def test_02b_settings_without_effect_are_noted(self):
+        body = json.dumps({"name": "noted", "base": {"cargo": {"model": "none", "mass_kg": 3000},
+                                                     "maneuver": {"type": "braking", "speed_m_s": 5}}}).encode()
+        r = self.server.submit(body)
+        self.assertEqual(r.status, 202, r)
+        self.assertEqual([n["pointer"] for n in r.json()["notes"]], ["/base/cargo/mass_kg"])
 
     def test_03_idempotent_replay(self):
         r = self.server.submit(self.tiny_body, key="lifecycle-tiny")
