@@ -258,6 +258,43 @@ TEST(Braking, LoadedTruckAtRestStaysInStaticEquilibrium) {
   EXPECT_LT(std::abs(tr.attitude().y()), 1e-5);
 }
 
+// A load off the centre line (a settled bed lies a few mm to one side; here 40 mm), lumped or
+// as the external static load of granular cargo: the springs' preloads carry it left and right
+// too, so at rest the body does not roll on its springs. What is left is the lean on the
+// tyres' compliance (the tyre loads differ left to right) and its small transient. Measured
+// against the roll the springs alone would give the load's moment, M / K_roll (K_roll: both
+// axles' spring and anti-roll stiffness): with the preloads split evenly, as before, the body
+// rolled on its springs by more than that (1.3 to 1.7 times it); now under 0.3 times it, at the
+// end of 2 s and at every step after the first 0.5 s.
+TEST(Braking, AnOffCentreLoadAtRestDoesNotRollOnItsSprings) {
+  const Scenario s = paper_scenario();
+  cargo::MassProperties off = s.rigid_cargo;
+  off.com_m.y() += 0.04;
+  double k_roll = 0;
+  for (const AxleParams* ax : {&s.truck.front, &s.truck.rear})
+    k_roll += 0.5 * ax->spring_stiffness_N_per_m * ax->spring_track_m * ax->spring_track_m + ax->anti_roll_Nm_per_rad;
+  const double moment = off.mass_kg * kStandardGravity * off.com_m.y() + s.truck.sprung_mass_kg * kStandardGravity * s.truck.sprung_com_m.y();
+  const double spring_roll = moment / k_roll;
+  for (const bool lumped : {true, false}) {
+    SCOPED_TRACE(lumped ? "lumped" : "external");
+    Truck tr(s.truck, lumped ? off : cargo::MassProperties{}, 0.0, lumped ? cargo::MassProperties{} : off);
+    // the external load's weight, on the tank at its centre of mass (about O, in T)
+    const Vec3 w(0, 0, -off.mass_kg * kStandardGravity);
+    const Wrench at_rest{w, off.com_m.cross(w)};
+    double on_springs = 0;
+    for (int k = 0; k < 2000; ++k) {
+      tr.step(s.dt_s, lumped ? Wrench{} : at_rest);
+      const auto q = tr.axle_coords();
+      if (tr.time() > 0.5) on_springs = std::max({on_springs, std::abs(q[1]), std::abs(q[3])});
+    }
+    EXPECT_LT(on_springs, 0.3 * spring_roll) << "spring roll " << spring_roll;
+    EXPECT_LT(tr.attitude().x(), 0.0);  // the loaded (left) side down, on the tyres
+    EXPECT_GT(tr.static_wheel_loads()[0], tr.static_wheel_loads()[1]);
+    EXPECT_NEAR(tr.wheels()[0].Fz + tr.wheels()[1].Fz + tr.wheels()[2].Fz + tr.wheels()[3].Fz,
+                tr.vehicle_mass() * kStandardGravity, 2e-3 * tr.vehicle_mass() * kStandardGravity);
+  }
+}
+
 // ECE R13 distance at speed v_target from a recorded (speed, distance) series: linear
 // interpolation between the two samples that bracket the first crossing.
 double distance_at_speed(const std::vector<double>& v, const std::vector<double>& x,

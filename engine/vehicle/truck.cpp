@@ -93,18 +93,26 @@ Truck::Truck(const TruckParams& p, const cargo::MassProperties& lumped, double v
          parallel_axis(p.sprung_mass_kg, p.sprung_com_m - c_s_) + lumped.inertia_com_kg_m2 +
          parallel_axis(lumped.mass_kg, c_l - c_s_);
 
-  // Static equilibrium, levelled ride height: springs carry the sprung weight by the lever rule.
+  // Static equilibrium, levelled ride height: springs carry the sprung weight by the lever rule,
+  // front to rear, and left to right for a load off the centre line (a settled bed lies a few
+  // mm to one side): each axle's share Fs of the weight, at y_s from the centre line, is carried
+  // by its two springs as 0.5 Fs +- Fs y_s / spring_track, so the body starts at rest, level.
   const double g = kStandardGravity;
   const Vec3 c_e = p.tank_origin_m + extra.com_m;
   const double W_s = (m_s_ + extra.mass_kg) * g;
   const double x_s = (m_s_ * c_s_.x() + extra.mass_kg * c_e.x()) / (m_s_ + extra.mass_kg);
+  const double y_s = (m_s_ * c_s_.y() + extra.mass_kg * c_e.y()) / (m_s_ + extra.mass_kg);
   const double xf = p.front.x_m, xr = p.rear.x_m;
   const std::array<double, 2> Fs{W_s * (x_s - xr) / (xf - xr), W_s * (xf - x_s) / (xf - xr)};
   for (int a = 0; a < 2; ++a) {
     const AxleParams& ax = axle_of(p, a);
-    preload_[a] = 0.5 * Fs[a];
+    const double spring_shift = Fs[a] * y_s / ax.spring_track_m;
+    preload_[2 * a] = 0.5 * Fs[a] + spring_shift;      // left (y > 0)
+    preload_[2 * a + 1] = 0.5 * Fs[a] - spring_shift;  // right
     const double Fw = 0.5 * (Fs[a] + ax.mass_kg * g);
-    fz_static_[2 * a] = fz_static_[2 * a + 1] = Fw;
+    const double tyre_shift = Fs[a] * y_s / ax.track_m;
+    fz_static_[2 * a] = Fw + tyre_shift;
+    fz_static_[2 * a + 1] = Fw - tyre_shift;
     const double defl = Fw / (ax.tyre.tyres_per_wheel * ax.tyre.vertical_stiffness_N_per_m);
     const double h_axle = ax.tyre.unloaded_radius_m - defl;
     pivot_drop_[a] = ax.roll_centre_height_m - h_axle;
@@ -321,7 +329,7 @@ void Truck::step(double dt, const Wrench& W_tank) {
       const double defl = z + ys * sp + d * (1.0 - cp);
       const double rate = zd + arm * phid;
       const double Fs =
-          preload_[a] + ax.spring_stiffness_N_per_m * defl + ax.damping_Ns_per_m * rate;
+          preload_[2 * a + side] + ax.spring_stiffness_N_per_m * defl + ax.damping_Ns_per_m * rate;
       h(iz) -= Fs;
       h(ip) -= Fs * arm;
     }

@@ -237,7 +237,7 @@ class Truck {
   std::array<double, kWheels> ux_{}, uy_{};                // tyre contact deflections, m
   // derived / cached
   std::array<double, 2> pivot_drop_{};  // d_a: roll centre to axle centre, m
-  std::array<double, 2> preload_{};     // per spring station, N
+  std::array<double, 4> preload_{};     // per spring station (front left, right, rear left, right), N
   std::array<double, kWheels> fz_static_{};
   Vec3 a_P_ = Vec3::Zero(), alpha_ = Vec3::Zero();
   Controls controls_;
