@@ -4,6 +4,7 @@
 #include <cmath>
 #include <filesystem>
 #include <fstream>
+#include <optional>
 
 #include "scene/json_reader.hpp"
 
@@ -508,6 +509,10 @@ double mean_sphere_volume(const MaterialSpec& m) {
 double CargoSpec::particle_volume_m3() const {
   return particles > 0 ? particles * mean_sphere_volume(material) : mass_kg / material.density_kg_m3;
 }
+int TankSpec::compartment_count() const {
+  if (!preset.empty()) return preset == "box-2" ? 2 : preset == "cylinder-3" ? 3 : 1;
+  return shape == "mesh" ? 1 : compartments;
+}
 double CargoSpec::load_mass_kg() const {
   return particles > 0 ? particle_volume_m3() * material.density_kg_m3 : mass_kg;
 }
@@ -594,8 +599,7 @@ std::vector<Problem> unused_settings(const json& j, const Scene& s, const std::s
   }
   if (s.maneuver.kind == ManeuverKind::LaneChange && s.maneuver.lane_change.standard == vehicle::LaneChangeStandard::Iso3888_2)
     note("/maneuver/iso1_offset_m", "it is ISO 3888-1's lane offset; this is ISO 3888-2");
-  const bool one_compartment = s.tank.preset.empty() ? s.tank.compartments == 1 : s.tank.preset == "box-1";
-  if (one_compartment) note("/tank/baffle_height_fraction", "one compartment has no baffle");
+  if (s.tank.compartment_count() == 1) note("/tank/baffle_height_fraction", "one compartment has no baffle");
   if (s.outputs.snapshots_interval_s > 0 && s.cargo.model != CargoModelKind::Granular)
     note("/outputs/snapshots_interval_s", "snapshots are of the granular bed; this cargo has none");
   return out;
@@ -603,74 +607,67 @@ std::vector<Problem> unused_settings(const json& j, const Scene& s, const std::s
 
 void check_scene(const Scene& s, const std::string& prefix, std::vector<Problem>& problems) {
   JsonReader r(problems);
-  if (s.tank.preset.empty() && s.tank.shape == "mesh") {
-    // The box and cylinder sizes are read up to 100 m; a mesh's comes from its file, where a
-    // drawing in millimetres without stl_scale makes a tank a thousand times too large.
+  const bool uniform_fill = s.cargo.model == CargoModelKind::Rigid && !s.cargo.rigid_from_settled_bed;
+  const bool mesh = s.tank.preset.empty() && s.tank.shape == "mesh";
+  // The tank, built once for the checks that need it (a mesh's is read from its file).
+  std::optional<dem::Tank> tank;
+  if (s.needs_dem() || uniform_fill || mesh) {
     try {
-      const dem::Tank tank = build_tank(s.tank);
-      const double across = (tank.hi - tank.lo).maxCoeff();
-      if (across > 100.0)
-        r.problem(prefix + "/tank/stl_scale",
-                  format_number(s.tank.stl_scale) + ": the mesh is " + format_number(across) +
-                      " m across (an STL drawn in millimetres needs stl_scale 0.001)",
-                  "a tank at most 100 m across, as for a box or cylinder");
-    } catch (const Error&) {
-      // (the DEM checks below report a mesh that does not build)
+      tank = build_tank(s.tank);
+    } catch (const Error& e) {
+      if (s.needs_dem() || uniform_fill) r.problem(prefix + "/tank", e.what(), "a tank that can be built");
     }
   }
-  if (s.cargo.model == CargoModelKind::Rigid && !s.cargo.rigid_from_settled_bed) {
-    try {
-      const dem::Tank tank = build_tank(s.tank);
-      const double volume = s.cargo.load_mass_kg() / s.cargo.bulk_density_kg_m3();
-      if (volume > tank.interior_volume)
-        r.problem(prefix + (s.cargo.particles > 0 ? "/cargo/particles" : "/cargo/mass_kg"),
-                  format_number(s.cargo.load_mass_kg()) + " kg at the bulk density " +
-                      format_number(s.cargo.bulk_density_kg_m3()) + " kg/m^3 (0.6 x the material's) is " +
-                      format_number(volume) + " m^3, more than the tank's " + format_number(tank.interior_volume) + " m^3",
-                  "a uniform fill that fits the tank: at most " +
-                      format_number(tank.interior_volume * s.cargo.bulk_density_kg_m3()) + " kg");
-    } catch (const Error& e) {
-      r.problem(prefix + "/tank", e.what(), "a tank that can be built");
-    }
+  const Vec3 size = tank ? Vec3(tank->hi - tank->lo) : Vec3::Zero();
+  // The box and cylinder sizes are read up to 100 m; a mesh's comes from its file, where a
+  // drawing in millimetres without stl_scale makes a tank a thousand times too large.
+  if (tank && mesh && size.maxCoeff() > 100.0)
+    r.problem(prefix + "/tank/stl_scale",
+              format_number(s.tank.stl_scale) + ": the mesh is " + format_number(size.maxCoeff()) +
+                  " m across (an STL drawn in millimetres needs stl_scale 0.001)",
+              "a tank at most 100 m across, as for a box or cylinder");
+  if (tank && uniform_fill) {
+    const double volume = s.cargo.load_mass_kg() / s.cargo.bulk_density_kg_m3();
+    if (volume > tank->interior_volume)
+      r.problem(prefix + (s.cargo.particles > 0 ? "/cargo/particles" : "/cargo/mass_kg"),
+                format_number(s.cargo.load_mass_kg()) + " kg at the bulk density " +
+                    format_number(s.cargo.bulk_density_kg_m3()) + " kg/m^3 (0.6 x the material's) is " +
+                    format_number(volume) + " m^3, more than the tank's " + format_number(tank->interior_volume) + " m^3",
+                "a uniform fill that fits the tank: at most " +
+                    format_number(tank->interior_volume * s.cargo.bulk_density_kg_m3()) + " kg");
   }
   if (s.needs_dem()) {
     // Random sequential insertion of equal spheres jams near a solid fraction of 0.38; the
     // fill itself is the exact test, this catches the hopeless cases before anything runs.
     constexpr double kInsertionLimit = 0.38;
-    try {
-      const dem::Tank tank = build_tank(s.tank);
-      const MaterialSpec& m = s.cargo.material;
-      const double r_max = m.radius_m * (1.0 + m.radius_spread);
-      const Vec3 size = tank.hi - tank.lo;
-      const double volume = s.cargo.particle_volume_m3();
-      if (const double count = s.cargo.particle_count_estimate(); count > kMaxParticles)
-        r.problem(prefix + "/cargo/mass_kg",
-                  format_number(s.cargo.mass_kg) + " kg of " + format_number(m.radius_m) + " m particles: about " +
-                      format_number(count, 3) + " particles",
-                  "at most " + format_number(kMaxParticles, 3) + " particles (as for cargo.particles): larger particles or less mass");
-      else if (2.0 * r_max >= size.minCoeff())
-        r.problem(prefix + "/cargo/material/radius_m",
-                  format_number(m.radius_m) + " m (largest particle " + format_number(2 * r_max) +
-                      " m across, tank " + format_number(size.minCoeff()) + " m in its smallest dimension)",
-                  "particles smaller than the tank");
-      else if (const auto baffles = std::count_if(tank.wall_names.begin(), tank.wall_names.end(),
-                                                  [](const std::string& w) { return w.rfind("baffle-", 0) == 0; });
-               baffles > 0 && 2.0 * r_max >= size.x() / double(baffles + 1))
-        r.problem(prefix + "/cargo/material/radius_m",
-                  format_number(m.radius_m) + " m (largest particle " + format_number(2 * r_max) + " m across, each of the " +
-                      std::to_string(baffles + 1) + " compartments " + format_number(size.x() / double(baffles + 1)) +
-                      " m long)",
-                  "particles smaller than a compartment: fewer compartments or smaller particles");
-      else if (volume > kInsertionLimit * tank.interior_volume)
-        r.problem(prefix + (s.cargo.particles > 0 ? "/cargo/particles" : "/cargo/mass_kg"),
-                  format_number(volume) + " m^3 of particles for a " +
-                      format_number(tank.interior_volume) + " m^3 tank (solid fraction " +
-                      format_number(volume / tank.interior_volume, 3) + ")",
-                  "a solid fraction up to " + format_number(kInsertionLimit) +
-                      " (random insertion cannot place more): less cargo, a bigger tank or other particles");
-    } catch (const Error& e) {
-      r.problem(prefix + "/tank", e.what(), "a tank that can be built");
-    }
+    const MaterialSpec& m = s.cargo.material;
+    const double r_max = m.radius_m * (1.0 + m.radius_spread);
+    const double volume = s.cargo.particle_volume_m3();
+    const int compartments = s.tank.compartment_count();
+    if (!tank) {
+      // (refused above)
+    } else if (const double count = s.cargo.particle_count_estimate(); count > kMaxParticles)
+      r.problem(prefix + "/cargo/mass_kg",
+                format_number(s.cargo.mass_kg) + " kg of " + format_number(m.radius_m) + " m particles: about " +
+                    format_number(count, 3) + " particles",
+                "at most " + format_number(kMaxParticles, 3) + " particles (as for cargo.particles): larger particles or less mass");
+    else if (2.0 * r_max >= size.minCoeff())
+      r.problem(prefix + "/cargo/material/radius_m",
+                format_number(m.radius_m) + " m (largest particle " + format_number(2 * r_max) +
+                    " m across, tank " + format_number(size.minCoeff()) + " m in its smallest dimension)",
+                "particles smaller than the tank");
+    else if (compartments > 1 && 2.0 * r_max >= size.x() / compartments)
+      r.problem(prefix + "/cargo/material/radius_m",
+                format_number(m.radius_m) + " m (largest particle " + format_number(2 * r_max) + " m across, each of the " +
+                    std::to_string(compartments) + " compartments " + format_number(size.x() / compartments) + " m long)",
+                "particles smaller than a compartment: fewer compartments or smaller particles");
+    else if (volume > kInsertionLimit * tank->interior_volume)
+      r.problem(prefix + (s.cargo.particles > 0 ? "/cargo/particles" : "/cargo/mass_kg"),
+                format_number(volume) + " m^3 of particles for a " +
+                    format_number(tank->interior_volume) + " m^3 tank (solid fraction " +
+                    format_number(volume / tank->interior_volume, 3) + ")",
+                "a solid fraction up to " + format_number(kInsertionLimit) +
+                    " (random insertion cannot place more): less cargo, a bigger tank or other particles");
     const dem::StabilityLimit lim = scene_limit(s);
     const dem::ContactLaw& law = s.cargo.material.law;
     std::string defaulted;  // the tangential values the user may not have written

@@ -50,6 +50,9 @@ struct TankSpec {
   double baffle_height_fraction = 1.0;
   std::string stl_file;  // resolved path
   double stl_scale = 1.0;
+  // Compartments the tank has (presets: box-1 1, box-2 2, cylinder-3 3; a mesh 1: its walls
+  // are what it is).
+  int compartment_count() const;
 };
 
 enum class CargoModelKind { Granular, Rigid, None };
