@@ -78,6 +78,11 @@ TEST(VehicleFile, UnknownKeysAreRefusedWithTheirPointer) {
   e = error_of(j);
   EXPECT_NE(e.find("/rear_axle/anti_roll_Nm_rad: unknown key"), std::string::npos) << e;
   j = paper_json();
+  j["payload"]["mass"] = 4700;  // inside a block only bench truck uses
+  e = error_of(j);
+  EXPECT_NE(e.find("/payload/mass: unknown key"), std::string::npos) << e;
+  EXPECT_NE(e.find("mass_kg"), std::string::npos) << e;
+  j = paper_json();
   j["driver"] = 3;
   EXPECT_NE(error_of(j).find("/driver: not an object"), std::string::npos) << error_of(j);
   EXPECT_EQ(error_of(paper_json()), "");  // every key of the shipped file is known

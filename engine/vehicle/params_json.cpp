@@ -1,6 +1,8 @@
 // Vehicle files (studies/vehicles/*.json) -> TruckParams. Every number is required, so a file
 // states every parameter; errors name the JSON pointer and the allowed range.
 #include <fstream>
+#include <set>
+#include <vector>
 #include <limits>
 #include <nlohmann/json.hpp>
 
@@ -11,12 +13,31 @@ namespace {
 using nlohmann::json;
 constexpr double kInf = std::numeric_limits<double>::infinity();
 
-const json& at(const json& j, const std::string& ptr) {
-  const json::json_pointer jp(ptr);
-  if (!j.contains(jp)) throw Error(ptr, "missing", "see studies/vehicles/README.md");
-  return j.at(jp);
+// A vehicle file being read: its JSON and every pointer the reading asked for, present or not,
+// so that afterwards a key nothing asked for is refused (check_unread) with the keys that are.
+struct Doc {
+  const json& file;
+  std::set<std::string> asked;
+  bool has(const std::string& ptr) {
+    asked.insert(ptr);
+    return file.contains(json::json_pointer(ptr));
+  }
+};
+
+const json& at(Doc& j, const std::string& ptr) {
+  if (!j.has(ptr)) {
+    // name the level that is not an object ("driver": 3) rather than the key under it
+    std::vector<json::json_pointer> up;
+    for (json::json_pointer p = json::json_pointer(ptr).parent_pointer(); !p.empty(); p = p.parent_pointer())
+      up.push_back(p);
+    for (auto it = up.rbegin(); it != up.rend(); ++it)
+      if (j.file.contains(*it) && !j.file.at(*it).is_object())
+        throw Error(it->to_string(), "not an object", "a JSON object");
+    throw Error(ptr, "missing", "see studies/vehicles/README.md");
+  }
+  return j.file.at(json::json_pointer(ptr));
 }
-double num(const json& j, const std::string& ptr, double lo, double hi) {
+double num(Doc& j, const std::string& ptr, double lo, double hi) {
   const json& v = at(j, ptr);
   if (!v.is_number())
     throw Error(ptr, "not a number",
@@ -27,20 +48,20 @@ double num(const json& j, const std::string& ptr, double lo, double hi) {
                 "[" + std::to_string(lo) + ", " + std::to_string(hi) + "]");
   return x;
 }
-Vec3 vec(const json& j, const std::string& ptr, double lo, double hi) {
+Vec3 vec(Doc& j, const std::string& ptr, double lo, double hi) {
   const json& v = at(j, ptr);
   if (!v.is_array() || v.size() != 3) throw Error(ptr, "not a 3-vector", "[x, y, z]");
   Vec3 r;
   for (int k = 0; k < 3; ++k) r[k] = num(j, ptr + "/" + std::to_string(k), lo, hi);
   return r;
 }
-bool flag(const json& j, const std::string& ptr) {
+bool flag(Doc& j, const std::string& ptr) {
   const json& v = at(j, ptr);
   if (!v.is_boolean()) throw Error(ptr, "not a boolean", "true or false");
   return v.get<bool>();
 }
 
-TyreParams tyre(const json& j, const std::string& b) {
+TyreParams tyre(Doc& j, const std::string& b) {
   TyreParams t;
   t.unloaded_radius_m = num(j, b + "/unloaded_radius_m", 0.2, 1.5);
   t.vertical_stiffness_N_per_m = num(j, b + "/vertical_stiffness_N_per_m", 1e4, 1e8);
@@ -65,7 +86,7 @@ TyreParams tyre(const json& j, const std::string& b) {
   t.contact_damping_y_Ns_per_m = num(j, b + "/contact_damping_y_Ns_per_m", 1, 1e6);
   t.rolling_resistance = num(j, b + "/rolling_resistance", 0, 0.1);
   t.slip_speed_floor_m_per_s = num(j, b + "/slip_speed_floor_m_per_s", 1e-4, 1);
-  const std::string m = j.contains(json::json_pointer(b + "/model"))
+  const std::string m = j.has(b + "/model")
                             ? at(j, b + "/model").get<std::string>()
                             : "similarity";
   if (m == "similarity") {
@@ -75,7 +96,7 @@ TyreParams tyre(const json& j, const std::string& b) {
   } else {
     throw Error(b + "/model", "unknown tyre model '" + m + "'", "\"similarity\" or \"tmeasy\"");
   }
-  if (t.model == TyreModel::TMeasy || j.contains(json::json_pointer(b + "/tmeasy"))) {
+  if (t.model == TyreModel::TMeasy || j.has(b + "/tmeasy")) {
     auto curve = [&](const std::string& c) {
       const std::string q = b + "/tmeasy/" + c;
       return TMeasyCurve{num(j, q + "/dF0_pn", 0.1, 100), num(j, q + "/Fm_pn", 0.05, 3),
@@ -90,7 +111,7 @@ TyreParams tyre(const json& j, const std::string& b) {
   return t;
 }
 
-AxleParams axle(const json& j, const std::string& b, const TyreParams& t) {
+AxleParams axle(Doc& j, const std::string& b, const TyreParams& t) {
   AxleParams a;
   a.x_m = num(j, b + "/x_m", -30, 30);
   a.mass_kg = num(j, b + "/mass_kg", 1, 1e5);
@@ -108,61 +129,42 @@ AxleParams axle(const json& j, const std::string& b, const TyreParams& t) {
   a.tyre = t;
   return a;
 }
-// The keys a vehicle file may have (studies/vehicles/README.md), as a tree: an object lists
-// its keys, a leaf is null. Anything else is refused, as in study files: a misspelt key would
-// otherwise leave its parameter at the file's other value or default without a word.
-const json& vehicle_keys() {
-  static const json keys = [] {
-    const auto leaves = [](std::initializer_list<const char*> names) {
-      json o = json::object();
-      for (const char* n : names) o[n] = nullptr;
-      return o;
-    };
-    const json axle = leaves({"x_m", "mass_kg", "roll_inertia_kg_m2", "pitch_inertia_kg_m2", "yaw_inertia_kg_m2",
-                              "track_m", "roll_centre_height_m", "spring_track_m", "spring_stiffness_N_per_m",
-                              "damping_Ns_per_m", "anti_roll_Nm_per_rad", "steered", "driven"});
-    const json curve = leaves({"dF0_pn", "Fm_pn", "sm_pn", "Fs_pn", "ss_pn", "dF0_2pn", "Fm_2pn", "sm_2pn", "Fs_2pn",
-                               "ss_2pn"});
-    json tyre = leaves({"unloaded_radius_m", "vertical_stiffness_N_per_m", "vertical_damping_Ns_per_m",
-                        "spin_inertia_kg_m2", "nominal_load_N", "mu_x0", "mu_x_load", "kx0", "kx_load", "shape_x",
-                        "curvature_x", "mu_y0", "mu_y_load", "ky0", "ky_load", "shape_y", "curvature_y",
-                        "relaxation_length_x_m", "relaxation_length_y_m", "contact_damping_x_Ns_per_m",
-                        "contact_damping_y_Ns_per_m", "rolling_resistance", "slip_speed_floor_m_per_s", "model"});
-    tyre["tmeasy"] = {{"x", curve}, {"y", curve}};
-    json k = leaves({"name", "wheelbase_m", "rear_twin_tyres", "road_friction_scale", "tank_origin_m"});
-    k["sprung"] = leaves({"mass_kg", "com_m", "inertia_kg_m2"});
-    k["front_axle"] = axle;
-    k["rear_axle"] = axle;
-    k["tyre"] = tyre;
-    k["outline"] = leaves({"width_m", "front_overhang_m", "rear_overhang_m"});
-    k["aero"] = leaves({"drag_area_m2", "air_density_kg_m3", "drag_height_m"});
-    k["brakes"] = leaves({"build_up_s"});
-    k["driver"] = leaves({"preview_time_s", "preview_min_m", "steer_lag_s", "steer_max_rad", "steer_rate_max_rad_s",
-                          "speed_kp_Nm_per_m_s", "speed_ki_Nm_per_m", "drive_torque_max_Nm"});
-    k["payload"] = leaves({"mass_kg", "bulk_density_kg_m3", "tank_length_m", "tank_width_m", "floor_centre_in_tank_m"});
-    return k;
-  }();
-  return keys;
+// After a reading: a key of the file that the reading did not ask for is refused, with the
+// keys it asks for at that level (a misspelt key would otherwise leave its parameter at the
+// default, or at the value it had, without a word).
+void check_unread(const json& v, const std::string& ptr, const std::set<std::string>& asked) {
+  if (!v.is_object()) throw Error(ptr.empty() ? "/" : ptr, "not an object", "a JSON object");
+  for (const auto& [key, value] : v.items()) {
+    const std::string at_key = (json::json_pointer(ptr) / key).to_string();  // (RFC 6901)
+    const auto below = asked.lower_bound(at_key + "/");
+    const bool asked_below = below != asked.end() && below->rfind(at_key + "/", 0) == 0;
+    // a value read whole (a number, a flag, a vector), or an object whose keys are checked in turn
+    const bool known = value.is_object() ? asked_below || asked.count(at_key) : asked.count(at_key) > 0;
+    if (!known) {
+      std::set<std::string> names;  // the keys asked for at this level
+      for (auto a = asked.lower_bound(ptr + "/"); a != asked.end() && a->rfind(ptr + "/", 0) == 0; ++a)
+        names.insert(a->substr(ptr.size() + 1, a->find('/', ptr.size() + 1) - ptr.size() - 1));
+      std::string list;
+      for (const auto& n : names) list += (list.empty() ? "" : ", ") + n;
+      throw Error(at_key, "unknown key \"" + key + "\"", "one of " + list + " (studies/vehicles/README.md)");
+    }
+    if (value.is_object()) check_unread(value, at_key, asked);
+  }
 }
 
-void check_keys(const json& j, const json& allowed, const std::string& ptr) {
-  if (!j.is_object()) throw Error(ptr.empty() ? "/" : ptr, "not an object", "a JSON object");
-  for (const auto& [key, value] : j.items()) {
-    const std::string at_key = (json::json_pointer(ptr) / key).to_string();  // (RFC 6901)
-    if (!allowed.contains(key)) {
-      std::string names;
-      for (const auto& [name, sub] : allowed.items()) names += (names.empty() ? "" : ", ") + name;
-      throw Error(at_key, "unknown key \"" + key + "\"", "one of " + names + " (studies/vehicles/README.md)");
-    }
-    if (allowed[key].is_object()) check_keys(value, allowed[key], at_key);
-  }
+cargo::MassProperties payload(Doc& j) {
+  return cargo::settled_box_load(
+      num(j, "/payload/mass_kg", 0, 1e6), num(j, "/payload/bulk_density_kg_m3", 100, 1e5),
+      num(j, "/payload/tank_length_m", 0.1, 30), num(j, "/payload/tank_width_m", 0.1, 10),
+      vec(j, "/payload/floor_centre_in_tank_m", -30, 30));
 }
 }  // namespace
 
-TruckParams truck_from_json(const json& j) {
-  check_keys(j, vehicle_keys(), "");
+TruckParams truck_from_json(const json& file) {
+  if (!file.is_object()) throw Error("/", "not an object", "a JSON object");
+  Doc j{file, {}};
   TruckParams p;
-  if (j.contains("name") && j["name"].is_string()) p.name = j["name"].get<std::string>();
+  if (j.has("/name") && file["name"].is_string()) p.name = file["name"].get<std::string>();
   p.wheelbase_m = num(j, "/wheelbase_m", 0.5, 20);
   p.sprung_mass_kg = num(j, "/sprung/mass_kg", 1, 1e6);
   p.sprung_com_m = vec(j, "/sprung/com_m", -30, 30);
@@ -186,7 +188,7 @@ TruckParams truck_from_json(const json& j) {
   p.drag_height_m = num(j, "/aero/drag_height_m", 0, 5);
   p.brake_build_up_s = num(j, "/brakes/build_up_s", 0, 5);
   p.road_friction_scale =
-      j.contains("road_friction_scale") ? num(j, "/road_friction_scale", 0.05, 2.0) : 1.0;
+      j.has("/road_friction_scale") ? num(j, "/road_friction_scale", 0.05, 2.0) : 1.0;
   p.preview_time_s = num(j, "/driver/preview_time_s", 0.05, 5);
   p.preview_min_m = num(j, "/driver/preview_min_m", 0.5, 100);
   p.steer_lag_s = num(j, "/driver/steer_lag_s", 1e-3, 2);
@@ -195,6 +197,9 @@ TruckParams truck_from_json(const json& j) {
   p.speed_kp_Nm_per_m_s = num(j, "/driver/speed_kp_Nm_per_m_s", 0, 1e6);
   p.speed_ki_Nm_per_m = num(j, "/driver/speed_ki_Nm_per_m", 0, 1e6);
   p.drive_torque_max_Nm = num(j, "/driver/drive_torque_max_Nm", 0, 1e6);
+  // the payload block (the rigid load of bench truck, not used in studies) is checked as well
+  if (j.has("/payload")) payload(j);
+  check_unread(file, "", j.asked);
   return p;
 }
 
@@ -210,11 +215,9 @@ json read_vehicle_file(const std::string& path) {
 
 TruckParams load_truck(const std::string& path) { return truck_from_json(read_vehicle_file(path)); }
 
-cargo::MassProperties rigid_payload_from_json(const nlohmann::json& j) {
-  return cargo::settled_box_load(
-      num(j, "/payload/mass_kg", 0, 1e6), num(j, "/payload/bulk_density_kg_m3", 100, 1e5),
-      num(j, "/payload/tank_length_m", 0.1, 30), num(j, "/payload/tank_width_m", 0.1, 10),
-      vec(j, "/payload/floor_centre_in_tank_m", -30, 30));
+cargo::MassProperties rigid_payload_from_json(const nlohmann::json& file) {
+  Doc j{file, {}};
+  return payload(j);
 }
 
 }  // namespace silodyn::vehicle
