@@ -66,39 +66,29 @@ MassProperties uniform_fill_load(const dem::Tank& tank, double mass_kg, double r
                 format_number(mass_kg) + " kg at a bulk density of " + format_number(rho) + " kg/m^3 is " +
                     format_number(volume) + " m^3, more than the tank's interior of " + format_number(interior) + " m^3",
                 "a load that fits the tank: mass <= " + format_number(interior * rho) + " kg");
-  // Fill whole layers, then the fraction f of the next one (its cells' centres at f / 2 of it).
-  struct Piece {
-    Vec3 c;
-    double dz;  // height of the piece
-  };
-  std::vector<Piece> pieces;
-  double left = volume;
+  // Fill whole layers, then the fraction f of the next one (its cells' centres at f / 2 of it),
+  // summing each piece's volume, first moment and second moment about the tank's origin (its
+  // own, a small box's, included); the inertia follows about the centre of mass.
+  double vol = 0, left = volume;
+  Vec3 first = Vec3::Zero();
+  Mat3 second = Mat3::Zero();
   for (int k = 0; k < n[2] && left > 0; ++k) {
-    const double v = cell * double(layers[k].size());
-    if (v == 0) continue;
-    const double f = std::min(1.0, left / v);
+    const double v_layer = cell * double(layers[k].size());
+    if (v_layer == 0) continue;
+    const double f = std::min(1.0, left / v_layer), dz = f * d.z(), v = d.x() * d.y() * dz;
     const double z = tank.lo.z() + (k + 0.5 * f) * d.z();
-    for (const Vec3& c : layers[k]) pieces.push_back({Vec3(c.x(), c.y(), z), f * d.z()});
-    left -= f * v;
+    const Vec3 own(d.x() * d.x() / 12, d.y() * d.y() / 12, dz * dz / 12);
+    for (const Vec3& c0 : layers[k]) {
+      const Vec3 c(c0.x(), c0.y(), z);
+      vol += v;
+      first += v * c;
+      second += v * (c * c.transpose() + Mat3(own.asDiagonal()));
+    }
+    left -= f * v_layer;
   }
-  double vol = 0;
-  Vec3 moment = Vec3::Zero();
-  for (const Piece& q : pieces) {
-    const double v = d.x() * d.y() * q.dz;
-    vol += v;
-    moment += v * q.c;
-  }
-  const Vec3 com = moment / vol;
-  Mat3 I = Mat3::Zero();
-  const double rho_v = mass_kg / vol;  // (= rho, up to rounding)
-  for (const Piece& q : pieces) {
-    const double m = rho_v * d.x() * d.y() * q.dz;
-    const Vec3 r = q.c - com;
-    // the piece's own inertia (a small box) and its offset
-    const Vec3 own(m / 12 * (d.y() * d.y() + q.dz * q.dz), m / 12 * (d.x() * d.x() + q.dz * q.dz),
-                   m / 12 * (d.x() * d.x() + d.y() * d.y()));
-    I += Mat3(own.asDiagonal()) + m * (r.squaredNorm() * Mat3::Identity() - r * r.transpose());
-  }
+  const Vec3 com = first / vol;
+  const Mat3 about_com = (mass_kg / vol) * (second - vol * com * com.transpose());
+  const Mat3 I = about_com.trace() * Mat3::Identity() - about_com;
   p.com_m = com - origin_m;
   p.inertia_com_kg_m2 = I;
   return p;
