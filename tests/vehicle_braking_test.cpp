@@ -361,7 +361,8 @@ TEST(Braking, RunThatDoesNotStopReportsNoStoppingTimeOrDistance) {
   EXPECT_FALSE(r.braking.stopped);
   EXPECT_EQ(r.braking.stopping_time_s, -1.0);
   EXPECT_EQ(r.braking.stopping_distance_m, -1.0);
-  EXPECT_NEAR(r.braking.time_s, 2.0, 1.5 * s.dt_s);
+  // at max_time_s, not a step later (the clock, a sum of steps, lands a rounding short of it)
+  EXPECT_NEAR(r.braking.time_s, 2.0, 1e-9);
   EXPECT_GT(r.braking.distance_m, 30.0);  // ~20 m/s for 2 s, less the deceleration
   const auto j = r.metrics_json();
   EXPECT_FALSE(j["stopped"].get<bool>());

@@ -57,6 +57,9 @@ TEST(Circle, LateralAccelerationIsVSquaredOverR) {
   c.speed_m_s = 10;
   const RunResult r = run(s, c);
   ASSERT_EQ(r.status, "ok");
+  EXPECT_TRUE(r.circle.steady);
+  EXPECT_FALSE(r.circle.rollover);
+  EXPECT_NEAR(r.circle.radius_m, 50.0, 0.5);
   EXPECT_NEAR(r.circle.speed_m_s, 10.0, 0.05);
   EXPECT_NEAR(r.circle.lateral_accel_m_s2, 100.0 / 50.0, 0.03 * 2.0);
   const auto& ay = r.series.column("ay_m_s2");
@@ -205,9 +208,59 @@ TEST(StepSteer, SettlesAtTheSteadyYawRate) {
   const double K = predicted_understeer(tr);
   const double v = m.speed_m_s;
   const double r_pred = v * m.steer_rad / (s.truck.wheelbase_m + K * v * v);
+  EXPECT_TRUE(r.step_steer.steady);
+  EXPECT_FALSE(r.step_steer.rollover);
   EXPECT_NEAR(r.step_steer.steady_yaw_rate_rad_s, r_pred, 0.1 * r_pred);
   EXPECT_GT(r.step_steer.yaw_rate_rise_time_s, 0.0);
   EXPECT_LT(r.step_steer.yaw_rate_rise_time_s, 1.5);
+}
+
+// A step steer the truck does not survive (0.3 rad at 25 m/s) ends at the rollover, before the
+// last second the steady yaw rate is taken over: the metrics say it rolled over and are not
+// steady, and the peak yaw rate is the run's (before, every metric stayed 0 and nothing said
+// rollover).
+TEST(StepSteer, ARolloverKeepsItsPeakAndIsNotSteady) {
+  const Scenario s = paper_scenario();
+  StepSteerManeuver m;
+  m.speed_m_s = 25;
+  m.steer_rad = 0.3;
+  const RunResult r = run(s, m);
+  EXPECT_EQ(r.status, "rollover");
+  EXPECT_TRUE(r.step_steer.rollover);
+  EXPECT_FALSE(r.step_steer.steady);
+  EXPECT_LT(r.simulated_s, m.t_max_s - 1.0);
+  EXPECT_GT(std::abs(r.step_steer.peak_yaw_rate_rad_s), 0.3);
+  EXPECT_GT(r.step_steer.peak_roll_rad, 0.5);
+  const auto j = r.metrics_json();
+  EXPECT_EQ(j.at("rollover"), true);
+  EXPECT_EQ(j.at("steady"), false);
+}
+
+// A circle is steady only when the truck held it: a 10 m circle at 20 m/s rolls it over before
+// the averaging window; on a road of 0.05 x the dry friction a 20 m circle at 15 m/s spins it
+// out (the mean forward speed over the last 5 s negative), so its means are no steady state.
+TEST(Circle, ARolloverOrASpinIsNotSteady) {
+  Scenario s = paper_scenario();
+  CircleManeuver tight;
+  tight.radius_m = 10;
+  tight.speed_m_s = 20;
+  const RunResult a = run(s, tight);
+  EXPECT_EQ(a.status, "rollover");
+  EXPECT_TRUE(a.circle.rollover);
+  EXPECT_FALSE(a.circle.averaged);
+  EXPECT_FALSE(a.circle.steady);
+
+  s.truck.road_friction_scale = 0.05;
+  CircleManeuver ice;
+  ice.radius_m = 20;
+  ice.speed_m_s = 15;
+  ice.t_max_s = 20;
+  const RunResult b = run(s, ice);
+  EXPECT_EQ(b.status, "ok");
+  EXPECT_TRUE(b.circle.averaged);
+  EXPECT_FALSE(b.circle.rollover);
+  EXPECT_FALSE(b.circle.steady);
+  EXPECT_LT(b.circle.speed_m_s, 0.9 * ice.speed_m_s);
 }
 
 // The DEM-only scene: the tank follows a prescribed braking pulse; a rigid load's wrench follows

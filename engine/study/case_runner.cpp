@@ -104,14 +104,31 @@ void maneuver_metrics(const vehicle::RunResult& r, ManeuverKind kind, io::CaseRe
     add_metric(rec, "rollover", l.rollover ? 1 : 0, "1", "1 if the vehicle rolled over");
     add_metric(rec, "wheel_lift_off", l.wheel_lift_off ? 1 : 0, "1", "1 if a wheel lifted off");
   } else if (kind == ManeuverKind::SteadyCircle) {
-    add_metric(rec, "lateral_acceleration", r.circle.lateral_accel_m_s2, "m/s^2", "steady lateral acceleration");
-    add_metric(rec, "yaw_rate", r.circle.yaw_rate_rad_s, "rad/s", "steady yaw rate");
-    add_metric(rec, "steer_angle", r.circle.steer_rad, "rad", "mean road-wheel steer angle");
+    const vehicle::CircleMetrics& c = r.circle;
+    if (c.averaged) {
+      add_metric(rec, "speed", c.speed_m_s, "m/s", "mean forward speed over the last 5 s");
+      add_metric(rec, "radius", c.radius_m, "m", "mean radius over the last 5 s (speed / yaw rate)");
+    }
+    add_metric(rec, "steady", c.steady ? 1 : 0, "1",
+               "1 if the truck held the circle: radius and speed over the last 5 s within 10 % of the maneuver's, no rollover");
+    add_metric(rec, "rollover", c.rollover ? 1 : 0, "1", "1 if the vehicle rolled over");
+    if (c.steady) {
+      add_metric(rec, "lateral_acceleration", c.lateral_accel_m_s2, "m/s^2", "steady lateral acceleration");
+      add_metric(rec, "yaw_rate", c.yaw_rate_rad_s, "rad/s", "steady yaw rate");
+      add_metric(rec, "steer_angle", c.steer_rad, "rad", "mean road-wheel steer angle");
+    }
   } else if (kind == ManeuverKind::StepSteer) {
-    add_metric(rec, "steady_yaw_rate", r.step_steer.steady_yaw_rate_rad_s, "rad/s", "yaw rate after the step");
-    add_metric(rec, "peak_yaw_rate", r.step_steer.peak_yaw_rate_rad_s, "rad/s", "largest yaw rate");
-    add_metric(rec, "yaw_rate_rise_time", r.step_steer.yaw_rate_rise_time_s, "s", "step to 90 % of the steady yaw rate");
-    add_metric(rec, "yaw_rate_overshoot", r.step_steer.overshoot, "1", "peak / steady - 1");
+    const vehicle::StepSteerMetrics& st = r.step_steer;
+    add_metric(rec, "peak_yaw_rate", st.peak_yaw_rate_rad_s, "rad/s", "yaw rate of largest magnitude, with its sign");
+    add_metric(rec, "peak_roll_angle", st.peak_roll_rad, "rad", "largest |roll| of the sprung body");
+    add_metric(rec, "steady", st.steady ? 1 : 0, "1",
+               "1 if the yaw rate settled: the last second reached without a rollover, its range within 10 % of its mean");
+    add_metric(rec, "rollover", st.rollover ? 1 : 0, "1", "1 if the vehicle rolled over");
+    if (st.steady) {
+      add_metric(rec, "steady_yaw_rate", st.steady_yaw_rate_rad_s, "rad/s", "mean yaw rate over the last second");
+      add_metric(rec, "yaw_rate_rise_time", st.yaw_rate_rise_time_s, "s", "step to 90 % of the steady yaw rate");
+      add_metric(rec, "yaw_rate_overshoot", st.overshoot, "1", "peak / steady - 1");
+    }
   }
 }
 
@@ -129,8 +146,13 @@ std::vector<std::string> metric_names(const scene::Scene& s) {
       m = {"peak_roll_angle", "peak_load_transfer_ratio", "peak_ltr_front", "peak_ltr_rear", "peak_lateral_acceleration",
            "min_normal_load", "max_path_deviation", "cones_hit", "completed", "rollover", "wheel_lift_off"};
       break;
-    case ManeuverKind::SteadyCircle: m = {"lateral_acceleration", "yaw_rate", "steer_angle"}; break;
-    case ManeuverKind::StepSteer: m = {"steady_yaw_rate", "peak_yaw_rate", "yaw_rate_rise_time", "yaw_rate_overshoot"}; break;
+    case ManeuverKind::SteadyCircle:
+      m = {"lateral_acceleration", "yaw_rate", "steer_angle", "speed", "radius", "steady", "rollover"};
+      break;
+    case ManeuverKind::StepSteer:
+      m = {"steady_yaw_rate", "peak_yaw_rate", "yaw_rate_rise_time", "yaw_rate_overshoot", "peak_roll_angle", "steady",
+           "rollover"};
+      break;
     case ManeuverKind::TankDeceleration: break;
   }
   if (s.granular()) {
@@ -358,8 +380,9 @@ Parts build_parts(const scene::Scene& s, const CaseContext& ctx, io::CaseRecord&
     std::string source;
     BedCache local;
     dem::SettleSpec settle = s.solver.settle;
-    settle.poll = [&ctx] {  // a cancel reaches a case that is still settling its bed
+    settle.poll = [&ctx](double settled_s) {  // a cancel reaches a case that is still settling its bed
       if (ctx.cancel && ctx.cancel->load(std::memory_order_relaxed)) throw Cancelled{};
+      if (ctx.on_settle) ctx.on_settle(settled_s);
     };
     try {
       bed = (ctx.beds ? *ctx.beds : local).get(*p.tank, scene::fill_spec(s.cargo), law, settle, p.settings, source);

@@ -520,7 +520,7 @@ struct ManeuverSession::Impl {
       bm.stopped = true;
       done = true;
     }
-    if (truck.time() >= b.t_max_s) done = true;
+    if (reached(b.t_max_s, dt)) done = true;
   }
   void observe(const LaneChangeManeuver&, double dt) {
     LaneChangeMetrics& lm = res.lane_change;
@@ -566,10 +566,11 @@ struct ManeuverSession::Impl {
       lm.completed = true;
       done = true;
     }
-    if (truck.time() >= t_max) done = true;
+    if (reached(t_max, dt)) done = true;
   }
-  void observe(const CircleManeuver& cm, double) {
+  void observe(const CircleManeuver& cm, double dt) {
     if (rolled_over(truck)) {
+      res.circle.rollover = true;
       res.status = "rollover";
       done = true;
     }
@@ -579,19 +580,23 @@ struct ManeuverSession::Impl {
       sum_r += (truck.rotation() * truck.omega_B()).z();
       sum_d += truck.steer();
     }
-    if (truck.time() >= cm.t_max_s) done = true;
+    if (reached(cm.t_max_s, dt)) done = true;
   }
-  void observe(const StepSteerManeuver& st, double) {
+  void observe(const StepSteerManeuver& st, double dt) {
     ts.push_back(truck.time());
     rs.push_back(truck.omega_B().z());
     res.step_steer.peak_roll_rad =
         std::max(res.step_steer.peak_roll_rad, std::abs(truck.attitude().x()));
     if (rolled_over(truck)) {
+      res.step_steer.rollover = true;
       res.status = "rollover";
       done = true;
     }
-    if (truck.time() >= st.t_max_s) done = true;
+    if (reached(st.t_max_s, dt)) done = true;
   }
+  // The run's end: the clock is a sum of steps, so it may fall a rounding short of t_max on the
+  // step that reaches it (1e5 steps of 1e-5 s sum to 0.99999999...).
+  bool reached(double t_max, double dt) const { return truck.time() >= t_max - 0.5 * dt; }
 
   // ---- final metrics (on a copy, so result() can be asked at any time) ----
   void finish(const BrakingManeuver& b, RunResult& r) const {
@@ -608,31 +613,42 @@ struct ManeuverSession::Impl {
     bm.stopping_distance_m = bm.stopped ? bm.distance_m : -1.0;
   }
   void finish(const LaneChangeManeuver&, RunResult&) const {}
-  void finish(const CircleManeuver&, RunResult& r) const {
+  void finish(const CircleManeuver& m, RunResult& r) const {
     CircleMetrics& cm = r.circle;
     if (n_avg > 0) {
+      cm.averaged = true;
       cm.speed_m_s = sum_v / n_avg;
       cm.yaw_rate_rad_s = sum_r / n_avg;
       cm.steer_rad = sum_d / n_avg;
       cm.lateral_accel_m_s2 = cm.speed_m_s * cm.yaw_rate_rad_s;
       cm.radius_m = cm.speed_m_s / cm.yaw_rate_rad_s;
       cm.ackermann_rad = s.truck.wheelbase_m / cm.radius_m;
+      const double tol = CircleMetrics::kSteadyTolerance;
+      cm.steady = !cm.rollover && std::abs(cm.radius_m - m.radius_m) <= tol * m.radius_m &&
+                  std::abs(cm.speed_m_s - m.speed_m_s) <= tol * m.speed_m_s;
     }
   }
   void finish(const StepSteerManeuver& st, RunResult& r) const {
     StepSteerMetrics& sm = r.step_steer;
-    double n = 0, sr = 0;
+    for (double y : rs)
+      if (std::abs(y) > std::abs(sm.peak_yaw_rate_rad_s)) sm.peak_yaw_rate_rad_s = y;
+    double n = 0, sr = 0, lo = 1e300, hi = -1e300;
     for (size_t k = 0; k < ts.size(); ++k)
-      if (ts[k] > st.t_max_s - 1.0) sr += rs[k], n += 1;
+      if (ts[k] > st.t_max_s - 1.0 && ts[k] > st.t_step_s) {
+        sr += rs[k], n += 1;
+        lo = std::min(lo, rs[k]), hi = std::max(hi, rs[k]);
+      }
     if (n == 0) return;
     sm.steady_yaw_rate_rad_s = sr / n;
     sm.steady_lateral_accel_m_s2 = sm.steady_yaw_rate_rad_s * truck.forward_speed();
-    for (size_t k = 0; k < ts.size(); ++k) {
-      if (std::abs(rs[k]) > std::abs(sm.peak_yaw_rate_rad_s)) sm.peak_yaw_rate_rad_s = rs[k];
+    sm.steady = !sm.rollover && sm.steady_yaw_rate_rad_s != 0.0 &&
+                hi - lo <= StepSteerMetrics::kSteadyTolerance * std::abs(sm.steady_yaw_rate_rad_s);
+    for (size_t k = 0; k < ts.size(); ++k)
       if (sm.yaw_rate_rise_time_s == 0 && ts[k] > st.t_step_s &&
-          std::abs(rs[k]) >= 0.9 * std::abs(sm.steady_yaw_rate_rad_s))
+          std::abs(rs[k]) >= 0.9 * std::abs(sm.steady_yaw_rate_rad_s)) {
         sm.yaw_rate_rise_time_s = ts[k] - st.t_step_s;
-    }
+        break;
+      }
     sm.overshoot = sm.peak_yaw_rate_rad_s / sm.steady_yaw_rate_rad_s - 1.0;
   }
 
@@ -786,6 +802,8 @@ nlohmann::json RunResult::metrics_json() const {
     j["radius_m"] = circle.radius_m;
     j["steer_rad"] = circle.steer_rad;
     j["ackermann_rad"] = circle.ackermann_rad;
+    j["steady"] = circle.steady;
+    j["rollover"] = circle.rollover;
   } else if (maneuver == "step_steer") {
     j["steady_yaw_rate_rad_s"] = step_steer.steady_yaw_rate_rad_s;
     j["peak_yaw_rate_rad_s"] = step_steer.peak_yaw_rate_rad_s;
@@ -793,6 +811,8 @@ nlohmann::json RunResult::metrics_json() const {
     j["overshoot"] = step_steer.overshoot;
     j["steady_lateral_accel_m_s2"] = step_steer.steady_lateral_accel_m_s2;
     j["peak_roll_rad"] = step_steer.peak_roll_rad;
+    j["steady"] = step_steer.steady;
+    j["rollover"] = step_steer.rollover;
   }
   return j;
 }

@@ -342,17 +342,32 @@ struct LaneChangeMetrics {
   bool completed = false;  // reached the end of the course
 };
 
+// Means over the last 5 s of the run. `steady` only when that window was reached without a
+// rollover and the truck held the circle: the mean radius (speed / yaw rate) and the mean
+// speed within kSteadyTolerance of the maneuver's (a truck that spun out or slid wide has
+// means, but they are not the steady state asked for).
 struct CircleMetrics {
+  static constexpr double kSteadyTolerance = 0.1;
   double speed_m_s = 0, lateral_accel_m_s2 = 0, yaw_rate_rad_s = 0, radius_m = 0;
   double steer_rad = 0;      // mean road-wheel steer angle
   double ackermann_rad = 0;  // wheelbase / actual radius
+  bool averaged = false;     // the 5 s window was reached
+  bool steady = false;
+  bool rollover = false;
 };
 
+// The steady yaw rate is the mean over the run's last second; `steady` only when that second
+// was reached without a rollover and the yaw rate had settled in it (its range within
+// kSteadyTolerance of its mean): rise time and overshoot mean something only then. The peak
+// yaw rate and roll are over the whole run, whatever happened.
 struct StepSteerMetrics {
+  static constexpr double kSteadyTolerance = 0.1;
   double steady_yaw_rate_rad_s = 0, peak_yaw_rate_rad_s = 0;
   double yaw_rate_rise_time_s = 0;  // from the step to 90 % of the steady yaw rate
   double overshoot = 0;             // peak / steady - 1
   double steady_lateral_accel_m_s2 = 0, peak_roll_rad = 0;
+  bool steady = false;
+  bool rollover = false;
 };
 
 // Sampled time series: one named column per quantity, same length.
