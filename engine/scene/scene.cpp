@@ -195,6 +195,11 @@ void read_material(const json& m, const std::string& ptr, MaterialSpec& mat, Jso
   law.mu = r.number(m, ptr, "mu", 0.5, closed(0, 10));
   law.mu_wall = r.number(m, ptr, "mu_wall", law.mu, closed(0, 10));
   law.rolling_mu = r.number(m, ptr, "rolling_mu", 0.0, closed(0, 10));
+  // the linear law's tangential spring carries the friction: none with friction on is no law
+  if (law.model == dem::NormalModel::Linear && law.tangential() && law.k_t == 0.0)
+    r.problem(ptr + "/k_t_N_m", "0 with friction on (mu " + detail::found_text(law.mu) + ", mu_wall " +
+                  detail::found_text(law.mu_wall) + ")",
+              "above 0 when mu or mu_wall is above 0 (the linear law's tangential spring)");
   law.youngs_modulus = r.number(m, ptr, "youngs_modulus_Pa", 5e6, closed(1e3, 1e13));
   law.poisson_ratio = r.number(m, ptr, "poisson_ratio", 0.3, closed(0, 0.49));
   law.restitution = r.number(m, ptr, "restitution", 0.9, left_open(0, 1));
@@ -227,7 +232,7 @@ void read_maneuver(const json& m, const std::string& ptr, ManeuverSpec& k, JsonR
   const std::string type = r.choice(m, ptr, "type", "braking",
                                     {"braking", "lane_change", "steady_circle", "step_steer",
                                      "tank_deceleration"});
-  const Range speed = closed(0, kMaxSpeed), time{0, kMaxTime, true, false};
+  const Range speed = closed(0, kMaxSpeed), moving = left_open(0, kMaxSpeed), time{0, kMaxTime, true, false};
   if (type == "braking") {
     k.kind = ManeuverKind::Braking;
     r.object(m, ptr, {"type", "speed_m_s", "brake_torque_Nm", "max_time_s"});
@@ -249,21 +254,28 @@ void read_maneuver(const json& m, const std::string& ptr, ManeuverSpec& k, JsonR
     k.lane_change.standard = r.choice(m, ptr, "standard", "iso3888-1", {"iso3888-1", "iso3888-2"}) == "iso3888-2"
                                  ? vehicle::LaneChangeStandard::Iso3888_2
                                  : vehicle::LaneChangeStandard::Iso3888_1;
-    k.lane_change.speed_m_s = r.number(m, ptr, "speed_m_s", 20.0, speed);
+    // the course is driven at a speed: below 1 m/s the driver never gets through it
+    k.lane_change.speed_m_s = r.number(m, ptr, "speed_m_s", 20.0, closed(1, kMaxSpeed));
     k.lane_change.iso1_offset_m = r.number(m, ptr, "iso1_offset_m", 3.5, closed(0, 20));
   } else if (type == "steady_circle") {
     k.kind = ManeuverKind::SteadyCircle;
     r.object(m, ptr, {"type", "radius_m", "speed_m_s", "max_time_s"});
     k.circle.radius_m = r.number(m, ptr, "radius_m", 50.0, {1, 1e4, false, false});
-    k.circle.speed_m_s = r.number(m, ptr, "speed_m_s", 8.0, speed);
-    k.circle.t_max_s = r.number(m, ptr, "max_time_s", 40.0, time);
+    k.circle.speed_m_s = r.number(m, ptr, "speed_m_s", 8.0, moving);
+    // the metrics are means over the last 5 s (vehicle::CircleMetrics): the run is longer
+    k.circle.t_max_s = r.number(m, ptr, "max_time_s", 40.0, {5, kMaxTime, true, false});
   } else if (type == "step_steer") {
     k.kind = ManeuverKind::StepSteer;
     r.object(m, ptr, {"type", "speed_m_s", "steer_rad", "step_time_s", "max_time_s"});
-    k.step_steer.speed_m_s = r.number(m, ptr, "speed_m_s", 15.0, speed);
+    k.step_steer.speed_m_s = r.number(m, ptr, "speed_m_s", 15.0, moving);
     k.step_steer.steer_rad = r.number(m, ptr, "steer_rad", 0.03, closed(-0.6, 0.6));
     k.step_steer.t_step_s = r.number(m, ptr, "step_time_s", 0.5, closed(0, kMaxTime));
     k.step_steer.t_max_s = r.number(m, ptr, "max_time_s", 6.0, time);
+    if (k.step_steer.t_step_s >= k.step_steer.t_max_s)
+      r.problem(ptr + "/step_time_s",
+                std::to_string(k.step_steer.t_step_s) + " s, not before the run's end (max_time_s " +
+                    std::to_string(k.step_steer.t_max_s) + " s)",
+                "a step time before max_time_s");
   } else {
     k.kind = ManeuverKind::TankDeceleration;
     r.object(m, ptr, {"type", "deceleration_g", "ramp_s", "duration_s"});
