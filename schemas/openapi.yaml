@@ -428,6 +428,13 @@ components:
         state: {$ref: "#/components/schemas/CaseState"}
         simulated_s: {type: number, minimum: 0, description: maneuver time simulated so far}
         end_s: {type: number, minimum: 0, description: the maneuver's end time (max_time_s or duration)}
+        stage:
+          type: string
+          enum: [settle, maneuver]
+          description: >-
+            Only while the case runs and has reported: "settle" while it settles its granular bed
+            (before the maneuver; a bed from the cache has no such stage), then "maneuver".
+        settled_s: {type: number, minimum: 0, description: 'with stage "settle": settling time simulated so far (it gives up at solver.settle.max_time_s)'}
         wall_time_s: {type: number, minimum: 0}
         error: {type: string, description: '"" if none.'}
     Status:

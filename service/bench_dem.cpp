@@ -90,7 +90,7 @@ int run_bench_dem(const BenchOptions& o) {
       // a large bed takes minutes to settle: say how far it is, every 30 s, on stderr
       dem::SettleSpec spec;
       auto last_report = std::chrono::steady_clock::now();
-      spec.poll = [&] {
+      spec.poll = [&](double) {
         const auto now = std::chrono::steady_clock::now();
         if (now - last_report < std::chrono::seconds(30)) return;
         last_report = now;

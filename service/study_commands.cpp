@@ -59,17 +59,31 @@ class Progress {
     if (e.kind == study::ProgressEvent::CaseFinished) {
       running_.erase(e.case_index);
       ++done_;
+    } else if (e.stage == study::ProgressEvent::Settle) {
+      running_[e.case_index] = 0.0;  // the maneuver has not started
     } else {
       running_[e.case_index] = e.end_s > 0 ? std::min(1.0, e.simulated_s / e.end_s) : 0.0;
     }
     if (json_) {
-      if (e.kind == study::ProgressEvent::CaseProgress && elapsed - last_json_ < 1.0) return;
+      // at most one progress line a second, but always the first of each stage of a case
+      if (e.kind == study::ProgressEvent::CaseProgress) {
+        const auto [at, first] = stage_.try_emplace(e.case_index, e.stage);
+        const bool changed = first || at->second != e.stage;
+        at->second = e.stage;
+        if (!changed && elapsed - last_json_ < 1.0) return;
+      } else if (e.kind == study::ProgressEvent::CaseFinished) {
+        stage_.erase(e.case_index);
+      }
       last_json_ = elapsed;
       json j = {{"event", e.kind == study::ProgressEvent::CaseStarted    ? "case_started"
                           : e.kind == study::ProgressEvent::CaseFinished ? "case_finished"
                                                                          : "case_progress"},
                 {"case", e.case_name}, {"index", e.case_index}, {"simulated_s", e.simulated_s},
                 {"finished", done_}, {"total", total_}, {"elapsed_s", elapsed}};
+      if (e.kind == study::ProgressEvent::CaseProgress) {
+        j["stage"] = e.stage == study::ProgressEvent::Settle ? "settle" : "maneuver";
+        j["end_s"] = e.end_s;
+      }
       if (e.kind == study::ProgressEvent::CaseFinished) {
         j["status"] = e.status;
         j["wall_time_s"] = e.wall_time_s;
@@ -90,10 +104,10 @@ class Progress {
     fraction /= std::max(1, total_);
     const int width = 24, filled = int(fraction * width);
     const double eta = fraction > 0.01 ? elapsed * (1.0 - fraction) / fraction : -1;
-    std::fprintf(stderr, "\r\033[K[%s%s] %d/%d cases | %s t=%.2f/%.0f s | %s elapsed, ETA %s",
+    std::fprintf(stderr, "\r\033[K[%s%s] %d/%d cases | %s %st=%.2f/%.0f s | %s elapsed, ETA %s",
                  std::string(filled, '#').c_str(), std::string(width - filled, '.').c_str(), done_,
-                 total_, e.case_name.c_str(), e.simulated_s, e.end_s, duration_text(elapsed).c_str(),
-                 eta < 0 ? "?" : duration_text(eta).c_str());
+                 total_, e.case_name.c_str(), e.stage == study::ProgressEvent::Settle ? "settling its bed " : "",
+                 e.simulated_s, e.end_s, duration_text(elapsed).c_str(), eta < 0 ? "?" : duration_text(eta).c_str());
     std::fflush(stderr);
   }
   void finish() {
@@ -108,6 +122,7 @@ class Progress {
   bool json_ = false, quiet_ = false;
   double last_bar_ = -1, last_json_ = -1;
   std::map<int, double> running_;
+  std::map<int, study::ProgressEvent::Stage> stage_;  // the stage of each case's last progress line
   std::mutex mutex_;
   std::chrono::steady_clock::time_point start_;
 };

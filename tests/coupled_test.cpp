@@ -42,7 +42,7 @@ json make_scene(int particles, double mass_kg, double speed, double front_Nm, do
 
 io::CaseRecord run(const json& sc, study::BedCache& beds) {
   const study::Study st = study::read_study({{"name", "t"}, {"base", sc}}, scene::ReadContext{});
-  return study::run_case(st.cases[0], {&beds, nullptr, {}});
+  return study::run_case(st.cases[0], {&beds, nullptr, {}, {}});
 }
 
 double metric(const io::CaseRecord& c, const std::string& name) {

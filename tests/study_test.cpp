@@ -259,8 +259,8 @@ TEST(CaseRunner, RigidUniformFillBuildsNoDemAndGranularRecordsWhatItRanWith) {
                                          {"name": "granular"}]})");
   const auto s = read(j);
   study::BedCache beds;
-  const io::CaseRecord rigid = study::run_case(s.cases[0], {&beds, nullptr, {}});
-  const io::CaseRecord gran = study::run_case(s.cases[1], {&beds, nullptr, {}});
+  const io::CaseRecord rigid = study::run_case(s.cases[0], {&beds, nullptr, {}, {}});
+  const io::CaseRecord gran = study::run_case(s.cases[1], {&beds, nullptr, {}, {}});
   ASSERT_EQ(rigid.status, "ok") << rigid.error;
   ASSERT_EQ(gran.status, "ok") << gran.error;
   const json rc = json::parse(rigid.components), gc = json::parse(gran.components);
@@ -285,8 +285,8 @@ TEST(CaseRunner, RigidEquivalentHasTheSettledBedsMassAndCentreOfMass) {
   j["sweep"] = json::parse(R"({"cases": [{"name": "granular"}, {"name": "rigid", "set": {"/cargo/model": "rigid"}}]})");
   const auto s = read(j);
   study::BedCache beds;
-  const io::CaseRecord gran = study::run_case(s.cases[0], {&beds, nullptr, {}});
-  const io::CaseRecord rigid = study::run_case(s.cases[1], {&beds, nullptr, {}});
+  const io::CaseRecord gran = study::run_case(s.cases[0], {&beds, nullptr, {}, {}});
+  const io::CaseRecord rigid = study::run_case(s.cases[1], {&beds, nullptr, {}, {}});
   ASSERT_EQ(rigid.status, "ok") << rigid.error;
   EXPECT_NE(rigid.components.find("cargo:rigid(settled_bed)"), std::string::npos) << rigid.components;
   // The rigid cog is the bed's at rest; the granular bed starts there (first sample: 0.02 s into
@@ -386,7 +386,7 @@ TEST(CaseRunner, SnapshotsHoldEveryParticleInTheTankFrameFromTimeZero) {
   base["outputs"]["snapshots_interval_s"] = 0.1;
   const auto s = read({{"name", "snap"}, {"base", base}});
   study::BedCache beds;
-  const io::CaseRecord r = study::run_case(s.cases[0], {&beds, nullptr, {}});
+  const io::CaseRecord r = study::run_case(s.cases[0], {&beds, nullptr, {}, {}});
   ASSERT_EQ(r.status, "ok") << r.error;
   ASSERT_EQ(r.snapshots.size(), 3u);  // t = 0, 0.1, 0.2
   EXPECT_EQ(r.snapshots[0].time_s, 0.0);

@@ -991,3 +991,98 @@ class BenchDem(unittest.TestCase):
 
 if __name__ == "__main__":
     unittest.main(verbosity=2)
+
+
+# ---------------------------------------------------------------------------------------------
+# Handling outcomes, the recorded definition, the progress stages
+# ---------------------------------------------------------------------------------------------
+def metrics_of(f, case):
+    return {k: float(v[()]) for k, v in f["cases"][case]["metrics"].items()}
+
+
+class HandlingOutcomes(unittest.TestCase):
+    """A step steer or circle that rolls over or spins out says so, and its 'steady' metrics are
+    left out; a sweep's vehicle file is recorded by its content (rigid cargo, truck only: < 1 s)."""
+
+    @classmethod
+    def setUpClass(cls):
+        cls.dir = TMP / "handling"
+        cls.dir.mkdir()
+        truck = json.loads((SOURCE / "studies" / "vehicles" / "paper_truck.json").read_text())
+        truck["road_friction_scale"] = 0.05
+        (cls.dir / "truck_ice.json").write_text(json.dumps(truck))
+        study = {"name": "handling-outcomes",
+                 "base": {"cargo": {"model": "rigid", "rigid_mass_properties": "uniform_fill"}},
+                 "sweep": {"cases": [
+                     {"name": "step-rollover", "set": {"/maneuver": {"type": "step_steer", "speed_m_s": 25, "steer_rad": 0.3}}},
+                     {"name": "step-ok", "set": {"/maneuver": {"type": "step_steer"}}},
+                     {"name": "circle-rollover", "set": {"/maneuver": {"type": "steady_circle", "radius_m": 10, "speed_m_s": 20}}},
+                     {"name": "circle-ok", "set": {"/maneuver": {"type": "steady_circle", "radius_m": 50, "speed_m_s": 10, "max_time_s": 20}}},
+                     {"name": "circle-ice", "set": {"/vehicle": "truck_ice.json",
+                                                    "/maneuver": {"type": "steady_circle", "radius_m": 20, "speed_m_s": 15, "max_time_s": 20}}}]}}
+        cls.study = cls.dir / "h.json"
+        cls.study.write_text(json.dumps(study))
+        cls.out = cls.dir / "h.h5"
+        cls.run = silodyn("run", cls.study, "-o", cls.out, "--progress", "none", "--no-cache")
+
+    def test_rollover_and_spin_are_not_steady(self):
+        self.assertEqual(self.run.returncode, 0, describe(self.run))
+        with h5py.File(self.out, "r") as f:
+            m = {c: metrics_of(f, c) for c in f["cases"]}
+        step = m["step-rollover"]
+        self.assertEqual((step["rollover"], step["steady"]), (1.0, 0.0))
+        self.assertGreater(abs(step["peak_yaw_rate"]), 0.3)
+        for gone in ("steady_yaw_rate", "yaw_rate_rise_time", "yaw_rate_overshoot"):
+            self.assertNotIn(gone, step)
+        ok = m["step-ok"]
+        self.assertEqual((ok["rollover"], ok["steady"]), (0.0, 1.0))
+        self.assertGreater(ok["steady_yaw_rate"], 0.0)
+        circle = m["circle-rollover"]
+        self.assertEqual((circle["rollover"], circle["steady"]), (1.0, 0.0))
+        self.assertNotIn("lateral_acceleration", circle)
+        held = m["circle-ok"]
+        self.assertEqual((held["rollover"], held["steady"]), (0.0, 1.0))
+        self.assertAlmostEqual(held["radius"], 50.0, delta=0.5)
+        self.assertAlmostEqual(held["lateral_acceleration"], 10.0 ** 2 / 50.0, delta=0.05)
+        ice = m["circle-ice"]
+        self.assertEqual((ice["rollover"], ice["steady"]), (0.0, 0.0))
+        self.assertLess(ice["speed"], 0.9 * 15)
+        for gone in ("lateral_acceleration", "yaw_rate", "steer_angle"):
+            self.assertNotIn(gone, ice)
+
+    def test_definition_records_a_swept_vehicle_files_content(self):
+        self.assertEqual(self.run.returncode, 0, describe(self.run))
+        with h5py.File(self.out, "r") as f:
+            definition = json.loads(text(f["study"]["definition"][()]))
+            ice_before = metrics_of(f, "circle-ice")
+        vehicle = definition["sweep"]["cases"][4]["set"]["/vehicle"]
+        self.assertIsInstance(vehicle, dict)
+        self.assertEqual(vehicle["road_friction_scale"], 0.05)
+        # rerun from a directory without the vehicle file: the same truck
+        elsewhere = TMP / "handling_elsewhere"
+        elsewhere.mkdir()
+        (elsewhere / "d.json").write_text(json.dumps(definition))
+        v = silodyn("validate", elsewhere / "d.json")
+        self.assertEqual(v.returncode, 0, describe(v))
+        r = silodyn("run", elsewhere / "d.json", "-o", elsewhere / "d.h5", "--progress", "none", "--no-cache")
+        self.assertEqual(r.returncode, 0, describe(r))
+        with h5py.File(elsewhere / "d.h5", "r") as f:
+            self.assertEqual(metrics_of(f, "circle-ice"), ice_before)
+
+
+class ProgressStages(unittest.TestCase):
+    def test_a_granular_case_reports_its_settle_before_its_maneuver(self):
+        # one thread: the cases run in order, so `granular` settles the bed `rigid` then takes
+        # from memory (with two, whichever asks first settles it)
+        r = silodyn("run", TINY, "-o", TMP / "progress.h5", "--progress", "json", "--no-cache", "--threads", "1")
+        self.assertEqual(r.returncode, 1, describe(r))  # `unsettled` fails on purpose
+        events = [json.loads(line) for line in r.stderr.splitlines() if line.startswith("{")]
+        stages = [e["stage"] for e in events if e["event"] == "case_progress" and e["case"] == "granular"]
+        self.assertIn("settle", stages, describe(r))
+        self.assertIn("maneuver", stages, describe(r))
+        self.assertLess(stages.index("settle"), stages.index("maneuver"))
+        self.assertEqual(stages.index("maneuver"), len(stages) - stages[::-1].index("settle"))  # no settle after
+        settle = [e for e in events if e.get("stage") == "settle"]
+        self.assertTrue(all(0 < e["simulated_s"] <= e["end_s"] for e in settle), settle)
+        rigid = [e["stage"] for e in events if e["event"] == "case_progress" and e["case"] == "rigid"]
+        self.assertNotIn("settle", rigid)

@@ -68,8 +68,10 @@ std::string Coupler::fix() const {
   if (cargo_.lumps_reference()) return "solver.coupling.inertia_split false (the default)";
   if (finest())
     return "nothing smaller to take: the default coupling at macro_steps 1 is stable up to mass "
-           "ratio 3, so at this setting it comes from the cargo itself (particles striking the tank): a "
-           "stiffer or more damped contact law, or smaller and more particles";
+           "ratio 3, so at this setting it comes from the cargo itself (particles striking the tank): "
+           "more contact damping (cargo.material.c_n_Ns_m, or a lower restitution for Hertz), a softer "
+           "contact (a knock's peak force grows with the square root of the stiffness), or smaller and "
+           "more particles";
   std::string f = "a smaller macro step (solver.macro_steps " + std::to_string(s_.macro_steps) + " -> " +
                   std::to_string(std::max(1, s_.macro_steps / 4)) + ")";
   if (s_.scheme == Scheme::Jacobi) f += " or the gauss_seidel scheme";

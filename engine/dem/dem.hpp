@@ -296,9 +296,10 @@ struct SettleSpec {
   double ke_per_weight = 1e-5;    // at rest when KE / (m g r_mean) below this, per particle,
                                   // and the walls carry the bed's weight (kSettleLoadTolerance)
   FrameKinematics frame;          // gravity only by default
-  // Called every 256 steps (not part of the bed's content key): may throw to abandon the
-  // settle, e.g. when the user cancels the case.
-  std::function<void()> poll;
+  // Called every 256 steps with the settling time simulated so far (not part of the bed's
+  // content key): reports progress, and may throw to abandon the settle, e.g. when the user
+  // cancels the case.
+  std::function<void(double settled_s)> poll;
 };
 struct SettleReport {
   double time_s;        // simulated settling time

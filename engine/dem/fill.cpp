@@ -131,8 +131,8 @@ SettleReport settle(DemSystem& system, const SettleSpec& spec) {
     out = system.step(spec.frame);
     ++rep.steps;
     touched = touched || out.pair_contacts + out.wall_contacts > 0;
-    if (spec.poll && rep.steps % 256 == 0) spec.poll();
     const double elapsed = system.time() - t0;
+    if (spec.poll && rep.steps % 256 == 0) spec.poll(elapsed);
     if (elapsed >= spec.min_time_s && out.kinetic_energy < threshold &&
         (!touched || (out.wall_wrench.force - load).norm() <= load_tolerance))
       break;

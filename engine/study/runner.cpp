@@ -147,6 +147,11 @@ io::StudyRecord run_study(const Study& st, const RunOptions& o) {
       ctx.beds = &beds;
       ctx.cancel = o.cancel;
       ctx.on_progress = [&](double t) { emit(event(ProgressEvent::CaseProgress, c, t, end)); };
+      ctx.on_settle = [&](double t) {
+        ProgressEvent e = event(ProgressEvent::CaseProgress, c, t, c.scene.solver.settle.max_time_s);
+        e.stage = ProgressEvent::Settle;
+        emit(e);
+      };
       r = run_case(c, ctx);
     }
     if (o.on_case_record) {

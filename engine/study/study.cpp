@@ -267,6 +267,8 @@ Study read_study(const json& j, const scene::ReadContext& ctx, const std::string
     r.problem("/sweep", std::to_string(drafts.size()) + " cases", "at most " + std::to_string(kMaxCases));
 
   std::set<std::string> names, seen_messages, seen_notes;
+  // sweep values that name a vehicle file -> the file's content, for the recorded definition
+  std::map<std::string, json> vehicle_contents;
   std::vector<Problem> notes;
   std::map<std::string, int> note_count;
   int note_cases = 0;
@@ -320,6 +322,9 @@ Study read_study(const json& j, const scene::ReadContext& ctx, const std::string
         ++note_count[key];
       }
     }
+    if (!c.refused())
+      for (size_t k = 0; k < d.set.size(); ++k)
+        if (d.set[k].first == "/vehicle" && d.set[k].second.is_string()) vehicle_contents[d.origin[k]] = c.scene.vehicle_ref;
     // A refused scene has defaults where its values were bad: keep it as written instead.
     c.scene_json = c.refused() ? scene_j : scene::scene_to_json(c.scene);
     st.cases.push_back(std::move(c));
@@ -335,7 +340,13 @@ Study read_study(const json& j, const scene::ReadContext& ctx, const std::string
   st.definition = {{"name", st.name}, {"description", st.description},
                    {"invalid_cases", record ? "record" : "refuse"},
                    {"base", definition_base}};
-  if (j.contains("sweep")) st.definition["sweep"] = j.at("sweep");
+  if (j.contains("sweep")) {
+    // as the base's, a sweep's vehicle is recorded as the file's content, not its name: the
+    // definition reruns the same trucks anywhere, and an edited file is another truck
+    json sweep = j.at("sweep");
+    for (const auto& [origin, content] : vehicle_contents) sweep[json::json_pointer(origin.substr(6))] = content;
+    st.definition["sweep"] = sweep;
+  }
   return st;
 }
 

@@ -94,6 +94,10 @@ class BedCache {
 // What a running study reports (from worker threads: the callback must be thread-safe).
 struct ProgressEvent {
   enum Kind { CaseStarted, CaseProgress, CaseFinished } kind = CaseProgress;
+  // CaseProgress while the case settles its granular bed (before its maneuver): simulated_s is
+  // the settling time so far and end_s solver.settle.max_time_s. A bed from the cache or
+  // settled by another case has no such events.
+  enum Stage { Maneuver, Settle } stage = Maneuver;
   int case_index = 0;
   std::string case_name;
   double simulated_s = 0, end_s = 0;  // case's simulated time and its upper bound
@@ -122,6 +126,7 @@ struct CaseContext {
   BedCache* beds = nullptr;
   const std::atomic<bool>* cancel = nullptr;
   std::function<void(double simulated_s)> on_progress;  // ~ every 1 % of the case
+  std::function<void(double settled_s)> on_settle;      // every 256 steps of settling its bed
 };
 
 io::CaseRecord run_case(const Case& c, const CaseContext& ctx);

@@ -347,7 +347,8 @@ class Service {
 
   json status_json(const StudyRow& r, bool with_cases) {
     const std::vector<CaseRow> cases = store_.cases(r.id);
-    const std::map<int, double> live = r.state == "running" ? workers_.live_progress(r.id) : std::map<int, double>{};
+    const std::map<int, Workers::LiveCase> live =
+        r.state == "running" ? workers_.live_progress(r.id) : std::map<int, Workers::LiveCase>{};
     int finished = 0, failed = 0, refused = 0;
     double simulated = 0;
     json jc = json::array();
@@ -357,11 +358,18 @@ class Service {
       failed += c.state == "failed";
       refused += c.state == "refused";
       double sim = c.simulated_s;
-      if (auto it = live.find(c.index); it != live.end() && c.state == "running") sim = it->second;
+      const auto it = c.state == "running" ? live.find(c.index) : live.end();
+      if (it != live.end()) sim = it->second.simulated_s;
       simulated += sim;
-      if (with_cases)
-        jc.push_back({{"index", c.index}, {"name", c.name}, {"state", c.state}, {"simulated_s", sim},
-                      {"end_s", c.end_s}, {"wall_time_s", c.wall_time_s}, {"error", c.error}});
+      if (with_cases) {
+        json one = {{"index", c.index}, {"name", c.name}, {"state", c.state}, {"simulated_s", sim},
+                    {"end_s", c.end_s}, {"wall_time_s", c.wall_time_s}, {"error", c.error}};
+        if (it != live.end()) {
+          one["stage"] = it->second.settling ? "settle" : "maneuver";
+          if (it->second.settling) one["settled_s"] = it->second.settled_s;
+        }
+        jc.push_back(std::move(one));
+      }
     }
     const double end = r.finished_s > 0 ? r.finished_s : (r.started_s > 0 ? now_s() : 0);
     const std::string self = "/v1/studies/" + r.id;

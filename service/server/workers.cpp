@@ -70,10 +70,10 @@ bool Workers::cancel(const std::string& id) {
   return true;
 }
 
-std::map<int, double> Workers::live_progress(const std::string& id) {
+std::map<int, Workers::LiveCase> Workers::live_progress(const std::string& id) {
   std::lock_guard<std::mutex> lock(mutex_);
   auto it = running_.find(id);
-  return it == running_.end() ? std::map<int, double>{} : it->second->simulated;
+  return it == running_.end() ? std::map<int, LiveCase>{} : it->second->live;
 }
 
 void Workers::loop() {
@@ -171,8 +171,13 @@ void Workers::run(const StudyRow& row) {
   o.on_progress = [&](const study::ProgressEvent& e) {
     if (e.kind == study::ProgressEvent::CaseStarted) store_.case_started(row.id, e.case_index);
     std::lock_guard<std::mutex> lock(mutex_);
-    if (e.kind == study::ProgressEvent::CaseFinished) live->simulated.erase(e.case_index);
-    else live->simulated[e.case_index] = e.simulated_s;
+    if (e.kind == study::ProgressEvent::CaseFinished) {
+      live->live.erase(e.case_index);
+    } else if (e.stage == study::ProgressEvent::Settle) {
+      live->live[e.case_index] = LiveCase{true, 0.0, e.simulated_s};
+    } else {
+      live->live[e.case_index] = LiveCase{false, e.simulated_s, 0.0};
+    }
   };
   o.on_case_record = [&](const io::CaseRecord& c) {
     if (c.status == "cancelled") return;  // not finished: runs again (or the study ends cancelled)

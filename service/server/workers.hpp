@@ -43,8 +43,15 @@ class Workers {
   void wake();  // a study was queued
   // Asks the worker running `id` to stop it (the study ends cancelled). false: not running here.
   bool cancel(const std::string& id);
-  // Simulated time of the running cases of a study (case index -> s); empty if not running.
-  std::map<int, double> live_progress(const std::string& id);
+  // Where a running case is: settling its granular bed (its settling time so far) or in its
+  // maneuver (the maneuver's simulated time).
+  struct LiveCase {
+    bool settling = false;
+    double simulated_s = 0;  // maneuver time; 0 while settling
+    double settled_s = 0;    // settling time, while settling
+  };
+  // The running cases of a study (case index -> where it is); empty if not running.
+  std::map<int, LiveCase> live_progress(const std::string& id);
 
   static std::string study_dir(const std::string& data_dir, const std::string& id);
   static std::string result_path(const std::string& data_dir, const std::string& id);
@@ -53,7 +60,7 @@ class Workers {
   struct Running {
     std::atomic<bool> cancel{false};
     bool user_cancel = false;
-    std::map<int, double> simulated;  // guarded by Workers::mutex_
+    std::map<int, LiveCase> live;  // guarded by Workers::mutex_
   };
   void loop();
   void run(const StudyRow& row);

@@ -953,6 +953,31 @@ class Lifecycle(ServerTest):
             self.assertFalse((self.server.data / "studies" / sid).exists(), "a deleted study's files are left")
             self.assertNotIn(sid, [s["id"] for s in self.server.get("/v1/studies?limit=200").json()["studies"]])
 
+    def test_08b_a_settling_case_says_so(self):
+        """While a granular case settles its bed, its status says `stage: settle` with the settling
+        time so far (its maneuver time still 0); a bed told to settle for at least 60 s takes long
+        enough to be seen, then the study is cancelled."""
+        self.tiny()
+        body = {"name": "settle-stage", "base": {
+            "tank": {"preset": "box-2"},
+            "cargo": {"model": "granular", "particles": 150, "material": {"radius_m": 0.1}},
+            "maneuver": {"type": "braking", "speed_m_s": 5},
+            "solver": {"settle": {"min_time_s": 60, "max_time_s": 600}}}}
+        sid = self.server.submit_ok(json.dumps(body).encode())
+
+        def settling(st):
+            return any(c.get("stage") == "settle" and c.get("settled_s", 0) > 0 for c in st.get("cases", []))
+        st = self.server.wait(sid, settling, timeout=30, what="settling")
+        case = st["cases"][0]
+        self.assertEqual(case["state"], "running", case)
+        self.assertEqual(case["simulated_s"], 0.0, case)
+        self.assertLessEqual(case["settled_s"], 600.0, case)
+        r = self.server.request("DELETE", f"/v1/studies/{sid}")
+        self.assertEqual(r.status, 202, r)
+        st = self.server.wait(sid, timeout=20, what="cancelled")
+        self.assertEqual(st["state"], "cancelled", st)
+        self.assertNotIn("stage", st["cases"][0], "a case that no longer runs has no stage")
+
     def test_09_delete_done(self):
         sid = self.server.submit_ok(light_study("delete-done"))
         st = self.server.wait(sid, timeout=30)
