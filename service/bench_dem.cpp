@@ -109,7 +109,8 @@ int run_bench_dem(const BenchOptions& o) {
     settings.skin_fraction = skin;  // (settling above used the default skin: same bed key)
     settings.kernel_batch_pairs = o.kernel_batch_pairs;
     // the maneuver's (settling is double); "auto" as a scene's default
-    settings.contact_precision = o.contact_precision == "auto"     ? dem::auto_precision(law)
+    settings.contact_precision = o.contact_precision == "auto"
+                                     ? dem::auto_precision(law, fill.radius_m, fill.radius_spread, fill.density)
                                  : o.contact_precision == "float32" ? dem::ContactPrecision::Float32
                                                                     : dem::ContactPrecision::Double;
     dem::DemSystem sys(tank, law, settings, bed);

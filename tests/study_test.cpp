@@ -138,7 +138,8 @@ TEST(Scene, AStudysDefinitionReadsBackWhenItsSweepChangesTheLaw) {
 }
 
 // A scene's contact precision defaults to "auto": float32 where the law has a float32 kernel
-// (the linear law without rolling resistance), double where only the double kernel runs; the
+// (the linear law without rolling resistance) and float resolves its contacts, double where only
+// the double kernel runs or the contact is too stiff for float; the
 // scene then says what runs, and an explicit choice is kept or refused.
 TEST(Scene, ContactPrecisionAutoIsFloat32ForTheLinearLawAndDoubleWhereOnlyDoubleRuns) {
   auto precision = [](const json& base) {
@@ -155,6 +156,18 @@ TEST(Scene, ContactPrecisionAutoIsFloat32ForTheLinearLawAndDoubleWhereOnlyDouble
   EXPECT_EQ(precision(json::parse(R"({"cargo": {"material": {"contact_model": "hertz"}}})")),
             std::pair(ContactPrecision::Double, std::string("double")));
   EXPECT_EQ(precision(json::parse(R"({"cargo": {"material": {"rolling_mu": 0.1}}})")).first, ContactPrecision::Double);
+  // A contact too stiff for float to resolve its resting overlap (m g / k_n against 2^-23 of
+  // 2 r): double. For the default spheres (r 0.0448 m, 2500 kg/m^3) the bound is 8.65e6 N/m;
+  // smaller or lighter spheres (here a third of the radius, or a 0.5 size spread) lower it.
+  const auto material = [&](const char* m) {  // "auto" steps: these laws are stiffer than 1e-4 s allows
+    return precision(json{{"cargo", {{"material", json::parse(m)}}}, {"solver", {{"dem_dt_s", "auto"}}}});
+  };
+  EXPECT_EQ(material(R"({"k_n_N_m": 8.6e6})").first, ContactPrecision::Float32);
+  EXPECT_EQ(material(R"({"k_n_N_m": 8.7e6})"), std::pair(ContactPrecision::Double, std::string("double")));
+  EXPECT_EQ(material(R"({"k_n_N_m": 1e10})").first, ContactPrecision::Double);
+  EXPECT_EQ(material(R"({"k_n_N_m": 1e6, "radius_m": 0.015})").first, ContactPrecision::Double);
+  EXPECT_EQ(material(R"({"k_n_N_m": 1e6, "radius_spread": 0.5})").first, ContactPrecision::Double);
+  EXPECT_EQ(material(R"({"k_n_N_m": 5e5, "radius_spread": 0.5})").first, ContactPrecision::Float32);
   // Explicit float32 where only double runs, and an unknown name, are refused with the choices.
   auto ps = problems_of(json::parse(R"({"name": "h", "base": {"cargo": {"material": {"contact_model": "hertz"}},
                                         "solver": {"contact_precision": "float32"}}})"));

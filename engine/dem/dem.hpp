@@ -85,13 +85,27 @@ inline const char* float32_refusal(const ContactLaw& law) {
   if (law.rolling()) return "rolling resistance";
   return nullptr;
 }
-// What "auto" (a scene's and `bench dem`'s default) picks for `law`: float32 where the law has
-// a float32 kernel (the linear law without rolling resistance), double elsewhere. In both
-// convergence plans float32's errors are of the size of the seed spread, and at the default
-// settings about those of double (studies/README.md, sessions 13 and 16). DemSettings itself
-// defaults to double, the reference arithmetic.
-inline ContactPrecision auto_precision(const ContactLaw& law) {
-  return float32_refusal(law) ? ContactPrecision::Double : ContactPrecision::Float32;
+// What "auto" (a scene's and `bench dem`'s default) picks for `law` and spheres of radius
+// r (1 +- spread) and this density: float32 where the law has a float32 kernel (the linear law
+// without rolling resistance) and float resolves the contacts, double elsewhere. The float
+// kernel rounds the overlap r_i + r_j - d to about 2^-23 of 2 r_max; the smallest sphere resting
+// under its own weight overlaps m_min g / k_n. float32 only while that rounding is at most
+// kFloat32OverlapRounding of that overlap: for the paper's spheres (r = 0.0448 m, 2500 kg/m^3) up
+// to k_n = 8.6e6 N/m (the paper's 1.12e5 rounds 1.3e-4 of it). Measured on a 150-sphere bed at
+// rest (engine/dem/README.md, "Contact precision"): float32's energy residual and wall force
+// noise are double's up to k_n = 1e7 (rounding 0.012), 25 % above at 1e8 (0.12), 100 times at
+// 1e9 (1.2). In both convergence plans float32's errors are of the size of the seed spread, and
+// at the default settings about those of double (studies/README.md, sessions 13 and 16).
+// DemSettings itself defaults to double, the reference arithmetic.
+inline constexpr double kFloat32OverlapRounding = 0.01;
+inline ContactPrecision auto_precision(const ContactLaw& law, double radius_m, double radius_spread,
+                                       double density_kg_m3) {
+  if (float32_refusal(law)) return ContactPrecision::Double;
+  const double r_min = radius_m * (1.0 - radius_spread), r_max = radius_m * (1.0 + radius_spread);
+  const double m_min = density_kg_m3 * 4.0 / 3.0 * kPi * r_min * r_min * r_min;
+  const double resting_overlap = m_min * kStandardGravity / law.k_n;
+  const double rounding = 0x1p-23 * 2.0 * r_max;
+  return rounding <= kFloat32OverlapRounding * resting_overlap ? ContactPrecision::Float32 : ContactPrecision::Double;
 }
 
 struct DemSettings {

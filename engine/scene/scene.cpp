@@ -363,7 +363,10 @@ Scene read_scene(const json& j, const std::string& prefix, const ReadContext& ct
   read_solver(j.contains("solver") ? j.at("solver") : json::object(), prefix + "/solver", s.solver, r);
   if (j.contains("outputs")) read_outputs(j.at("outputs"), prefix + "/outputs", s.outputs, r);
   // "auto": the scene then says what runs (and write_scene writes it, not "auto")
-  if (s.solver.contact_precision_auto) s.solver.contact_precision = dem::auto_precision(s.cargo.material.law);
+  if (s.solver.contact_precision_auto) {
+    const MaterialSpec& m = s.cargo.material;
+    s.solver.contact_precision = dem::auto_precision(m.law, m.radius_m, m.radius_spread, m.density_kg_m3);
+  }
   if (const char* why = dem::float32_refusal(s.cargo.material.law);
       why && s.solver.contact_precision == dem::ContactPrecision::Float32 && s.needs_dem())
     r.problem(prefix + "/solver/contact_precision", std::string("\"float32\" with ") + why,
