@@ -14,7 +14,7 @@ info:
 
     Command: `silodyn serve --data DIR [--bind HOST:PORT] [--workers N]
     [--threads-per-worker N] [--token-file F] [--max-body-bytes B] [--max-cases N]
-    [--max-particle-steps X] [--http-threads N]`. `--bind` defaults to 127.0.0.1:8080; port 0
+    [--max-particle-steps X] [--max-output-bytes B] [--http-threads N]`. `--bind` defaults to 127.0.0.1:8080; port 0
     picks a free port. The first stdout line is
     `silodyn serve: listening on http://HOST:PORT (data DIR)`; logs go to stderr. Binding
     anything but a loopback address (127.0.0.0/8, ::1, localhost) needs `--token-file` (else
@@ -101,10 +101,14 @@ paths:
         submitted study cannot name files on the server: a vehicle given as a file path or a
         mesh tank's `stl_file` is an `invalid_study` problem at its pointer (vehicles by name,
         such as `paper_truck`, and inline vehicle objects are fine). The study must also fit
-        the server's budget (`--max-cases`, `--max-particle-steps`: estimated particles x DEM
+        the server's budget (`--max-cases`, checked before any case is read;
+        `--max-particle-steps`: estimated particles x DEM
         steps summed over the cases, counting for every case with particles, granular or rigid
         from the settled bed, the settle at its `max_time_s` and for granular cargo the
-        maneuver at its `max_time_s`), else 422 `over_budget`. The body must be JSON with no key
+        maneuver at its `max_time_s`; `--max-output-bytes`, default 2e9: the series, a row of at
+        most 512 bytes per `outputs.interval_s` or per step when that is longer, and the
+        snapshots, 28 bytes per particle each, summed over the cases: a running case holds its
+        series in memory), else 422 `over_budget` with `limits` giving each found and allowed value. The body must be JSON with no key
         twice in one object, nested at most 64 deep, numbers within a double's range (else 400
         `malformed_json`).
         The Content-Type is `application/json` or absent; any other media type answers 415
@@ -538,8 +542,12 @@ components:
         found: {type: number, minimum: 0}
         allowed: {type: number, minimum: 0}
     BudgetLimits:
+      description: >-
+        The limits checked: `cases` always; `particle_steps` and `output_bytes` too unless the
+        case count alone was over its limit (then no case was read).
       type: object
-      required: [cases, particle_steps]
+      required: [cases]
       properties:
         cases: {$ref: "#/components/schemas/BudgetLimit"}
         particle_steps: {$ref: "#/components/schemas/BudgetLimit"}
+        output_bytes: {$ref: "#/components/schemas/BudgetLimit"}

@@ -26,6 +26,10 @@ void register_serve(CLI::App& app) {
   serve->add_option("--max-particle-steps", o->max_particle_steps,
                     "largest accepted study, in estimated particles x DEM steps over all cases (422 above)")
       ->capture_default_str()->check(CLI::PositiveNumber);
+  serve->add_option("--max-output-bytes", o->max_output_bytes,
+                    "largest accepted study, in estimated bytes of series and snapshots over all cases (422 above): "
+                    "a case holds its series in memory until it ends")
+      ->capture_default_str()->check(CLI::PositiveNumber);
   serve->callback([o] {
     o->version = SILODYN_VERSION;
     try {

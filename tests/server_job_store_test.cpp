@@ -80,7 +80,7 @@ TEST_F(JobStoreTest, ACrashLeavesRunningStudiesToBeQueuedAgainWithFinishedCasesK
     // The process dies here: the store is dropped without any further call.
   }
   JobStore s(db());
-  EXPECT_EQ(s.recover(), 1);
+  EXPECT_EQ(s.recover().requeued, 1);
   const auto row = s.get(id);
   ASSERT_TRUE(row);
   EXPECT_EQ(row->state, "queued");
@@ -94,6 +94,47 @@ TEST_F(JobStoreTest, ACrashLeavesRunningStudiesToBeQueuedAgainWithFinishedCasesK
   ASSERT_TRUE(again);
   EXPECT_EQ(again->id, id);
   EXPECT_EQ(again->attempts, 2);
+}
+
+// A study the process dies running every time (one that runs the server out of memory) is
+// failed at the third death, not queued again forever ahead of the others; a clean stop
+// (requeue) does not count.
+TEST_F(JobStoreTest, AStudyTheServerDiesRunningThreeTimesFails) {
+  std::string id, other;
+  {
+    JobStore s(db());
+    id = s.submit("killer", "{}", "h1", "", kTwoCases).row.id;
+    other = s.submit("other", "{}", "h2", "", kTwoCases).row.id;
+  }
+  for (int death = 1; death <= JobStore::kMaxInterruptions; ++death) {
+    JobStore s(db());
+    const auto r = s.recover();
+    if (death > 1) {
+      EXPECT_EQ(r.requeued, 1) << death;
+      EXPECT_TRUE(r.failed.empty()) << death;
+    }
+    if (death == 1) {  // a clean stop first: requeue does not count as a death
+      ASSERT_EQ(s.claim_next()->id, id);
+      s.requeue(id);
+    }
+    const auto claimed = s.claim_next();
+    ASSERT_TRUE(claimed);
+    ASSERT_EQ(claimed->id, id);
+    s.case_finished(id, 0, "ok", 1, 1, "");
+    s.case_started(id, 1);
+    // dies here
+  }
+  JobStore s(db());
+  const auto r = s.recover();
+  EXPECT_EQ(r.requeued, 0);
+  ASSERT_EQ(r.failed, std::vector<std::string>{id});
+  const auto row = s.get(id);
+  EXPECT_EQ(row->state, "failed");
+  EXPECT_NE(row->error.find("died while running"), std::string::npos) << row->error;
+  const auto cases = s.cases(id);
+  EXPECT_EQ(cases[0].state, "ok");
+  EXPECT_EQ(cases[1].state, "cancelled");
+  EXPECT_EQ(s.claim_next()->id, other);  // the queue goes on
 }
 
 TEST_F(JobStoreTest, IdempotencyKeyReturnsTheSameStudyOrReportsAnotherBody) {
@@ -240,6 +281,8 @@ CREATE TABLE cases (
 INSERT INTO studies (id, name, state, submitted_s, definition, body_hash, case_count)
   VALUES ('0123456789abcdef01234567', 'old', 'done', 1.0, '{}', 'h', 1);
 INSERT INTO cases (study_id, idx, name, state, end_s, wall_time_s) VALUES ('0123456789abcdef01234567', 0, 'a', 'ok', 15, 2.5);
+INSERT INTO studies (id, name, state, submitted_s, definition, body_hash, case_count)
+  VALUES ('89abcdef0123456789abcdef', 'was-running', 'running', 2.0, '{}', 'h3', 1);
 PRAGMA user_version=1;
 )sql";
     ASSERT_EQ(sqlite3_exec(raw, v1, nullptr, nullptr, nullptr), SQLITE_OK) << sqlite3_errmsg(raw);
@@ -248,6 +291,9 @@ PRAGMA user_version=1;
     sqlite3_close(raw);
   }
   JobStore s(db());
+  // the version-3 column (interruptions) is there: the study the old server died running is queued again
+  EXPECT_EQ(s.recover().requeued, 1);
+  EXPECT_EQ(s.get("89abcdef0123456789abcdef")->state, "queued");
   const auto old = s.get("0123456789abcdef01234567");
   ASSERT_TRUE(old);
   EXPECT_EQ(old->state, "done");

@@ -541,6 +541,16 @@ double estimated_particle_steps(const Scene& s) {
   return s.cargo.particle_count_estimate() * t / dem_dt(s);
 }
 
+double estimated_output_bytes(const Scene& s) {
+  const bool coupled = s.granular() || !s.maneuver.has_truck();
+  const double step = coupled ? s.solver.macro_steps * dem_dt(s) : s.solver.truck_dt_s;
+  const double t = s.maneuver.max_time_s();
+  double bytes = (t / std::max(s.outputs.interval_s, step) + 2.0) * kSeriesBytesPerRow;
+  if (s.granular() && s.outputs.snapshots_interval_s > 0)
+    bytes += (t / std::max(s.outputs.snapshots_interval_s, step) + 2.0) * s.cargo.particle_count_estimate() * 28.0;
+  return bytes;
+}
+
 bool Scene::needs_dem() const {
   return cargo.model == CargoModelKind::Granular ||
          (cargo.model == CargoModelKind::Rigid && cargo.rigid_from_settled_bed);

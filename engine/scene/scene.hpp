@@ -189,6 +189,12 @@ double dem_dt(const Scene& s);
 // (a cached bed skips it) and, for granular cargo, the maneuver at its max_time_s; 0 for a
 // case without particles. What a server's --max-particle-steps budget counts.
 double estimated_particle_steps(const Scene& s);
+// An upper bound of what a case's results hold in memory while it runs and take in the results
+// file, in bytes: its series (a row per outputs.interval_s, or per step when the interval is
+// shorter, of at most kSeriesBytesPerRow) and its snapshots (28 bytes per particle each). What a
+// server's --max-output-bytes budget counts.
+inline constexpr double kSeriesBytesPerRow = 512;  // 64 float64 columns (vehicle, wheels, cargo)
+double estimated_output_bytes(const Scene& s);
 // Position of the truck's tank origin O (centre of the tank floor) in DEM coordinates.
 Vec3 tank_origin_in_dem(const dem::Tank& tank);
 

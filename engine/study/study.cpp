@@ -229,6 +229,14 @@ Problem locate(const Problem& p, const CaseDraft& d) {
 
 }  // namespace
 
+size_t case_count(const json& j) {
+  if (!j.is_object() || !j.contains("sweep")) return 1;
+  std::vector<Problem> problems;
+  scene::detail::JsonReader r(problems);
+  const size_t n = expand(j.at("sweep"), r).size();
+  return problems.empty() ? n : 0;
+}
+
 Study read_study(const json& j, const scene::ReadContext& ctx, const std::string& source) {
   std::vector<Problem> problems;
   scene::detail::JsonReader r(problems);

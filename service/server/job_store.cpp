@@ -1,5 +1,5 @@
-// SQLite behind JobStore (job_store.hpp). Schema version 2 (PRAGMA user_version); version 1
-// (no case state 'refused') is migrated on open.
+// SQLite behind JobStore (job_store.hpp). Schema version 3 (PRAGMA user_version); version 1
+// (no case state 'refused') and version 2 (no studies.interruptions) are migrated on open.
 #include "server/job_store.hpp"
 
 #include <sqlite3.h>
@@ -15,7 +15,7 @@ namespace silodyn::server {
 
 namespace {
 
-constexpr int kSchemaVersion = 2;
+constexpr int kSchemaVersion = 3;
 
 const char* kSchema = R"sql(
 CREATE TABLE IF NOT EXISTS studies (
@@ -33,7 +33,8 @@ CREATE TABLE IF NOT EXISTS studies (
   case_count INTEGER NOT NULL,
   attempts INTEGER NOT NULL DEFAULT 0,
   cancel_requested INTEGER NOT NULL DEFAULT 0,
-  has_result INTEGER NOT NULL DEFAULT 0
+  has_result INTEGER NOT NULL DEFAULT 0,
+  interruptions INTEGER NOT NULL DEFAULT 0
 );
 CREATE TABLE IF NOT EXISTS cases (
   study_id TEXT NOT NULL REFERENCES studies(id) ON DELETE CASCADE,
@@ -47,6 +48,10 @@ CREATE TABLE IF NOT EXISTS cases (
   PRIMARY KEY (study_id, idx)
 );
 CREATE INDEX IF NOT EXISTS studies_by_state ON studies(state, seq);
+CREATE TABLE IF NOT EXISTS removed_studies (
+  id TEXT PRIMARY KEY,
+  seq INTEGER NOT NULL
+);
 )sql";
 
 // Version 1 -> 2: the cases table's CHECK gains 'refused'. SQLite cannot change a CHECK in
@@ -57,6 +62,10 @@ INSERT INTO cases (study_id, idx, name, state, simulated_s, end_s, wall_time_s, 
   SELECT study_id, idx, name, state, simulated_s, end_s, wall_time_s, error FROM cases_v1;
 DROP TABLE cases_v1;
 )sql";
+// Versions 1 and 2 -> 3: studies.interruptions (times the server died while running it), and
+// removed_studies (a deleted study's place in the list, for a page link that names it), which
+// kSchema creates.
+const char* kMigrateTo3 = "ALTER TABLE studies ADD COLUMN interruptions INTEGER NOT NULL DEFAULT 0;";
 
 double now_s() {
   return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count();
@@ -163,6 +172,7 @@ JobStore::JobStore(const std::string& path) : path_(path) {
     if (version == 1) exec(kMigrate1To2Before);
     exec(kSchema);
     if (version == 1) exec(kMigrate1To2After);
+    if (version == 1 || version == 2) exec(kMigrateTo3);
     exec(("PRAGMA user_version=" + std::to_string(kSchemaVersion)).c_str());
     exec("COMMIT");
   } catch (...) {
@@ -214,13 +224,31 @@ auto transaction(sqlite3* db, const std::string& where, F&& body) {
 }
 }  // namespace
 
-int JobStore::recover() {
+JobStore::Recovered JobStore::recover() {
   std::lock_guard<std::mutex> lock(mutex_);
   return transaction(db_, path_, [&] {
+    Recovered out;
+    // Studies still 'running' were running when the process died (a clean stop requeues them).
+    Stmt(db_, "UPDATE studies SET interruptions=interruptions+1 WHERE state='running'", path_).step();
+    {
+      Stmt q(db_, "SELECT id FROM studies WHERE state='running' AND interruptions>=?", path_);
+      q.bind(1, kMaxInterruptions);
+      while (q.step()) out.failed.push_back(q.text(0));
+    }
+    const std::string why = "the server died while running this study " + std::to_string(kMaxInterruptions) +
+                            " times (killed, or out of memory: a study's series are held in memory until each "
+                            "case ends); not run again";
+    for (const auto& id : out.failed) {
+      Stmt c(db_, "UPDATE cases SET state='cancelled' WHERE study_id=? AND state IN ('pending','running')", path_);
+      c.bind(1, id).step();
+      Stmt u(db_, "UPDATE studies SET state='failed', finished_s=?, error=? WHERE id=?", path_);
+      u.bind(1, now_s()).bind(2, why).bind(3, id).step();
+    }
     Stmt(db_, "UPDATE cases SET state='pending', simulated_s=0 WHERE state='running'", path_).step();
     Stmt s(db_, "UPDATE studies SET state='queued' WHERE state='running'", path_);
     s.step();
-    return sqlite3_changes(db_);
+    out.requeued = sqlite3_changes(db_);
+    return out;
   });
 }
 
@@ -374,11 +402,23 @@ bool JobStore::remove(const std::string& id) {
     Stmt c(db_, "DELETE FROM cases WHERE study_id=?", path_);
     c.bind(1, id);
     c.step();
+    Stmt keep(db_, "INSERT OR REPLACE INTO removed_studies (id, seq) SELECT id, seq FROM studies WHERE id=?", path_);
+    keep.bind(1, id).step();
     Stmt u(db_, "DELETE FROM studies WHERE id=?", path_);
     u.bind(1, id);
     u.step();
     return sqlite3_changes(db_) > 0;
   });
+}
+
+std::optional<int64_t> JobStore::list_position(const std::string& id) {
+  std::lock_guard<std::mutex> lock(mutex_);
+  for (const char* sql : {"SELECT seq FROM studies WHERE id=?", "SELECT seq FROM removed_studies WHERE id=?"}) {
+    Stmt q(db_, sql, path_);
+    q.bind(1, id);
+    if (q.step()) return q.integer(0);
+  }
+  return std::nullopt;
 }
 
 std::optional<StudyRow> JobStore::get(const std::string& id) {

@@ -57,9 +57,16 @@ class JobStore {
   JobStore(const JobStore&) = delete;
   JobStore& operator=(const JobStore&) = delete;
 
-  // After a crash or restart: running studies -> queued, running cases -> pending. Returns the
-  // number of studies put back.
-  int recover();
+  // After a crash: studies the process died running are queued again (running cases ->
+  // pending), except those it has now died running kMaxInterruptions times, which fail (a study
+  // that kills the server, by running it out of memory say, would otherwise do so at every
+  // start, and the studies queued behind it would never run).
+  static constexpr int kMaxInterruptions = 3;
+  struct Recovered {
+    int requeued = 0;
+    std::vector<std::string> failed;  // ids
+  };
+  Recovered recover();
 
   struct Submitted {
     StudyRow row;
@@ -83,12 +90,14 @@ class JobStore {
   // queued -> cancelled at once (returns "cancelled"); running -> cancel_requested (returns
   // "running"); otherwise returns the state unchanged; nullopt when there is no such study.
   std::optional<std::string> request_cancel(const std::string& id);
-  bool remove(const std::string& id);
+  bool remove(const std::string& id);  // its list position is kept (list_position)
 
   std::optional<StudyRow> get(const std::string& id);
   std::vector<CaseRow> cases(const std::string& id);
   // Newest first; `before_seq` > 0 lists only studies submitted before that one.
   std::vector<StudyRow> list(int limit, int64_t before_seq);
+  // The seq of a study, or of one since removed (a page link may name it); nullopt if never seen.
+  std::optional<int64_t> list_position(const std::string& id);
   int count_in_state(const std::string& state);
 
  private:

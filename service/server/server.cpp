@@ -209,9 +209,17 @@ class Service {
   Service(const ServeOptions& o, JobStore& store, Workers& workers, std::string token)
       : o_(o), store_(store), workers_(workers), token_(std::move(token)) {}
 
+  static bool is_result_path(const std::string& path) {
+    static const std::regex result(R"(/v1/studies/[^/]+/result)");
+    return std::regex_match(path, result);
+  }
+
   void install(httplib::Server& svr) {
     // Runs after the headers, before the body is read.
     svr.set_pre_routing_handler([this](const httplib::Request& req, httplib::Response& res) {
+      // Byte ranges are the results file's only: httplib parses a Range header on any request
+      // and would cut every answer to it (a status's JSON, an error, a submission's id).
+      if (!is_result_path(req.path)) const_cast<httplib::Request&>(req).ranges.clear();
       if (!authorize(req, res)) return httplib::Server::HandlerResponse::Handled;
       // A declared length over the limit is answered now (httplib itself would first read and
       // discard the whole body).
@@ -422,6 +430,11 @@ class Service {
     } catch (const Error& e) {
       return send_error(res, 400, "malformed_json", "the body at " + e.where() + ": " + e.problem() + " (allowed: " + e.allowed() + ")");
     }
+    // the case count first: reading and checking every case of a huge sweep is itself the cost
+    if (const size_t n = study::case_count(j); n > size_t(o_.max_cases))
+      return send_error(res, 422, "over_budget",
+                        "the study is larger than this server accepts (" + std::to_string(n) + " cases)",
+                        {{"limits", {{"cases", {{"found", n}, {"allowed", o_.max_cases}}}}}});
     study::Study st;
     try {
       st = study::read_study(j, submitted_study_context(), "the submitted study");
@@ -433,17 +446,22 @@ class Service {
                         std::to_string(e.problems().size()) + " problem(s) in the submitted study",
                         {{"problems", problems}});
     }
-    double particle_steps = 0;
+    double particle_steps = 0, output_bytes = 0;
     for (const auto& c : st.cases)
-      if (!c.refused())  // a refused case never runs
+      if (!c.refused()) {  // a refused case never runs
         particle_steps += scene::estimated_particle_steps(c.scene);
-    if (int(st.cases.size()) > o_.max_cases || particle_steps > o_.max_particle_steps) {
+        output_bytes += scene::estimated_output_bytes(c.scene);
+      }
+    if (int(st.cases.size()) > o_.max_cases || particle_steps > o_.max_particle_steps ||
+        output_bytes > o_.max_output_bytes) {
       return send_error(res, 422, "over_budget",
                         "the study is larger than this server accepts (" + std::to_string(st.cases.size()) +
-                            " cases, " + format_number(particle_steps, 3) + " particle-steps estimated)",
+                            " cases, " + format_number(particle_steps, 3) + " particle-steps and " +
+                            format_number(output_bytes, 3) + " bytes of series and snapshots estimated)",
                         {{"limits",
                           {{"cases", {{"found", st.cases.size()}, {"allowed", o_.max_cases}}},
-                           {"particle_steps", {{"found", particle_steps}, {"allowed", o_.max_particle_steps}}}}}});
+                           {"particle_steps", {{"found", particle_steps}, {"allowed", o_.max_particle_steps}}},
+                           {"output_bytes", {{"found", output_bytes}, {"allowed", o_.max_output_bytes}}}}}});
     }
     std::vector<NewCase> cases;
     for (const auto& c : st.cases) cases.push_back({c.name, c.scene.maneuver.max_time_s(), c.refusal()});
@@ -477,9 +495,10 @@ class Service {
     }
     if (req.has_param("before")) {
       const std::string id = req.get_param_value("before");
-      const auto row = valid_study_id(id) ? store_.get(id) : std::nullopt;
-      if (!row) return send_error(res, 400, "bad_query", "before=" + id.substr(0, 64) + " (allowed: the id of a listed study)");
-      before = row->seq;
+      // (a study deleted since the page link was made still marks its place)
+      const auto seq = valid_study_id(id) ? store_.list_position(id) : std::nullopt;
+      if (!seq) return send_error(res, 400, "bad_query", "before=" + id.substr(0, 64) + " (allowed: the id of a listed study)");
+      before = *seq;
     }
     for (const auto& [k, v] : req.params)
       if (k != "limit" && k != "before")
@@ -630,7 +649,11 @@ int serve(const ServeOptions& o) {
   if (::flock(lock_fd, LOCK_EX | LOCK_NB) != 0)
     throw Error("--data " + o.data_dir, "another silodyn serve is using this data directory", "one server per data directory");
   JobStore store((fs::path(o.data_dir) / "silodyn.db").string());
-  if (const int n = store.recover(); n > 0) spdlog::info("{} interrupted stud{} queued again", n, n == 1 ? "y" : "ies");
+  const JobStore::Recovered recovered = store.recover();
+  if (const int n = recovered.requeued; n > 0) spdlog::info("{} interrupted stud{} queued again", n, n == 1 ? "y" : "ies");
+  for (const auto& id : recovered.failed)
+    spdlog::warn("study {}: the server died while running it {} times: failed, not run again", id,
+                 JobStore::kMaxInterruptions);
   Workers workers(store, {o.data_dir, o.workers, o.threads_per_worker, o.version});
 
   httplib::Server svr;
@@ -640,7 +663,9 @@ int serve(const ServeOptions& o) {
   svr.set_read_timeout(10, 0);
   svr.set_write_timeout(60, 0);
   svr.set_keep_alive_max_count(100);
-  svr.set_keep_alive_timeout(5);
+  // An open connection holds a connection thread while it waits for its next request: short, so
+  // that idle clients (a pool of keep-alive connections, a port scan) do not hold up the others.
+  svr.set_keep_alive_timeout(2);
   Service service(o, store, workers, token);
   service.install(svr);
   // httplib listens with a backlog of 5, so a burst of clients gets refused connections and
@@ -666,9 +691,9 @@ int serve(const ServeOptions& o) {
   const std::string shown = bind.host.find(':') != std::string::npos ? "[" + bind.host + "]" : bind.host;
   std::cout << "silodyn serve: listening on http://" << shown << ":" << port << " (data " << o.data_dir << ")"
             << std::endl;
-  spdlog::info("workers: {}, token: {}, max body {} bytes, max cases {}, max particle-steps {}", o.workers,
-               token.empty() ? "none (loopback)" : "required", o.max_body_bytes, o.max_cases,
-               format_number(o.max_particle_steps, 3));
+  spdlog::info("workers: {}, token: {}, max body {} bytes, max cases {}, max particle-steps {}, max output bytes {}",
+               o.workers, token.empty() ? "none (loopback)" : "required", o.max_body_bytes, o.max_cases,
+               format_number(o.max_particle_steps, 3), format_number(o.max_output_bytes, 3));
   workers.start();
 
   std::thread waiter([&] {

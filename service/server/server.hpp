@@ -19,10 +19,11 @@ struct ServeOptions {
   std::string token_file;               // bearer token (required for a non-loopback bind)
   int workers = 1;                      // studies run at once
   int threads_per_worker = 0;           // 0: cores / workers
-  int http_threads = 8;                 // connection threads
+  int http_threads = 32;                // connection threads (an idle connection holds one)
   size_t max_body_bytes = 1 << 20;      // larger request bodies: 413
   int max_cases = 1000;                 // budget per study (422 above)
   double max_particle_steps = 1e11;     // budget per study: estimated particles x DEM steps
+  double max_output_bytes = 2e9;        // budget per study: estimated series and snapshots, bytes
   std::string version;                  // reported by /v1/health and written into results
 };
 

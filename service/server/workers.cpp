@@ -134,6 +134,18 @@ void Workers::run(const StudyRow& row) {
   const fs::path dir = study_dir(options_.data_dir, row.id);
   const fs::path case_dir = dir / "cases";
   fs::create_directories(case_dir);
+  // Temporary files of an atomic write (io: ".NAME.tmp.HOST.PID.N") that a killed server left:
+  // this server holds the data directory's lock and is the only one running this study, so
+  // none of them is still being written.
+  for (const fs::path& d : {dir, case_dir})
+    for (const auto& e : fs::directory_iterator(d)) {
+      const std::string name = e.path().filename().string();
+      if (name.size() > 1 && name[0] == '.' && name.find(".tmp.") != std::string::npos && e.is_regular_file()) {
+        std::error_code ec;
+        fs::remove(e.path(), ec);
+        if (!ec) spdlog::info("study {}: removed {}, left by an interrupted write", row.id, name);
+      }
+    }
   const auto checkpoint = [&](int index) { return (case_dir / (std::to_string(index) + ".h5")).string(); };
 
   // Cases finished in an earlier attempt: their checkpoints are the results (a checkpoint that

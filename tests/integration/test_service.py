@@ -671,10 +671,14 @@ class OpenApiDocument(unittest.TestCase):
                 {"code": "invalid_study", "message": "2 problems",
                  "problems": [{"pointer": "/base/cargo/mass_kg", "found": "\"heavy\"", "allowed": "a number"}]},
                 {"code": "over_budget", "message": "too big",
-                 "limits": {"cases": {"found": 4, "allowed": 2}, "particle_steps": {"found": 1e6, "allowed": 1e11}}}]
+                 "limits": {"cases": {"found": 4, "allowed": 2}, "particle_steps": {"found": 1e6, "allowed": 1e11},
+                            "output_bytes": {"found": 1e6, "allowed": 2e9}}},
+                # the case count over its limit: no case was read, so no other estimate
+                {"code": "over_budget", "message": "x", "limits": {"cases": {"found": 4, "allowed": 2}}}]
         bad = [{"code": "oops", "message": "x"}, {"message": "no code"}, {"code": "invalid_study", "message": "x"},
                {"code": "over_budget", "message": "x"},
-               {"code": "over_budget", "message": "x", "limits": {"cases": {"found": 4, "allowed": 2}}}]
+               {"code": "over_budget", "message": "x", "limits": {"particle_steps": {"found": 1e6, "allowed": 1e11}}},
+               {"code": "over_budget", "message": "x", "limits": {"cases": {"found": 4, "allowed": -2}}}]
         for e in good:
             self.assertEqual(schema_errors(err, e), [], e)
         for e in bad:
@@ -903,6 +907,32 @@ class Lifecycle(ServerTest):
         self.assertEqual(r.json()["next"], f"/v1/studies?limit=2&before={ids[0]}")
         r = self.server.get(f"/v1/studies?limit=200&before={listed[-1]}")
         self.assertEqual(r.json(), {"studies": [], "next": None}, "nothing before the oldest")
+        # a page link whose study another client deleted still leads on
+        r = self.server.get(f"/v1/studies?limit=1&before={ids[2]}")
+        link = r.json()["next"]
+        self.assertEqual(link, f"/v1/studies?limit=1&before={ids[1]}")
+        self.assertEqual(self.server.request("DELETE", f"/v1/studies/{ids[1]}").status, 204)
+        r = self.server.get(link)
+        self.assertEqual(r.status, 200, r)
+        self.assertEqual([s["id"] for s in r.json()["studies"]], [ids[0]])
+
+    def test_07b_a_range_header_cuts_only_the_results_file(self):
+        """httplib applied a Range header to every answer: a status's JSON, an error and a
+        submission's answer came back cut to the range."""
+        final = self.tiny()
+        for path in (f"/v1/studies/{self.tiny_id}", "/v1/studies", "/v1/health", "/v1/studies/ffffffffffffffffffffffff"):
+            r = self.server.get(path, headers={"Range": "bytes=0-20"})
+            self.assertIn(r.status, (200, 404), r)
+            self.assertIsNone(r.header("Content-Range"), f"{path}: {r!r}")
+            self.assertIsInstance(r.json(), dict, f"{path}: the body is whole JSON")
+        r = self.server.submit(light_study("range-submit"), headers={"Range": "bytes=0-10"})
+        self.assertEqual(r.status, 202, r)
+        self.assertIn("id", r.json())
+        self.server.wait(r.json()["id"], timeout=30)
+        self.assertTrue(final["links"]["result"])
+        r = self.server.get(f"/v1/studies/{self.tiny_id}/result", headers={"Range": "bytes=0-20"})
+        self.assertEqual(r.status, 206, r)
+        self.assertEqual(len(r.body), 21)
 
     def test_08_cancel_running_and_queued(self):
         self.tiny()
@@ -1168,6 +1198,19 @@ CORPUS = [
                                     "maneuver": {"type": "braking", "max_time_s": 1},
                                     "solver": {"dem_dt_s": "auto", "settle": {"max_time_s": 600}}}),
      [(422, "over_budget")], None),
+    # a truck-only study whose series alone (a row every 1e-5 s for an hour, about 180 GB) ran a
+    # server out of memory, and again at every restart
+    ("over --max-output-bytes", "POST", "/v1/studies", JSON_CT,
+     study(name="series-big", base={"cargo": {"model": "rigid", "rigid_mass_properties": "uniform_fill"},
+                                    "maneuver": {"type": "braking", "max_time_s": 3600,
+                                                 "brake_torque_Nm": {"front": 0, "rear": 0}},
+                                    "solver": {"truck_dt_s": 1e-5}, "outputs": {"interval_s": 1e-5}}),
+     [(422, "over_budget")], None),
+    ("over --max-output-bytes, snapshots", "POST", "/v1/studies", JSON_CT,
+     study(name="snapshots-big", base={"cargo": {"particles": 477},
+                                       "maneuver": {"type": "braking", "max_time_s": 600},
+                                       "outputs": {"snapshots_interval_s": 1e-4}}),
+     [(422, "over_budget")], None),
     # JSON that crashed the server (1e5 levels: SIGSEGV printing it) or was read ambiguously
     ("nested 1000 deep", "POST", "/v1/studies", JSON_CT,
      b'{"name": "x", "description": ' + b"[" * 1000 + b"]" * 1000 + b"}", [(400, "malformed_json")], None),
@@ -1271,7 +1314,12 @@ class BadInputs(ServerTest):
                     lim = j.get("limits", {})
                     if what == "over --max-cases":
                         self.assertEqual(lim.get("cases"), {"found": 4, "allowed": 2}, r)
-                        self.assertEqual(lim.get("particle_steps", {}).get("allowed"), 1e11, r)
+                        # counted before any case is read: no estimate of the cases' work
+                        self.assertNotIn("particle_steps", lim, r)
+                    elif what.startswith("over --max-output-bytes"):
+                        self.assertGreater(lim["output_bytes"]["found"], lim["output_bytes"]["allowed"], r)
+                        self.assertEqual(lim["output_bytes"]["allowed"], 2e9, r)
+                        self.assertLessEqual(lim["particle_steps"]["found"], lim["particle_steps"]["allowed"], r)
                     else:
                         self.assertGreater(lim["particle_steps"]["found"], lim["particle_steps"]["allowed"], r)
                 self.assertNotIn(b"root:", r.body, f"{what}: file contents in an answer")
