@@ -30,7 +30,7 @@ std::string join(const std::vector<std::string>& items, const std::string& sep) 
 bool JsonReader::object(const json& v, const std::string& ptr,
                         const std::vector<std::string>& allowed) {
   if (!v.is_object()) {
-    problem(ptr.empty() ? "/" : ptr, found_text(v), "an object");
+    problem(ptr, found_text(v), "an object");  // "" is the whole document (RFC 6901)
     return false;
   }
   for (auto it = v.begin(); it != v.end(); ++it) {

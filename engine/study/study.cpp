@@ -241,6 +241,11 @@ Study read_study(const json& j, const scene::ReadContext& ctx, const std::string
   std::vector<Problem> problems;
   scene::detail::JsonReader r(problems);
   Study st;
+  if (j.is_object() && j.contains("ladders")) {  // schemas/convergence.md
+    r.problem("/ladders", "a convergence plan (it has ladders)",
+              "a study; a convergence plan runs with `silodyn convergence PLAN.json` (not over HTTP)");
+    throw scene::InvalidInput(source, problems);
+  }
   if (!r.object(j, "", {"name", "description", "base", "sweep", "invalid_cases"}))
     throw scene::InvalidInput(source, problems);
   if (!j.contains("name")) r.problem("/name", "missing", "the study's name, [A-Za-z0-9._-]{1,64}");

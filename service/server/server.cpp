@@ -485,11 +485,15 @@ class Service {
   void list(const httplib::Request& req, httplib::Response& res) {
     int limit = 50;
     int64_t before = 0;
+    for (const char* k : {"limit", "before"})
+      if (req.get_param_value_count(k) > 1)
+        return send_error(res, 400, "bad_query", std::string(k) + " given " + std::to_string(req.get_param_value_count(k)) +
+                                                     " times (allowed: once)");
     if (req.has_param("limit")) {
       const std::string v = req.get_param_value("limit");
       char* end = nullptr;
       const long n = std::strtol(v.c_str(), &end, 10);
-      if (v.empty() || *end || n < 1 || n > 200)
+      if (v.empty() || v.size() > 3 || v.find_first_not_of("0123456789") != std::string::npos || *end || n < 1 || n > 200)
         return send_error(res, 400, "bad_query", "limit=" + v.substr(0, 32) + " (allowed: 1 to 200)");
       limit = int(n);
     }

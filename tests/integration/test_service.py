@@ -1155,7 +1155,10 @@ CORPUS = [
     ("empty body", "POST", "/v1/studies", JSON_CT, b"", [(400, "malformed_json")], None),
     ("trailing garbage", "POST", "/v1/studies", JSON_CT, b'{"name": "x"} x', [(400, "malformed_json")], None),
     ("invalid UTF-8", "POST", "/v1/studies", JSON_CT, b'{"name": "\xff\xfe"}', [(400, "malformed_json")], None),
-    ("JSON array", "POST", "/v1/studies", JSON_CT, b"[]", [(400, "invalid_study")], None),
+    ("JSON array", "POST", "/v1/studies", JSON_CT, b"[]", [(400, "invalid_study")], ""),  # "": the whole document
+    ("a convergence plan", "POST", "/v1/studies", JSON_CT,
+     json.dumps({"name": "plan", "ladders": [{"name": "dt", "path": "/solver/dem_dt_s", "values": [1e-4]}]}).encode(),
+     [(400, "invalid_study")], "/ladders"),
     ("JSON string", "POST", "/v1/studies", JSON_CT, b'"tiny"', [(400, "invalid_study")], None),
     ("no name", "POST", "/v1/studies", JSON_CT, b"{}", [(400, "invalid_study")], None),
     ("name of the wrong type", "POST", "/v1/studies", JSON_CT, study(name=5), [(400, "invalid_study")], "/name"),
@@ -1274,6 +1277,8 @@ CORPUS = [
     ("limit -1", "GET", "/v1/studies?limit=-1", {}, None, [(400, "bad_query")], None),
     ("limit abc", "GET", "/v1/studies?limit=abc", {}, None, [(400, "bad_query")], None),
     ("limit 1.5", "GET", "/v1/studies?limit=1.5", {}, None, [(400, "bad_query")], None),
+    ("limit +5", "GET", "/v1/studies?limit=+5", {}, None, [(400, "bad_query")], None),
+    ("limit twice", "GET", "/v1/studies?limit=5&limit=abc", {}, None, [(400, "bad_query")], None),
     ("before not an id", "GET", "/v1/studies?before=xyz", {}, None, [(400, "bad_query")], None),
 ]
 
@@ -1297,7 +1302,9 @@ class BadInputs(ServerTest):
                 if j.get("code") == "invalid_study":
                     pointers = [p.get("pointer") for p in j.get("problems", [])]
                     self.assertTrue(pointers, f"{what}: no problems")
-                    if pointer:
+                    if pointer == "":  # the whole document (RFC 6901), not "/" (the key "")
+                        self.assertIn("", pointers, f"{what}: problems at {pointers}")
+                    elif pointer:
                         self.assertTrue(any(p == pointer or p.startswith(pointer + "/") or
                                             (pointer == "/sweep" and p.startswith("/sweep")) for p in pointers),
                                         f"{what}: problems at {pointers}, expected {pointer}")
