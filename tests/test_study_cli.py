@@ -816,6 +816,21 @@ class Validate(unittest.TestCase):
         self.assertIn(f"{TMP}: 1 problem", r.stderr)
         self.assertIn("the text cannot be read (Is a directory)", r.stderr)
 
+    def test_the_estimate_says_what_a_study_can_cost(self):
+        # 5000 spheres at a step of 1e-7 s: the settle alone may take 5e11 particle-steps (hours)
+        path = TMP / "tiny_step.json"
+        path.write_text(json.dumps({"name": "tiny-step", "base": {
+            "tank": {"preset": "box-2"}, "cargo": {"particles": 5000},
+            "maneuver": {"type": "braking", "speed_m_s": 10, "max_time_s": 0.01},
+            "solver": {"dem_dt_s": 1e-7}, "outputs": {"interval_s": 0.001}}}))
+        r = silodyn("validate", path)
+        self.assertEqual(r.returncode, 0, describe(r))
+        m = re.search(r"estimate: up to ([0-9.e+]+) particle-steps .* and ([0-9.e+]+) MB", r.stdout)
+        self.assertIsNotNone(m, describe(r))
+        expected = 5000 * (10 + 0.01) / 1e-7  # settle max_time_s 10 s plus the maneuver
+        self.assertAlmostEqual(float(m.group(1)) / expected, 1.0, delta=0.01)
+        self.assertLess(float(m.group(2)), 1.0)  # 10 rows of series
+
     def test_particle_count_from_mass_is_capped(self):
         path = TMP / "fine_sand.json"  # 4.7 t of 1 mm spheres: 4.5e8 particles
         path.write_text(json.dumps({"name": "fine-sand", "base": {
