@@ -337,7 +337,8 @@ class Service {
     res.set_header("WWW-Authenticate", "Bearer realm=\"silodyn\"");
     res.set_header("Connection", "close");
     send_error(res, 401, "unauthorized",
-               h.empty() ? "this server needs an Authorization: Bearer <token> header"
+               h.empty()  ? "this server needs an Authorization: Bearer <token> header"
+               : !scheme ? "the Authorization header is not a bearer token (allowed: Authorization: Bearer <token>)"
                          : "the bearer token is not this server's");
     return false;
   }

@@ -1428,6 +1428,10 @@ class Token(ServerTest):
                                             token=None)
                     self.assertError(r, 401, "unauthorized", what)
                     self.assertTrue((r.header("WWW-Authenticate") or "").startswith("Bearer"), r)
+                    # the message says what is wrong: no header, another scheme, or another token
+                    expect = {"no token": "needs an Authorization", "basic": "not a bearer token",
+                              "no scheme": "not a bearer token"}.get(what, "not this server's")
+                    self.assertIn(expect, r.json()["message"], r)
         self.assertEqual(self.server.get("/v1/studies").json()["studies"], [], "an unauthorized POST made a study")
 
     def test_right_token(self):
