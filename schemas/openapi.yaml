@@ -9,8 +9,9 @@ info:
     in SQLite (DIR/silodyn.db), results and per-case checkpoints in DIR/studies/<id>/, the
     settled-bed cache in DIR/beds. A study's results file is the one `silodyn run` writes for
     the same study (schemas/results.md), equal in every dataset and attribute except the
-    timing fields (root `created_utc`; `wall_time_s` and `particle_steps_per_s` in case
-    attributes and in `/study/summary`).
+    timing fields (root `created_utc`; `wall_time_s`, `maneuver_wall_time_s` and
+    `particle_steps_per_s` in case attributes, `wall_time_s` and `particle_steps_per_s` in
+    `/study/summary`).
 
     Command: `silodyn serve --data DIR [--bind HOST:PORT] [--workers N]
     [--threads-per-worker N] [--token-file F] [--max-body-bytes B] [--max-cases N]

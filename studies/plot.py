@@ -307,21 +307,25 @@ def plot_work_precision(f, outdir):
     if not quantities:
         print("note: /convergence has no errors, no work_precision.png")
         return
+    # the cost of a setting: its maneuver loop's wall time (files since session 26), not the
+    # case's, which includes settling a bed (the first case of each bed pays it)
+    cost = "run_time_s" if all("run_time_s" in g.attrs for n, g in rungs if "wall_time_s" in g.attrs) else "wall_time_s"
+    cost_label = "maneuver wall time [s]" if cost == "run_time_s" else "case wall time [s]"
     ladders = list(dict.fromkeys(text(g.attrs.get("ladder", "")) for n, g in rungs))
     ladders = [l for l in ladders if l and l != "seed"]
     palette = plt.get_cmap("tab10").colors
     fig, axes = grid(len(quantities), 3, width=13.0, row_height=3.0)
     for ax, q in zip(axes, quantities):
         for i, lad in enumerate(ladders):
-            pts = [(float(g.attrs["wall_time_s"]), abs(float(g.attrs[q])), n) for n, g in rungs
-                   if text(g.attrs.get("ladder", "")) == lad and q in g.attrs and "wall_time_s" in g.attrs]
+            pts = [(float(g.attrs[cost]), abs(float(g.attrs[q])), n) for n, g in rungs
+                   if text(g.attrs.get("ladder", "")) == lad and q in g.attrs and cost in g.attrs]
             pts = [p for p in pts if p[1] > 0]
             if not pts:
                 continue
             pts.sort()
             ax.loglog([p[0] for p in pts], [p[1] for p in pts], "o-", color=palette[i % len(palette)], label=lad, ms=4)
-        if ref is not None and "wall_time_s" in ref.attrs:
-            ax.axvline(float(ref.attrs["wall_time_s"]), color="0.3", ls=":", lw=1)
+        if ref is not None and cost in ref.attrs:
+            ax.axvline(float(ref.attrs[cost]), color="0.3", ls=":", lw=1)
         kind, name = q.split(".", 1)
         spread = None
         if kind == "rel_error" and f"seed_std.{name}" in conv.attrs and ref_value.get(name):
@@ -331,7 +335,7 @@ def plot_work_precision(f, outdir):
         if spread and spread > 0:
             ax.axhspan(ax.get_ylim()[0] if ax.get_ylim()[0] > 0 else spread * 1e-3, spread, color="0.85", zorder=0)
         ax.set_title(("metric " if kind == "rel_error" else "series ") + name, fontsize=9)
-        ax.set_xlabel("wall time [s]", fontsize=8)
+        ax.set_xlabel(cost_label, fontsize=8)
         ax.set_ylabel("|relative error|", fontsize=8)
         ax.tick_params(labelsize=8)
         ax.grid(alpha=0.3, which="both")

@@ -201,8 +201,8 @@ TEST(ConvergenceAnalysis, ErrorsOrdersAndSeedSpreadAreExactOnKnownRecords) {
   r.name = "p";
   r.case_count = 7;
   r.cases.push_back(record("reference", 0, {{"stopping_distance", 30.0}}, base_speed));
-  r.cases.push_back(record("seed-2", 1, {{"stopping_distance", 30.1}}, seed_speed));
-  r.cases.push_back(record("seed-3", 2, {{"stopping_distance", 29.9}}, base_speed));
+  r.cases.push_back(record("seed-2", 1, {{"stopping_distance", 30.01}}, seed_speed));
+  r.cases.push_back(record("seed-3", 2, {{"stopping_distance", 29.99}}, base_speed));
   const double C = 1e8, h0 = 1e-5;
   for (int k = 1; k <= 3; ++k) {
     const double h = h0 * std::pow(2.0, k);
@@ -229,9 +229,10 @@ TEST(ConvergenceAnalysis, ErrorsOrdersAndSeedSpreadAreExactOnKnownRecords) {
   EXPECT_NEAR(d8.rel_rms.at("vehicle/speed"), 0.03, 1e-12);
   EXPECT_NEAR(d8.order_rms.at("vehicle/speed"), std::log(3.0 / 2.0) / std::log(2.0), 1e-9);
   EXPECT_TRUE(std::isnan(rep.rungs[6].error.at("stopping_distance")));
-  // Seeds: std of {30, 30.1, 29.9} = 0.1; the seed's speed differs in one sample.
+  // Seeds: std of {30, 30.01, 29.99} = 0.01 (two passes: exact to rounding); the seed's speed
+  // differs in one sample.
   EXPECT_EQ(rep.seeds, 2);
-  EXPECT_NEAR(rep.seed_std.at("stopping_distance"), 0.1, 1e-12);
+  EXPECT_NEAR(rep.seed_std.at("stopping_distance"), 0.01, 1e-12);
   double sr = 0;
   for (double v : base_speed) sr += v * v;
   EXPECT_NEAR(rep.seed_rel_rms.at("vehicle/speed"), 0.3 / std::sqrt(sr), 1e-12);
@@ -239,6 +240,22 @@ TEST(ConvergenceAnalysis, ErrorsOrdersAndSeedSpreadAreExactOnKnownRecords) {
   EXPECT_NE(md.find("| dem_dt-8e-05 |"), std::string::npos) << md;
   EXPECT_NE(md.find("p=" + format_number(p8, 2)), std::string::npos) << md;
   EXPECT_NE(md.find("seed spread (std of 3 runs)"), std::string::npos) << md;
+  // the ladder's errors, 0.03 m and more, against a band of 0.028 m (the seed reruns are within it)
+  EXPECT_EQ(md.find("| ~", md.find("| dem_dt-2e-05 |")), std::string::npos) << md;
+  EXPECT_NE(md.find("| seed-2 | seed | 2 | ok | 0 | 0 | ~0.01"), std::string::npos) << md;
+  // Ten times the spread (std 0.1, band 2 sqrt(2) 0.1 = 0.28 m): the 0.03 m and 0.15 m errors are
+  // chaos (~), and an order from either is noise, so none is printed; 0.63 m stands out.
+  r.cases[1].metrics[0].value = 30.1;
+  r.cases[2].metrics[0].value = 29.9;
+  const std::string md_wide = convergence::markdown(convergence::analyse(plan, r));
+  EXPECT_NE(md_wide.find("| ~0.03 (0.1 %) |"), std::string::npos) << md_wide;
+  EXPECT_NE(md_wide.find("| ~0.15 (0.5 %) |"), std::string::npos) << md_wide;
+  EXPECT_NE(md_wide.find("| 0.63 (2.1 %) |"), std::string::npos) << md_wide;  // (no p= after it)
+  // Identical runs have no spread at all (the one-pass formula left 2^-12 of 12469 N).
+  for (int k : {1, 2}) r.cases[size_t(k)].metrics[0].value = 12469.099203644273;
+  r.cases[0].metrics[0].value = 12469.099203644273;
+  EXPECT_EQ(convergence::analyse(plan, r).seed_std.at("stopping_distance"), 0.0);
+  r.cases[0].metrics[0].value = 30.0;
   // a rerun that failed is not one of the runs the spread is over (the label counted it)
   r.cases[2].status = "failed";
   r.cases[2].metrics.clear();
@@ -337,4 +354,32 @@ TEST(ConvergencePlan, AScenePathNoSceneHasIsReportedAtEachLadderValueWithTheKey)
   ASSERT_EQ(pointers(ps), (std::vector<std::string>{"/ladders/0/values/0", "/ladders/0/values/1"}));
   EXPECT_EQ(ps[0].found, "case reference, /solver/nonexistent: unknown key");
   EXPECT_EQ(ps[1].found, "case a-2, /solver/nonexistent: unknown key");
+}
+
+// A rung that reruns another (a value the ladder has already, the reference's first of all) or
+// a seed rerun with the reference's own seed would read as converged, or shrink the spread:
+// refused at the value. Values beyond %g's six digits still make distinct cases.
+TEST(ConvergencePlan, RungsThatWouldRerunTheReferenceAreRefusedAndCloseValuesKeptApart) {
+  json j = plan_json();
+  j["ladders"][0]["values"] = {5e-5, 5e-5, 1e-4};
+  auto ps = plan_problems(j);
+  ASSERT_EQ(pointers(ps), std::vector<std::string>{"/ladders/0/values/1"});
+  EXPECT_NE(ps[0].found.find("the reference's"), std::string::npos) << ps[0].message();
+  j = plan_json();
+  j["ladders"][1]["values"] = {"gauss_seidel", "jacobi", "jacobi"};
+  EXPECT_EQ(pointers(plan_problems(j)), std::vector<std::string>{"/ladders/1/values/2"});
+  j = plan_json();
+  j["seeds"] = {1, 2};  // 1: the scene's default seed, the reference's
+  ps = plan_problems(j);
+  ASSERT_EQ(pointers(ps), std::vector<std::string>{"/seeds/0"});
+  EXPECT_NE(ps[0].found.find("the reference's own seed"), std::string::npos) << ps[0].message();
+  j = plan_json();
+  j["base"]["cargo"]["seed"] = 7;
+  j["seeds"] = {2, 7};
+  EXPECT_EQ(pointers(plan_problems(j)), std::vector<std::string>{"/seeds/1"});
+  j = plan_json();
+  j["seeds"] = {12345678, 12345679};
+  const auto plan = convergence::read_plan(j, scene::ReadContext{});
+  EXPECT_EQ(case_names(plan)[1], "seed-12345678");
+  EXPECT_EQ(case_names(plan)[2], "seed-12345679");
 }

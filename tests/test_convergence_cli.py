@@ -58,6 +58,14 @@ class Convergence(unittest.TestCase):
             self.assertAlmostEqual(float(d.attrs["numeric_value"]), 1e-4)
             self.assertGreater(float(d.attrs["wall_time_s"]), 0.0)
             self.assertGreater(float(d.attrs["particle_steps_per_s"]), 0.0)
+            # the cost: the maneuver loop alone, as the case records it; the reference's settled
+            # its bed (the case's wall time counts that, the run time does not)
+            for name in ("reference", "dem_dt-0.0001"):
+                g = conv[name]
+                self.assertEqual(float(g.attrs["run_time_s"]),
+                                 float(f[f"cases/{name}"].attrs["maneuver_wall_time_s"]), name)
+                self.assertGreater(float(g.attrs["run_time_s"]), 0.0, name)
+                self.assertLess(float(g.attrs["run_time_s"]), float(g.attrs["wall_time_s"]), name)
             # The error attributes agree with the metrics of the cases in the same file.
             ref_sd = float(f["cases/reference/metrics/stopping_distance"][()])
             sd = float(f["cases/dem_dt-0.0001/metrics/stopping_distance"][()])

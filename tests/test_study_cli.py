@@ -46,7 +46,7 @@ WHEELS = ["FL", "FR", "RL", "RR"]
 SERIES_GROUPS = ("vehicle", "wheels", "cargo")
 # schemas/results.md: the fields that measure the run rather than the physics.
 TIMING_ROOT_ATTRS = {"created_utc"}
-TIMING_CASE_ATTRS = {"wall_time_s", "particle_steps_per_s"}
+TIMING_CASE_ATTRS = {"wall_time_s", "maneuver_wall_time_s", "particle_steps_per_s"}
 TIMING_SUMMARY_FIELDS = {"wall_time_s", "particle_steps_per_s"}
 
 VEHICLE_SERIES = {"position": (2, "m"), "speed": (None, "m/s"), "acceleration": (2, "m/s^2"),

@@ -4,6 +4,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
+#include <cstdlib>
 #include <filesystem>
 #include <fstream>
 #include <map>
@@ -20,6 +21,7 @@ namespace {
 using nlohmann::json;
 namespace fs = std::filesystem;
 constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
+constexpr double kChaosBand = 2.0 * 1.4142135623730951;  // within_chaos
 
 std::string found(const json& v) {
   std::string s = v.dump();
@@ -28,8 +30,13 @@ std::string found(const json& v) {
 
 std::string label_of(const json& v) {
   if (v.is_number()) {
-    char buf[32];
-    std::snprintf(buf, sizeof buf, "%g", v.get<double>());
+    // the shortest text that reads back as the same double (%g's six digits made 12345678 and
+    // 12345679 one case name)
+    char buf[40];
+    for (int digits = 6; digits <= 17; ++digits) {
+      std::snprintf(buf, sizeof buf, "%.*g", digits, v.get<double>());
+      if (std::strtod(buf, nullptr) == v.get<double>()) break;
+    }
     std::string s = buf;
     s.erase(std::remove(s.begin(), s.end(), '+'), s.end());
     return s;
@@ -129,6 +136,16 @@ Plan read_plan(const json& j, const scene::ReadContext& ctx, const std::string& 
                 "a list of at least 2 values, the finest (the reference's) first");
       else
         L.values = l["values"];
+      // a value the ladder has already (the first is the reference's) would rerun that case
+      // under another name and read as converged
+      for (size_t k = 1; k < L.values.size(); ++k)
+        for (size_t q = 0; q < k; ++q)
+          if (L.values[k] == L.values[q]) {
+            problem(at + "/values/" + std::to_string(k),
+                    found(L.values[k]) + ", the same as values/" + std::to_string(q) + (q == 0 ? " (the reference's)" : ""),
+                    "values that differ from each other and from the first");
+            break;
+          }
       ladders.push_back(L);
     }
   }
@@ -148,6 +165,20 @@ Plan read_plan(const json& j, const scene::ReadContext& ctx, const std::string& 
     } else {
       problem("/seeds", found(s), "a list of seeds for reruns of the reference, or {\"path\", \"values\"}");
     }
+  }
+  // a seed rerun with the reference's own seed is the reference again: it would shrink the spread
+  {
+    json own = seeds.path == "/cargo/seed" ? json(1) : json();  // the scene's default seed
+    try {
+      if (const json::json_pointer p(seeds.path); base.contains(p)) own = base.at(p);
+    } catch (const json::exception&) {  // (a bad path is the scene reader's to report)
+    }
+    for (const auto& L : ladders)
+      if (L.path == seeds.path && !L.values.empty()) own = L.values[0];
+    for (size_t k = 0; k < seeds.values.size(); ++k)
+      if (!own.is_null() && seeds.values[k] == own)
+        problem("/seeds/" + std::to_string(k), found(seeds.values[k]) + ", the reference's own seed",
+                "seeds other than the reference's (" + found(own) + ")");
   }
   const std::string maneuver = base.contains("maneuver") && base["maneuver"].is_object()
                                    ? base["maneuver"].value("type", std::string("braking"))
@@ -412,6 +443,7 @@ Report analyse(const Plan& plan, const io::StudyRecord& results) {
     rr.status = c.status;
     rr.message = c.error;
     rr.wall_time_s = c.wall_time_s;
+    rr.run_time_s = c.maneuver_wall_time_s;
     rr.particle_steps_per_s = c.particle_steps_per_s;
     rr.particles = double(c.particles);
     for (const auto& m : plan.metrics) {
@@ -446,11 +478,17 @@ Report analyse(const Plan& plan, const io::StudyRecord& results) {
   rep.seeds = int(family.size()) - 1;
   if (family.size() >= 2) {
     for (const auto& m : plan.metrics) {
-      double sum = 0, sq = 0;
-      int n = 0;
+      // two passes over the differences from the first run: identical runs give exactly 0 (the
+      // one-pass sum of squares left 2^-12 N of spread over three identical 12469 N values)
+      std::vector<double> d;
       for (const auto* r : family)
-        if (std::isfinite(r->value.at(m))) sum += r->value.at(m), sq += r->value.at(m) * r->value.at(m), ++n;
-      rep.seed_std[m] = n >= 2 ? std::sqrt(std::max(0.0, (sq - sum * sum / n) / (n - 1))) : kNaN;
+        if (std::isfinite(r->value.at(m))) d.push_back(r->value.at(m));
+      double mean = 0, sq = 0;
+      const double x0 = d.empty() ? 0.0 : d.front();
+      for (double& x : d) mean += (x -= x0);
+      if (!d.empty()) mean /= double(d.size());
+      for (double x : d) sq += (x - mean) * (x - mean);
+      rep.seed_std[m] = d.size() >= 2 ? std::sqrt(sq / double(d.size() - 1)) : kNaN;
     }
     for (const auto& s : plan.series) {
       double worst = kNaN;
@@ -470,15 +508,24 @@ namespace {
 std::string num(double v, int digits = 3) { return std::isfinite(v) ? format_number(v, digits) : "-"; }
 
 std::string value_text(const Rung& r) {
-  if (r.ladder.empty()) return "finest of every ladder";
+  if (r.ladder.empty()) return "first value of every ladder";
   return r.value.is_string() ? r.value.get<std::string>() : r.value.dump();
 }
 
-// An error no larger than twice the seeds' standard deviation cannot be told from chaos.
+// A rung's error is the difference of two chaotic runs (the rung and the reference), so with no
+// effect of its setting at all it scatters with sqrt(2) times the seeds' standard deviation: an
+// error within twice that, 2 sqrt(2) sigma, cannot be told from chaos.
 bool within_chaos(const Report& rep, const std::string& metric, double error) {
   const auto it = rep.seed_std.find(metric);
   return it != rep.seed_std.end() && std::isfinite(it->second) && std::isfinite(error) &&
-         std::abs(error) <= 2 * it->second;
+         std::abs(error) <= kChaosBand * it->second;
+}
+
+// The error of the rung before `r` in its ladder (NaN for a ladder's first rung).
+double previous_error(const Report& rep, const RungReport& r, const std::string& metric) {
+  for (size_t i = 1; i < rep.rungs.size(); ++i)
+    if (&rep.rungs[i] == &r && rep.rungs[i - 1].rung.ladder == r.rung.ladder) return rep.rungs[i - 1].error.at(metric);
+  return kNaN;
 }
 
 // A series label as an attribute name: "wheels/Fz:RL" -> "wheels.Fz.RL".
@@ -497,25 +544,30 @@ std::string markdown(const Report& rep) {
     for (const auto& [m, v] : rep.rungs[0].value) metrics.push_back(m);
     for (const auto& [s, v] : rep.rungs[0].rel_rms) series.push_back(s);
   }
-  os << "Convergence of " << rep.study_name << " against `reference` (the finest value of every ladder).\n";
+  os << "Convergence of " << rep.study_name << " against `reference` (the first value of every ladder).\n";
   os << "Metric cells: error = rung - reference (relative error), order p from e ~ h^p against the\n"
-        "previous rung; `~` marks an error within twice the seeds' standard deviation (chaos, not\n"
-        "discretisation). Series: RMS(rung - reference) / RMS(reference).\n\n";
-  os << "| rung | ladder | value | status | wall s | particle-steps/s |";
+        "previous rung (left out when either error is within the chaos band); `~` marks an error\n"
+        "within 2 sqrt(2) times the seeds' standard deviation (a rung and the reference differ by\n"
+        "two runs' chaos: not discretisation). Series: RMS(rung - reference) / RMS(reference).\n"
+        "run s: wall time of the maneuver loop alone (no building, filling or settling; cases ran\n"
+        "side by side unless --threads 1).\n\n";
+  os << "| rung | ladder | value | status | run s | particle-steps/s |";
   for (const auto& m : metrics) os << " " << m << (rep.units.count(m) ? " [" + rep.units.at(m) + "]" : "") << " |";
   os << "\n|---|---|---|---|---:|---:|";
   for (size_t i = 0; i < metrics.size(); ++i) os << "---:|";
   os << "\n";
   for (const auto& r : rep.rungs) {
     os << "| " << r.rung.case_name << " | " << (r.rung.ladder.empty() ? "-" : r.rung.ladder) << " | "
-       << value_text(r.rung) << " | " << r.status << " | " << num(r.wall_time_s) << " | "
+       << value_text(r.rung) << " | " << r.status << " | " << num(r.run_time_s) << " | "
        << num(r.particle_steps_per_s) << " |";
     for (const auto& m : metrics) {
       if (r.rung.ladder.empty()) {
         os << " " << num(r.value.at(m), 5) << " |";
         continue;
       }
-      const double e = r.error.at(m), rel = r.rel_error.at(m), p = r.order.at(m);
+      const double e = r.error.at(m), rel = r.rel_error.at(m);
+      // an order between errors that chaos alone could make is noise
+      const double p = within_chaos(rep, m, e) || within_chaos(rep, m, previous_error(rep, r, m)) ? kNaN : r.order.at(m);
       os << " " << (within_chaos(rep, m, e) ? "~" : "") << num(e) << (std::isfinite(rel) ? " (" + num(100 * rel, 2) + " %)" : "")
          << (std::isfinite(p) ? " p=" + num(p, 2) : "") << " |";
     }
@@ -530,14 +582,14 @@ std::string markdown(const Report& rep) {
     os << "\n";
   }
   if (!series.empty()) {
-    os << "\n| rung | wall s |";
+    os << "\n| rung | run s |";
     for (const auto& s : series) os << " " << s << " |";
     os << "\n|---|---:|";
     for (size_t i = 0; i < series.size(); ++i) os << "---:|";
     os << "\n";
     for (const auto& r : rep.rungs) {
       if (r.rung.ladder.empty()) continue;
-      os << "| " << r.rung.case_name << " | " << num(r.wall_time_s) << " |";
+      os << "| " << r.rung.case_name << " | " << num(r.run_time_s) << " |";
       for (const auto& s : series) {
         const double p = r.order_rms.at(s);
         os << " " << num(r.rel_rms.at(s)) << (std::isfinite(p) ? " p=" + num(p, 2) : "") << " |";
@@ -575,6 +627,7 @@ void write_report(const std::string& path, const io::StudyRecord& results, const
       if (std::isfinite(v)) g.numbers.push_back({n, v});
     };
     add("wall_time_s", r.wall_time_s);
+    add("run_time_s", r.run_time_s);
     add("particle_steps_per_s", r.particle_steps_per_s);
     add("particles", r.particles);
     add("numeric_value", r.rung.numeric);

@@ -59,7 +59,9 @@ Plan load_plan(const std::string& path);
 struct RungReport {
   Rung rung;
   std::string status, message;  // the case's status and error message
-  double wall_time_s = 0, particle_steps_per_s = 0, particles = 0;
+  // the case's wall time, its maneuver loop's alone (the cost of the setting: no building,
+  // filling or settling), its DEM throughput and particles
+  double wall_time_s = 0, run_time_s = 0, particle_steps_per_s = 0, particles = 0;
   // Per metric (names of Plan::metrics): the value, error = value - reference, error / |ref|,
   // and the observed order against the previous rung of the ladder (NaN where not defined).
   std::map<std::string, double> value, error, rel_error, order;

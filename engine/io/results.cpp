@@ -432,6 +432,7 @@ void write_case(const Site& site, hid_t cases, const CaseRecord& c) {
   write_string_attr(site, g, wa, "scene", c.scene);
   write_string_attr(site, g, wa, "components", c.components);
   write_double_attr(site, g, wa, "wall_time_s", c.wall_time_s);
+  write_double_attr(site, g, wa, "maneuver_wall_time_s", c.maneuver_wall_time_s);
   write_double_attr(site, g, wa, "particle_steps_per_s", c.particle_steps_per_s);
   write_double_attr(site, g, wa, "simulated_time_s", c.simulated_time_s);
   detail::write_scalar_attr(site, g, wa, "particles", H5T_STD_U64LE, H5T_NATIVE_UINT64,
@@ -825,6 +826,8 @@ CaseRecord read_case(const Site& site, hid_t cases, const std::string& name) {
   c.scene = read_string_attr(site, g, wa, "scene");
   c.components = read_string_attr(site, g, wa, "components");
   c.wall_time_s = read_double_attr(site, g, wa, "wall_time_s");
+  // (files written before session 26 have no maneuver_wall_time_s: 0)
+  c.maneuver_wall_time_s = H5Aexists(g, "maneuver_wall_time_s") > 0 ? read_double_attr(site, g, wa, "maneuver_wall_time_s") : 0.0;
   c.particle_steps_per_s = read_double_attr(site, g, wa, "particle_steps_per_s");
   c.simulated_time_s = read_double_attr(site, g, wa, "simulated_time_s");
   c.particles = detail::read_uint_attr(site, g, wa, "particles");

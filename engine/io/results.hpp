@@ -55,7 +55,8 @@ struct CaseRecord {
   std::string parameters;    // JSON object text: the swept values, by JSON pointer
   std::string scene;         // JSON text: the case's full scene with defaults filled
   std::string components;    // JSON array text: the parts the case was built with
-  double wall_time_s = 0;
+  double wall_time_s = 0;           // the whole case: building, fill and settle (or cache), run
+  double maneuver_wall_time_s = 0;  // the maneuver loop alone (what a setting's cost is)
   double particle_steps_per_s = 0;  // 0 without DEM
   double simulated_time_s = 0;
   uint64_t particles = 0;

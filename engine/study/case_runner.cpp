@@ -616,6 +616,7 @@ io::CaseRecord run_case(const Case& c, const CaseContext& ctx) {
   rec.components = components.dump();
   rec.simulated_time_s = run.simulated;
   rec.particle_steps_per_s = run.dem_run_s > 0 ? double(particle_steps) / run.dem_run_s : 0.0;
+  rec.maneuver_wall_time_s = run.dem_run_s;
   rec.wall_time_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t_start).count();
   return rec;
 }
