@@ -259,8 +259,12 @@ TEST(ConvergenceAnalysis, ErrorsOrdersAndSeedSpreadAreExactOnKnownRecords) {
   // a rerun that failed is not one of the runs the spread is over (the label counted it)
   r.cases[2].status = "failed";
   r.cases[2].metrics.clear();
+  r.cases[2].error = "maneuver: t = 0.2 s, particle 3: overlap too large";
   const std::string md_failed = convergence::markdown(convergence::analyse(plan, r));
   EXPECT_NE(md_failed.find("seed spread (std of 2 runs, of 3 started)"), std::string::npos) << md_failed;
+  // and the table says why the rerun has no values
+  EXPECT_NE(md_failed.find("- `seed-3`: failed: maneuver: t = 0.2 s, particle 3: overlap too large"), std::string::npos)
+      << md_failed;
 }
 
 TEST(ConvergenceRun, ASmallPlanRunsAndWritesOneGroupPerRung) {

@@ -581,6 +581,14 @@ std::string markdown(const Report& rep) {
     for (const auto& m : metrics) os << " " << num(rep.seed_std.count(m) ? rep.seed_std.at(m) : kNaN) << " |";
     os << "\n";
   }
+  // what did not run, and why: a failed reference leaves every error "-"
+  bool said = false;
+  for (const auto& r : rep.rungs)
+    if (r.status != "ok") {
+      if (!said) os << "\nNot run to the end (their cells are \"-\"; a failed reference leaves every error undefined):\n\n";
+      said = true;
+      os << "- `" << r.rung.case_name << "`: " << r.status << (r.message.empty() ? "" : ": " + r.message) << "\n";
+    }
   if (!series.empty()) {
     os << "\n| rung | run s |";
     for (const auto& s : series) os << " " << s << " |";
