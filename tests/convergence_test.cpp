@@ -251,6 +251,20 @@ TEST(ConvergenceAnalysis, ErrorsOrdersAndSeedSpreadAreExactOnKnownRecords) {
   EXPECT_NE(md_wide.find("| ~0.03 (0.1 %) |"), std::string::npos) << md_wide;
   EXPECT_NE(md_wide.find("| ~0.15 (0.5 %) |"), std::string::npos) << md_wide;
   EXPECT_NE(md_wide.find("| 0.63 (2.1 %) |"), std::string::npos) << md_wide;  // (no p= after it)
+  EXPECT_EQ(d8.series_span, 1.0);
+  // A rung whose series end early (here at 0.2 of the reference's 0.5 s) is not compared: over
+  // the little it shares with the reference it would read as close.
+  {
+    io::StudyRecord shorter = r;
+    auto& c8 = shorter.cases[5];
+    c8.time.resize(3);
+    c8.series[0].values.resize(3);
+    const auto rs = convergence::analyse(plan, shorter);
+    EXPECT_NEAR(rs.rungs[5].series_span, 0.4, 1e-12);
+    EXPECT_TRUE(std::isnan(rs.rungs[5].rel_rms.at("vehicle/speed")));
+    const std::string m = convergence::markdown(rs);
+    EXPECT_NE(m.find("| dem_dt-8e-05 | 0 | 40 % (not compared) |"), std::string::npos) << m;
+  }
   // Identical runs have no spread at all (the one-pass formula left 2^-12 of 12469 N).
   for (int k : {1, 2}) r.cases[size_t(k)].metrics[0].value = 12469.099203644273;
   r.cases[0].metrics[0].value = 12469.099203644273;

@@ -455,8 +455,13 @@ Report analyse(const Plan& plan, const io::StudyRecord& results) {
       rr.order[m] = kNaN;
       if (!rep.units.count(m) && x) rep.units[m] = x->units;
     }
+    if (ref && ref->time.size() >= 2 && c.time.size() >= 2 && ref->time.back() > ref->time.front())
+      rr.series_span = std::max(0.0, std::min(ref->time.back(), c.time.back()) - std::max(ref->time.front(), c.time.front())) /
+                       (ref->time.back() - ref->time.front());
+    const bool spans = rr.series_span >= RungReport::kMinSeriesSpan;
     for (const auto& s : plan.series) {
-      rr.rel_rms[s.label] = ref && c.status == "ok" ? relative_rms(ref->time, ref_series[s.label], c.time, column_of(c, s)) : kNaN;
+      rr.rel_rms[s.label] = ref && c.status == "ok" && spans
+                                ? relative_rms(ref->time, ref_series[s.label], c.time, column_of(c, s)) : kNaN;
       rr.order_rms[s.label] = kNaN;
     }
     rep.rungs.push_back(std::move(rr));
@@ -590,14 +595,16 @@ std::string markdown(const Report& rep) {
       os << "- `" << r.rung.case_name << "`: " << r.status << (r.message.empty() ? "" : ": " + r.message) << "\n";
     }
   if (!series.empty()) {
-    os << "\n| rung | run s |";
+    os << "\n| rung | run s | span |";
     for (const auto& s : series) os << " " << s << " |";
-    os << "\n|---|---:|";
+    os << "\n|---|---:|---:|";
     for (size_t i = 0; i < series.size(); ++i) os << "---:|";
     os << "\n";
     for (const auto& r : rep.rungs) {
       if (r.rung.ladder.empty()) continue;
-      os << "| " << r.rung.case_name << " | " << num(r.run_time_s) << " |";
+      os << "| " << r.rung.case_name << " | " << num(r.run_time_s) << " | "
+         << (std::isfinite(r.series_span) ? num(100 * r.series_span, 3) + " %" : "-")
+         << (r.series_span < RungReport::kMinSeriesSpan ? " (not compared)" : "") << " |";
       for (const auto& s : series) {
         const double p = r.order_rms.at(s);
         os << " " << num(r.rel_rms.at(s)) << (std::isfinite(p) ? " p=" + num(p, 2) : "") << " |";
@@ -605,7 +612,7 @@ std::string markdown(const Report& rep) {
       os << "\n";
     }
     if (rep.seeds > 0) {
-      os << "| seed spread (largest) | |";
+      os << "| seed spread (largest) | | |";
       for (const auto& s : series) os << " " << num(rep.seed_rel_rms.count(s) ? rep.seed_rel_rms.at(s) : kNaN) << " |";
       os << "\n";
     }
@@ -636,6 +643,7 @@ void write_report(const std::string& path, const io::StudyRecord& results, const
     };
     add("wall_time_s", r.wall_time_s);
     add("run_time_s", r.run_time_s);
+    add("series_span", r.series_span);
     add("particle_steps_per_s", r.particle_steps_per_s);
     add("particles", r.particles);
     add("numeric_value", r.rung.numeric);

@@ -68,6 +68,12 @@ struct RungReport {
   // Per series label: RMS(rung - reference) / RMS(reference) over the common time span, on
   // the reference's time grid (the rung interpolated linearly).
   std::map<std::string, double> rel_rms, order_rms;
+  // The part of the reference's time span the rung's series cover (1: all of it). Below
+  // kMinSeriesSpan the series are not compared (rel_rms NaN): a rung that ends early would
+  // read as close over the little it shares with the reference.
+  double series_span = kNaN;
+  static constexpr double kMinSeriesSpan = 0.9;
+  static constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
 };
 
 struct Report {
