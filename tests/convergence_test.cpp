@@ -229,6 +229,13 @@ TEST(ConvergenceAnalysis, ErrorsOrdersAndSeedSpreadAreExactOnKnownRecords) {
   EXPECT_NEAR(d8.rel_rms.at("vehicle/speed"), 0.03, 1e-12);
   EXPECT_NEAR(d8.order_rms.at("vehicle/speed"), std::log(3.0 / 2.0) / std::log(2.0), 1e-9);
   EXPECT_TRUE(std::isnan(rep.rungs[6].error.at("stopping_distance")));
+  {  // a metric the reference did not record: the table says why its column is empty
+    io::StudyRecord no_ref_metric = r;
+    no_ref_metric.cases[0].metrics.clear();
+    const std::string m = convergence::markdown(convergence::analyse(plan, no_ref_metric));
+    EXPECT_NE(m.find("`stopping_distance`: the reference did not record it"), std::string::npos) << m;
+    EXPECT_EQ(convergence::markdown(rep).find("did not record"), std::string::npos);
+  }
   // Seeds: std of {30, 30.01, 29.99} = 0.01 (two passes: exact to rounding); the seed's speed
   // differs in one sample.
   EXPECT_EQ(rep.seeds, 2);

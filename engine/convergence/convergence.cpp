@@ -586,6 +586,13 @@ std::string markdown(const Report& rep) {
     for (const auto& m : metrics) os << " " << num(rep.seed_std.count(m) ? rep.seed_std.at(m) : kNaN) << " |";
     os << "\n";
   }
+  // a metric the reference did not reach (a rigid reference has no cargo shift, a truck that
+  // never locked no lock onset) has no errors: say so instead of a column of "-"
+  for (const auto& r : rep.rungs)
+    if (r.rung.ladder.empty() && r.status == "ok")
+      for (const auto& m : metrics)
+        if (!std::isfinite(r.value.at(m)))
+          os << "\n`" << m << "`: the reference did not record it (not reached, or not of its scene), so no rung has an error for it.\n";
   // what did not run, and why: a failed reference leaves every error "-"
   bool said = false;
   for (const auto& r : rep.rungs)
