@@ -2,6 +2,8 @@
 // and the analysis checked on records with known errors (exact values), then one small plan
 // run end to end.
 #include <gtest/gtest.h>
+
+#include <algorithm>
 #include <unistd.h>
 
 #include <cmath>
@@ -407,4 +409,24 @@ TEST(ConvergencePlan, RungsThatWouldRerunTheReferenceAreRefusedAndCloseValuesKep
   const auto plan = convergence::read_plan(j, scene::ReadContext{});
   EXPECT_EQ(case_names(plan)[1], "seed-12345678");
   EXPECT_EQ(case_names(plan)[2], "seed-12345679");
+}
+
+// A granular cargo's default series follow the maneuver's direction: along x for braking, along
+// y for the lateral maneuvers (a lane change's longitudinal cargo force is noise).
+TEST(ConvergencePlan, TheCargosDefaultSeriesFollowTheManeuversDirection) {
+  const auto labels = [](const json& maneuver) {
+    json j = plan_json();
+    j["base"]["maneuver"] = maneuver;
+    j["metrics"] = {"cargo_cog_x_shift"};
+    std::vector<std::string> out;
+    for (const auto& s : convergence::read_plan(j, scene::ReadContext{}).series) out.push_back(s.label);
+    return out;
+  };
+  const auto braking = labels(json::parse(R"({"type": "braking", "speed_m_s": 4})"));
+  EXPECT_NE(std::find(braking.begin(), braking.end(), "cargo/wrench:Fx"), braking.end());
+  EXPECT_NE(std::find(braking.begin(), braking.end(), "cargo/cog:x"), braking.end());
+  const auto lane = labels(json::parse(R"({"type": "lane_change", "speed_m_s": 10})"));
+  EXPECT_NE(std::find(lane.begin(), lane.end(), "cargo/wrench:Fy"), lane.end());
+  EXPECT_NE(std::find(lane.begin(), lane.end(), "cargo/cog:y"), lane.end());
+  EXPECT_EQ(std::find(lane.begin(), lane.end(), "cargo/wrench:Fx"), lane.end());
 }

@@ -66,9 +66,10 @@ std::vector<std::string> default_series(const std::string& maneuver, bool granul
     s = {"vehicle/speed", "vehicle/attitude:roll", "wheels/Fz:RL", "wheels/Fz:RR"};
   else if (maneuver != "tank_deceleration")
     s = {"vehicle/speed", "wheels/Fz:RL", "wheels/Fz:FL"};
-  if (granular) {
-    s.push_back("cargo/cog:x");
-    s.push_back("cargo/wrench:Fx");
+  if (granular) {  // the cargo's motion along the maneuver's own direction
+    const bool lateral = maneuver == "lane_change" || maneuver == "steady_circle" || maneuver == "step_steer";
+    s.push_back(lateral ? "cargo/cog:y" : "cargo/cog:x");
+    s.push_back(lateral ? "cargo/wrench:Fy" : "cargo/wrench:Fx");
   }
   return s;
 }
