@@ -2,10 +2,9 @@
 // and the analysis checked on records with known errors (exact values), then one small plan
 // run end to end.
 #include <gtest/gtest.h>
-
-#include <algorithm>
 #include <unistd.h>
 
+#include <algorithm>
 #include <cmath>
 #include <filesystem>
 
