@@ -260,6 +260,19 @@ TEST(ConvergenceAnalysis, ErrorsOrdersAndSeedSpreadAreExactOnKnownRecords) {
   EXPECT_NE(md_wide.find("| ~0.15 (0.5 %) |"), std::string::npos) << md_wide;
   EXPECT_NE(md_wide.find("| 0.63 (2.1 %) |"), std::string::npos) << md_wide;  // (no p= after it)
   EXPECT_EQ(d8.series_span, 1.0);
+  EXPECT_FALSE(d8.identical);
+  {  // a rung that is the reference bit for bit (a setting without effect on the scene)
+    io::StudyRecord same = r;
+    same.cases[6] = same.cases[0];
+    same.cases[6].name = "scheme-jacobi";
+    same.cases[6].index = 6;
+    const auto rs = convergence::analyse(plan, same);
+    EXPECT_TRUE(rs.rungs[6].identical);
+    EXPECT_FALSE(rs.rungs[1].identical);  // seed-2 differs
+    const std::string m = convergence::markdown(rs);
+    EXPECT_NE(m.find("`scheme-jacobi`: every metric and series bit for bit the reference's"), std::string::npos) << m;
+    EXPECT_EQ(convergence::markdown(rep).find("bit for bit"), std::string::npos);
+  }
   // A rung whose series end early (here at 0.2 of the reference's 0.5 s) is not compared: over
   // the little it shares with the reference it would read as close.
   {

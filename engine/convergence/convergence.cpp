@@ -460,6 +460,16 @@ Report analyse(const Plan& plan, const io::StudyRecord& results) {
       rr.series_span = std::max(0.0, std::min(ref->time.back(), c.time.back()) - std::max(ref->time.front(), c.time.front())) /
                        (ref->time.back() - ref->time.front());
     const bool spans = rr.series_span >= RungReport::kMinSeriesSpan;
+    if (ref && c.status == "ok" && &c != ref && c.time == ref->time) {
+      bool same = true;
+      for (const auto& m : plan.metrics) {
+        const io::Metric* x = find_metric(c, m);
+        const io::Metric* y = find_metric(*ref, m);
+        same = same && (x == nullptr) == (y == nullptr) && (!x || x->value == y->value);
+      }
+      for (const auto& s : plan.series) same = same && column_of(c, s) == ref_series[s.label];
+      rr.identical = same;
+    }
     for (const auto& s : plan.series) {
       rr.rel_rms[s.label] = ref && c.status == "ok" && spans
                                 ? relative_rms(ref->time, ref_series[s.label], c.time, column_of(c, s)) : kNaN;
@@ -594,6 +604,12 @@ std::string markdown(const Report& rep) {
       for (const auto& m : metrics)
         if (!std::isfinite(r.value.at(m)))
           os << "\n`" << m << "`: the reference did not record it (not reached, or not of its scene), so no rung has an error for it.\n";
+  std::string same;
+  for (const auto& r : rep.rungs)
+    if (r.identical && !r.rung.ladder.empty()) same += (same.empty() ? "`" : ", `") + r.rung.case_name + "`";
+  if (!same.empty())
+    os << "\n" << same << ": every metric and series bit for bit the reference's: the setting has no effect "
+       << "on this scene (or the reference's value), not a converged result.\n";
   // what did not run, and why: a failed reference leaves every error "-"
   bool said = false;
   for (const auto& r : rep.rungs)
@@ -652,6 +668,7 @@ void write_report(const std::string& path, const io::StudyRecord& results, const
     add("wall_time_s", r.wall_time_s);
     add("run_time_s", r.run_time_s);
     add("series_span", r.series_span);
+    add("identical", r.identical ? 1.0 : 0.0);
     add("particle_steps_per_s", r.particle_steps_per_s);
     add("particles", r.particles);
     add("numeric_value", r.rung.numeric);

@@ -72,6 +72,9 @@ struct RungReport {
   // kMinSeriesSpan the series are not compared (rel_rms NaN): a rung that ends early would
   // read as close over the little it shares with the reference.
   double series_span = kNaN;
+  // Every metric and compared series bit for bit the reference's: the setting has no effect on
+  // this scene (macro steps with rigid cargo), which the table says rather than "converged".
+  bool identical = false;
   static constexpr double kMinSeriesSpan = 0.9;
   static constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
 };
