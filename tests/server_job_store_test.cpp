@@ -1,5 +1,6 @@
 // The service's durable job queue (service/server/job_store.hpp): states, recovery after a
-// crash, idempotency, cancellation, listing. Each test works on its own database file.
+// crash, idempotency, cancellation, listing; and the error text a client is shown. Each test
+// works on its own database file.
 #include <gtest/gtest.h>
 #include <sqlite3.h>
 #include <unistd.h>
@@ -9,6 +10,7 @@
 
 #include "core/core.hpp"
 #include "server/job_store.hpp"
+#include "server/workers.hpp"
 
 namespace fs = std::filesystem;
 using silodyn::server::JobStore;
@@ -307,4 +309,11 @@ PRAGMA user_version=1;
   EXPECT_EQ(s.cases(fresh.id)[0].state, "refused");
   EXPECT_TRUE(s.remove(old->id));  // the foreign key still cascades
   EXPECT_TRUE(s.cases(old->id).empty());
+}
+
+TEST(ClientErrorText, OneLineWithoutTheServersPaths) {
+  const std::string raw = "writing /srv/silodyn/studies/ab/result.h5 failed:\n  H5Dwrite: no space\n\tmajor: IO";
+  const std::string t = silodyn::server::client_error_text(raw, "/srv/silodyn");
+  EXPECT_EQ(t, "writing DATA/studies/ab/result.h5 failed:   H5Dwrite: no space  major: IO");
+  EXPECT_EQ(silodyn::server::client_error_text(std::string(5000, 'x'), "/d").size(), 2000u);
 }

@@ -70,6 +70,14 @@ bool Workers::cancel(const std::string& id) {
   return true;
 }
 
+std::string client_error_text(std::string text, const std::string& data_dir) {
+  for (char& c : text)
+    if (c == '\n' || c == '\r' || c == '\t') c = ' ';
+  if (!data_dir.empty())
+    for (size_t at; (at = text.find(data_dir)) != std::string::npos;) text.replace(at, data_dir.size(), "DATA");
+  return text.size() > 2000 ? text.substr(0, 1997) + "..." : text;
+}
+
 std::map<int, Workers::LiveCase> Workers::live_progress(const std::string& id) {
   std::lock_guard<std::mutex> lock(mutex_);
   auto it = running_.find(id);
@@ -101,7 +109,7 @@ void Workers::loop() {
       // the study fails with the message; the service keeps running.
       spdlog::error("study {}: {}", row->id, e.what());
       try {
-        store_.finish(row->id, "failed", e.what(), false);
+        store_.finish(row->id, "failed", client_error_text(e.what(), options_.data_dir), false);
       } catch (const std::exception& e2) {
         spdlog::error("job queue: {}", e2.what());
       }

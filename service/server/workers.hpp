@@ -75,4 +75,9 @@ class Workers {
   std::vector<std::thread> threads_;
 };
 
+// An error as a client reads it (a study's `error`): on one line, at most 2000 characters, and
+// with the data directory's path shown as DATA (the log keeps the whole text): HDF5's error
+// stacks span lines and name the server's files.
+std::string client_error_text(std::string text, const std::string& data_dir);
+
 }  // namespace silodyn::server
