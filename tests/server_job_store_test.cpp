@@ -122,9 +122,9 @@ TEST_F(JobStoreTest, AStudyTheServerDiesRunningThreeTimesFails) {
     const auto claimed = s.claim_next();
     ASSERT_TRUE(claimed);
     ASSERT_EQ(claimed->id, id);
-    s.case_finished(id, 0, "ok", 1, 1, "");
+    if (death == 1) s.case_finished(id, 0, "ok", 1, 1, "");  // (kept by the later attempts)
     s.case_started(id, 1);
-    // dies here
+    // dies here, in case 1, every time
   }
   JobStore s(db());
   const auto r = s.recover();
@@ -137,6 +137,26 @@ TEST_F(JobStoreTest, AStudyTheServerDiesRunningThreeTimesFails) {
   EXPECT_EQ(cases[0].state, "ok");
   EXPECT_EQ(cases[1].state, "cancelled");
   EXPECT_EQ(s.claim_next()->id, other);  // the queue goes on
+}
+
+// A study that finishes a case between two deaths is not the one killing the server: the count
+// starts again (with two workers, a study running beside the killer is not failed with it).
+TEST_F(JobStoreTest, AStudyThatProgressesBetweenDeathsIsQueuedAgain) {
+  std::string id;
+  {
+    JobStore s(db());
+    id = s.submit("beside", "{}", "h1", "", {{"a", 1.0, ""}, {"b", 1.0, ""}, {"c", 1.0, ""}, {"d", 1.0, ""}}).row.id;
+  }
+  for (int death = 0; death < 2 * JobStore::kMaxInterruptions; ++death) {
+    JobStore s(db());
+    const auto r = s.recover();
+    EXPECT_TRUE(r.failed.empty()) << death;
+    ASSERT_EQ(s.claim_next()->id, id);
+    if (death % 2 == 1) s.case_finished(id, death / 2, "ok", 1, 1, "");  // progress every other attempt
+  }
+  JobStore s(db());
+  EXPECT_TRUE(s.recover().failed.empty());
+  EXPECT_EQ(s.get(id)->state, "queued");
 }
 
 TEST_F(JobStoreTest, IdempotencyKeyReturnsTheSameStudyOrReportsAnotherBody) {

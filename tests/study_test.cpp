@@ -760,3 +760,44 @@ TEST(StudyRead, SettingsWithoutEffectAreNotedNotRefused) {
                                    {"sweep", {{"grid", json::array({{{"path", "/cargo/model"}, {"values", {"granular", "none"}}}})}}}});
   EXPECT_TRUE(mixed.notes.empty()) << mixed.notes.size() << (mixed.notes.empty() ? "" : ": " + mixed.notes[0].pointer);
 }
+
+// A swept vehicle name is recorded in the definition as the file's content; an unlabelled grid
+// axis keeps the names' labels, so the definition reruns the same case names (an object value
+// would otherwise be labelled by its position: vehicle1).
+TEST(StudyRead, ADefinitionWithASweptVehicleRereadsToTheSameCases) {
+  const auto st = read(json::parse(R"({"name": "g", "base": {"cargo": {"model": "none"}},
+      "sweep": {"grid": [{"path": "/vehicle", "values": ["paper_truck"]},
+                         {"path": "/maneuver/speed_m_s", "values": [10, 20]}]}})"));
+  const json& axis = st.definition.at("sweep").at("grid").at(0);
+  ASSERT_TRUE(axis.at("values").at(0).is_object());
+  EXPECT_EQ(axis.at("labels"), json::array({"paper_truck"}));
+  const auto again = read(st.definition);
+  ASSERT_EQ(again.cases.size(), st.cases.size());
+  for (size_t k = 0; k < st.cases.size(); ++k) {
+    EXPECT_EQ(again.cases[k].name, st.cases[k].name);
+    EXPECT_EQ(again.cases[k].scene_json, st.cases[k].scene_json);
+  }
+}
+
+// The output estimate counts the rows the runner records: a row every round(interval / step)
+// steps, on the DEM step for the tank deceleration (which has no truck: macro_steps does not
+// apply to it), so it is an upper bound.
+TEST(Scene, TheOutputEstimateCountsTheRowsTheRunnerRecords) {
+  const auto bytes = [](const char* base) {
+    return scene::estimated_output_bytes(read(json{{"name", "o"}, {"base", json::parse(base)}}).cases[0].scene);
+  };
+  // a truck step of 1 ms and an interval of 1.49 ms: a row every step, 10,000 over 10 s
+  const double truck = bytes(R"({"cargo": {"model": "rigid", "rigid_mass_properties": "uniform_fill"},
+      "maneuver": {"type": "braking", "max_time_s": 10}, "outputs": {"interval_s": 1.49e-3}})");
+  EXPECT_GE(truck, 10000 * scene::kSeriesBytesPerRow);
+  EXPECT_LE(truck, 10010 * scene::kSeriesBytesPerRow);
+  // the tank deceleration at 1e-5 s: 2e5 rows and snapshots whatever macro_steps says
+  const char* tank = R"({"cargo": {"particles": 200, "material": {"radius_m": 0.05}}, "tank": {"preset": "box-1"},
+      "maneuver": {"type": "tank_deceleration", "duration_s": 2}, "solver": {"dem_dt_s": 1e-5, "macro_steps": MS},
+      "outputs": {"interval_s": 1e-5, "snapshots_interval_s": 1e-5}})";
+  std::string one = tank, many = tank;
+  one.replace(one.find("MS"), 2, "1");
+  many.replace(many.find("MS"), 2, "1000");
+  EXPECT_EQ(bytes(one.c_str()), bytes(many.c_str()));
+  EXPECT_GE(bytes(one.c_str()), 2e5 * (scene::kSeriesBytesPerRow + 200 * 28.0));
+}

@@ -1004,9 +1004,6 @@ class BenchDem(unittest.TestCase):
                 self.assertLess(len(r.stderr + r.stdout), 400, "the message is a page long")
 
 
-if __name__ == "__main__":
-    unittest.main(verbosity=2)
-
 
 # ---------------------------------------------------------------------------------------------
 # Handling outcomes, the recorded definition, the progress stages
@@ -1038,10 +1035,10 @@ class HandlingOutcomes(unittest.TestCase):
         cls.study = cls.dir / "h.json"
         cls.study.write_text(json.dumps(study))
         cls.out = cls.dir / "h.h5"
-        cls.run = silodyn("run", cls.study, "-o", cls.out, "--progress", "none", "--no-cache")
+        cls.proc = silodyn("run", cls.study, "-o", cls.out, "--progress", "none", "--no-cache")
 
     def test_rollover_and_spin_are_not_steady(self):
-        self.assertEqual(self.run.returncode, 0, describe(self.run))
+        self.assertEqual(self.proc.returncode, 0, describe(self.proc))
         with h5py.File(self.out, "r") as f:
             m = {c: metrics_of(f, c) for c in f["cases"]}
         step = m["step-rollover"]
@@ -1066,7 +1063,7 @@ class HandlingOutcomes(unittest.TestCase):
             self.assertNotIn(gone, ice)
 
     def test_definition_records_a_swept_vehicle_files_content(self):
-        self.assertEqual(self.run.returncode, 0, describe(self.run))
+        self.assertEqual(self.proc.returncode, 0, describe(self.proc))
         with h5py.File(self.out, "r") as f:
             definition = json.loads(text(f["study"]["definition"][()]))
             ice_before = metrics_of(f, "circle-ice")
@@ -1101,3 +1098,7 @@ class ProgressStages(unittest.TestCase):
         self.assertTrue(all(0 < e["simulated_s"] <= e["end_s"] for e in settle), settle)
         rigid = [e["stage"] for e in events if e["event"] == "case_progress" and e["case"] == "rigid"]
         self.assertNotIn("settle", rigid)
+
+
+if __name__ == "__main__":
+    unittest.main(verbosity=2)

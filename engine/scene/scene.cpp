@@ -195,11 +195,6 @@ void read_material(const json& m, const std::string& ptr, MaterialSpec& mat, Jso
   law.mu = r.number(m, ptr, "mu", 0.5, closed(0, 10));
   law.mu_wall = r.number(m, ptr, "mu_wall", law.mu, closed(0, 10));
   law.rolling_mu = r.number(m, ptr, "rolling_mu", 0.0, closed(0, 10));
-  // the linear law's tangential spring carries the friction: none with friction on is no law
-  if (law.model == dem::NormalModel::Linear && law.tangential() && law.k_t == 0.0)
-    r.problem(ptr + "/k_t_N_m", "0 with friction on (mu " + detail::found_text(law.mu) + ", mu_wall " +
-                  detail::found_text(law.mu_wall) + ")",
-              "above 0 when mu or mu_wall is above 0 (the linear law's tangential spring)");
   law.youngs_modulus = r.number(m, ptr, "youngs_modulus_Pa", 5e6, closed(1e3, 1e13));
   law.poisson_ratio = r.number(m, ptr, "poisson_ratio", 0.3, closed(0, 0.49));
   law.restitution = r.number(m, ptr, "restitution", 0.9, left_open(0, 1));
@@ -359,6 +354,13 @@ Scene read_scene(const json& j, const std::string& prefix, const ReadContext& ct
                ctx, s, r);
   if (j.contains("tank")) read_tank(j.at("tank"), prefix + "/tank", ctx, s.tank, r);
   if (j.contains("cargo")) read_cargo(j.at("cargo"), prefix + "/cargo", s.cargo, r);
+  // the linear law's tangential spring carries the friction: none with friction on is no law
+  // (for a cargo that builds particles; rigid cargo from a uniform fill and none take no law)
+  if (const dem::ContactLaw& law = s.cargo.material.law;
+      s.needs_dem() && law.model == dem::NormalModel::Linear && law.tangential() && law.k_t == 0.0)
+    r.problem(prefix + "/cargo/material/k_t_N_m", "0 with friction on (mu " + detail::found_text(law.mu) +
+                  ", mu_wall " + detail::found_text(law.mu_wall) + ")",
+              "above 0 when mu or mu_wall is above 0 (the linear law's tangential spring)");
   if (j.contains("maneuver")) read_maneuver(j.at("maneuver"), prefix + "/maneuver", s.maneuver, r);
   read_solver(j.contains("solver") ? j.at("solver") : json::object(), prefix + "/solver", s.solver, r);
   if (j.contains("outputs")) read_outputs(j.at("outputs"), prefix + "/outputs", s.outputs, r);
@@ -542,12 +544,17 @@ double estimated_particle_steps(const Scene& s) {
 }
 
 double estimated_output_bytes(const Scene& s) {
-  const bool coupled = s.granular() || !s.maneuver.has_truck();
-  const double step = coupled ? s.solver.macro_steps * dem_dt(s) : s.solver.truck_dt_s;
+  // the step the series are sampled on: the truck's (rigid or no cargo), the macro step (granular
+  // cargo with a truck), the DEM step (the tank deceleration, which has no truck: macro_steps
+  // does not apply to it); a row every round(interval / step) steps, at least every step
+  const double step = !s.maneuver.has_truck() ? dem_dt(s)
+                      : s.granular()          ? s.solver.macro_steps * dem_dt(s)
+                                              : s.solver.truck_dt_s;
+  const auto every = [&](double interval) { return step * std::max(1.0, std::round(interval / step)); };
   const double t = s.maneuver.max_time_s();
-  double bytes = (t / std::max(s.outputs.interval_s, step) + 2.0) * kSeriesBytesPerRow;
+  double bytes = (t / every(s.outputs.interval_s) + 2.0) * kSeriesBytesPerRow;
   if (s.granular() && s.outputs.snapshots_interval_s > 0)
-    bytes += (t / std::max(s.outputs.snapshots_interval_s, step) + 2.0) * s.cargo.particle_count_estimate() * 28.0;
+    bytes += (t / every(s.outputs.snapshots_interval_s) + 2.0) * s.cargo.particle_count_estimate() * 28.0;
   return bytes;
 }
 

@@ -233,8 +233,8 @@ size_t case_count(const json& j) {
   if (!j.is_object() || !j.contains("sweep")) return 1;
   std::vector<Problem> problems;
   scene::detail::JsonReader r(problems);
-  const size_t n = expand(j.at("sweep"), r).size();
-  return problems.empty() ? n : 0;
+  // (whatever problems the sweep has: read_study would still read every case it makes)
+  return expand(j.at("sweep"), r).size();
 }
 
 Study read_study(const json& j, const scene::ReadContext& ctx, const std::string& source) {
@@ -357,7 +357,18 @@ Study read_study(const json& j, const scene::ReadContext& ctx, const std::string
     // as the base's, a sweep's vehicle is recorded as the file's content, not its name: the
     // definition reruns the same trucks anywhere, and an edited file is another truck
     json sweep = j.at("sweep");
-    for (const auto& [origin, content] : vehicle_contents) sweep[json::json_pointer(origin.substr(6))] = content;
+    for (const auto& [origin, content] : vehicle_contents) {
+      sweep[json::json_pointer(origin.substr(6))] = content;
+      // a grid or zip axis labels a name by the name and an object by its position: keep the
+      // names' labels, so that the definition reruns the same case names
+      static const std::regex axis_value(R"(/sweep/(grid|zip)/[0-9]+)");
+      const std::string axis = origin.substr(0, origin.rfind("/values/"));
+      if (std::regex_match(axis, axis_value) && !sweep[json::json_pointer(axis.substr(6))].contains("labels")) {
+        std::vector<Problem> ignored;
+        scene::detail::JsonReader quiet(ignored);
+        sweep[json::json_pointer(axis.substr(6))]["labels"] = read_axis(j.at(json::json_pointer(axis)), axis, quiet).labels;
+      }
+    }
     st.definition["sweep"] = sweep;
   }
   return st;

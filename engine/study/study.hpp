@@ -67,8 +67,8 @@ inline constexpr int kMaxCases = 10000;
 Study read_study(const nlohmann::json& j, const scene::ReadContext& ctx,
                  const std::string& source = "study");
 // How many cases the study's sweep makes, without reading any case's scene (cheap: for a budget
-// check before read_study, which reads and checks every case); 0 when the sweep itself has
-// problems (read_study lists them).
+// check before read_study, which reads and checks every case), its problems or not (read_study
+// lists them).
 size_t case_count(const nlohmann::json& j);
 // Reads a file (relative paths in it are relative to its directory). A file that is missing
 // or not JSON is an InvalidInput too.

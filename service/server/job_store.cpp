@@ -334,6 +334,12 @@ void JobStore::case_finished(const std::string& id, int index, const std::string
   Stmt u(db_, "UPDATE cases SET state=?, simulated_s=?, wall_time_s=?, error=? WHERE study_id=? AND idx=?", path_);
   u.bind(1, state).bind(2, simulated_s).bind(3, wall_time_s).bind(4, error).bind(5, id).bind(6, index);
   u.step();
+  // a case run to its end: the study progresses, so the deaths so far were not all its doing (a
+  // study running beside one that kills the server is not failed for it)
+  if (state == "ok" || state == "failed") {
+    Stmt r(db_, "UPDATE studies SET interruptions=0 WHERE id=?", path_);
+    r.bind(1, id).step();
+  }
 }
 
 void JobStore::reset_cases(const std::string& id, const std::vector<int>& indices) {

@@ -58,9 +58,11 @@ class JobStore {
   JobStore& operator=(const JobStore&) = delete;
 
   // After a crash: studies the process died running are queued again (running cases ->
-  // pending), except those it has now died running kMaxInterruptions times, which fail (a study
-  // that kills the server, by running it out of memory say, would otherwise do so at every
-  // start, and the studies queued behind it would never run).
+  // pending), except those it has now died running kMaxInterruptions times without finishing a
+  // case in between (case_finished resets the count), which fail: a study that kills the
+  // server, by running it out of memory say, would otherwise do so at every start, and the
+  // studies queued behind it would never run. Its finished cases' checkpoints stay on disk, but
+  // no results file is written from them (delete the study; resubmit a smaller one).
   static constexpr int kMaxInterruptions = 3;
   struct Recovered {
     int requeued = 0;

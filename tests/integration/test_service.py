@@ -1186,6 +1186,11 @@ CORPUS = [
     ("over --max-body-bytes", "POST", "/v1/studies", JSON_CT,
      study(name="big", description="x" * 5000), [(413, "payload_too_large")], None),
     ("over --max-cases", "POST", "/v1/studies", JSON_CT, None, [(422, "over_budget")], None),  # body: tiny
+    # counted before any case is read even when the sweep has a problem (a 10,000-case sweep with
+    # one unnamed case took 3 s and 354 MB before its 400)
+    ("over --max-cases, a sweep with a problem", "POST", "/v1/studies", JSON_CT,
+     study(name="many-bad", base={"cargo": {"model": "none"}},
+           sweep={"cases": [{"name": "a"}, {"set": {}}, {"name": "c"}]}), [(422, "over_budget")], None),
     ("over --max-particle-steps", "POST", "/v1/studies", JSON_CT,
      study(name="huge", base={"cargo": {"particles": 20000000, "material": {"radius_m": 0.001}},
                               "maneuver": {"type": "braking", "max_time_s": 3600},
@@ -1319,8 +1324,8 @@ class BadInputs(ServerTest):
                     self.assertTrue(expected <= allow, f"{what}: Allow {r.header('Allow')!r}, expected {expected}")
                 if j.get("code") == "over_budget":
                     lim = j.get("limits", {})
-                    if what == "over --max-cases":
-                        self.assertEqual(lim.get("cases"), {"found": 4, "allowed": 2}, r)
+                    if what.startswith("over --max-cases"):
+                        self.assertEqual(lim.get("cases"), {"found": 4 if what == "over --max-cases" else 3, "allowed": 2}, r)
                         # counted before any case is read: no estimate of the cases' work
                         self.assertNotIn("particle_steps", lim, r)
                     elif what.startswith("over --max-output-bytes"):
