@@ -479,15 +479,10 @@ void register_study_commands(CLI::App& app) {
         }
         for (const auto& n : st.notes) std::cout << "  note: " << n.pointer << ": " << n.allowed << " (no effect)\n";
         // what the study can cost: the budgets a server checks (service/server/README.md)
-        double particle_steps = 0, output_bytes = 0;
-        for (const auto& c : st.cases)
-          if (!c.refused()) {
-            particle_steps += scene::estimated_particle_steps(c.scene);
-            output_bytes += scene::estimated_output_bytes(c.scene);
-          }
-        std::cout << "  estimate: up to " << format_number(particle_steps, 3)
+        const study::Study::Estimate cost = st.estimate();
+        std::cout << "  estimate: up to " << format_number(cost.particle_steps, 3)
                   << " particle-steps (every bed settling to its max_time_s; a cached bed skips it) and "
-                  << format_number(output_bytes / 1e6, 3) << " MB of series and snapshots\n";
+                  << format_number(cost.output_bytes / 1e6, 3) << " MB of series and snapshots\n";
       } catch (const scene::InvalidInput& e) {
         print_problems(e);
         exit_code = 2;

@@ -447,9 +447,12 @@ Report analyse(const Plan& plan, const io::StudyRecord& results) {
     rr.run_time_s = c.maneuver_wall_time_s;
     rr.particle_steps_per_s = c.particle_steps_per_s;
     rr.particles = double(c.particles);
+    // bit for bit the reference's, metric by metric and series by series (below)
+    bool same = ref && &c != ref && c.status == "ok" && c.time == ref->time;
     for (const auto& m : plan.metrics) {
       const io::Metric* x = find_metric(c, m);
       const io::Metric* y = ref ? find_metric(*ref, m) : nullptr;
+      same = same && (x == nullptr) == (y == nullptr) && (!x || x->value == y->value);
       rr.value[m] = x ? x->value : kNaN;
       rr.error[m] = x && y ? x->value - y->value : kNaN;
       rr.rel_error[m] = x && y && y->value != 0 ? (x->value - y->value) / std::abs(y->value) : kNaN;
@@ -460,21 +463,13 @@ Report analyse(const Plan& plan, const io::StudyRecord& results) {
       rr.series_span = std::max(0.0, std::min(ref->time.back(), c.time.back()) - std::max(ref->time.front(), c.time.front())) /
                        (ref->time.back() - ref->time.front());
     const bool spans = rr.series_span >= RungReport::kMinSeriesSpan;
-    if (ref && c.status == "ok" && &c != ref && c.time == ref->time) {
-      bool same = true;
-      for (const auto& m : plan.metrics) {
-        const io::Metric* x = find_metric(c, m);
-        const io::Metric* y = find_metric(*ref, m);
-        same = same && (x == nullptr) == (y == nullptr) && (!x || x->value == y->value);
-      }
-      for (const auto& s : plan.series) same = same && column_of(c, s) == ref_series[s.label];
-      rr.identical = same;
-    }
     for (const auto& s : plan.series) {
-      rr.rel_rms[s.label] = ref && c.status == "ok" && spans
-                                ? relative_rms(ref->time, ref_series[s.label], c.time, column_of(c, s)) : kNaN;
+      const std::vector<double> column = column_of(c, s);
+      same = same && column == ref_series[s.label];
+      rr.rel_rms[s.label] = ref && c.status == "ok" && spans ? relative_rms(ref->time, ref_series[s.label], c.time, column) : kNaN;
       rr.order_rms[s.label] = kNaN;
     }
+    rr.identical = same;
     rep.rungs.push_back(std::move(rr));
   }
   // Orders between neighbouring rungs of a numeric ladder (the reference's own error is 0, so
@@ -537,13 +532,6 @@ bool within_chaos(const Report& rep, const std::string& metric, double error) {
          std::abs(error) <= kChaosBand * it->second;
 }
 
-// The error of the rung before `r` in its ladder (NaN for a ladder's first rung).
-double previous_error(const Report& rep, const RungReport& r, const std::string& metric) {
-  for (size_t i = 1; i < rep.rungs.size(); ++i)
-    if (&rep.rungs[i] == &r && rep.rungs[i - 1].rung.ladder == r.rung.ladder) return rep.rungs[i - 1].error.at(metric);
-  return kNaN;
-}
-
 // A series label as an attribute name: "wheels/Fz:RL" -> "wheels.Fz.RL".
 std::string attr_key(std::string s) {
   for (auto& c : s)
@@ -572,7 +560,10 @@ std::string markdown(const Report& rep) {
   os << "\n|---|---|---|---|---:|---:|";
   for (size_t i = 0; i < metrics.size(); ++i) os << "---:|";
   os << "\n";
-  for (const auto& r : rep.rungs) {
+  for (size_t i = 0; i < rep.rungs.size(); ++i) {
+    const RungReport& r = rep.rungs[i];
+    // the rung before it in its ladder, whose error the order is taken against
+    const RungReport* before = i > 0 && rep.rungs[i - 1].rung.ladder == r.rung.ladder ? &rep.rungs[i - 1] : nullptr;
     os << "| " << r.rung.case_name << " | " << (r.rung.ladder.empty() ? "-" : r.rung.ladder) << " | "
        << value_text(r.rung) << " | " << r.status << " | " << num(r.run_time_s) << " | "
        << num(r.particle_steps_per_s) << " |";
@@ -583,7 +574,7 @@ std::string markdown(const Report& rep) {
       }
       const double e = r.error.at(m), rel = r.rel_error.at(m);
       // an order between errors that chaos alone could make is noise
-      const double p = within_chaos(rep, m, e) || within_chaos(rep, m, previous_error(rep, r, m)) ? kNaN : r.order.at(m);
+      const double p = within_chaos(rep, m, e) || (before && within_chaos(rep, m, before->error.at(m))) ? kNaN : r.order.at(m);
       os << " " << (within_chaos(rep, m, e) ? "~" : "") << num(e) << (std::isfinite(rel) ? " (" + num(100 * rel, 2) + " %)" : "")
          << (std::isfinite(p) ? " p=" + num(p, 2) : "") << " |";
     }

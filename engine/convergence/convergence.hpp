@@ -71,12 +71,11 @@ struct RungReport {
   // The part of the reference's time span the rung's series cover (1: all of it). Below
   // kMinSeriesSpan the series are not compared (rel_rms NaN): a rung that ends early would
   // read as close over the little it shares with the reference.
-  double series_span = kNaN;
+  double series_span = std::numeric_limits<double>::quiet_NaN();
   // Every metric and compared series bit for bit the reference's: the setting has no effect on
   // this scene (macro steps with rigid cargo), which the table says rather than "converged".
   bool identical = false;
   static constexpr double kMinSeriesSpan = 0.9;
-  static constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
 };
 
 struct Report {

@@ -374,6 +374,16 @@ Study read_study(const json& j, const scene::ReadContext& ctx, const std::string
   return st;
 }
 
+Study::Estimate Study::estimate() const {
+  Estimate e;
+  for (const auto& c : cases)
+    if (!c.refused()) {  // a refused case never runs
+      e.particle_steps += scene::estimated_particle_steps(c.scene);
+      e.output_bytes += scene::estimated_output_bytes(c.scene);
+    }
+  return e;
+}
+
 std::string Case::refusal() const {
   std::string out;
   for (const auto& p : problems) out += (out.empty() ? "" : "; ") + p.message();

@@ -59,6 +59,13 @@ struct Study {
   // the pointer into the study where they were written. Not problems: the study runs.
   std::vector<scene::Problem> notes;
   int refused_count() const;
+  // Upper bounds of what the cases that run (not the refused) cost, summed: DEM work and the
+  // output held in memory (scene::estimated_particle_steps, scene::estimated_output_bytes).
+  // What validate prints and a server's budgets check.
+  struct Estimate {
+    double particle_steps = 0, output_bytes = 0;
+  };
+  Estimate estimate() const;
 };
 
 inline constexpr int kMaxCases = 10000;

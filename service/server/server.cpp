@@ -447,12 +447,7 @@ class Service {
                         std::to_string(e.problems().size()) + " problem(s) in the submitted study",
                         {{"problems", problems}});
     }
-    double particle_steps = 0, output_bytes = 0;
-    for (const auto& c : st.cases)
-      if (!c.refused()) {  // a refused case never runs
-        particle_steps += scene::estimated_particle_steps(c.scene);
-        output_bytes += scene::estimated_output_bytes(c.scene);
-      }
+    const auto [particle_steps, output_bytes] = st.estimate();
     if (int(st.cases.size()) > o_.max_cases || particle_steps > o_.max_particle_steps ||
         output_bytes > o_.max_output_bytes) {
       return send_error(res, 422, "over_budget",

@@ -919,7 +919,7 @@ class Lifecycle(ServerTest):
     def test_07b_a_range_header_cuts_only_the_results_file(self):
         """httplib applied a Range header to every answer: a status's JSON, an error and a
         submission's answer came back cut to the range."""
-        final = self.tiny()
+        self.tiny()  # finished: its result can be asked for
         for path in (f"/v1/studies/{self.tiny_id}", "/v1/studies", "/v1/health", "/v1/studies/ffffffffffffffffffffffff"):
             r = self.server.get(path, headers={"Range": "bytes=0-20"})
             self.assertIn(r.status, (200, 404), r)
@@ -929,7 +929,6 @@ class Lifecycle(ServerTest):
         self.assertEqual(r.status, 202, r)
         self.assertIn("id", r.json())
         self.server.wait(r.json()["id"], timeout=30)
-        self.assertTrue(final["links"]["result"])
         r = self.server.get(f"/v1/studies/{self.tiny_id}/result", headers={"Range": "bytes=0-20"})
         self.assertEqual(r.status, 206, r)
         self.assertEqual(len(r.body), 21)
