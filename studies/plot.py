@@ -11,7 +11,8 @@ Writes into OUTDIR (default: <result stem>_plots/ beside the file) and prints ea
   metrics.png            one bar chart per metric of /study/summary, a bar per case
   work_precision.png     files from `silodyn convergence` (a /convergence group): per metric
                          and series, |relative error| against wall time (log-log), a line per
-                         ladder, the seeds' spread as a grey band (errors inside it are chaos)
+                         ladder, the chaos band in grey (errors inside it are chaos), errors
+                         of exactly 0 as triangles on the bottom edge
 --cases keeps the cases whose name matches PATTERN (fnmatch, e.g. 'LC3-*'). Needs only h5py,
 numpy and matplotlib. Exit codes: 0 ok, 1 nothing to plot, 2 not a readable results file.
 """
@@ -292,8 +293,17 @@ def plot_metrics(f, cases, outdir):
     save(fig, outdir / "metrics.png")
 
 
-def plot_work_precision(f, outdir):
-    """|relative error| against wall time for every rung of a convergence file."""
+# The table's chaos band (engine/convergence): a rung's error is the difference of two chaotic
+# runs, so an error within 2 sqrt(2) seed standard deviations cannot be told from chaos.
+CHAOS_BAND = 2.0 * math.sqrt(2.0)
+
+
+def work_precision_data(f):
+    """What work_precision.png draws, per quantity ("rel_error.<metric>" or "rel_rms.<series>"):
+    {"ladders": {ladder: {"points": [(cost, |error|, rung)], "zeros": [(cost, rung)]}},
+     "band": the seed spread as a relative error or None, "reference_cost": float or None}.
+    An error of exactly 0 (a setting without effect on the scene) cannot sit on a log axis; it is
+    kept apart in "zeros" and drawn on the axis' bottom edge rather than dropped."""
     conv = f["convergence"]
     rungs = [(n, g) for n, g in conv.items() if isinstance(g, h5py.Group)]
     ref = conv.get("reference")
@@ -304,45 +314,80 @@ def plot_work_precision(f, outdir):
         for k in g.attrs:
             if (k.startswith("rel_error.") or k.startswith("rel_rms.")) and k not in quantities:
                 quantities.append(k)
-    if not quantities:
-        print("note: /convergence has no errors, no work_precision.png")
-        return
     # the cost of a setting: its maneuver loop's wall time (files since session 26), not the
     # case's, which includes settling a bed (the first case of each bed pays it)
     cost = "run_time_s" if all("run_time_s" in g.attrs for n, g in rungs if "wall_time_s" in g.attrs) else "wall_time_s"
-    cost_label = "maneuver wall time [s]" if cost == "run_time_s" else "case wall time [s]"
     ladders = list(dict.fromkeys(text(g.attrs.get("ladder", "")) for n, g in rungs))
     ladders = [l for l in ladders if l and l != "seed"]
-    palette = plt.get_cmap("tab10").colors
-    fig, axes = grid(len(quantities), 3, width=13.0, row_height=3.0)
-    for ax, q in zip(axes, quantities):
-        for i, lad in enumerate(ladders):
-            pts = [(float(g.attrs[cost]), abs(float(g.attrs[q])), n) for n, g in rungs
-                   if text(g.attrs.get("ladder", "")) == lad and q in g.attrs and cost in g.attrs]
-            pts = [p for p in pts if p[1] > 0]
-            if not pts:
-                continue
-            pts.sort()
-            ax.loglog([p[0] for p in pts], [p[1] for p in pts], "o-", color=palette[i % len(palette)], label=lad, ms=4)
-        if ref is not None and cost in ref.attrs:
-            ax.axvline(float(ref.attrs[cost]), color="0.3", ls=":", lw=1)
+    out = {"cost": cost, "ladders": ladders, "quantities": {}}
+    for q in quantities:
+        per_ladder = {}
+        for lad in ladders:
+            pts, zeros = [], []
+            for n, g in rungs:
+                if text(g.attrs.get("ladder", "")) != lad or q not in g.attrs or cost not in g.attrs:
+                    continue
+                e = abs(float(g.attrs[q]))
+                if e > 0:
+                    pts.append((float(g.attrs[cost]), e, n))
+                elif e == 0:
+                    zeros.append((float(g.attrs[cost]), n))
+            per_ladder[lad] = {"points": sorted(pts), "zeros": sorted(zeros)}
         kind, name = q.split(".", 1)
-        spread = None
+        band = None
         if kind == "rel_error" and f"seed_std.{name}" in conv.attrs and ref_value.get(name):
-            spread = 2 * float(conv.attrs[f"seed_std.{name}"]) / abs(ref_value[name])
+            band = CHAOS_BAND * float(conv.attrs[f"seed_std.{name}"]) / abs(ref_value[name])
         elif kind == "rel_rms" and f"seed_rel_rms.{name}" in conv.attrs:
-            spread = float(conv.attrs[f"seed_rel_rms.{name}"])
-        if spread and spread > 0:
-            ax.axhspan(ax.get_ylim()[0] if ax.get_ylim()[0] > 0 else spread * 1e-3, spread, color="0.85", zorder=0)
+            band = float(conv.attrs[f"seed_rel_rms.{name}"])
+        out["quantities"][q] = {"ladders": per_ladder, "band": band if band and band > 0 else None}
+    out["reference_cost"] = float(ref.attrs[cost]) if ref is not None and cost in ref.attrs else None
+    return out
+
+
+def plot_work_precision(f, outdir):
+    """|relative error| against wall time for every rung of a convergence file."""
+    data = work_precision_data(f)
+    if not data["quantities"]:
+        print("note: /convergence has no errors, no work_precision.png")
+        return
+    cost_label = "maneuver wall time [s]" if data["cost"] == "run_time_s" else "case wall time [s]"
+    ladders = data["ladders"]
+    palette = plt.get_cmap("tab10").colors
+    fig, axes = grid(len(data["quantities"]), 3, width=13.0, row_height=3.0)
+    any_zero = False
+    for ax, (q, d) in zip(axes, data["quantities"].items()):
+        for i, lad in enumerate(ladders):
+            pts = d["ladders"][lad]["points"]
+            if pts:
+                ax.loglog([p[0] for p in pts], [p[1] for p in pts], "o-", color=palette[i % len(palette)], label=lad, ms=4)
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        if data["reference_cost"] is not None:
+            ax.axvline(data["reference_cost"], color="0.3", ls=":", lw=1)
+        if d["band"]:
+            ax.axhspan(ax.get_ylim()[0] if ax.get_ylim()[0] > 0 else d["band"] * 1e-3, d["band"], color="0.85", zorder=0)
+        # errors of exactly 0 on the bottom edge, in the ladder's colour (axes coordinates in y)
+        for i, lad in enumerate(ladders):
+            zeros = d["ladders"][lad]["zeros"]
+            if zeros:
+                any_zero = True
+                ax.plot([z[0] for z in zeros], [0.0] * len(zeros), "v", color=palette[i % len(palette)], ms=6,
+                        transform=ax.get_xaxis_transform(), clip_on=False)
+        kind, name = q.split(".", 1)
         ax.set_title(("metric " if kind == "rel_error" else "series ") + name, fontsize=9)
         ax.set_xlabel(cost_label, fontsize=8)
         ax.set_ylabel("|relative error|", fontsize=8)
         ax.tick_params(labelsize=8)
         ax.grid(alpha=0.3, which="both")
     handles = [plt.Line2D([], [], color=palette[i % len(palette)], marker="o") for i in range(len(ladders))]
+    labels = list(ladders)
     handles.append(plt.Rectangle((0, 0), 1, 1, color="0.85"))
+    labels.append("chaos band (metrics: 2 sqrt(2) seed std; series: largest seed RMS)")
+    if any_zero:
+        handles.append(plt.Line2D([], [], color="0.3", marker="v", ls=""))
+        labels.append("error exactly 0 (no effect on this scene)")
     study = text(f.attrs.get("study_name", "?"))
-    legend_on_top(fig, handles, ladders + ["seed spread (2 std; series: largest seed RMS)"],
+    legend_on_top(fig, handles, labels,
                   f"work-precision of {study}: error against the reference (dotted: its wall time)", 6)
     save(fig, outdir / "work_precision.png")
 

@@ -395,6 +395,20 @@ TEST(ConvergencePlan, AScenePathNoSceneHasIsReportedAtEachLadderValueWithTheKey)
   EXPECT_EQ(ps[1].found, "case a-2, /solver/nonexistent: unknown key");
 }
 
+// A bad first value of a ladder is in every case but its own ladder's later rungs (the seeds',
+// the other ladders'): it is reported once, at that value, not at each case it spoils.
+TEST(ConvergencePlan, ABadFirstValueIsReportedOnceAtItsLadder) {
+  json j = plan_json();
+  j["ladders"][0]["values"][0] = -2.5e-5;
+  const auto ps = plan_problems(j);
+  ASSERT_EQ(pointers(ps), (std::vector<std::string>{"/ladders/0/values/0"})) << ps.size();
+  EXPECT_NE(ps[0].found.find("case reference"), std::string::npos) << ps[0].found;
+  // a later value of the same ladder is its own rung's problem
+  j = plan_json();
+  j["ladders"][0]["values"][1] = -5e-5;
+  EXPECT_EQ(pointers(plan_problems(j)), (std::vector<std::string>{"/ladders/0/values/1"}));
+}
+
 // A rung that reruns another (a value the ladder has already, the reference's first of all) or
 // a seed rerun with the reference's own seed would read as converged, or shrink the spread:
 // refused at the value. Values beyond %g's six digits still make distinct cases.

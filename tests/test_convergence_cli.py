@@ -79,6 +79,34 @@ class Convergence(unittest.TestCase):
         self.assertEqual(r.returncode, 0, r.stderr)
         self.assertGreater((self.dir / "plots" / "work_precision.png").stat().st_size, 10000)
 
+    def test_work_precision_data_band_and_zero_errors(self):
+        sys.path.insert(0, str(SOURCE / "studies"))
+        import plot
+        with h5py.File(self.out, "r") as f:
+            data = plot.work_precision_data(f)
+            conv = f["convergence"]
+            q = data["quantities"]["rel_error.stopping_distance"]
+            ref = float(conv["reference"].attrs["value.stopping_distance"])
+            std = float(conv.attrs["seed_std.stopping_distance"])
+            # the same band the table marks with "~": 2 sqrt(2) seed standard deviations
+            if std > 0:
+                self.assertAlmostEqual(q["band"], 2 * math.sqrt(2) * std / abs(ref), places=14)
+            n = sum(len(l["points"]) + len(l["zeros"]) for l in q["ladders"].values())
+            self.assertEqual(n, sum(1 for r in RUNGS if r.startswith(("dem_dt", "macro_steps"))))
+        # a rung whose error is exactly 0 is kept (drawn on the bottom edge), not dropped
+        copy = self.dir / "zero.h5"
+        copy.write_bytes(self.out.read_bytes())
+        with h5py.File(copy, "r+") as f:
+            f["convergence/macro_steps-4"].attrs["rel_error.stopping_distance"] = 0.0
+        with h5py.File(copy, "r") as f:
+            lad = plot.work_precision_data(f)["quantities"]["rel_error.stopping_distance"]["ladders"]["macro_steps"]
+            self.assertEqual([z[1] for z in lad["zeros"]], ["macro_steps-4"])
+            self.assertNotIn("macro_steps-4", [p[2] for p in lad["points"]])
+        r = subprocess.run(["/usr/bin/python3", str(SOURCE / "studies" / "plot.py"), str(copy), "--no-per-case",
+                            "-o", str(self.dir / "zplots")], capture_output=True, text=True, timeout=300)
+        self.assertEqual(r.returncode, 0, r.stderr)
+        self.assertTrue((self.dir / "zplots" / "work_precision.png").is_file())
+
     def test_a_bad_plan_is_refused_with_the_pointer(self):
         bad = self.dir / "bad.json"
         bad.write_text('{"name": "b", "ladders": [{"name": "dem_dt", "path": "/solver/dem_dt_s", "values": [1e-4]}], "x": 1}')

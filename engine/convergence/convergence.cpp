@@ -269,30 +269,41 @@ Plan read_plan(const json& j, const scene::ReadContext& ctx, const std::string& 
     plan.study = study::read_study(study, ctx, source);
   } catch (const scene::InvalidInput& e) {
     std::vector<scene::Problem> mapped;
+    std::vector<std::string> seen;  // per mapped problem: its pointer, allowed and found without the case
     static const std::regex case_ptr("/sweep/cases/([0-9]+)(.*)");
     for (scene::Problem p : e.problems()) {
       std::smatch m;
+      std::string what = p.found;  // the problem without the case's name
       if (std::regex_match(p.pointer, m, case_ptr)) {
         const size_t k = std::stoul(m[1]);
         if (k < origin.size()) {
           const std::string prefix = "case " + plan.rungs[k].case_name;
           if (p.found.rfind(prefix, 0) != 0) p.found = prefix + ": " + p.found;  // (read_study may have named it)
+          what = p.found.substr(prefix.size());
           const std::string rest = m[2].str();
           p.pointer = origin[k] + (rest.rfind("/set", 0) == 0 ? "" : rest);
-          // the reference sets every ladder's first value: the ladder whose path it was
-          if (origin[k] == "/ladders" && rest.rfind("/set/", 0) == 0) {
+          // every case but the base sets each ladder's first value, except its own ladder's:
+          // a problem at another ladder's path is that ladder's first value, wherever it shows
+          if (rest.rfind("/set/", 0) == 0) {
             json::json_pointer key(rest);  // "/set/~1solver~1x[/...]": the set's key, "/solver/x"
             while (key.parent_pointer() != json::json_pointer("/set")) key = key.parent_pointer();
             const std::string path = key.back();
-            for (size_t i = 0; i < ladders.size(); ++i)
-              if (path == ladders[i].path || path.rfind(ladders[i].path + "/", 0) == 0)
-                p.pointer = "/ladders/" + std::to_string(i) + "/values/0";
+            for (size_t i = 0; i < ladders.size(); ++i) {
+              const std::string own = "/ladders/" + std::to_string(i) + "/";
+              if ((path == ladders[i].path || path.rfind(ladders[i].path + "/", 0) == 0) && origin[k].rfind(own, 0) != 0)
+                p.pointer = own + "values/0";
+            }
           }
         }
       } else if (p.pointer == "/sweep") {  // the case count: reference, seeds, one per further value
         p.pointer = "/ladders";
         p.found += " (the reference, its seed reruns and one case per further ladder value)";
       }
+      // the reference's bad first value shows in the seeds' and the other ladders' cases too:
+      // once, at its pointer, is enough
+      std::string key = p.pointer + '\n' + p.allowed + '\n' + what;
+      if (std::find(seen.begin(), seen.end(), key) != seen.end()) continue;
+      seen.push_back(std::move(key));
       mapped.push_back(p);
     }
     throw scene::InvalidInput(source, mapped);
