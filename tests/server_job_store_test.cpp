@@ -135,8 +135,13 @@ TEST_F(JobStoreTest, AStudyTheServerDiesRunningThreeTimesFails) {
   EXPECT_NE(row->error.find("died while running"), std::string::npos) << row->error;
   const auto cases = s.cases(id);
   EXPECT_EQ(cases[0].state, "ok");
-  EXPECT_EQ(cases[1].state, "cancelled");
+  // the case it died in is the one that failed; Workers::salvage writes the results file
+  EXPECT_EQ(cases[1].state, "failed");
+  EXPECT_NE(cases[1].error.find("died while running this case"), std::string::npos) << cases[1].error;
+  EXPECT_EQ(s.failed_without_result(), std::vector<std::string>{id});
   EXPECT_EQ(s.claim_next()->id, other);  // the queue goes on
+  s.finish(id, "failed", row->error, true);
+  EXPECT_TRUE(s.failed_without_result().empty());
 }
 
 // A study that finishes a case between two deaths is not the one killing the server: the count

@@ -239,7 +239,10 @@ JobStore::Recovered JobStore::recover() {
                             " times (killed, or out of memory: a study's series are held in memory until each "
                             "case ends); not run again";
     for (const auto& id : out.failed) {
-      Stmt c(db_, "UPDATE cases SET state='cancelled' WHERE study_id=? AND state IN ('pending','running')", path_);
+      // the case (or cases) it was running when it died the last time: the likely cause
+      Stmt r(db_, "UPDATE cases SET state='failed', error=? WHERE study_id=? AND state='running'", path_);
+      r.bind(1, "the server died while running this case (killed, or out of memory)").bind(2, id).step();
+      Stmt c(db_, "UPDATE cases SET state='cancelled' WHERE study_id=? AND state='pending'", path_);
       c.bind(1, id).step();
       Stmt u(db_, "UPDATE studies SET state='failed', finished_s=?, error=? WHERE id=?", path_);
       u.bind(1, now_s()).bind(2, why).bind(3, id).step();
@@ -363,6 +366,14 @@ void JobStore::finish(const std::string& id, const std::string& state, const std
     c.bind(1, id);
     c.step();
   });
+}
+
+std::vector<std::string> JobStore::failed_without_result() {
+  std::lock_guard<std::mutex> lock(mutex_);
+  std::vector<std::string> ids;
+  Stmt q(db_, "SELECT id FROM studies WHERE state='failed' AND has_result=0 ORDER BY seq", path_);
+  while (q.step()) ids.push_back(q.text(0));
+  return ids;
 }
 
 void JobStore::requeue(const std::string& id) {

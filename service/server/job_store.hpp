@@ -61,8 +61,9 @@ class JobStore {
   // pending), except those it has now died running kMaxInterruptions times without finishing a
   // case in between (case_finished resets the count), which fail: a study that kills the
   // server, by running it out of memory say, would otherwise do so at every start, and the
-  // studies queued behind it would never run. Its finished cases' checkpoints stay on disk, but
-  // no results file is written from them (delete the study; resubmit a smaller one).
+  // studies queued behind it would never run. The cases it was running at its last death are
+  // failed, its pending ones cancelled; Workers::salvage then writes the results file from the
+  // finished cases' checkpoints.
   static constexpr int kMaxInterruptions = 3;
   struct Recovered {
     int requeued = 0;
@@ -86,6 +87,9 @@ class JobStore {
   // Cases back to pending (an interrupted run's unfinished cases, or a checkpoint that is gone).
   void reset_cases(const std::string& id, const std::vector<int>& indices);
   void finish(const std::string& id, const std::string& state, const std::string& error, bool has_result);
+  // Failed studies with no results file (died too often, or the file could not be written),
+  // oldest first: Workers::salvage's work at a start.
+  std::vector<std::string> failed_without_result();
   // A running study interrupted by shutdown: back to the queue, unfinished cases pending.
   void requeue(const std::string& id);
 

@@ -655,6 +655,9 @@ int serve(const ServeOptions& o) {
     spdlog::warn("study {}: the server died while running it {} times: failed, not run again", id,
                  JobStore::kMaxInterruptions);
   Workers workers(store, {o.data_dir, o.workers, o.threads_per_worker, o.version});
+  // failed studies whose finished cases are still on disk as checkpoints get their results file
+  if (const int n = workers.salvage(); n > 0)
+    spdlog::info("{} failed stud{} given a results file from their checkpoints", n, n == 1 ? "y" : "ies");
 
   httplib::Server svr;
   const size_t http_threads = size_t(std::max(1, o.http_threads));

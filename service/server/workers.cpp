@@ -119,6 +119,89 @@ void Workers::loop() {
   }
 }
 
+// Cases finished in an earlier attempt: their checkpoints are the results (a checkpoint that is
+// missing or unreadable is run again, and so is one whose scene is not the scene this build
+// reads from the stored study: a default changed by an upgrade, such as the contact precision's
+// "auto" in session 16, must not leave one results file with two settings).
+Workers::Checkpoints Workers::read_checkpoints(const StudyRow& row, const study::Study& st) {
+  const fs::path case_dir = fs::path(study_dir(options_.data_dir, row.id)) / "cases";
+  Checkpoints out;
+  for (const CaseRow& c : store_.cases(row.id)) {
+    if (c.state != "ok" && c.state != "failed") continue;  // refused: recorded again at once
+    const std::string file = (case_dir / (std::to_string(c.index) + ".h5")).string();
+    if (!fs::exists(file)) {  // (or a case recover() failed: the server died running it)
+      out.rerun.push_back(c.index);
+      continue;
+    }
+    try {
+      io::StudyRecord r = io::read_results(file);
+      if (r.cases.size() == 1 && r.cases[0].index == c.index && r.cases[0].name == c.name) {
+        // (a study's cases sit at their index: read_study numbers them in order)
+        if (size_t(c.index) < st.cases.size() && r.cases[0].scene == st.cases[size_t(c.index)].scene_json.dump()) {
+          out.kept.push_back(std::move(r.cases[0]));
+          continue;
+        }
+        spdlog::warn("study {}: checkpoint of case {} holds another scene than this build reads "
+                     "(a default changed); running it again", row.id, c.name);
+      }
+    } catch (const Error& e) {
+      spdlog::warn("study {}: checkpoint of case {} unusable ({}); running it again", row.id, c.name, e.what());
+    }
+    out.rerun.push_back(c.index);
+  }
+  return out;
+}
+
+int Workers::salvage() {
+  int written = 0;
+  for (const std::string& id : store_.failed_without_result()) {
+    try {
+      const auto row = store_.get(id);
+      const fs::path case_dir = fs::path(study_dir(options_.data_dir, id)) / "cases";
+      if (!row || !fs::is_directory(case_dir)) continue;
+      const study::Study st = study::read_study(parse_json_text(row->definition), submitted_study_context(), "study " + id);
+      Checkpoints cp = read_checkpoints(*row, st);
+      if (cp.kept.empty()) continue;
+      io::StudyRecord rec;
+      rec.name = st.name;
+      rec.definition = st.definition.dump();
+      rec.case_count = int(st.cases.size());
+      rec.silodyn_version = options_.version;
+      rec.created_utc = utc_now();
+      rec.cases = std::move(cp.kept);
+      std::vector<bool> have(st.cases.size(), false);
+      for (const auto& c : rec.cases) have[size_t(c.index)] = true;
+      // every other case as the store has it: failed (the server died running it) or not run
+      for (const CaseRow& c : store_.cases(id)) {
+        if (size_t(c.index) >= st.cases.size() || have[size_t(c.index)]) continue;
+        const study::Case& sc = st.cases[size_t(c.index)];
+        io::CaseRecord r;
+        r.name = sc.name;
+        r.index = sc.index;
+        r.parameters = sc.parameters.dump();
+        r.scene = sc.scene_json.dump();
+        r.components = "[]";
+        r.status = c.state == "failed" || c.state == "refused" ? c.state : "cancelled";
+        r.error = !c.error.empty() ? c.error : r.status == "cancelled" ? "not run: " + row->error : "";
+        r.wall_time_s = c.wall_time_s;
+        r.simulated_time_s = c.simulated_s;
+        rec.cases.push_back(std::move(r));
+      }
+      std::sort(rec.cases.begin(), rec.cases.end(), [](const auto& a, const auto& b) { return a.index < b.index; });
+      io::write_results(result_path(options_.data_dir, id), rec);
+      store_.finish(id, "failed", row->error, true);
+      std::error_code ec;
+      fs::remove_all(case_dir, ec);
+      ++written;
+      spdlog::info("study {}: results file written from the checkpoints of its finished cases", id);
+    } catch (const std::exception& e) {
+      spdlog::warn("study {}: no results file from its checkpoints yet ({}); trying again at the next start", id,
+                   e.what());
+    }
+  }
+  return written;
+}
+
 void Workers::run(const StudyRow& row) {
   auto live = std::make_shared<Running>();
   {
@@ -156,33 +239,14 @@ void Workers::run(const StudyRow& row) {
     }
   const auto checkpoint = [&](int index) { return (case_dir / (std::to_string(index) + ".h5")).string(); };
 
-  // Cases finished in an earlier attempt: their checkpoints are the results (a checkpoint that
-  // is missing or unreadable is run again, and so is one whose scene is not the scene this
-  // build reads from the stored study: a default changed by an upgrade, such as the contact
-  // precision's "auto" in session 16, must not leave one results file with two settings).
   study::RunOptions o;
-  std::vector<io::CaseRecord> kept;
-  std::vector<int> rerun;
-  for (const CaseRow& c : store_.cases(row.id)) {
-    if (c.state != "ok" && c.state != "failed") continue;  // refused: recorded again at once
-    try {
-      io::StudyRecord r = io::read_results(checkpoint(c.index));
-      if (r.cases.size() == 1 && r.cases[0].index == c.index && r.cases[0].name == c.name) {
-        // (a study's cases sit at their index: read_study numbers them in order)
-        if (size_t(c.index) < st.cases.size() && r.cases[0].scene == st.cases[size_t(c.index)].scene_json.dump()) {
-          kept.push_back(std::move(r.cases[0]));
-          o.skip.insert(c.index);
-          continue;
-        }
-        spdlog::warn("study {}: checkpoint of case {} holds another scene than this build reads "
-                     "(a default changed); running it again", row.id, c.name);
-      }
-    } catch (const Error& e) {
-      spdlog::warn("study {}: checkpoint of case {} unusable ({}); running it again", row.id, c.name, e.what());
-    }
-    rerun.push_back(c.index);
+  Checkpoints cp = read_checkpoints(row, st);
+  std::vector<io::CaseRecord>& kept = cp.kept;
+  for (const auto& c : kept) o.skip.insert(c.index);
+  if (!cp.rerun.empty()) {
+    spdlog::info("study {}: {} finished case(s) without a usable checkpoint, running them again", row.id, cp.rerun.size());
+    store_.reset_cases(row.id, cp.rerun);
   }
-  if (!rerun.empty()) store_.reset_cases(row.id, rerun);
   if (!kept.empty()) spdlog::info("study {}: {} case(s) kept from checkpoints", row.id, kept.size());
 
   o.threads = options_.threads_per_worker;

@@ -6,7 +6,8 @@
 //                     database says the case is finished), so an interrupted study resumes
 //                     without rerunning finished cases;
 //   result.h5         the study's results file, written atomically once every case has run;
-//                     the database marks the study finished only after the rename.
+//                     the database marks the study finished only after the rename. A study
+//                     that failed without one (salvage) gets it from the checkpoints.
 #pragma once
 
 #include <atomic>
@@ -18,7 +19,9 @@
 #include <thread>
 #include <vector>
 
+#include "io/results.hpp"
 #include "scene/scene.hpp"
+#include "study/study.hpp"
 #include "server/job_store.hpp"
 
 namespace silodyn::server {
@@ -53,6 +56,13 @@ class Workers {
   // The running cases of a study (case index -> where it is); empty if not running.
   std::map<int, LiveCase> live_progress(const std::string& id);
 
+  // At a start, before start(): every failed study without a results file whose finished
+  // cases left checkpoints (it died kMaxInterruptions times, or its results file could not be
+  // written, a full disk say) gets one from them, with the cases not finished as the store has
+  // them (failed with the error, or cancelled). Returns how many files it wrote; a study whose
+  // file still cannot be written is left for the next start.
+  int salvage();
+
   static std::string study_dir(const std::string& data_dir, const std::string& id);
   static std::string result_path(const std::string& data_dir, const std::string& id);
 
@@ -64,6 +74,11 @@ class Workers {
   };
   void loop();
   void run(const StudyRow& row);
+  struct Checkpoints {
+    std::vector<io::CaseRecord> kept;  // usable finished cases
+    std::vector<int> rerun;            // finished in the store, but no usable checkpoint
+  };
+  Checkpoints read_checkpoints(const StudyRow& row, const study::Study& st);
 
   JobStore& store_;
   WorkerOptions options_;

@@ -1627,6 +1627,77 @@ class Restart(ServerTest):
         self.assertEqual([s["id"] for s in s3.get("/v1/studies").json()["studies"]], [b, a])
         s3.stop()
 
+    def test_a_study_that_kills_the_server_three_times_fails_with_its_finished_cases(self):
+        # case 0 (rigid cargo) finishes at once; the server is killed in case 1 (granular) each time
+        data = TMP / "data_killer"
+        d = json.loads(QUICK.read_text())
+        d["name"] = "killer"
+        d["sweep"] = {"grid": [{"path": "/cargo/model", "values": ["rigid", "granular"]}]}
+        body = json.dumps(d).encode()
+        sid = None
+        for death in range(1, 4):
+            s = self.start(f"killer_{death}", data)
+            if sid is None:
+                sid = s.submit_ok(body)
+            st = s.wait(sid, lambda st: st["state"] != "queued" and [c["state"] for c in st["cases"]] == ["ok", "running"]
+                        or st["state"] in FINISHED, timeout=60, poll=0.01, what="in its second case")
+            s.kill()
+            if st["state"] in FINISHED:
+                self.skipTest(f"the study finished before kill {death}: {st['state']}")
+        s = self.start("killer_4", data)
+        st = s.status(sid)
+        self.assertEqual(st["state"], "failed", json.dumps(st))
+        self.assertIn("died while running this study", st["error"])
+        self.assertEqual([c["state"] for c in st["cases"]], ["ok", "failed"])
+        r = s.get(f"/v1/studies/{sid}/result")
+        self.assertEqual(r.status, 200, f"no results file from the finished case's checkpoint: {r!r}\n" + s.log_text())
+        out = TMP / "killer.h5"
+        out.write_bytes(r.body)
+        with h5py.File(out, "r") as f:
+            names = list(f["cases"].keys())
+            self.assertEqual(len(names), 2, names)
+            by_index = sorted(names, key=lambda n: int(f["cases"][n].attrs["index"]))
+            first, second = (f["cases"][n] for n in by_index)
+            self.assertEqual(text(first.attrs["status"]), "ok")
+            self.assertGreater(len(first["time"]), 10, "the finished case's series are in the file")
+            self.assertEqual(text(second.attrs["status"]), "failed")
+            self.assertIn("died while running this case", text(second.attrs["error"]))
+        self.assertFalse((data / "studies" / sid / "cases").exists(), "the checkpoints stay after the results file")
+        s.stop()
+        # the file stays at the next start (it is not written again)
+        s = self.start("killer_5", data)
+        self.assertEqual(s.get(f"/v1/studies/{sid}/result").body, r.body)
+        s.stop()
+
+    def test_a_results_file_that_could_not_be_written_is_written_at_the_next_start(self):
+        # a directory where result.h5 goes makes its rename fail, as a full disk makes its write
+        data = TMP / "data_unwritable"
+        s = self.start("unwritable_1", data)
+        sid = s.submit_ok(QUICK.read_bytes())  # (its own data directory: no replay of another test's)
+        s.wait(sid, lambda st: st["state"] == "running", timeout=30, poll=0.01, what="running")
+        blocker = data / "studies" / sid / "result.h5"
+        blocker.mkdir(parents=True)
+        (blocker / "x").write_text("in the way")
+        st = s.wait(sid, timeout=120)
+        self.assertEqual(st["state"], "failed", json.dumps(st))
+        self.assertEqual(s.get(f"/v1/studies/{sid}/result").status, 404)
+        s.stop()
+        s = self.start("unwritable_2", data)  # still in the way: left for the next start
+        self.assertEqual(s.status(sid)["state"], "failed")
+        self.assertEqual(s.get(f"/v1/studies/{sid}/result").status, 404)
+        self.assertIn("trying again at the next start", s.log_text(tail=10**6))
+        s.stop()
+        (blocker / "x").unlink()
+        blocker.rmdir()
+        s = self.start("unwritable_3", data)
+        r = s.get(f"/v1/studies/{sid}/result")
+        self.assertEqual(r.status, 200, f"{r!r}\n" + s.log_text())
+        out = TMP / "unwritable.h5"
+        out.write_bytes(r.body)
+        # every case had finished: the file is the one an uninterrupted run writes
+        self.assertEqual(compare_files(cli_result(QUICK), out), [])
+        s.stop()
+
     def test_sigterm_keeps_the_study_queued(self):
         data = TMP / "data_sigterm"
         s1 = self.start("sigterm_1", data)
