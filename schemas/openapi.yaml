@@ -382,7 +382,7 @@ components:
         status: {const: ok}
         version: {type: string, pattern: "^\\d+\\.\\d+\\.\\d+"}
     StudyState:
-      description: "`done`: every case ok; `failed`: some case failed or was refused, or the study could not be written (`error` says which); `cancelled`: DELETE while queued or running."
+      description: "`done`: every case ok; `failed`: some case failed or was refused, the study could not be written, or the server died running it three times (`error` says which; the last two get their results file, with the cases that finished, when the server next starts); `cancelled`: DELETE while queued or running."
       type: string
       enum: [queued, running, done, failed, cancelled]
     CaseState:
