@@ -1,5 +1,6 @@
 // silodyn run / validate / merge / inspect / schema: studies from the command line.
 #include <fcntl.h>
+#include <sys/file.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
@@ -29,9 +30,81 @@ namespace fs = std::filesystem;
 using nlohmann::json;
 
 std::atomic<bool> g_cancel{false};
-extern "C" void on_interrupt(int) {
+std::atomic<bool> g_writing{false};  // the results file is being written
+extern "C" void on_interrupt(int sig) {
   g_cancel.store(true);
-  std::signal(SIGINT, SIG_DFL);  // a second Ctrl-C kills at once
+  if (g_writing.load()) {  // the cases are done: finish the file rather than lose them
+    static const char msg[] =
+        "\nsilodyn: finishing the results file (the finished cases are in it); the same signal again abandons it\n";
+    ssize_t ignored = ::write(STDERR_FILENO, msg, sizeof msg - 1);
+    static_cast<void>(ignored);
+  }
+  std::signal(sig, SIG_DFL);  // a second Ctrl-C kills at once
+}
+
+// Ctrl-C, SIGTERM and SIGHUP (a closed terminal or SSH session) stop the running cases and
+// keep the finished ones, until the results file is written; then the defaults again.
+class InterruptScope {
+ public:
+  InterruptScope() {
+    g_cancel = false;
+    for (int s : kSignals) std::signal(s, on_interrupt);
+  }
+  ~InterruptScope() {
+    g_writing = false;
+    for (int s : kSignals) std::signal(s, SIG_DFL);
+  }
+  InterruptScope(const InterruptScope&) = delete;
+  InterruptScope& operator=(const InterruptScope&) = delete;
+
+ private:
+  static constexpr int kSignals[] = {SIGINT, SIGTERM, SIGHUP};
+};
+
+// One writer per results file: a second `run` (or `convergence`) to the same -o is refused
+// while the first runs, instead of both finishing and one study's results silently replacing
+// the other's. An advisory lock on ".<name>.lock" beside it, released when the process ends.
+class OutputLock {
+ public:
+  bool acquire(const std::string& out, const char* command) {
+    const fs::path p(out);
+    path_ = (p.parent_path() / ("." + p.filename().string() + ".lock")).string();
+    fd_ = ::open(path_.c_str(), O_RDWR | O_CREAT | O_CLOEXEC, 0644);
+    if (fd_ < 0) return true;  // (a directory that takes no lock files: output_writable has checked it)
+    if (::flock(fd_, LOCK_EX | LOCK_NB) != 0) {
+      std::cerr << "silodyn " << command << ": -o " << out << ": another silodyn is writing this file"
+                << " (allowed: one run per results file; give another -o)\n";
+      ::close(fd_);
+      fd_ = -1;
+      path_.clear();
+      return false;
+    }
+    return true;
+  }
+  ~OutputLock() {
+    if (fd_ < 0) return;
+    ::unlink(path_.c_str());  // (while still held: a run waiting for it opens a new one)
+    ::close(fd_);
+  }
+
+ private:
+  std::string path_;
+  int fd_ = -1;
+};
+
+// -o naming the study file itself (or a shard merge's input) would replace it with the results.
+bool output_is_not_input(const std::string& out, const std::vector<std::string>& inputs, const char* command) {
+  std::error_code ec;
+  const fs::path o = fs::weakly_canonical(out, ec);
+  for (const std::string& in : inputs) {
+    std::error_code ec2;
+    if (!ec && fs::weakly_canonical(in, ec2) == o && !ec2) {
+      std::cerr << "silodyn " << command << ": -o " << out << " is the input file " << in
+                << " (allowed: a results path that is not an input)\n";
+      return false;
+    }
+  }
+  return true;
 }
 
 std::string duration_text(double s) {
@@ -283,13 +356,8 @@ io::StudyRecord run_with_progress(const study::Study& st, study::RunOptions o, c
   for (const auto& c : st.cases) mine += c.index % o.shard_count == o.shard_index - 1;
   Progress progress(progress_mode, mine);
   o.on_progress = [&progress](const study::ProgressEvent& e) { progress(e); };
-  g_cancel = false;
   o.cancel = &g_cancel;
-  std::signal(SIGINT, on_interrupt);
-  std::signal(SIGTERM, on_interrupt);
   io::StudyRecord rec = study::run_study(st, o);
-  std::signal(SIGINT, SIG_DFL);
-  std::signal(SIGTERM, SIG_DFL);
   progress.finish();
   rec.silodyn_version = SILODYN_VERSION;
   rec.created_utc = utc_now();
@@ -300,6 +368,9 @@ io::StudyRecord run_with_progress(const study::Study& st, study::RunOptions o, c
 // them. Returns the path written.
 template <class Write>
 std::string write_or_rescue(const std::string& out, const std::string& name, const char* command, Write write) {
+  g_writing = true;  // a signal now lets the write finish (InterruptScope)
+  if (const int n = io::remove_stale_temporaries(out); n > 0)
+    std::cerr << "silodyn " << command << ": removed " << n << " temporary file(s) of an interrupted write of " << out << "\n";
   try {
     write(out);
     return out;
@@ -350,16 +421,20 @@ int run_study_command(const RunArgs& a) {
     out = "results/" + st.name + (o.shard_count > 1 ? ".shard-" + std::to_string(o.shard_index) + "-of-" + std::to_string(o.shard_count) : "") + ".h5";
     fs::create_directories("results");
   }
-  if (!output_writable(out, "run")) return 2;
+  if (!output_writable(out, "run") || !output_is_not_input(out, {a.study}, "run")) return 2;
+  OutputLock lock;
+  if (!lock.acquire(out, "run")) return 2;
   if (!a.no_cache && !a.cache_dir.empty() && !cache_dir_usable(a.cache_dir, "run")) return 2;
   o.cache_dir = a.no_cache ? "" : (a.cache_dir.empty() ? study::BedCache::default_dir() : a.cache_dir);
+  InterruptScope interrupts;
   io::StudyRecord rec = run_with_progress(st, o, a.progress);
-  out = write_or_rescue(out, rec, "run");
+  const std::string written = write_or_rescue(out, rec, "run");
   print_table(rec, std::cout);
-  std::cout << "results: " << out << "\n";
+  std::cout << "results: " << written << "\n";
   bool all_ok = true;
   for (const auto& c : rec.cases) all_ok = all_ok && c.status == "ok";
-  if (g_cancel) std::cerr << "silodyn run: cancelled; finished cases are in " << out << "\n";
+  if (g_cancel) std::cerr << "silodyn run: cancelled; finished cases are in " << written << "\n";
+  if (written != out) return 3;  // not where -o said: a script must not look there
   return all_ok ? 0 : 1;
 }
 
@@ -390,12 +465,17 @@ int convergence_command(const ConvergenceArgs& a) {
               << " (allowed: two different files)\n";
     return 2;
   }
+  if (!output_is_not_input(out, {a.plan}, "convergence") || !output_is_not_input(md, {a.plan}, "convergence")) return 2;
+  OutputLock lock;
+  if (!lock.acquire(out, "convergence")) return 2;
   if (!a.no_cache && !a.cache_dir.empty() && !cache_dir_usable(a.cache_dir, "convergence")) return 2;
   study::RunOptions o;
   o.threads = a.threads;
   o.cache_dir = a.no_cache ? "" : (a.cache_dir.empty() ? study::BedCache::default_dir() : a.cache_dir);
+  InterruptScope interrupts;
   const io::StudyRecord rec = run_with_progress(plan.study, o, a.progress);
   const convergence::Report report = convergence::analyse(plan, rec);
+  const std::string requested = out;
   out = write_or_rescue(out, rec.name, "convergence",
                         [&](const std::string& p) { convergence::write_report(p, rec, report); });
   const std::string table = convergence::markdown(report);
@@ -407,6 +487,7 @@ int convergence_command(const ConvergenceArgs& a) {
   std::cout << table << "\nresults: " << out << "\ntable: " << md << "\n";
   bool all_ok = true;
   for (const auto& c : rec.cases) all_ok = all_ok && c.status == "ok";
+  if (out != requested) return 3;  // not where -o said
   return all_ok ? 0 : 1;
 }
 
@@ -500,9 +581,13 @@ void register_study_commands(CLI::App& app) {
   merge->add_option("-o,--output", *mout, "merged results file")->required();
   merge->callback([mparts, mout] {
     try {
+      if (!output_is_not_input(*mout, *mparts, "merge")) {
+        exit_code = 2;
+        return;
+      }
       std::vector<io::StudyRecord> shards;
       for (const auto& p : *mparts) shards.push_back(read_results_checked(p));
-      io::StudyRecord merged = io::merge_results(shards);
+      io::StudyRecord merged = io::merge_results(shards, *mparts);
       merged.silodyn_version = SILODYN_VERSION;
       merged.created_utc = utc_now();
       io::write_results(*mout, merged);

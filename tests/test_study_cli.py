@@ -681,8 +681,8 @@ class Signals(unittest.TestCase):
                 self.assertEqual(len(f["cases"]), 4)
                 self.assertEqual(f["study/summary"].shape, (4,))
 
-    def interrupted_run(self, d, wait_for):
-        """Starts the quick study, sends SIGINT once `wait_for` says so; returns (Run, exit code)."""
+    def interrupted_run(self, d, wait_for, sig=signal.SIGINT):
+        """Starts the quick study, sends `sig` once `wait_for` says so; returns (Run, exit code)."""
         d.mkdir()
         out = d / "k.h5"
         r = Run(out)
@@ -691,10 +691,35 @@ class Signals(unittest.TestCase):
         self.assertIsNotNone(first, "no progress event from silodyn run:\n" + "".join(r.stderr))
         wait_for(r)
         self.assertIsNone(r.p.poll(), "the run ended before the signal:\n" + "".join(r.stderr))
-        r.p.send_signal(signal.SIGINT)
+        r.p.send_signal(sig)
         t_sig = time.monotonic()
         code = r.finish(30)
         return r, code, time.monotonic() - t_sig
+
+    def test_sighup_and_sigterm_keep_the_finished_cases(self):
+        # SIGHUP is what a closed terminal or SSH session sends: it killed the run with every
+        # finished case in memory (exit 129, no file)
+        for sig in (signal.SIGHUP, signal.SIGTERM):
+            with self.subTest(sig=sig.name):
+                r, code, took = self.interrupted_run(
+                    TMP / f"sig_{sig.name}", lambda r: r.wait_event(lambda e: e.get("event") == "case_finished",
+                                                                    r.start + 1.0), sig)
+                self.check_interrupted(r, code, took, TMP / f"sig_{sig.name}" / "k.h5")
+
+    def test_a_closed_progress_pipe_does_not_lose_the_results(self):
+        # `silodyn run ... 2>&1 | head -2`: the progress pipe closes; SIGPIPE killed the run (141)
+        d = TMP / "pipe"
+        d.mkdir()
+        out = d / "p.h5"
+        p = subprocess.Popen([str(BIN), "run", str(TINY), "-o", str(out), "--progress", "json", "--no-cache"],
+                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL, env=ENV, cwd=d)
+        p.stderr.readline()
+        p.stderr.close()
+        code = p.wait(120)
+        self.assertNotEqual(code, -signal.SIGPIPE, "killed by SIGPIPE")
+        self.assertEqual(code, 1, "tiny_study has a failing case by design: exit 1")
+        with h5py.File(out, "r") as f:
+            self.assertEqual(len(f["cases"]), 4)
 
     def test_sigint_writes_a_whole_file(self):
         def about_one_second(r):
@@ -740,6 +765,78 @@ class Signals(unittest.TestCase):
         if expected:
             self.assertIn("cancelled", err)
         return statuses
+
+
+class OutputGuards(unittest.TestCase):
+    """What run does about its -o: one writer per file, never over its input, a rescue reported."""
+
+    def test_a_second_run_to_the_same_file_is_refused_while_the_first_runs(self):
+        d = TMP / "lock"
+        d.mkdir()
+        out = d / "k.h5"
+        r = Run(out)
+        self.assertIsNotNone(r.wait_event(lambda e: True, time.monotonic() + 60), "".join(r.stderr))
+        second = silodyn("run", TINY, "-o", out, "--progress", "none", "--no-cache")
+        self.assertEqual(second.returncode, 2, describe(second))
+        self.assertIn("another silodyn is writing this file", second.stderr)
+        self.assertEqual(r.finish(120), 0, "".join(r.stderr))
+        with h5py.File(out, "r") as f:
+            self.assertEqual(text(f.attrs["study_name"]), "quick-braking", "the first run's results")
+        self.assertEqual(sorted(p.name for p in d.iterdir()), ["k.h5"], "the lock file is left")
+        # once the first has ended, the file is free again
+        again = silodyn("run", TINY, "-o", out, "--progress", "none", "--no-cache")
+        self.assertEqual(again.returncode, 1, describe(again))
+
+    def test_the_output_may_not_be_the_input(self):
+        d = TMP / "self"
+        d.mkdir()
+        study = d / "s.json"
+        shutil.copy(TINY, study)
+        before = study.read_bytes()
+        r = silodyn("run", study, "-o", study, "--progress", "none", "--no-cache")
+        self.assertEqual(r.returncode, 2, describe(r))
+        self.assertIn("is the input file", r.stderr)
+        self.assertEqual(study.read_bytes(), before, "the study file was replaced")
+        shard = d / "one.h5"
+        shutil.copy(SINGLE, shard)
+        r = silodyn("merge", shard, "-o", shard)
+        self.assertEqual(r.returncode, 2, describe(r))
+        self.assertIn("is the input file", r.stderr)
+        # and merge names the file at fault, not only "shard \"\""
+        r = silodyn("merge", shard, "-o", d / "merged.h5")
+        self.assertEqual(r.returncode, 2, describe(r))
+        self.assertIn(f"{shard} (shard \"\", study \"tiny\") is not a shard file", r.stderr)
+
+    def test_a_rescued_results_file_exits_3_and_stale_temporaries_go(self):
+        d = TMP / "rescue"
+        d.mkdir()
+        out = d / "k.h5"
+        # a temporary file a killed writer left (a pid that is not running) goes; one of a live
+        # process stays
+        host = os.uname().nodename
+        dead = subprocess.Popen(["true"])
+        dead.wait()
+        stale = d / f".k.h5.tmp.{host}.{dead.pid}.0"
+        live = d / f".k.h5.tmp.{host}.{os.getpid()}.0"
+        stale.write_bytes(b"half a file")
+        live.write_bytes(b"being written")
+        r = Run(out)
+        self.assertIsNotNone(r.wait_event(lambda e: True, time.monotonic() + 60), "".join(r.stderr))
+        out.mkdir()  # in the way of the rename, as a vanished or full directory would be
+        code = r.finish(120)
+        err = "".join(r.stderr)
+        self.assertEqual(code, 3, f"a rescued file is not where -o said\n{err[-2000:]}")
+        m = re.search(r"^results: (.+)$", r.stdout, re.M)
+        self.assertIsNotNone(m, r.stdout)
+        rescued = Path(m.group(1))
+        self.assertNotEqual(rescued, out)
+        try:
+            with h5py.File(rescued, "r") as f:
+                self.assertEqual(len(f["cases"]), 4)
+        finally:
+            rescued.unlink(missing_ok=True)
+        self.assertFalse(stale.exists(), "a dead writer's temporary file is left")
+        self.assertTrue(live.exists(), "a live process's temporary file was removed")
 
 
 # ---------------------------------------------------------------------------------------------

@@ -8,10 +8,13 @@
 
 #include <hdf5.h>
 #include <hdf5_hl.h>
+#include <signal.h>
 #include <unistd.h>
 
 #include <algorithm>
+#include <cerrno>
 #include <cmath>
+#include <cstdlib>
 #include <cstdint>
 #include <cstdio>
 #include <cstring>
@@ -929,6 +932,36 @@ std::string index_list(const std::vector<int>& v) {
 
 }  // namespace
 
+int remove_stale_temporaries(const std::string& path) {
+  namespace fs = std::filesystem;
+  char host[64] = "host";
+  if (::gethostname(host, sizeof host - 1) != 0) std::snprintf(host, sizeof host, "host");
+  host[sizeof host - 1] = 0;
+  const fs::path p(path);
+  const fs::path dir = p.parent_path().empty() ? fs::path(".") : p.parent_path();
+  const std::string stem = p.stem().string(), name = p.filename().string(), tag = std::string(".tmp.") + host + ".";
+  int removed = 0;
+  std::error_code ec;
+  for (fs::directory_iterator it(dir, ec), end; !ec && it != end; it.increment(ec)) {
+    const std::string f = it->path().filename().string();
+    // ".<name>.tmp.<host>.<pid>.<n>" or ".<stem>.<case>.xmf.tmp.<host>.<pid>.<n>"
+    const size_t at = f.find(tag);
+    if (f.size() < 2 || f[0] != '.' || at == std::string::npos) continue;
+    const std::string target = f.substr(1, at - 1);
+    const bool ours = target == name || (target.rfind(stem + ".", 0) == 0 && target.size() > 4 &&
+                                         target.compare(target.size() - 4, 4, ".xmf") == 0);
+    if (!ours) continue;
+    const std::string rest = f.substr(at + tag.size());  // "<pid>.<n>"
+    const size_t dot = rest.find('.');
+    if (dot == 0 || dot == std::string::npos || rest.find_first_not_of("0123456789.") != std::string::npos) continue;
+    const long pid = std::strtol(rest.substr(0, dot).c_str(), nullptr, 10);
+    if (pid <= 0 || pid == long(::getpid()) || ::kill(pid_t(pid), 0) == 0 || errno != ESRCH) continue;
+    std::error_code rm;
+    if (it->is_regular_file(rm) && fs::remove(it->path(), rm)) ++removed;
+  }
+  return removed;
+}
+
 void write_results(const std::string& path, const StudyRecord& study) {
   const detail::QuietHdf5 quiet;
   const Site site(path);
@@ -958,7 +991,7 @@ StudyRecord read_results(const std::string& path) {
   return st;
 }
 
-StudyRecord merge_results(const std::vector<StudyRecord>& shards) {
+StudyRecord merge_results(const std::vector<StudyRecord>& shards, const std::vector<std::string>& sources) {
   const std::string where = "merging shards";
   const auto fail = [&](const std::string& what) { throw Error(where, what, ""); };
   if (shards.empty()) fail("no shards given");
@@ -967,17 +1000,22 @@ StudyRecord merge_results(const std::vector<StudyRecord>& shards) {
   std::vector<const CaseRecord*> by_index;
   std::vector<std::string> shard_of;  // the shard each case came from
   std::set<std::string> shards_seen;
-  for (const StudyRecord& s : shards) {
+  // a shard by its file where the caller knows it: "a.h5 (shard 1/3, study "x")"
+  const auto named = [&](size_t i, const std::string& text) {
+    return i < sources.size() ? sources[i] + " (" + text + ")" : text;
+  };
+  for (size_t si = 0; si < shards.size(); ++si) {
+    const StudyRecord& s = shards[si];
     const std::optional<ShardId> id = parse_shard(s.shard);
-    const std::string label = "shard " + (s.shard.empty() ? std::string("\"\"") : s.shard) +
-                              " (study " + in_quotes(s.name) + ")";
+    const std::string label = named(si, "shard " + (s.shard.empty() ? std::string("\"\"") : s.shard) +
+                                            ", study " + in_quotes(s.name));
     if (!id) fail(label + " is not a shard file (shard attribute \"I/N\" expected)");
     if (!first_id) {
       first_id = id;
       by_index.assign(static_cast<size_t>(std::max(0, first.case_count)), nullptr);
       shard_of.assign(by_index.size(), "");
     }
-    const std::string theirs = "shard " + first.shard + "'s";
+    const std::string theirs = sources.empty() ? "shard " + first.shard + "'s" : sources[0] + "'s";
     if (s.name != first.name) {
       fail(label + " is from another study than " + theirs + " " + in_quotes(first.name));
     }

@@ -94,6 +94,11 @@ struct StudyRecord {
 // (<path stem>.<case>.xmf). Throws silodyn::Error naming the file and the step that failed.
 void write_results(const std::string& path, const StudyRecord& study);
 
+// Removes the temporary files a write_results to `path` left when its process was killed
+// (".<name>[.<case>.xmf].tmp.<host>.<pid>.<n>" beside it, this host, a pid no longer running).
+// Returns how many it removed. Best effort: errors are ignored.
+int remove_stale_temporaries(const std::string& path);
+
 // Reads a file written by write_results (everything, snapshots included). Cases come in index
 // order, series grouped by group (groups in first-appearance order, then the order written),
 // metrics in the order written: a record whose series of one group are adjacent reads back
@@ -104,8 +109,9 @@ StudyRecord read_results(const std::string& path);
 // Merges the shards of one study (same name and definition, disjoint cases that together are
 // all case_count cases) into the record a single run would give (shard "", created_utc the
 // latest of the shards', silodyn_version the first shard's). Throws silodyn::Error saying
-// which shard is missing, duplicated or from another study.
-StudyRecord merge_results(const std::vector<StudyRecord>& shards);
+// which shard is missing, duplicated or from another study (by its file, when `sources` names
+// each shard's).
+StudyRecord merge_results(const std::vector<StudyRecord>& shards, const std::vector<std::string>& sources = {});
 
 // A shard's name, "I/N" with 1 <= I <= N in plain decimal digits (at most 9 each): what a
 // results file's shard attribute holds, and so what `run --shard` accepts.

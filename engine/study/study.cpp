@@ -20,6 +20,11 @@ namespace {
 const std::regex kNamePattern("[A-Za-z0-9._-]{1,64}");
 const std::regex kCaseNamePattern("[A-Za-z0-9._-]{1,128}");
 const std::regex kLabelPattern("[A-Za-z0-9._-]+");
+// "." and ".." match the patterns but name no HDF5 group (and no file): the results writer
+// refuses them, so they are refused here, before anything runs.
+bool name_ok(const std::string& s, const std::regex& pattern) {
+  return s != "." && s != ".." && std::regex_match(s, pattern);
+}
 
 struct Axis {
   std::string pointer;  // of the axis in the study ("/sweep/grid/0")
@@ -250,8 +255,8 @@ Study read_study(const json& j, const scene::ReadContext& ctx, const std::string
     throw scene::InvalidInput(source, problems);
   if (!j.contains("name")) r.problem("/name", "missing", "the study's name, [A-Za-z0-9._-]{1,64}");
   st.name = r.text(j, "", "name", "");
-  if (j.contains("name") && j.at("name").is_string() && !std::regex_match(st.name, kNamePattern))
-    r.problem("/name", scene::detail::found_text(j.at("name")), "1 to 64 of A-Z a-z 0-9 . _ -");
+  if (j.contains("name") && j.at("name").is_string() && !name_ok(st.name, kNamePattern))
+    r.problem("/name", scene::detail::found_text(j.at("name")), "1 to 64 of A-Z a-z 0-9 . _ -, not . or ..");
   st.description = r.text(j, "", "description", "");
   const std::string invalid_cases = r.text(j, "", "invalid_cases", "refuse");
   if (invalid_cases == "record")
@@ -288,9 +293,9 @@ Study read_study(const json& j, const scene::ReadContext& ctx, const std::string
   for (const auto& p : problems) seen_messages.insert(p.message());
   for (size_t i = 0; i < drafts.size() && i < size_t(kMaxCases); ++i) {
     const CaseDraft& d = drafts[i];
-    if (!std::regex_match(d.name, kCaseNamePattern))
+    if (!name_ok(d.name, kCaseNamePattern))
       r.problem(d.origin.empty() ? "/sweep" : d.origin[0], "case name \"" + d.name + "\"",
-                "1 to 128 of A-Z a-z 0-9 . _ -");
+                "1 to 128 of A-Z a-z 0-9 . _ -, not . or ..");
     if (!names.insert(d.name).second)
       r.problem(d.origin.empty() ? "/sweep" : d.origin[0], "duplicate case name \"" + d.name + "\"",
                 "unique case names (give labels)");
