@@ -370,6 +370,23 @@ TEST(Braking, RunThatDoesNotStopReportsNoStoppingTimeOrDistance) {
   EXPECT_EQ(j.dump().find("nan"), std::string::npos);
 }
 
+// A load far beyond what the truck carries (300 t in the tank; validate refuses it, the engine
+// must not report it): the body pitches over its axle, and the run stops as diverged instead of
+// reporting a stopping distance with status "ok" (it did, at a pitch of -1.57 rad).
+TEST(Braking, ATruckThatPitchesOverItsAxleIsNoResult) {
+  Scenario s = paper_scenario();
+  s.rigid_cargo.mass_kg = 3.0e5;
+  s.rigid_cargo.inertia_com_kg_m2 *= 3.0e5 / 4700.0;
+  BrakingManeuver m;
+  m.t_max_s = 10.0;
+  const RunResult r = run(s, m);
+  EXPECT_EQ(r.status.rfind("diverged: the truck pitched", 0), 0u) << r.status;
+  // the paper's load brakes as before, far below the limit
+  const RunResult ok = run(paper_scenario(), m);
+  EXPECT_EQ(ok.status, "ok");
+  EXPECT_LT(ok.braking.peak_pitch_rad, 0.1);
+}
+
 // The lock metrics of the 1e6 N m run (brake build-up 0.4 s, so the torque passes any tyre's
 // capacity within a few ms): every wheel's lock starts within 0.1 s of the brake command and lasts
 // in one interval until the metric stops judging, at 0.5 m/s (the lock criterion needs v > 0.5

@@ -722,6 +722,33 @@ void check_scene(const Scene& s, const std::string& prefix, std::vector<Problem>
     const double h = s.granular() ? s.solver.macro_steps * dem_dt(s) : s.solver.truck_dt_s;
     try {
       const vehicle::Truck truck(s.truck, {}, 0.0);
+      // What the tyres carry at rest with the load (a point mass at the tank frame's origin, on
+      // its floor: close enough for a bound): far beyond its data a tyre model extrapolates, and
+      // a 100 t load on the paper truck braked with its speed rising and reported "ok".
+      // times nominal_load_N: the tyre data are at 1 and 2 times; the stiff and extreme study
+      // runs a load of 3 times the truck's mass (3.7 times on a front tyre), and 100 t (9 times)
+      // braked with the speed rising
+      constexpr double kMaxStaticTyreLoad = 4.0;
+      if (s.cargo.model != CargoModelKind::None && s.cargo.load_mass_kg() > 0) {
+        cargo::MassProperties load;
+        load.mass_kg = s.cargo.load_mass_kg();
+        const vehicle::Truck loaded(s.truck, load, 0.0);
+        static const char* kWheel[] = {"front left", "front right", "rear left", "rear right"};
+        for (int i = 0; i < vehicle::kWheels; ++i) {
+          const vehicle::AxleParams& ax = i < 2 ? s.truck.front : s.truck.rear;
+          const double per_tyre = loaded.static_wheel_loads()[size_t(i)] / ax.tyre.tyres_per_wheel;
+          if (per_tyre > kMaxStaticTyreLoad * ax.tyre.nominal_load_N) {
+            r.problem(prefix + (s.cargo.particles > 0 ? "/cargo/particles" : "/cargo/mass_kg"),
+                      format_number(load.mass_kg) + " kg of cargo: the " + kWheel[i] + " tyre carries " +
+                          format_number(per_tyre, 3) + " N at rest, " + format_number(per_tyre / ax.tyre.nominal_load_N, 3) +
+                          " times its nominal load",
+                      "at most " + format_number(kMaxStaticTyreLoad) +
+                          " times each tyre's nominal_load_N at rest (its data are at 1 and 2 times): less cargo, "
+                          "or a vehicle that carries it");
+            break;
+          }
+        }
+      }
       const double limit = truck.step_limit_s();
       if (h > limit)
         r.problem(prefix + (s.granular() ? "/solver/macro_steps" : "/solver/truck_dt_s"),

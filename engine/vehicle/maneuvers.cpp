@@ -236,10 +236,29 @@ void apply_drive(Controls& c, const TruckParams& p, double per_wheel) {
   }
 }
 
-bool diverged(const Truck& tr, RunResult& res) {
-  if (tr.finite()) return false;
-  res.status = "diverged: non-finite state at t = " + std::to_string(tr.time()) + " s";
-  return true;
+// Pitch beyond which a run is stopped as diverged: half the roll angle a rollover is called at;
+// the paper truck's full braking pitches about 0.02 rad.
+constexpr double kMaxPitchRad = 0.3;
+
+bool rolled_over(const Truck& tr);
+
+bool diverged(const Truck& tr, RunResult& res, bool rollover_is_outcome) {
+  if (!tr.finite()) {
+    res.status = "diverged: non-finite state at t = " + std::to_string(tr.time()) + " s";
+    return true;
+  }
+  // Pitched over its axle: no maneuver of a road truck gets there, so the model has left the
+  // range it describes (a load far beyond what the suspension carries, say); the run is no
+  // result (a 300 t load gave a pitch of -1.57 rad and an "ok" stopping distance).
+  // (a truck rolling over in a lateral maneuver is its outcome, whatever its pitch then)
+  const double pitch = tr.attitude().y();
+  if (std::abs(pitch) > kMaxPitchRad && !(rollover_is_outcome && rolled_over(tr))) {
+    res.status = "diverged: the truck pitched " + format_number(pitch, 3) + " rad (beyond " +
+                 format_number(kMaxPitchRad) + ") at t = " + format_number(tr.time(), 4) +
+                 " s: the load or the maneuver is beyond what the truck model describes";
+    return true;
+  }
+  return false;
 }
 
 // Rollover: the whole CoM has passed outside the line of contact points of one side (in the
@@ -658,7 +677,7 @@ struct ManeuverSession::Impl {
     truck.set_controls(c);
     truck.step(dt, w);
     ++step;
-    if (diverged(truck, res)) {
+    if (diverged(truck, res, !std::holds_alternative<BrakingManeuver>(m))) {
       done = true;
       return false;
     }
