@@ -263,6 +263,26 @@ TEST(Circle, ARolloverOrASpinIsNotSteady) {
   EXPECT_LT(b.circle.speed_m_s, 0.9 * ice.speed_m_s);
 }
 
+// The circle is entered on a clothoid: at R = 30 m and 10 m/s (3.3 m/s^2, about half the paper
+// truck's rollover threshold) the yaw rate rises to the steady one with under 10 % overshoot and
+// the truck holds the circle. With the circle from the start (its curvature stepped from 0 to
+// 1/R) the driver's overshoot reached 0.82 rad/s against 0.33 and tipped the truck over.
+TEST(Circle, TheEntryToTheCircleDoesNotOvershoot) {
+  Scenario s = paper_scenario();
+  s.record = true;
+  CircleManeuver c;
+  c.radius_m = 30;
+  c.speed_m_s = 10;
+  const RunResult r = run(s, c);
+  ASSERT_EQ(r.status, "ok");
+  EXPECT_FALSE(r.circle.rollover);
+  EXPECT_TRUE(r.circle.steady);
+  EXPECT_NEAR(r.circle.yaw_rate_rad_s, 10.0 / 30.0, 0.02 * 10.0 / 30.0);
+  double peak = 0;
+  for (double w : r.series.column("yaw_rate_rad_s")) peak = std::max(peak, std::abs(w));
+  EXPECT_LT(peak, 1.1 * r.circle.yaw_rate_rad_s);
+}
+
 // The DEM-only scene: the tank follows a prescribed braking pulse; a rigid load's wrench follows
 // m (g - a(t)) exactly at every sample.
 TEST(PrescribedTankMotion, RigidLoadWrenchFollowsTheAccelerationHistory) {

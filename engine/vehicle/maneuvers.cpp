@@ -1,6 +1,7 @@
 // Maneuvers, driver, metrics and time series.
 #include <algorithm>
 #include <cmath>
+#include <limits>
 #include <nlohmann/json.hpp>
 #include <type_traits>
 
@@ -406,8 +407,11 @@ struct ManeuverSession::Impl {
   LanePath path;
   std::vector<char> hit;
   double x_off = 0, t_max = 0;
-  // circle
+  // circle: an entry clothoid (polyline), then the circle tangent to its end
   double n_avg = 0, sum_v = 0, sum_r = 0, sum_d = 0;
+  std::vector<Vec2> entry;  // the clothoid's points, from the start
+  Vec2 centre{0, 0};
+  double entry_len = 0, theta_end = 0, travelled = 0;
   // step steer
   std::vector<double> ts, rs;
 
@@ -459,7 +463,29 @@ struct ManeuverSession::Impl {
             s.truck.front_overhang_m;  // front bumper 30 m before lane 1; world x = x_off + truck x
     t_max = (course.x_end - x_off + 40.0) / std::max(lc.speed_m_s, 1.0) + 5.0;
   }
-  void init(const CircleManeuver&) { res.maneuver = "steady_state_circle"; }
+  // The circle is entered on a clothoid (curvature rising linearly from 0 to 1/R) of 3 s at the
+  // speed, at most a quarter circle's length, as a driver enters a steady-state circle (ISO
+  // 4138): with the circle itself from the start, its curvature stepped from 0 to 1/R, and the
+  // driver's overshoot tipped the paper truck over at R = 30 m, 10 m/s (3.3 m/s^2, under
+  // half its rollover threshold).
+  void init(const CircleManeuver& cm) {
+    res.maneuver = "steady_state_circle";
+    const double R = cm.radius_m;
+    entry_len = std::min(3.0 * cm.speed_m_s, 0.5 * kPi * R);
+    constexpr int kPoints = 400;
+    entry.reserve(kPoints + 1);
+    Vec2 q{drv.mdl.x_ref_m, 0.0};
+    entry.push_back(q);
+    const double ds = entry_len / kPoints;
+    for (int k = 0; k < kPoints; ++k) {
+      const double sm = (k + 0.5) * ds, th = sm * sm / (2.0 * R * entry_len);  // heading at the midpoint
+      q.x += ds * std::cos(th);
+      q.y += ds * std::sin(th);
+      entry.push_back(q);
+    }
+    theta_end = entry_len / (2.0 * R);
+    centre = {q.x - R * std::sin(theta_end), q.y + R * std::cos(theta_end)};
+  }
   void init(const StepSteerManeuver&) { res.maneuver = "step_steer"; }
 
   void control(const BrakingManeuver& b) {
@@ -478,16 +504,38 @@ struct ManeuverSession::Impl {
     apply_drive(c, s.truck, drv.speed_step(s.dt_s, truck, lc.speed_m_s));
   }
   void control(const CircleManeuver& cm) {
-    // circle through the steered point's start, tangent to +x; offset: the root of
-    // |P + t n - centre| = R nearest to P
+    // the path's offset along n from P: the root of |P + t n - centre| = R nearest to P and,
+    // until the truck has driven past the entry, the nearest crossing of the entry's polyline
+    // (on the entry, only the circle's part beyond its end counts: the arc before it lies inside)
     const double R = cm.radius_m;
-    const Vec2 centre{drv.mdl.x_ref_m, R};
+    const bool entering = travelled < 1.2 * entry_len;
+    travelled += s.dt_s * std::abs(truck.forward_speed());
     drv.steer_step(s.dt_s, truck, [&](Vec2 P, Vec2 n) {
+      double best = std::numeric_limits<double>::infinity();
       const double dx = P.x - centre.x, dy = P.y - centre.y;
       const double dn = dx * n.x + dy * n.y, disc = dn * dn - (dx * dx + dy * dy) + R * R;
-      if (disc < 0) return -dn;
-      const double t1 = -dn + std::sqrt(disc), t2 = -dn - std::sqrt(disc);
-      return std::abs(t1) < std::abs(t2) ? t1 : t2;
+      if (disc >= 0) {
+        for (const double t : {-dn + std::sqrt(disc), -dn - std::sqrt(disc)}) {
+          // the point's angle on the circle, from the entry's end, counter-clockwise
+          const double ang = std::atan2(P.y + t * n.y - centre.y, P.x + t * n.x - centre.x) -
+                             (theta_end - 0.5 * kPi);
+          const double a = std::remainder(ang, 2.0 * kPi);
+          if ((!entering || a >= 0.0) && std::abs(t) < std::abs(best)) best = t;
+        }
+      } else if (!entering) {
+        best = -dn;  // (the circle's nearest point along n when the line misses it)
+      }
+      if (entering)
+        for (size_t k = 0; k + 1 < entry.size(); ++k) {
+          // P + t n = A + u (B - A)
+          const Vec2 A = entry[k], B = entry[k + 1];
+          const double ex = B.x - A.x, ey = B.y - A.y, det = n.x * (-ey) - n.y * (-ex);
+          if (det == 0.0) continue;
+          const double rx = A.x - P.x, ry = A.y - P.y;
+          const double t = (rx * (-ey) - ry * (-ex)) / det, u = (n.x * ry - n.y * rx) / det;
+          if (u >= 0.0 && u <= 1.0 && std::abs(t) < std::abs(best)) best = t;
+        }
+      return std::isfinite(best) ? best : -dn;
     });
     c.steer_rad = drv.steer;
     apply_drive(c, s.truck, drv.speed_step(s.dt_s, truck, cm.speed_m_s));
