@@ -115,6 +115,19 @@ TEST(LaneChange, LowSpeedStaysWithinTheCones) {
   for (double fz : r.lane_change.min_Fz_N) EXPECT_GT(fz, 0.0);
 }
 
+// A truck that cannot steer drives straight past lane 2: it hits none of the cones (they stand
+// beside its path) but has not driven the course, so it is not `completed` (it was).
+TEST(LaneChange, ATruckThatMissesALaneHasNotCompletedTheCourse) {
+  Scenario s = paper_scenario();
+  s.truck.front.steered = false;
+  LaneChangeManeuver m;
+  m.speed_m_s = 8.0;
+  const RunResult r = run(s, m);
+  EXPECT_EQ(r.status, "ok");
+  EXPECT_FALSE(r.lane_change.completed);
+  EXPECT_GT(r.lane_change.max_path_deviation_m, 3.0);
+}
+
 // The paper's double lane change speeds, rigid cargo, ISO 3888-1: the driver (optimal preview
 // control on a bicycle model, engine/vehicle/README.md) takes the course. Measured with this
 // build: 15 m/s 0 cones, the body outline clears the closest cone by 8 cm, peak a_y 2.1 m/s^2,

@@ -720,6 +720,13 @@ void check_scene(const Scene& s, const std::string& prefix, std::vector<Problem>
   }
   if (s.maneuver.has_truck()) {
     const double h = s.granular() ? s.solver.macro_steps * dem_dt(s) : s.solver.truck_dt_s;
+    // a steering maneuver needs a steered axle: without one the truck drove straight past the
+    // lane change's second lane, its cones untouched, and reported it completed
+    const ManeuverKind k = s.maneuver.kind;
+    if ((k == ManeuverKind::LaneChange || k == ManeuverKind::SteadyCircle || k == ManeuverKind::StepSteer) &&
+        !s.truck.front.steered && !s.truck.rear.steered)
+      r.problem(prefix + "/vehicle", "a vehicle with no steered axle (front_axle.steered and rear_axle.steered false)",
+                "a steered axle for a steering maneuver (lane change, steady circle, step steer)");
     try {
       const vehicle::Truck truck(s.truck, {}, 0.0);
       // What the tyres carry at rest with the load (a point mass at the tank frame's origin, on

@@ -406,6 +406,7 @@ struct ManeuverSession::Impl {
   Course course;
   LanePath path;
   std::vector<char> hit;
+  std::vector<char> in_lane;  // per lane: the outline's centre was inside it somewhere along it
   double x_off = 0, t_max = 0;
   // circle: an entry clothoid (polyline), then the circle tangent to its end
   double n_avg = 0, sum_v = 0, sum_r = 0, sum_d = 0;
@@ -459,6 +460,7 @@ struct ManeuverSession::Impl {
     res.lane_change.min_Fz_N.fill(1e300);
     res.lane_change.cones_total = static_cast<int>(course.cones.size());
     hit.assign(course.cones.size(), 0);
+    in_lane.assign(course.lanes.size(), 0);
     x_off = -30.0 -
             s.truck.front_overhang_m;  // front bumper 30 m before lane 1; world x = x_off + truck x
     t_max = (course.x_end - x_off + 40.0) / std::max(lc.speed_m_s, 1.0) + 5.0;
@@ -624,13 +626,21 @@ struct ManeuverSession::Impl {
         hit[k] = 1;
     }
     lm.cones_hit = static_cast<int>(std::count(hit.begin(), hit.end(), 1));
+    // the outline's centre, for the lanes: a truck that drove past a lane (no steered axle, a
+    // lost path) hit none of its cones but did not drive the course
+    const double mid = 0.5 * (p.front_overhang_m + p.rear.x_m - p.rear_overhang_m);
+    const Vec2 M{P.x + cy * mid, P.y + sy * mid};
+    for (size_t k = 0; k < course.lanes.size(); ++k) {
+      const LaneSection& L = course.lanes[k];
+      if (M.x >= L.x_start && M.x <= L.x_end && M.y >= L.y_right && M.y <= L.y_left) in_lane[k] = 1;
+    }
     if (rolled_over(truck)) {
       lm.rollover = true;
       lm.rollover_time_s = truck.time();
       res.status = "rollover";
       done = true;
     } else if (P.x + p.rear.x_m - p.rear_overhang_m > course.x_end + 5.0) {
-      lm.completed = true;
+      lm.completed = std::all_of(in_lane.begin(), in_lane.end(), [](char c) { return c != 0; });
       done = true;
     }
     if (reached(t_max, dt)) done = true;

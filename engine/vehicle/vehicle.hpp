@@ -339,7 +339,7 @@ struct LaneChangeMetrics {
   std::array<double, kWheels> lift_off_s{};  // time each wheel spent lifted
   bool rollover = false;
   double rollover_time_s = -1;
-  bool completed = false;  // reached the end of the course
+  bool completed = false;  // reached the end of the course, its outline's centre inside every lane on the way
 };
 
 // Means over the last 5 s of the run. `steady` only when that window was reached without a
