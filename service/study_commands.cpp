@@ -260,7 +260,9 @@ bool output_writable(std::string& out, const char* command, const char* option =
   }
   const fs::path out_dir = fs::path(out).parent_path().empty() ? fs::path(".") : fs::path(out).parent_path();
   if (!fs::is_directory(out_dir)) {
-    std::cerr << "silodyn " << command << ": " << option << " " << out << ": directory " << out_dir.string() << " does not exist\n";
+    std::cerr << "silodyn " << command << ": " << option << " " << out << ": " << out_dir.string()
+              << (fs::exists(out_dir, ec) ? " is not a directory" : " does not exist")
+              << " (allowed: a file in an existing directory)\n";
     return false;
   }
   if (fs::is_directory(out)) {

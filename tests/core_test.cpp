@@ -91,6 +91,14 @@ TEST(JsonText, ReadsJsonAndRefusesWhatWouldCrashOrBeAmbiguousNamingThePlace) {
     EXPECT_NE(d.problem().find("cannot be read"), std::string::npos) << d.what();
   }
   e = json_error(R"({"v": tru})");
-  EXPECT_EQ(e.where().rfind("byte ", 0), 0u) << e.what();
+  EXPECT_EQ(e.where(), "line 1, column 10") << e.what();
   EXPECT_NE(e.problem().find("not valid JSON"), std::string::npos);
+  // the library's prefix is not the user's business; NaN is named; raw bytes are escaped
+  EXPECT_EQ(e.problem().find("json.exception"), std::string::npos) << e.what();
+  e = json_error("{\"v\":\n NaN}");
+  EXPECT_EQ(e.where(), "line 2, column 2") << e.what();
+  EXPECT_NE(e.problem().find("NaN and Infinity are not JSON numbers"), std::string::npos) << e.what();
+  e = json_error("{\"v\": \"a\xff\"}");
+  EXPECT_NE(e.problem().find("\\xFF"), std::string::npos) << e.what();
+  EXPECT_EQ(e.problem().find('\xff'), std::string::npos) << e.what();
 }

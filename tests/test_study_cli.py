@@ -802,6 +802,10 @@ class OutputGuards(unittest.TestCase):
         r = silodyn("merge", shard, "-o", shard)
         self.assertEqual(r.returncode, 2, describe(r))
         self.assertIn("is the input file", r.stderr)
+        # a parent that is a file is not "a directory that does not exist"
+        r = silodyn("run", study, "-o", study / "x.h5", "--progress", "none", "--no-cache")
+        self.assertEqual(r.returncode, 2, describe(r))
+        self.assertIn(f"{study} is not a directory", r.stderr)
         # and merge names the file at fault, not only "shard \"\""
         r = silodyn("merge", shard, "-o", d / "merged.h5")
         self.assertEqual(r.returncode, 2, describe(r))

@@ -1,6 +1,7 @@
 #include "core/core.hpp"
 
 #include <cstdio>
+#include <cstring>
 #include <istream>
 #include <nlohmann/json.hpp>
 #include <unordered_set>
@@ -87,6 +88,41 @@ class JsonLimits {
   std::vector<Frame> frames_;
 };
 
+// nlohmann's parse error without its library prefix ("[json.exception.parse_error.101] parse
+// error at "), its position first ("line 1, column 40"), bytes that are not printable ASCII as
+// \xNN (invalid UTF-8 echoed raw garbled the terminal), and NaN or Infinity named.
+std::pair<std::string, std::string> parse_error_text(const nlohmann::json::parse_error& e) {
+  std::string m = e.what();
+  if (const size_t at = m.find("parse error at "); at != std::string::npos) m = m.substr(at + 15);
+  else if (const size_t br = m.find("] "); m.rfind("[json.exception.", 0) == 0 && br != std::string::npos) m = m.substr(br + 2);
+  std::string where = "byte " + std::to_string(e.byte);
+  if (m.rfind("line ", 0) == 0)
+    if (const size_t colon = m.find(": "); colon != std::string::npos) {
+      where = m.substr(0, colon);
+      m = m.substr(colon + 2);
+    }
+  std::string clean;
+  for (unsigned char ch : m) {
+    if (ch >= 0x20 && ch < 0x7f) {
+      clean += char(ch);
+    } else {
+      char buf[8];
+      std::snprintf(buf, sizeof buf, "\\x%02X", ch);
+      clean += buf;
+    }
+  }
+  const size_t last = clean.rfind("last read: '");
+  if (last != std::string::npos) {
+    const std::string tail = clean.substr(last);
+    for (const char* word : {"N", "Na", "NaN", "I", "In", "Inf", "Infinity", "-I", "-Inf", "-Infinity"})
+      if (tail.size() >= std::strlen(word) + 1 && tail.compare(tail.size() - std::strlen(word) - 1, std::strlen(word), word) == 0) {
+        clean += " (NaN and Infinity are not JSON numbers)";
+        break;
+      }
+  }
+  return {where, clean};
+}
+
 template <class Input>
 nlohmann::json parse_with_limits(Input&& in) {
   JsonLimits limits;
@@ -94,9 +130,12 @@ nlohmann::json parse_with_limits(Input&& in) {
     return nlohmann::json::parse(std::forward<Input>(in), std::ref(limits));
   } catch (const nlohmann::json::parse_error& e) {
     // e.byte: the byte at which the text stopped being JSON
-    throw Error("byte " + std::to_string(e.byte), std::string("not valid JSON: ") + e.what(), "a JSON document");
+    const auto [where, what] = parse_error_text(e);
+    throw Error(where, "not valid JSON: " + what, "a JSON document");
   } catch (const nlohmann::json::exception& e) {  // out_of_range 406: a number beyond a double
-    throw Error(limits.pointer(), std::string("not valid JSON: ") + e.what(), "numbers within +-1.8e308");
+    std::string m = e.what();
+    if (const size_t br = m.find("] "); m.rfind("[json.exception.", 0) == 0 && br != std::string::npos) m = m.substr(br + 2);
+    throw Error(limits.pointer(), "not valid JSON: " + m, "numbers within +-1.8e308");
   } catch (const std::ios_base::failure& e) {  // a stream that cannot be read (a directory opened as a file)
     throw Error("", "the text cannot be read (" + e.code().message() + ")", "a readable file of JSON text");
   }

@@ -21,6 +21,12 @@ std::string found_text(const json& v) {
   return s;
 }
 
+std::string escape_token(const std::string& key) {
+  std::string out;
+  for (char ch : key) out += ch == '~' ? "~0" : ch == '/' ? "~1" : std::string(1, ch);
+  return out;
+}
+
 std::string join(const std::vector<std::string>& items, const std::string& sep) {
   std::string out;
   for (const auto& i : items) out += (out.empty() ? "" : sep) + i;
@@ -37,7 +43,7 @@ bool JsonReader::object(const json& v, const std::string& ptr,
     bool known = false;
     for (const auto& a : allowed) known = known || a == it.key();
     if (!known)
-      problem(ptr + "/" + it.key(), "unknown key", allowed.empty() ? "no keys" : join(allowed, ", "));
+      problem(ptr + "/" + escape_token(it.key()), "unknown key", allowed.empty() ? "no keys" : join(allowed, ", "));
   }
   return true;
 }

@@ -26,6 +26,7 @@ inline Range closed(double lo, double hi) { return {lo, hi, false, false}; }
 inline Range left_open(double lo, double hi) { return {lo, hi, true, false}; }
 
 std::string found_text(const nlohmann::json& v);  // a short dump of what was found
+std::string escape_token(const std::string& key);  // RFC 6901: a key as one reference token (~0, ~1)
 std::string join(const std::vector<std::string>& items, const std::string& sep);
 
 class JsonReader {

@@ -155,7 +155,7 @@ void read_tank(const json& t, const std::string& ptr, const ReadContext& ctx, Ta
     bool ok = false;
     for (const auto& a : allowed) ok = ok || a == it.key();
     if (!ok && it.key() != "preset")
-      r.problem(ptr + "/" + it.key(), "not a key of shape \"" + k.shape + "\"", detail::join(allowed, ", "));
+      r.problem(ptr + "/" + detail::escape_token(it.key()), "not a key of shape \"" + k.shape + "\"", detail::join(allowed, ", "));
   }
   const Range positive{0, 100, true, false};
   k.length_m = r.number(t, ptr, "length_m", 3.0, positive);
@@ -647,7 +647,10 @@ void check_scene(const Scene& s, const std::string& prefix, std::vector<Problem>
     try {
       tank = build_tank(s.tank);
     } catch (const Error& e) {
-      if (s.needs_dem() || uniform_fill) r.problem(prefix + "/tank", e.what(), "a tank that can be built");
+      // the error's own what and allowed (a mesh file's names the file), at the mesh's key
+      if (s.needs_dem() || uniform_fill)
+        r.problem(prefix + (mesh ? "/tank/stl_file" : "/tank"), e.where().empty() ? e.problem() : e.where() + ": " + e.problem(),
+                  e.allowed().empty() ? "a tank that can be built" : e.allowed());
     }
   }
   const Vec3 size = tank ? Vec3(tank->hi - tank->lo) : Vec3::Zero();

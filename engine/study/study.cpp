@@ -46,12 +46,7 @@ std::string last_token(const std::string& path) {
   return pos == std::string::npos ? path : path.substr(pos + 1);
 }
 
-// RFC 6901: a key as one reference token.
-std::string escape_token(const std::string& key) {
-  std::string out;
-  for (char ch : key) out += ch == '~' ? "~0" : ch == '/' ? "~1" : std::string(1, ch);
-  return out;
-}
+using scene::detail::escape_token;
 
 bool valid_pointer(const std::string& path) {
   if (path.empty() || path[0] != '/') return false;
@@ -138,11 +133,23 @@ std::vector<CaseDraft> expand(const json& sweep, scene::detail::JsonReader& r) {
           r.problem(p + "/set", scene::detail::found_text(set), "an object of JSON pointer -> value");
         } else {
           for (auto it = set.begin(); it != set.end(); ++it) {
-            if (!valid_pointer(it.key()))
-              r.problem(p + "/set/" + it.key(), "not a JSON pointer", "keys like \"/maneuver/speed_m_s\"");
-            else
-              d.set.emplace_back(it.key(), it.value()),
-                  d.origin.push_back(p + "/set/" + escape_token(it.key()));
+            if (!valid_pointer(it.key())) {
+              r.problem(p + "/set/" + escape_token(it.key()), "not a JSON pointer", "keys like \"/maneuver/speed_m_s\"");
+              continue;
+            }
+            // a key inside another's value: the JSON object's keys come sorted, not in the order
+            // written, so which one wins would not be the file's order
+            for (auto jt = set.begin(); jt != it; ++jt) {
+              const std::string& a = jt.key();
+              const std::string& b = it.key();
+              const bool nested = a.size() < b.size() ? b.compare(0, a.size(), a) == 0 && b[a.size()] == '/'
+                                                      : a.compare(0, b.size(), b) == 0 && a[b.size()] == '/';
+              if (nested)
+                r.problem(p + "/set/" + escape_token(b), "\"" + b + "\" and \"" + a + "\", one inside the other",
+                          "keys that set different parts of the scene (put the value into the outer one's)");
+            }
+            d.set.emplace_back(it.key(), it.value());
+            d.origin.push_back(p + "/set/" + escape_token(it.key()));
           }
         }
       }
@@ -305,6 +312,19 @@ Study read_study(const json& j, const scene::ReadContext& ctx, const std::string
     json scene_j = base;
     bool ok = true;
     for (size_t k = 0; k < d.set.size(); ++k) {
+      // a vehicle parameter of a vehicle given by name (or the default, "paper_truck"): the name
+      // is no object to set it in, and creating one made an inline vehicle of that key alone
+      const std::string& path = d.set[k].first;
+      if (path.rfind("/vehicle/", 0) == 0 && !(scene_j.contains("vehicle") && scene_j.at("vehicle").is_object())) {
+        const std::string name = scene_j.contains("vehicle") && scene_j.at("vehicle").is_string()
+                                     ? scene_j.at("vehicle").get<std::string>()
+                                     : std::string("paper_truck");
+        r.problem(d.origin[k], path + ", a parameter of the vehicle \"" + name + "\", which is given by name",
+                  "to sweep a vehicle's parameters, the vehicle inline (the content of its file as "
+                  "base.vehicle); or a sweep of /vehicle over vehicle names");
+        ok = false;
+        continue;
+      }
       try {
         const json::json_pointer p(d.set[k].first);
         if (!p.empty() && !scene_j.contains(p.parent_pointer()) && p.parent_pointer() != json::json_pointer())

@@ -436,10 +436,10 @@ struct ManeuverSession::Impl {
     const double limit = truck.step_limit_s();
     if (!(s.dt_s > 0.0) || s.dt_s > limit)
       throw Error("/dt_s",
-                  "time step " + std::to_string(s.dt_s) +
-                      " s is above the truck's stability limit " + std::to_string(limit) +
+                  "time step " + format_number(s.dt_s) +
+                      " s is above the truck's stability limit " + format_number(limit) +
                       " s (stiffest mode: axle hop, axle roll or wheel spin on the tyre)",
-                  "0 < dt_s <= " + std::to_string(limit));
+                  "0 < dt_s <= " + format_number(limit));
     drv.mdl = driver_model(s.truck, truck, rigid ? s.rigid_cargo : cargo::MassProperties{}, extra);
     std::visit([this](const auto& x) { init(x); }, m);
     rec.maybe(step, truck, Wrench{});

@@ -41,11 +41,11 @@ double num(Doc& j, const std::string& ptr, double lo, double hi) {
   const json& v = at(j, ptr);
   if (!v.is_number())
     throw Error(ptr, "not a number",
-                "a number in [" + std::to_string(lo) + ", " + std::to_string(hi) + "]");
+                "a number in [" + format_number(lo) + ", " + format_number(hi) + "]");
   const double x = v.get<double>();
   if (!(x >= lo && x <= hi))
-    throw Error(ptr, "value " + std::to_string(x) + " out of range",
-                "[" + std::to_string(lo) + ", " + std::to_string(hi) + "]");
+    throw Error(ptr, "value " + format_number(x) + " out of range",
+                "[" + format_number(lo) + ", " + format_number(hi) + "]");
   return x;
 }
 Vec3 vec(Doc& j, const std::string& ptr, double lo, double hi) {
