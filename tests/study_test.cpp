@@ -707,6 +707,18 @@ TEST(StudyRead, ContradictorySettingsAreRefused) {
   EXPECT_TRUE(has_pointer(problems_of(st), "/sweep/grid/1/path"));
   st["sweep"]["grid"][1] = {{"path", "/maneuver/max_time_s"}, {"values", {5}}};  // another part: fine
   EXPECT_TRUE(problems_of(st).empty());
+  // one case setting a key inside another's value: the object's keys come sorted, so the file's
+  // order could not say which wins
+  json nested = {{"name", "x"}, {"base", tiny_base()},
+                 {"sweep", {{"cases", json::array({{{"name", "a"}, {"set", {{"/maneuver/speed_m_s", 5},
+                                                                            {"/maneuver", {{"type", "braking"}}}}}}})}}}};
+  EXPECT_TRUE(has_pointer(problems_of(nested), "/sweep/cases/0/set/~1maneuver~1speed_m_s"));
+  // an unknown key with a '/' in it is named by its escaped token, not as a path that exists
+  json tilde = {{"name", "x"}, {"base", tiny_base()},
+                {"sweep", {{"grid", json::array({{{"path", "/cargo~1model"}, {"values", {"none"}}}})}}}};
+  const auto tp = problems_of(tilde);
+  ASSERT_FALSE(tp.empty());
+  EXPECT_NE(tp[0].found.find("/cargo~1model: unknown key"), std::string::npos) << tp[0].found;
 
   json settle = tiny_base();
   settle["solver"] = {{"settle", {{"min_time_s", 5}, {"max_time_s", 1}}}};
