@@ -811,6 +811,31 @@ class OutputGuards(unittest.TestCase):
         self.assertEqual(r.returncode, 2, describe(r))
         self.assertIn(f"{shard} (shard \"\", study \"tiny\") is not a shard file", r.stderr)
 
+    def test_the_output_estimate_bounds_what_is_written(self):
+        # validate's (and the server's budget's) estimate is an upper bound: snapshots cost their
+        # object headers and .xmf entries beyond 28 bytes a particle (the estimate said 325 MB
+        # where a study wrote 411)
+        d = TMP / "estimate"
+        d.mkdir()
+        study = d / "snap.json"
+        study.write_text(json.dumps({
+            "name": "snap",
+            "base": {"tank": {"shape": "box", "length_m": 1, "width_m": 1, "height_m": 1},
+                     "cargo": {"model": "granular", "particles": 100, "material": {"radius_m": 0.05}},
+                     "maneuver": {"type": "tank_deceleration", "duration_s": 0.3},
+                     "solver": {"settle": {"max_time_s": 10}},
+                     "outputs": {"interval_s": 1e-4, "snapshots_interval_s": 0.002}}}))
+        v = silodyn("validate", study)
+        self.assertEqual(v.returncode, 0, describe(v))
+        m = re.search(r"and ([0-9.e+]+) MB of series and snapshots", v.stdout)
+        self.assertIsNotNone(m, v.stdout)
+        estimate = float(m.group(1)) * 1e6
+        r = silodyn("run", study, "-o", d / "snap.h5", "--progress", "none", "--no-cache")
+        self.assertEqual(r.returncode, 0, describe(r))
+        written = sum(f.stat().st_size for f in d.iterdir() if f.suffix in (".h5", ".xmf"))
+        print(f"[estimate {estimate / 1e6:.3g} MB, written {written / 1e6:.3g} MB]", file=sys.stderr)
+        self.assertLessEqual(written, estimate)
+
     def test_a_rescued_results_file_exits_3_and_stale_temporaries_go(self):
         d = TMP / "rescue"
         d.mkdir()

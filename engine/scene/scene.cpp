@@ -554,7 +554,8 @@ double estimated_output_bytes(const Scene& s) {
   const double t = s.maneuver.max_time_s();
   double bytes = (t / every(s.outputs.interval_s) + 2.0) * kSeriesBytesPerRow;
   if (s.granular() && s.outputs.snapshots_interval_s > 0)
-    bytes += (t / every(s.outputs.snapshots_interval_s) + 2.0) * s.cargo.particle_count_estimate() * 28.0;
+    bytes += (t / every(s.outputs.snapshots_interval_s) + 2.0) *
+             (s.cargo.particle_count_estimate() * 28.0 + kSnapshotOverheadBytes);
   return bytes;
 }
 

@@ -191,9 +191,14 @@ double dem_dt(const Scene& s);
 double estimated_particle_steps(const Scene& s);
 // An upper bound of what a case's results hold in memory while it runs and take in the results
 // file, in bytes: its series (a row per outputs.interval_s, or per step when the interval is
-// shorter, of at most kSeriesBytesPerRow) and its snapshots (28 bytes per particle each). What a
+// shorter, of at most kSeriesBytesPerRow) and its snapshots (28 bytes per particle each and
+// kSnapshotOverheadBytes). What a
 // server's --max-output-bytes budget counts.
 inline constexpr double kSeriesBytesPerRow = 512;  // 64 float64 columns (vehicle, wheels, cargo)
+// A snapshot's cost beyond its 28 bytes per particle: in the results file the object headers of
+// its group and three datasets, and its entry in the .xmf beside it (measured: 7.7 KB a snapshot
+// of 300 particles; the estimate said 325 MB where a review's study wrote 391 + 20 MB).
+inline constexpr double kSnapshotOverheadBytes = 12288;
 double estimated_output_bytes(const Scene& s);
 // Position of the truck's tank origin O (centre of the tank floor) in DEM coordinates.
 Vec3 tank_origin_in_dem(const dem::Tank& tank);
