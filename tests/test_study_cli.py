@@ -836,6 +836,20 @@ class OutputGuards(unittest.TestCase):
         print(f"[estimate {estimate / 1e6:.3g} MB, written {written / 1e6:.3g} MB]", file=sys.stderr)
         self.assertLessEqual(written, estimate)
 
+    def test_a_pipe_named_as_a_vehicle_or_mesh_file_is_refused_not_waited_on(self):
+        d = TMP / "fifo"
+        d.mkdir()
+        os.mkfifo(d / "v.json")
+        os.mkfifo(d / "t.stl")
+        for name, base in (("vehicle", {"vehicle": "./v.json", "cargo": {"model": "none"}}),
+                           ("mesh", {"tank": {"shape": "mesh", "stl_file": "t.stl"}})):
+            with self.subTest(name):
+                study = d / f"{name}.json"
+                study.write_text(json.dumps({"name": name, "base": base}))
+                r = silodyn("validate", study, timeout=20)  # (it blocked until killed)
+                self.assertEqual(r.returncode, 2, describe(r))
+                self.assertIn("not a regular file", r.stdout + r.stderr)
+
     def test_a_rescued_results_file_exits_3_and_stale_temporaries_go(self):
         d = TMP / "rescue"
         d.mkdir()

@@ -58,6 +58,9 @@ std::string read_whole_file(const std::string& path) {
   if (std::filesystem::is_directory(status)) {
     throw Error(path, "cannot read STL file: it is a directory", "");
   }
+  if (!std::filesystem::is_regular_file(status)) {  // a pipe would block the reader, a device never end
+    throw Error(path, "cannot read STL file: not a regular file (a pipe, device or socket)", "an STL file");
+  }
   std::ifstream in(path, std::ios::binary);
   if (!in) throw Error(path, "cannot open STL file for reading", "");
   in.seekg(0, std::ios::end);

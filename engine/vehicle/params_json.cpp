@@ -1,5 +1,6 @@
 // Vehicle files (studies/vehicles/*.json) -> TruckParams. Every number is required, so a file
 // states every parameter; errors name the JSON pointer and the allowed range.
+#include <filesystem>
 #include <fstream>
 #include <set>
 #include <vector>
@@ -204,6 +205,9 @@ TruckParams truck_from_json(const json& file) {
 }
 
 json read_vehicle_file(const std::string& path) {
+  // a pipe would block the reader (validate hung on a FIFO named as the vehicle), a device never end
+  if (std::error_code ec; std::filesystem::exists(path, ec) && !std::filesystem::is_regular_file(path, ec))
+    throw Error(path, "not a regular file (a directory, pipe, device or socket)", "a readable JSON file");
   std::ifstream f(path);
   if (!f) throw Error(path, "cannot open vehicle file", "a readable JSON file");
   try {
