@@ -4,6 +4,8 @@
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include <algorithm>
+#include <atomic>
 #include <chrono>
 #include <cerrno>
 #include <csignal>
@@ -354,8 +356,8 @@ bool cache_dir_usable(const std::string& dir, const char* command) {
 // Runs the study's cases (those of o's shard) with progress on stderr; Ctrl-C / SIGTERM stop
 // the running cases and keep the finished ones.
 io::StudyRecord run_with_progress(const study::Study& st, study::RunOptions o, const std::string& progress_mode) {
-  int mine = 0;
-  for (const auto& c : st.cases) mine += c.index % o.shard_count == o.shard_index - 1;
+  int mine = 0;  // the cases this run runs: of its shard, not kept from checkpoints
+  for (const auto& c : st.cases) mine += c.index % o.shard_count == o.shard_index - 1 && !o.skip.count(c.index);
   Progress progress(progress_mode, mine);
   o.on_progress = [&progress](const study::ProgressEvent& e) { progress(e); };
   o.cancel = &g_cancel;
@@ -392,7 +394,64 @@ std::string write_or_rescue(const std::string& out, const io::StudyRecord& rec, 
 struct RunArgs {
   std::string study, output, shard, progress = "auto", cache_dir;
   int threads = 0;
-  bool no_cache = false;
+  bool no_cache = false, fresh = false;
+};
+
+// `run`'s checkpoints: each finished case in ".<results name>.cases/" beside the results file
+// (study::write_checkpoint), until the results file holds every case. A run killed (kill -9,
+// out of memory, a power cut) or cancelled leaves them, and the same command resumes from them.
+class RunCheckpoints {
+ public:
+  RunCheckpoints(const std::string& out, const study::Study& st) : st_(st) {
+    const fs::path p(out);
+    dir_ = (p.parent_path() / ("." + p.filename().string() + ".cases")).string();
+  }
+  const std::string& dir() const { return dir_; }
+  // Cases of this run (its shard) finished by an earlier, interrupted run of the same study with
+  // this build; the checkpoints that cannot be kept are removed.
+  std::vector<io::CaseRecord> resume(const study::RunOptions& o, bool fresh) {
+    std::error_code ec;
+    if (!fs::is_directory(dir_, ec)) return {};
+    if (fresh) {
+      fs::remove_all(dir_, ec);
+      return {};
+    }
+    std::vector<int> mine;
+    for (const auto& c : st_.cases)
+      if (c.index % o.shard_count == o.shard_index - 1) mine.push_back(c.index);
+    study::Checkpoints cp = study::read_checkpoints(dir_, st_, mine, SILODYN_VERSION);
+    for (const auto& [index, why] : cp.unusable) {
+      std::cerr << "silodyn run: checkpoint " << study::checkpoint_path(dir_, index) << " not kept (" << why << ")\n";
+      fs::remove(study::checkpoint_path(dir_, index), ec);
+    }
+    if (!cp.kept.empty())
+      std::cerr << "silodyn run: resuming: " << cp.kept.size() << " of " << mine.size()
+                << " case(s) finished by an interrupted run, kept from " << dir_ << " (--fresh runs them again)\n";
+    return std::move(cp.kept);
+  }
+  // Thread-safe (one file per case). A checkpoint that cannot be written is told once; the run
+  // goes on (an interruption would then lose that case).
+  void write(const io::CaseRecord& c) {
+    if (c.status == "cancelled") return;
+    try {
+      std::call_once(made_, [&] { fs::create_directories(dir_); });
+      study::write_checkpoint(dir_, st_, c, SILODYN_VERSION, utc_now());
+    } catch (const std::exception& e) {
+      if (!warned_.exchange(true))
+        std::cerr << "silodyn run: a case's checkpoint could not be written (" << e.what()
+                  << "); the run goes on, but an interruption would lose the cases since\n";
+    }
+  }
+  void remove() {
+    std::error_code ec;
+    fs::remove_all(dir_, ec);
+  }
+
+ private:
+  const study::Study& st_;
+  std::string dir_;
+  std::once_flag made_;
+  std::atomic<bool> warned_{false};
 };
 
 int run_study_command(const RunArgs& a) {
@@ -428,14 +487,28 @@ int run_study_command(const RunArgs& a) {
   if (!lock.acquire(out, "run")) return 2;
   if (!a.no_cache && !a.cache_dir.empty() && !cache_dir_usable(a.cache_dir, "run")) return 2;
   o.cache_dir = a.no_cache ? "" : (a.cache_dir.empty() ? study::BedCache::default_dir() : a.cache_dir);
+  RunCheckpoints checkpoints(out, st);
+  std::vector<io::CaseRecord> kept = checkpoints.resume(o, a.fresh);
+  for (const auto& c : kept) o.skip.insert(c.index);
+  o.on_case_record = [&checkpoints](const io::CaseRecord& c) { checkpoints.write(c); };
   InterruptScope interrupts;
   io::StudyRecord rec = run_with_progress(st, o, a.progress);
+  for (auto& c : kept) rec.cases.push_back(std::move(c));
+  std::sort(rec.cases.begin(), rec.cases.end(), [](const auto& x, const auto& y) { return x.index < y.index; });
   const std::string written = write_or_rescue(out, rec, "run");
   print_table(rec, std::cout);
   std::cout << "results: " << written << "\n";
-  bool all_ok = true;
-  for (const auto& c : rec.cases) all_ok = all_ok && c.status == "ok";
-  if (g_cancel) std::cerr << "silodyn run: cancelled; finished cases are in " << written << "\n";
+  bool all_ok = true, cancelled = false;
+  for (const auto& c : rec.cases) {
+    all_ok = all_ok && c.status == "ok";
+    cancelled = cancelled || c.status == "cancelled";
+  }
+  if (cancelled) {
+    std::cerr << "silodyn run: cancelled; finished cases are in " << written
+              << "; the same command resumes from them (" << checkpoints.dir() << ")\n";
+  } else if (written == out) {
+    checkpoints.remove();  // the results file holds every case
+  }
   if (written != out) return 3;  // not where -o said: a script must not look there
   return all_ok ? 0 : 1;
 }
@@ -506,6 +579,8 @@ void register_study_commands(CLI::App& app) {
       ->check(CLI::IsMember({"auto", "bar", "json", "none"}));
   run->add_option("--cache-dir", ra->cache_dir, "settled-bed cache directory (default $SILODYN_CACHE_DIR or ~/.cache/silodyn/beds)");
   run->add_flag("--no-cache", ra->no_cache, "do not read or write the on-disk bed cache")->excludes("--cache-dir");
+  run->add_flag("--fresh", ra->fresh,
+                "run every case, not resuming from the checkpoints an interrupted run of the same study left");
   run->callback([ra] {
     try {
       exit_code = run_study_command(*ra);

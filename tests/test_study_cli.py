@@ -696,6 +696,36 @@ class Signals(unittest.TestCase):
         code = r.finish(30)
         return r, code, time.monotonic() - t_sig
 
+    def test_the_same_command_resumes_a_killed_run(self):
+        # kill -9 (or out of memory, or a power cut) once some case has finished: the same
+        # command runs only the rest, and the file is the one an uninterrupted run writes
+        d = TMP / "resume"
+        d.mkdir()
+        out = d / "k.h5"
+        r = Run(out)
+        e = r.wait_event(lambda e: e.get("event") == "case_finished", time.monotonic() + 60)
+        self.assertIsNotNone(e, "".join(r.stderr))
+        r.p.send_signal(signal.SIGKILL)
+        r.finish(10)
+        if out.exists():
+            self.skipTest("the run finished before the kill")
+        kept = sorted((d / ".k.h5.cases").glob("*.h5"))
+        self.assertGreaterEqual(len(kept), 1, "no checkpoint of the finished case")
+        again = silodyn("run", QUICK, "-o", out, "--progress", "json", "--no-cache")
+        self.assertEqual(again.returncode, 0, describe(again))
+        self.assertIn(f"resuming: {len(kept)} of 4 case(s)", again.stderr)
+        started = sum(1 for line in again.stderr.splitlines() if '"case_started"' in line)
+        self.assertEqual(started, 4 - len(kept), "finished cases ran again")
+        self.assertFalse((d / ".k.h5.cases").exists(), "the checkpoints stay after a whole results file")
+        full = d / "full.h5"
+        ref = silodyn("run", QUICK, "-o", full, "--progress", "none", "--no-cache")
+        self.assertEqual(ref.returncode, 0, describe(ref))
+        self.assertEqual(compare_files(full, out), [])
+        # --fresh runs every case again
+        again = silodyn("run", QUICK, "-o", d / "fresh.h5", "--progress", "none", "--no-cache", "--fresh")
+        self.assertEqual(again.returncode, 0, describe(again))
+        self.assertNotIn("resuming", again.stderr)
+
     def test_sighup_and_sigterm_keep_the_finished_cases(self):
         # SIGHUP is what a closed terminal or SSH session sends: it killed the run with every
         # finished case in memory (exit 129, no file)
@@ -741,7 +771,11 @@ class Signals(unittest.TestCase):
         err = "".join(r.stderr)
         self.assertLess(took, 10, f"exit {took:.1f} s after SIGINT")
         self.assertTrue(out.is_file(), f"no results file after SIGINT (exit {code})\n{err[-2000:]}")
-        self.assertEqual(sorted(p.name for p in out.parent.iterdir()), ["k.h5"], "temporary files left")
+        with h5py.File(out, "r") as f:
+            cancelled = any(text(g.attrs["status"]) == "cancelled" for g in f["cases"].values())
+        # the finished cases' checkpoints stay while some case was cancelled: the same command resumes
+        self.assertEqual(sorted(p.name for p in out.parent.iterdir()),
+                         [".k.h5.cases", "k.h5"] if cancelled else ["k.h5"], "temporary files left")
         with h5py.File(out, "r") as f:
             self.assertEqual(text(f.attrs["format"]), "silodyn-results")
             self.assertEqual(int(f.attrs["case_count"]), 4)
@@ -1054,7 +1088,7 @@ class BenchTruck(unittest.TestCase):
         self.assertEqual(r.returncode, 0, describe(r))
         self.assertIn('"bench":"truck"', r.stdout)
         for args, expected in ((["--dt", "nan"], "--dt: found nan"),  # passed CLI11's Range
-                               (["--vehicle", str(TMP)], f"{TMP}: the text cannot be read (Is a directory)"),  # (an I/O error without a name)
+                               (["--vehicle", str(TMP)], f"{TMP}: not a regular file (a directory, pipe, device or socket)"),  # (an I/O error without a name)
                                (["--vehicle", "no_such_truck"], "no_such_truck.json")):
             with self.subTest(args=args):
                 r = silodyn("bench", "truck", *args)

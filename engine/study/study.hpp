@@ -153,6 +153,23 @@ std::vector<std::string> metric_names(const scene::Scene& s);
 std::vector<io::Series> series_layout(const scene::Scene& s);
 io::StudyRecord run_study(const Study& s, const RunOptions& options);
 
+// ---- checkpoints: each finished case in a file of its own, for a study that is interrupted ----
+// `<dir>/<index>.h5`, a results file of that one case (written atomically). The HTTP service
+// keeps them per study; `silodyn run` beside its results file (".<name>.cases/").
+std::string checkpoint_path(const std::string& dir, int index);
+void write_checkpoint(const std::string& dir, const Study& st, const io::CaseRecord& c,
+                      const std::string& version, const std::string& created_utc);
+struct Checkpoints {
+  std::vector<io::CaseRecord> kept;                  // usable: the case as it ran
+  std::vector<int> missing;                          // no file
+  std::vector<std::pair<int, std::string>> unusable;  // a file, and why it cannot be kept
+};
+// The checkpoints of the cases `indices` of `st` in `dir`. A checkpoint is kept only if it holds
+// that case of this study (name, definition) with the scene this build reads from it and, when
+// `version` is not empty, was written by that version of silodyn.
+Checkpoints read_checkpoints(const std::string& dir, const Study& st, const std::vector<int>& indices,
+                             const std::string& version = "");
+
 // A results record as JSON: the study, and per case its status, error, timing, components and
 // metrics (value and units). `silodyn inspect --json` prints it; the HTTP service serves it as
 // a study's summary.

@@ -119,35 +119,21 @@ void Workers::loop() {
   }
 }
 
-// Cases finished in an earlier attempt: their checkpoints are the results (a checkpoint that is
-// missing or unreadable is run again, and so is one whose scene is not the scene this build
-// reads from the stored study: a default changed by an upgrade, such as the contact precision's
-// "auto" in session 16, must not leave one results file with two settings).
+// Cases finished in an earlier attempt: their checkpoints are the results (study::
+// read_checkpoints: one that is missing or unreadable, or whose scene is not the one this build
+// reads from the stored study, is run again).
 Workers::Checkpoints Workers::read_checkpoints(const StudyRow& row, const study::Study& st) {
-  const fs::path case_dir = fs::path(study_dir(options_.data_dir, row.id)) / "cases";
+  const std::string case_dir = (fs::path(study_dir(options_.data_dir, row.id)) / "cases").string();
+  std::vector<int> finished;  // refused cases are recorded again at once
+  for (const CaseRow& c : store_.cases(row.id))
+    if (c.state == "ok" || c.state == "failed") finished.push_back(c.index);
+  study::Checkpoints cp = study::read_checkpoints(case_dir, st, finished);
   Checkpoints out;
-  for (const CaseRow& c : store_.cases(row.id)) {
-    if (c.state != "ok" && c.state != "failed") continue;  // refused: recorded again at once
-    const std::string file = (case_dir / (std::to_string(c.index) + ".h5")).string();
-    if (!fs::exists(file)) {  // (or a case recover() failed: the server died running it)
-      out.rerun.push_back(c.index);
-      continue;
-    }
-    try {
-      io::StudyRecord r = io::read_results(file);
-      if (r.cases.size() == 1 && r.cases[0].index == c.index && r.cases[0].name == c.name) {
-        // (a study's cases sit at their index: read_study numbers them in order)
-        if (size_t(c.index) < st.cases.size() && r.cases[0].scene == st.cases[size_t(c.index)].scene_json.dump()) {
-          out.kept.push_back(std::move(r.cases[0]));
-          continue;
-        }
-        spdlog::warn("study {}: checkpoint of case {} holds another scene than this build reads "
-                     "(a default changed); running it again", row.id, c.name);
-      }
-    } catch (const Error& e) {
-      spdlog::warn("study {}: checkpoint of case {} unusable ({}); running it again", row.id, c.name, e.what());
-    }
-    out.rerun.push_back(c.index);
+  out.kept = std::move(cp.kept);
+  out.rerun = cp.missing;  // (or a case recover() failed: the server died running it)
+  for (const auto& [index, why] : cp.unusable) {
+    spdlog::warn("study {}: checkpoint of case {} unusable ({}); running it again", row.id, index, why);
+    out.rerun.push_back(index);
   }
   return out;
 }
@@ -237,8 +223,6 @@ void Workers::run(const StudyRow& row) {
         if (!ec) spdlog::info("study {}: removed {}, left by an interrupted write", row.id, name);
       }
     }
-  const auto checkpoint = [&](int index) { return (case_dir / (std::to_string(index) + ".h5")).string(); };
-
   study::RunOptions o;
   Checkpoints cp = read_checkpoints(row, st);
   std::vector<io::CaseRecord>& kept = cp.kept;
@@ -265,14 +249,7 @@ void Workers::run(const StudyRow& row) {
   };
   o.on_case_record = [&](const io::CaseRecord& c) {
     if (c.status == "cancelled") return;  // not finished: runs again (or the study ends cancelled)
-    io::StudyRecord one;
-    one.name = st.name;
-    one.definition = st.definition.dump();
-    one.case_count = int(st.cases.size());
-    one.silodyn_version = options_.version;
-    one.created_utc = utc_now();
-    one.cases.push_back(c);
-    io::write_results(checkpoint(c.index), one);  // atomic: temporary file + rename
+    study::write_checkpoint(case_dir.string(), st, c, options_.version, utc_now());
     store_.case_finished(row.id, c.index, c.status, c.simulated_time_s, c.wall_time_s, c.error);
   };
   io::StudyRecord rec = study::run_study(st, o);
