@@ -1,6 +1,7 @@
 // silodyn run / validate / merge / inspect / schema: studies from the command line.
 #include <fcntl.h>
 #include <sys/file.h>
+#include <sys/stat.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
@@ -37,11 +38,14 @@ extern "C" void on_interrupt(int sig) {
   g_cancel.store(true);
   if (g_writing.load()) {  // the cases are done: finish the file rather than lose them
     static const char msg[] =
-        "\nsilodyn: finishing the results file (the finished cases are in it); the same signal again abandons it\n";
+        "\nsilodyn: finishing the results file (the finished cases are in it); Ctrl-C again abandons it\n";
     ssize_t ignored = ::write(STDERR_FILENO, msg, sizeof msg - 1);
     static_cast<void>(ignored);
   }
-  std::signal(sig, SIG_DFL);  // a second Ctrl-C kills at once
+  // A second Ctrl-C kills at once. SIGTERM and SIGHUP stay handled: a closed terminal sends
+  // SIGHUP twice (the shell forwards one, the kernel sends one as the session ends), and the
+  // second killed the run with its cases in memory.
+  if (sig == SIGINT) std::signal(sig, SIG_DFL);
 }
 
 // Ctrl-C, SIGTERM and SIGHUP (a closed terminal or SSH session) stop the running cases and
@@ -71,21 +75,32 @@ class OutputLock {
   bool acquire(const std::string& out, const char* command) {
     const fs::path p(out);
     path_ = (p.parent_path() / ("." + p.filename().string() + ".lock")).string();
-    fd_ = ::open(path_.c_str(), O_RDWR | O_CREAT | O_CLOEXEC, 0644);
-    if (fd_ < 0) return true;  // (a directory that takes no lock files: output_writable has checked it)
-    if (::flock(fd_, LOCK_EX | LOCK_NB) != 0) {
-      std::cerr << "silodyn " << command << ": -o " << out << ": another silodyn is writing this file"
-                << " (allowed: one run per results file; give another -o)\n";
+    // The holder unlinks the file when it ends; a run that opened it just before then may get
+    // the lock on a file no longer at the path, so the lock counts only if the path still names
+    // the locked file (else try again on the file now there).
+    for (int attempt = 0; attempt < 10; ++attempt) {
+      fd_ = ::open(path_.c_str(), O_RDWR | O_CREAT | O_CLOEXEC, 0644);
+      if (fd_ < 0) return true;  // (a directory that takes no lock files: output_writable has checked it)
+      if (::flock(fd_, LOCK_EX | LOCK_NB) != 0) {
+        std::cerr << "silodyn " << command << ": -o " << out << ": another silodyn is writing this file"
+                  << " (allowed: one run per results file; give another -o)\n";
+        ::close(fd_);
+        fd_ = -1;
+        path_.clear();
+        return false;
+      }
+      struct stat held {}, named {};
+      if (::fstat(fd_, &held) == 0 && ::stat(path_.c_str(), &named) == 0 && held.st_dev == named.st_dev &&
+          held.st_ino == named.st_ino)
+        return true;
       ::close(fd_);
       fd_ = -1;
-      path_.clear();
-      return false;
     }
-    return true;
+    return true;  // (the path keeps changing under us: go on unlocked rather than refuse)
   }
   ~OutputLock() {
     if (fd_ < 0) return;
-    ::unlink(path_.c_str());  // (while still held: a run waiting for it opens a new one)
+    ::unlink(path_.c_str());  // while held: see acquire (a kill -9 leaves the empty file, harmless)
     ::close(fd_);
   }
 
@@ -375,6 +390,9 @@ std::string write_or_rescue(const std::string& out, const std::string& name, con
   g_writing = true;  // a signal now lets the write finish (InterruptScope)
   if (const int n = io::remove_stale_temporaries(out); n > 0)
     std::cerr << "silodyn " << command << ": removed " << n << " temporary file(s) of an interrupted write of " << out << "\n";
+  struct Done {
+    ~Done() { g_writing = false; }  // the file is written (or not): a signal is a cancel again
+  } done;
   try {
     write(out);
     return out;
@@ -419,11 +437,16 @@ class RunCheckpoints {
     std::vector<int> mine;
     for (const auto& c : st_.cases)
       if (c.index % o.shard_count == o.shard_index - 1) mine.push_back(c.index);
-    study::Checkpoints cp = study::read_checkpoints(dir_, st_, mine, SILODYN_VERSION);
+    study::Checkpoints cp = study::read_checkpoints(dir_, st_, mine, build());
     for (const auto& [index, why] : cp.unusable) {
       std::cerr << "silodyn run: checkpoint " << study::checkpoint_path(dir_, index) << " not kept (" << why << ")\n";
       fs::remove(study::checkpoint_path(dir_, index), ec);
     }
+    // a failed case runs again (its cause may have been the machine's: memory, a full disk)
+    const auto failed = std::partition(cp.kept.begin(), cp.kept.end(), [](const auto& c) { return c.status != "failed"; });
+    if (failed != cp.kept.end())
+      std::cerr << "silodyn run: " << (cp.kept.end() - failed) << " case(s) that failed in the interrupted run run again\n";
+    cp.kept.erase(failed, cp.kept.end());
     if (!cp.kept.empty())
       std::cerr << "silodyn run: resuming: " << cp.kept.size() << " of " << mine.size()
                 << " case(s) finished by an interrupted run, kept from " << dir_ << " (--fresh runs them again)\n";
@@ -435,7 +458,7 @@ class RunCheckpoints {
     if (c.status == "cancelled") return;
     try {
       std::call_once(made_, [&] { fs::create_directories(dir_); });
-      study::write_checkpoint(dir_, st_, c, SILODYN_VERSION, utc_now());
+      study::write_checkpoint(dir_, st_, c, build(), utc_now());
     } catch (const std::exception& e) {
       if (!warned_.exchange(true))
         std::cerr << "silodyn run: a case's checkpoint could not be written (" << e.what()
@@ -446,6 +469,7 @@ class RunCheckpoints {
     std::error_code ec;
     fs::remove_all(dir_, ec);
   }
+  static std::string build() { return std::string(SILODYN_VERSION) + " build " + build_id(); }
 
  private:
   const study::Study& st_;
@@ -508,6 +532,9 @@ int run_study_command(const RunArgs& a) {
               << "; the same command resumes from them (" << checkpoints.dir() << ")\n";
   } else if (written == out) {
     checkpoints.remove();  // the results file holds every case
+  } else {
+    std::cerr << "silodyn run: the finished cases are also kept in " << checkpoints.dir()
+              << ": once " << out << " can be written, the same command writes it from them\n";
   }
   if (written != out) return 3;  // not where -o said: a script must not look there
   return all_ok ? 0 : 1;

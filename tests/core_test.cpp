@@ -98,6 +98,8 @@ TEST(JsonText, ReadsJsonAndRefusesWhatWouldCrashOrBeAmbiguousNamingThePlace) {
   e = json_error("{\"v\":\n NaN}");
   EXPECT_EQ(e.where(), "line 2, column 2") << e.what();
   EXPECT_NE(e.problem().find("NaN and Infinity are not JSON numbers"), std::string::npos) << e.what();
+  e = json_error("{\"v\": nuN}");  // a word that merely ends in N is not named NaN
+  EXPECT_EQ(e.problem().find("NaN and Infinity"), std::string::npos) << e.what();
   e = json_error("{\"v\": \"a\xff\"}");
   EXPECT_NE(e.problem().find("\\xFF"), std::string::npos) << e.what();
   EXPECT_EQ(e.problem().find('\xff'), std::string::npos) << e.what();

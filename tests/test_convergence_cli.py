@@ -89,8 +89,8 @@ class Convergence(unittest.TestCase):
             ref = float(conv["reference"].attrs["value.stopping_distance"])
             std = float(conv.attrs["seed_std.stopping_distance"])
             # the same band the table marks with "~": 2 sqrt(2) seed standard deviations
-            if std > 0:
-                self.assertAlmostEqual(q["band"], 2 * math.sqrt(2) * std / abs(ref), places=14)
+            self.assertGreater(std, 0.0, "the seeds of this plan differ")
+            self.assertAlmostEqual(q["band"], 2 * math.sqrt(2) * std / abs(ref), places=14)
             n = sum(len(l["points"]) + len(l["zeros"]) for l in q["ladders"].values())
             self.assertEqual(n, sum(1 for r in RUNGS if r.startswith(("dem_dt", "macro_steps"))))
         # a rung whose error is exactly 0 is kept (drawn on the bottom edge), not dropped

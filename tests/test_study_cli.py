@@ -728,13 +728,24 @@ class Signals(unittest.TestCase):
 
     def test_sighup_and_sigterm_keep_the_finished_cases(self):
         # SIGHUP is what a closed terminal or SSH session sends: it killed the run with every
-        # finished case in memory (exit 129, no file)
+        # finished case in memory (exit 129, no file). A closed terminal sends it twice (the
+        # shell forwards one, the kernel sends one as the session ends): the second must not kill.
         for sig in (signal.SIGHUP, signal.SIGTERM):
             with self.subTest(sig=sig.name):
-                r, code, took = self.interrupted_run(
-                    TMP / f"sig_{sig.name}", lambda r: r.wait_event(lambda e: e.get("event") == "case_finished",
-                                                                    r.start + 1.0), sig)
-                self.check_interrupted(r, code, took, TMP / f"sig_{sig.name}" / "k.h5")
+                d = TMP / f"sig_{sig.name}"
+                d.mkdir()
+                r = Run(d / "k.h5")
+                self.assertIsNotNone(r.wait_event(lambda e: True, time.monotonic() + 60), "".join(r.stderr))
+                r.wait_event(lambda e: e.get("event") == "case_finished", r.start + 1.0)
+                self.assertIsNone(r.p.poll(), "the run ended before the signal:\n" + "".join(r.stderr))
+                r.p.send_signal(sig)
+                t_sig = time.monotonic()
+                time.sleep(0.001)
+                if r.p.poll() is None:
+                    r.p.send_signal(sig)
+                code = r.finish(30)
+                self.assertNotEqual(code, -sig, f"killed by the second {sig.name}")
+                self.check_interrupted(r, code, time.monotonic() - t_sig, d / "k.h5")
 
     def test_a_closed_progress_pipe_does_not_lose_the_results(self):
         # `silodyn run ... 2>&1 | head -2`: the progress pipe closes; SIGPIPE killed the run (141)

@@ -1,5 +1,8 @@
 #include "core/core.hpp"
 
+#include <elf.h>
+#include <link.h>
+
 #include <cstdio>
 #include <cstring>
 #include <istream>
@@ -96,7 +99,7 @@ std::pair<std::string, std::string> parse_error_text(const nlohmann::json::parse
   if (const size_t at = m.find("parse error at "); at != std::string::npos) m = m.substr(at + 15);
   else if (const size_t br = m.find("] "); m.rfind("[json.exception.", 0) == 0 && br != std::string::npos) m = m.substr(br + 2);
   std::string where = "byte " + std::to_string(e.byte);
-  if (m.rfind("line ", 0) == 0)
+  if (m.rfind("line ", 0) == 0 || m.rfind("byte ", 0) == 0)  // (the position once, as the where)
     if (const size_t colon = m.find(": "); colon != std::string::npos) {
       where = m.substr(0, colon);
       m = m.substr(colon + 2);
@@ -111,11 +114,16 @@ std::pair<std::string, std::string> parse_error_text(const nlohmann::json::parse
       clean += buf;
     }
   }
-  const size_t last = clean.rfind("last read: '");
-  if (last != std::string::npos) {
-    const std::string tail = clean.substr(last);
-    for (const char* word : {"N", "Na", "NaN", "I", "In", "Inf", "Infinity", "-I", "-Inf", "-Infinity"})
-      if (tail.size() >= std::strlen(word) + 1 && tail.compare(tail.size() - std::strlen(word) - 1, std::strlen(word), word) == 0) {
+  // the token being read when the text stopped being JSON: the last read text's tail after the
+  // last character that cannot be in a word (NaN, Infinity and their prefixes are named)
+  if (const size_t last = clean.rfind("last read: '"); last != std::string::npos && clean.back() == '\'') {
+    const std::string read = clean.substr(last + 12, clean.size() - last - 13);
+    const size_t from = read.find_last_not_of("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ-+");
+    const std::string token = from == std::string::npos ? read : read.substr(from + 1);
+    static const char* kNonNumbers[] = {"N", "Na", "NaN", "I", "In", "Inf", "Infinity", "-I", "-In", "-Inf", "-Infinity",
+                                        "nan", "inf", "-inf"};
+    for (const char* word : kNonNumbers)
+      if (token == word) {
         clean += " (NaN and Infinity are not JSON numbers)";
         break;
       }
@@ -145,5 +153,46 @@ nlohmann::json parse_with_limits(Input&& in) {
 
 nlohmann::json parse_json_text(std::istream& in) { return parse_with_limits(in); }
 nlohmann::json parse_json_text(const std::string& text) { return parse_with_limits(text); }
+
+}  // namespace silodyn
+
+namespace silodyn {
+
+std::string build_id() {
+  static const std::string id = [] {
+    std::string out;
+    // the first object dl_iterate_phdr reports is the executable itself
+    dl_iterate_phdr(
+        [](dl_phdr_info* info, size_t, void* data) -> int {
+          auto& hex = *static_cast<std::string*>(data);
+          for (int i = 0; i < info->dlpi_phnum; ++i) {
+            const ElfW(Phdr)& ph = info->dlpi_phdr[i];
+            if (ph.p_type != PT_NOTE) continue;
+            const char* p = reinterpret_cast<const char*>(info->dlpi_addr + ph.p_vaddr);
+            const char* end = p + ph.p_memsz;
+            while (p + sizeof(ElfW(Nhdr)) <= end) {
+              const auto* n = reinterpret_cast<const ElfW(Nhdr)*>(p);
+              const char* name = p + sizeof(ElfW(Nhdr));
+              const char* desc = name + ((n->n_namesz + 3) & ~3u);
+              if (n->n_type == NT_GNU_BUILD_ID && n->n_namesz == 4 && std::memcmp(name, "GNU", 4) == 0 &&
+                  desc + n->n_descsz <= end) {
+                static const char digits[] = "0123456789abcdef";
+                for (unsigned k = 0; k < n->n_descsz; ++k) {
+                  const auto b = static_cast<unsigned char>(desc[k]);
+                  hex += digits[b >> 4];
+                  hex += digits[b & 15];
+                }
+                return 1;
+              }
+              p = desc + ((n->n_descsz + 3) & ~3u);
+            }
+          }
+          return 1;  // only the executable
+        },
+        &out);
+    return out;
+  }();
+  return id;
+}
 
 }  // namespace silodyn

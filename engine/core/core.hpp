@@ -116,6 +116,10 @@ std::string format_number(double v, int significant = 4);
 // A Unix time (s) in UTC, ISO 8601 to the second: "2026-12-13T14:05:00Z"; utc_now() for now.
 std::string utc_iso(double unix_s);
 std::string utc_now();
+// The running executable's GNU build id (hex; the linker's hash of the binary, so any rebuild
+// that changes the code changes it), "" if it has none. What tells results of two builds of the
+// same version apart (checkpoints of an interrupted study).
+std::string build_id();
 
 // JSON text -> value, with the limits that every study, plan, vehicle file and request body
 // shares: nesting at most kMaxJsonDepth arrays and objects deep (a document nested 100,000 deep,

@@ -134,13 +134,7 @@ io::StudyRecord run_study(const Study& st, const RunOptions& o) {
     if (c.refused()) {  // its scene was refused at reading: recorded, never run
       r = run_case(c, CaseContext{});
     } else if (o.cancel && o.cancel->load()) {
-      r.name = c.name;
-      r.index = c.index;
-      r.parameters = c.parameters.dump();
-      r.scene = c.scene_json.dump();
-      r.components = "[]";
-      r.status = "cancelled";
-      r.error = "cancelled before it started";
+      r = not_run_record(c, "cancelled", "cancelled before it started");
     } else {
       emit(event(ProgressEvent::CaseStarted, c, 0, end));
       CaseContext ctx;

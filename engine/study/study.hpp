@@ -155,20 +155,26 @@ io::StudyRecord run_study(const Study& s, const RunOptions& options);
 
 // ---- checkpoints: each finished case in a file of its own, for a study that is interrupted ----
 // `<dir>/<index>.h5`, a results file of that one case (written atomically). The HTTP service
-// keeps them per study; `silodyn run` beside its results file (".<name>.cases/").
+// keeps them per study; `silodyn run` beside its results file (".<name>.h5.cases/"). `build`
+// names the build that ran the case (version and core's build_id()); it is stored with the
+// case, with a mesh tank's file content hash (the scene names the file only).
 std::string checkpoint_path(const std::string& dir, int index);
-void write_checkpoint(const std::string& dir, const Study& st, const io::CaseRecord& c,
-                      const std::string& version, const std::string& created_utc);
+void write_checkpoint(const std::string& dir, const Study& st, const io::CaseRecord& c, const std::string& build,
+                      const std::string& created_utc);
 struct Checkpoints {
   std::vector<io::CaseRecord> kept;                  // usable: the case as it ran
   std::vector<int> missing;                          // no file
   std::vector<std::pair<int, std::string>> unusable;  // a file, and why it cannot be kept
 };
-// The checkpoints of the cases `indices` of `st` in `dir`. A checkpoint is kept only if it holds
-// that case of this study (name, definition) with the scene this build reads from it and, when
-// `version` is not empty, was written by that version of silodyn.
+// The checkpoints of the cases `indices` of `st` in `dir`. One is kept only if it holds that
+// case of this study (name, definition) with the scene this build reads from it and, with
+// check_build, was made by `build` with the same mesh file content (a rebuild that changes the
+// physics changes no scene). A results file made from checkpoints after the fact (the service's
+// salvage) does not check the build.
 Checkpoints read_checkpoints(const std::string& dir, const Study& st, const std::vector<int>& indices,
-                             const std::string& version = "");
+                             const std::string& build, bool check_build = true);
+// The record of a case that did not run (cancelled before it started, not run after a failure).
+io::CaseRecord not_run_record(const Case& c, const std::string& status, const std::string& error);
 
 // A results record as JSON: the study, and per case its status, error, timing, components and
 // metrics (value and units). `silodyn inspect --json` prints it; the HTTP service serves it as

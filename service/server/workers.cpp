@@ -6,6 +6,7 @@
 
 #include <algorithm>
 #include <filesystem>
+#include <map>
 #include <nlohmann/json.hpp>
 
 #include "core/core.hpp"
@@ -122,20 +123,16 @@ void Workers::loop() {
 // Cases finished in an earlier attempt: their checkpoints are the results (study::
 // read_checkpoints: one that is missing or unreadable, or whose scene is not the one this build
 // reads from the stored study, is run again).
-Workers::Checkpoints Workers::read_checkpoints(const StudyRow& row, const study::Study& st) {
+std::string Workers::build() const { return options_.version + " build " + build_id(); }
+
+// The checkpoints of the cases the store has finished (refused cases are recorded again at
+// once); with check_build, only those this build made (a rerun after an upgrade runs them again).
+study::Checkpoints Workers::read_checkpoints(const StudyRow& row, const study::Study& st, bool check_build) {
   const std::string case_dir = (fs::path(study_dir(options_.data_dir, row.id)) / "cases").string();
-  std::vector<int> finished;  // refused cases are recorded again at once
+  std::vector<int> finished;
   for (const CaseRow& c : store_.cases(row.id))
     if (c.state == "ok" || c.state == "failed") finished.push_back(c.index);
-  study::Checkpoints cp = study::read_checkpoints(case_dir, st, finished);
-  Checkpoints out;
-  out.kept = std::move(cp.kept);
-  out.rerun = cp.missing;  // (or a case recover() failed: the server died running it)
-  for (const auto& [index, why] : cp.unusable) {
-    spdlog::warn("study {}: checkpoint of case {} unusable ({}); running it again", row.id, index, why);
-    out.rerun.push_back(index);
-  }
-  return out;
+  return study::read_checkpoints(case_dir, st, finished, build(), check_build);
 }
 
 int Workers::salvage() {
@@ -146,8 +143,10 @@ int Workers::salvage() {
       const fs::path case_dir = fs::path(study_dir(options_.data_dir, id)) / "cases";
       if (!row || !fs::is_directory(case_dir)) continue;
       const study::Study st = study::read_study(parse_json_text(row->definition), submitted_study_context(), "study " + id);
-      Checkpoints cp = read_checkpoints(*row, st);
+      // the cases as they ran, whichever build ran them: the file is what the study got
+      study::Checkpoints cp = read_checkpoints(*row, st, false);
       if (cp.kept.empty()) continue;
+      std::map<int, std::string> unusable(cp.unusable.begin(), cp.unusable.end());
       io::StudyRecord rec;
       rec.name = st.name;
       rec.definition = st.definition.dump();
@@ -157,25 +156,25 @@ int Workers::salvage() {
       rec.cases = std::move(cp.kept);
       std::vector<bool> have(st.cases.size(), false);
       for (const auto& c : rec.cases) have[size_t(c.index)] = true;
-      // every other case as the store has it: failed (the server died running it) or not run
+      // every other case as the store has it: failed (the server died running it), finished but
+      // its checkpoint unreadable, or not run
       for (const CaseRow& c : store_.cases(id)) {
         if (size_t(c.index) >= st.cases.size() || have[size_t(c.index)]) continue;
         const study::Case& sc = st.cases[size_t(c.index)];
         io::CaseRecord r;
-        r.name = sc.name;
-        r.index = sc.index;
-        r.parameters = sc.parameters.dump();
-        r.scene = sc.scene_json.dump();
-        r.components = "[]";
-        r.status = c.state == "failed" || c.state == "refused" ? c.state : "cancelled";
-        r.error = !c.error.empty() ? c.error : r.status == "cancelled" ? "not run: " + row->error : "";
+        if (const auto u = unusable.find(c.index); u != unusable.end())
+          r = study::not_run_record(sc, "failed", "finished (" + c.state + "), but its checkpoint is unusable: " + u->second);
+        else if (c.state == "failed" || c.state == "refused")
+          r = study::not_run_record(sc, c.state, c.error);
+        else
+          r = study::not_run_record(sc, "cancelled", "not run: " + row->error);
         r.wall_time_s = c.wall_time_s;
         r.simulated_time_s = c.simulated_s;
         rec.cases.push_back(std::move(r));
       }
       std::sort(rec.cases.begin(), rec.cases.end(), [](const auto& a, const auto& b) { return a.index < b.index; });
       io::write_results(result_path(options_.data_dir, id), rec);
-      store_.finish(id, "failed", row->error, true);
+      store_.finish(id, "failed", row->error + " (results file written from the finished cases' checkpoints at a later start)", true);
       std::error_code ec;
       fs::remove_all(case_dir, ec);
       ++written;
@@ -224,12 +223,17 @@ void Workers::run(const StudyRow& row) {
       }
     }
   study::RunOptions o;
-  Checkpoints cp = read_checkpoints(row, st);
+  study::Checkpoints cp = read_checkpoints(row, st, true);
   std::vector<io::CaseRecord>& kept = cp.kept;
   for (const auto& c : kept) o.skip.insert(c.index);
-  if (!cp.rerun.empty()) {
-    spdlog::info("study {}: {} finished case(s) without a usable checkpoint, running them again", row.id, cp.rerun.size());
-    store_.reset_cases(row.id, cp.rerun);
+  std::vector<int> rerun = cp.missing;  // (or a case recover() failed: the server died running it)
+  for (const auto& [index, why] : cp.unusable) {
+    spdlog::warn("study {}: checkpoint of case {} unusable ({}); running it again", row.id, index, why);
+    rerun.push_back(index);
+  }
+  if (!rerun.empty()) {
+    spdlog::info("study {}: {} finished case(s) without a usable checkpoint, running them again", row.id, rerun.size());
+    store_.reset_cases(row.id, rerun);
   }
   if (!kept.empty()) spdlog::info("study {}: {} case(s) kept from checkpoints", row.id, kept.size());
 
@@ -249,7 +253,7 @@ void Workers::run(const StudyRow& row) {
   };
   o.on_case_record = [&](const io::CaseRecord& c) {
     if (c.status == "cancelled") return;  // not finished: runs again (or the study ends cancelled)
-    study::write_checkpoint(case_dir.string(), st, c, options_.version, utc_now());
+    study::write_checkpoint(case_dir.string(), st, c, build(), utc_now());
     store_.case_finished(row.id, c.index, c.status, c.simulated_time_s, c.wall_time_s, c.error);
   };
   io::StudyRecord rec = study::run_study(st, o);

@@ -74,11 +74,8 @@ class Workers {
   };
   void loop();
   void run(const StudyRow& row);
-  struct Checkpoints {
-    std::vector<io::CaseRecord> kept;  // usable finished cases
-    std::vector<int> rerun;            // finished in the store, but no usable checkpoint
-  };
-  Checkpoints read_checkpoints(const StudyRow& row, const study::Study& st);
+  std::string build() const;  // the version and build id, stamped on each checkpoint
+  study::Checkpoints read_checkpoints(const StudyRow& row, const study::Study& st, bool check_build);
 
   JobStore& store_;
   WorkerOptions options_;
