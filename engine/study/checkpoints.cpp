@@ -36,10 +36,7 @@ std::string checkpoint_path(const std::string& dir, int index) {
 
 void write_checkpoint(const std::string& dir, const Study& st, const io::CaseRecord& c, const std::string& build,
                       const std::string& created_utc) {
-  io::StudyRecord one;
-  one.name = st.name;
-  one.definition = st.definition.dump();
-  one.case_count = int(st.cases.size());
+  io::StudyRecord one = empty_record(st);
   one.silodyn_version = size_t(c.index) < st.cases.size() ? stamp(st.cases[size_t(c.index)], build) : build;
   one.created_utc = created_utc;
   one.cases.push_back(c);
@@ -80,6 +77,14 @@ Checkpoints read_checkpoints(const std::string& dir, const Study& st, const std:
     out.unusable.push_back({index, why});
   }
   return out;
+}
+
+io::StudyRecord empty_record(const Study& st) {
+  io::StudyRecord r;
+  r.name = st.name;
+  r.definition = st.definition.dump();
+  r.case_count = int(st.cases.size());
+  return r;
 }
 
 io::CaseRecord not_run_record(const Case& c, const std::string& status, const std::string& error) {

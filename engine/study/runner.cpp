@@ -96,10 +96,7 @@ io::StudyRecord run_study(const Study& st, const RunOptions& o) {
   const int threads = o.threads > 0 ? o.threads : tbb::info::default_concurrency();
   tbb::global_control gc(tbb::global_control::max_allowed_parallelism, size_t(threads));
 
-  io::StudyRecord rec;
-  rec.name = st.name;
-  rec.definition = st.definition.dump();
-  rec.case_count = int(st.cases.size());
+  io::StudyRecord rec = empty_record(st);
   rec.shard = o.shard_count > 1 ? std::to_string(o.shard_index) + "/" + std::to_string(o.shard_count) : "";
   std::vector<const Case*> mine;
   for (const auto& c : st.cases)

@@ -173,6 +173,8 @@ struct Checkpoints {
 // salvage) does not check the build.
 Checkpoints read_checkpoints(const std::string& dir, const Study& st, const std::vector<int>& indices,
                              const std::string& build, bool check_build = true);
+// A study's record with no cases yet: its name, definition and case count.
+io::StudyRecord empty_record(const Study& st);
 // The record of a case that did not run (cancelled before it started, not run after a failure).
 io::CaseRecord not_run_record(const Case& c, const std::string& status, const std::string& error);
 

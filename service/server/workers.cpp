@@ -147,10 +147,7 @@ int Workers::salvage() {
       study::Checkpoints cp = read_checkpoints(*row, st, false);
       if (cp.kept.empty()) continue;
       std::map<int, std::string> unusable(cp.unusable.begin(), cp.unusable.end());
-      io::StudyRecord rec;
-      rec.name = st.name;
-      rec.definition = st.definition.dump();
-      rec.case_count = int(st.cases.size());
+      io::StudyRecord rec = study::empty_record(st);
       rec.silodyn_version = options_.version;
       rec.created_utc = utc_now();
       rec.cases = std::move(cp.kept);
