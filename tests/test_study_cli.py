@@ -783,10 +783,12 @@ class Signals(unittest.TestCase):
         self.assertLess(took, 10, f"exit {took:.1f} s after SIGINT")
         self.assertTrue(out.is_file(), f"no results file after SIGINT (exit {code})\n{err[-2000:]}")
         with h5py.File(out, "r") as f:
-            cancelled = any(text(g.attrs["status"]) == "cancelled" for g in f["cases"].values())
-        # the finished cases' checkpoints stay while some case was cancelled: the same command resumes
+            st = [text(g.attrs["status"]) for g in f["cases"].values()]
+        # the finished cases' checkpoints stay while some case was cancelled: the same command
+        # resumes (none were written if no case had finished)
+        kept = "cancelled" in st and any(x != "cancelled" for x in st)
         self.assertEqual(sorted(p.name for p in out.parent.iterdir()),
-                         [".k.h5.cases", "k.h5"] if cancelled else ["k.h5"], "temporary files left")
+                         [".k.h5.cases", "k.h5"] if kept else ["k.h5"], "temporary files left")
         with h5py.File(out, "r") as f:
             self.assertEqual(text(f.attrs["format"]), "silodyn-results")
             self.assertEqual(int(f.attrs["case_count"]), 4)
