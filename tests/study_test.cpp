@@ -713,6 +713,13 @@ TEST(StudyRead, ContradictorySettingsAreRefused) {
                  {"sweep", {{"cases", json::array({{{"name", "a"}, {"set", {{"/maneuver/speed_m_s", 5},
                                                                             {"/maneuver", {{"type", "braking"}}}}}}})}}}};
   EXPECT_TRUE(has_pointer(problems_of(nested), "/sweep/cases/0/set/~1maneuver~1speed_m_s"));
+  // a sweep into a parameter of a vehicle given by name (the default) says to give it inline
+  json named = {{"name", "x"}, {"base", tiny_base()},
+                {"sweep", {{"grid", json::array({{{"path", "/vehicle/sprung/mass_kg"}, {"values", {9000}}}})}}}};
+  const auto np = problems_of(named);
+  ASSERT_FALSE(np.empty());
+  EXPECT_NE(np[0].found.find("given by name"), std::string::npos) << np[0].found;
+  EXPECT_NE(np[0].allowed.find("inline"), std::string::npos) << np[0].allowed;
   // an unknown key with a '/' in it is named by its escaped token, not as a path that exists
   json tilde = {{"name", "x"}, {"base", tiny_base()},
                 {"sweep", {{"grid", json::array({{{"path", "/cargo~1model"}, {"values", {"none"}}}})}}}};
@@ -741,6 +748,17 @@ TEST(StudyRead, ContradictorySettingsAreRefused) {
   ASSERT_TRUE(has_pointer(p, "/base/tank/stl_scale"));
   mesh["tank"]["stl_scale"] = 0.001;
   EXPECT_FALSE(has_pointer(problems_of({{"name", "x"}, {"base", mesh}}), "/base/tank/stl_scale"));
+  // a mesh that cannot be a tank (one triangle: open) is refused at its file, with the mesh's
+  // own "allowed" (it was /base/tank, "allowed" given twice)
+  dem::write_stl_binary(stl, {{Vec3(0, 0, 0), Vec3(1, 0, 0), Vec3(0, 1, 0)}});
+  mesh["tank"].erase("stl_scale");
+  p = problems_of({{"name", "x"}, {"base", mesh}});
+  ASSERT_TRUE(has_pointer(p, "/base/tank/stl_file"));
+  for (const auto& q : p) {
+    if (q.pointer == "/base/tank/stl_file") {
+      EXPECT_EQ(q.message().find("(allowed: a tank that can be built)"), std::string::npos) << q.message();
+    }
+  }
   std::filesystem::remove(stl);
 }
 

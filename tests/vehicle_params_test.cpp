@@ -52,6 +52,12 @@ TEST(VehicleFile, BrokenFilesAreRefusedWithPointerAndAllowedRange) {
   const std::string e = error_of(j);
   EXPECT_NE(e.find("/front_axle/mass_kg"), std::string::npos) << e;
   EXPECT_NE(e.find("allowed"), std::string::npos) << e;
+  // numbers as %g: 1e-300 was "value 0.000000 out of range", 1e300 three hundred digits
+  j = paper_json();
+  j["front_axle"]["mass_kg"] = 1e-300;
+  EXPECT_NE(error_of(j).find("value 1e-300 out of range"), std::string::npos) << error_of(j);
+  j["front_axle"]["mass_kg"] = 1e300;
+  EXPECT_LT(error_of(j).size(), 200u) << error_of(j);
   j = paper_json();
   j["rear_axle"]["x_m"] = -3.0;
   EXPECT_NE(error_of(j).find("wheelbase"), std::string::npos);
