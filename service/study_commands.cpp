@@ -57,7 +57,6 @@ class InterruptScope {
     for (int s : kSignals) std::signal(s, on_interrupt);
   }
   ~InterruptScope() {
-    g_writing = false;
     for (int s : kSignals) std::signal(s, SIG_DFL);
   }
   InterruptScope(const InterruptScope&) = delete;
@@ -372,7 +371,7 @@ bool cache_dir_usable(const std::string& dir, const char* command) {
 // the running cases and keep the finished ones.
 io::StudyRecord run_with_progress(const study::Study& st, study::RunOptions o, const std::string& progress_mode) {
   int mine = 0;  // the cases this run runs: of its shard, not kept from checkpoints
-  for (const auto& c : st.cases) mine += c.index % o.shard_count == o.shard_index - 1 && !o.skip.count(c.index);
+  for (const auto& c : st.cases) mine += o.in_shard(c.index) && !o.skip.count(c.index);
   Progress progress(progress_mode, mine);
   o.on_progress = [&progress](const study::ProgressEvent& e) { progress(e); };
   o.cancel = &g_cancel;
@@ -436,7 +435,7 @@ class RunCheckpoints {
     }
     std::vector<int> mine;
     for (const auto& c : st_.cases)
-      if (c.index % o.shard_count == o.shard_index - 1) mine.push_back(c.index);
+      if (o.in_shard(c.index)) mine.push_back(c.index);
     study::Checkpoints cp = study::read_checkpoints(dir_, st_, mine, build());
     for (const auto& [index, why] : cp.unusable) {
       std::cerr << "silodyn run: checkpoint " << study::checkpoint_path(dir_, index) << " not kept (" << why << ")\n";
@@ -517,8 +516,7 @@ int run_study_command(const RunArgs& a) {
   o.on_case_record = [&checkpoints](const io::CaseRecord& c) { checkpoints.write(c); };
   InterruptScope interrupts;
   io::StudyRecord rec = run_with_progress(st, o, a.progress);
-  for (auto& c : kept) rec.cases.push_back(std::move(c));
-  std::sort(rec.cases.begin(), rec.cases.end(), [](const auto& x, const auto& y) { return x.index < y.index; });
+  study::add_kept(rec, std::move(kept));
   const std::string written = write_or_rescue(out, rec, "run");
   print_table(rec, std::cout);
   std::cout << "results: " << written << "\n";

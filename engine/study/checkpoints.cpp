@@ -1,6 +1,7 @@
 // Per-case checkpoints of a running study (study.hpp, "Checkpoints"): what `silodyn run` and the
 // HTTP service keep of each finished case, so that an interrupted study resumes without
 // running its finished cases again.
+#include <algorithm>
 #include <filesystem>
 #include <fstream>
 #include <iterator>
@@ -77,6 +78,11 @@ Checkpoints read_checkpoints(const std::string& dir, const Study& st, const std:
     out.unusable.push_back({index, why});
   }
   return out;
+}
+
+void add_kept(io::StudyRecord& rec, std::vector<io::CaseRecord> kept) {
+  for (auto& c : kept) rec.cases.push_back(std::move(c));
+  std::sort(rec.cases.begin(), rec.cases.end(), [](const auto& a, const auto& b) { return a.index < b.index; });
 }
 
 io::StudyRecord empty_record(const Study& st) {

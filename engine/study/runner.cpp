@@ -100,7 +100,7 @@ io::StudyRecord run_study(const Study& st, const RunOptions& o) {
   rec.shard = o.shard_count > 1 ? std::to_string(o.shard_index) + "/" + std::to_string(o.shard_count) : "";
   std::vector<const Case*> mine;
   for (const auto& c : st.cases)
-    if (c.index % o.shard_count == o.shard_index - 1 && !o.skip.count(c.index)) mine.push_back(&c);
+    if (o.in_shard(c.index) && !o.skip.count(c.index)) mine.push_back(&c);
   rec.cases.resize(mine.size());
 
   BedCache beds(o.cache_dir);

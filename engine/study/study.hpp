@@ -121,6 +121,7 @@ struct ProgressEvent {
 struct RunOptions {
   int threads = 0;                     // 0: all cores
   int shard_index = 1, shard_count = 1;  // run cases with index % count == index - 1
+  bool in_shard(int case_index) const { return case_index % shard_count == shard_index - 1; }
   std::string cache_dir;               // "" : no disk cache
   std::function<void(const ProgressEvent&)> on_progress;
   const std::atomic<bool>* cancel = nullptr;  // set -> running cases stop, the rest are skipped
@@ -175,6 +176,9 @@ Checkpoints read_checkpoints(const std::string& dir, const Study& st, const std:
                              const std::string& build, bool check_build = true);
 // A study's record with no cases yet: its name, definition and case count.
 io::StudyRecord empty_record(const Study& st);
+// Puts the records of cases kept from checkpoints (RunOptions::skip) into the record run_study
+// returned, in index order, as a run of every case would have them.
+void add_kept(io::StudyRecord& rec, std::vector<io::CaseRecord> kept);
 // The record of a case that did not run (cancelled before it started, not run after a failure).
 io::CaseRecord not_run_record(const Case& c, const std::string& status, const std::string& error);
 

@@ -150,9 +150,8 @@ int Workers::salvage() {
       io::StudyRecord rec = study::empty_record(st);
       rec.silodyn_version = options_.version;
       rec.created_utc = utc_now();
-      rec.cases = std::move(cp.kept);
       std::vector<bool> have(st.cases.size(), false);
-      for (const auto& c : rec.cases) have[size_t(c.index)] = true;
+      for (const auto& c : cp.kept) have[size_t(c.index)] = true;
       // every other case as the store has it: failed (the server died running it), finished but
       // its checkpoint unreadable, or not run
       for (const CaseRow& c : store_.cases(id)) {
@@ -169,7 +168,7 @@ int Workers::salvage() {
         r.simulated_time_s = c.simulated_s;
         rec.cases.push_back(std::move(r));
       }
-      std::sort(rec.cases.begin(), rec.cases.end(), [](const auto& a, const auto& b) { return a.index < b.index; });
+      study::add_kept(rec, std::move(cp.kept));
       io::write_results(result_path(options_.data_dir, id), rec);
       store_.finish(id, "failed", row->error + " (results file written from the finished cases' checkpoints at a later start)", true);
       std::error_code ec;
@@ -271,8 +270,7 @@ void Workers::run(const StudyRow& row) {
     spdlog::info("study {}: interrupted by shutdown, queued again", row.id);
     return;
   }
-  for (auto& c : kept) rec.cases.push_back(std::move(c));
-  std::sort(rec.cases.begin(), rec.cases.end(), [](const auto& a, const auto& b) { return a.index < b.index; });
+  study::add_kept(rec, std::move(kept));
   rec.silodyn_version = options_.version;
   rec.created_utc = utc_now();
   int failed = 0, ok = 0, refused = 0;
